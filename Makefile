@@ -1,0 +1,67 @@
+# DexStudio — `make run` starts the product, `make test` runs every test. Both install what is
+# missing first (Python venv with the pinned CPU torch, npm assets, Chromium for browser tests).
+
+SHELL := /bin/bash
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+PY := $(VENV)/bin/python
+PIP := $(VENV)/bin/pip
+STAMPS := .stamps
+# torch is pinned exactly: a CPU build of 2.13.0 is on the machine's disk; others are CUDA builds.
+TORCH := torch==2.13.0
+
+.PHONY: run test lint bench install install-dev clean-venv help
+
+help:
+	@echo "make run    - install what is missing, then serve http://127.0.0.1:8000 with local workers"
+	@echo "make test   - install what is missing (incl. dev tools, Ray, Chromium), then run all tests"
+	@echo "make lint   - ruff"
+	@echo "make bench  - run the benchmarks (slow; prints one JSON line each)"
+
+$(STAMPS):
+	mkdir -p $(STAMPS)
+
+$(STAMPS)/venv: pyproject.toml | $(STAMPS)
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install --quiet --upgrade pip
+	$(PIP) install --quiet $(TORCH)
+	$(PIP) install --quiet -e .
+	touch $@
+
+$(STAMPS)/venv-dev: $(STAMPS)/venv pyproject.toml
+	$(PIP) install --quiet -e ".[dev,ray]"
+	touch $@
+
+$(STAMPS)/npm: frontend/package.json frontend/package-lock.json | $(STAMPS)
+	cd frontend && npm ci --no-audit --no-fund --loglevel=error
+	touch $@
+
+$(STAMPS)/chromium: | $(STAMPS)
+	@if ! command -v chromium >/dev/null 2>&1; then \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo -n ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium; \
+	fi
+	touch $@
+
+install: $(STAMPS)/venv $(STAMPS)/npm
+
+install-dev: install $(STAMPS)/venv-dev $(STAMPS)/chromium
+
+run: install
+	$(VENV)/bin/dexstudio serve
+
+test: install-dev
+	$(VENV)/bin/pytest -q
+
+lint: $(STAMPS)/venv-dev
+	$(VENV)/bin/ruff check backend workers tests benchmarks
+
+bench: install-dev
+	$(PY) benchmarks/sampler.py
+	$(PY) benchmarks/retarget.py
+	$(PY) benchmarks/jobs.py
+	$(PY) benchmarks/studio.py
+	$(PY) benchmarks/load.py
+
+clean-venv:
+	rm -rf $(VENV) $(STAMPS)

@@ -1,0 +1,70 @@
+"""The `dexstudio` command line: one sub-command module per area under `backend.commands`.
+
+Every command accepts `--db PATH` (default: `DEXSTUDIO_DB` or `demos_db/dexstudio.sqlite`).
+Commands that produce results print human-readable lines and, last, one JSON line that other
+tools can read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+# Each module defines `register(subparsers, common)`; order = order in `--help`.
+COMMAND_MODULES = (
+    "backend.commands.serve",
+    "backend.commands.demos",
+    "backend.commands.train",
+    "backend.commands.policies",
+    "backend.commands.worker",
+    "backend.commands.retarget",
+    "backend.commands.tokens",
+)
+
+
+class CommandError(Exception):
+    """A user-facing error: printed as `error: <message>` with exit status 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--db", default=None,
+                        help="SQLite database file (default: $DEXSTUDIO_DB or demos_db/dexstudio.sqlite)")
+    common.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser = argparse.ArgumentParser(
+        prog="dexstudio",
+        description="DexStudio: demonstrations and learning for the Adroit hand.")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:  # an area not built yet
+                continue
+            raise
+        module.register(subparsers, common)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except CommandError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    # Re-import so that `python -m backend.cli` uses the same CommandError class as the commands.
+    from backend.cli import main as entry_point
+
+    sys.exit(entry_point())

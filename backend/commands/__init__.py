@@ -1,0 +1,15 @@
+"""CLI sub-commands, one module per area; each exposes `register(subparsers, common)`."""
+
+from __future__ import annotations
+
+import argparse
+
+from backend.core.config import Settings
+
+
+def settings_from(args: argparse.Namespace, **extra: object) -> Settings:
+    """Settings from the environment, overridden by the flags that were given."""
+    values = {k: v for k, v in extra.items() if v is not None}
+    if getattr(args, "db", None):
+        values["db"] = args.db
+    return Settings(**values)

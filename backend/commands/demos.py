@@ -1,0 +1,177 @@
+"""`dexstudio demos ...`: import, list, show, export, replay, tag and delete demonstrations."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from backend.cli import CommandError
+from backend.commands import settings_from
+from backend.store import NotFound, Store, StoreError
+from backend.store.formats import EXTENSIONS, FORMATS, FormatError, detect_format
+
+
+def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
+    demos = subparsers.add_parser("demos", help="manage stored demonstrations")
+    sub = demos.add_subparsers(dest="demos_command", metavar="ACTION", required=True)
+
+    p = sub.add_parser("import", parents=[common], help="import a DAPG pickle / NPZ / JSON file")
+    p.add_argument("file", type=Path)
+    p.add_argument("--task", required=True)
+    p.add_argument("--demonstrator", default=None, help="name stored with every imported demo")
+    p.add_argument("--format", choices=FORMATS, default=None, help="default: from the file name")
+    p.add_argument("--tag", action="append", default=[], help="tag to add (repeatable)")
+    p.set_defaults(func=cmd_import)
+
+    p = sub.add_parser("list", parents=[common], help="list stored demos")
+    p.add_argument("--task", default=None)
+    p.add_argument("--source", default=None)
+    p.add_argument("--json", action="store_true", help="one JSON object per line")
+    p.set_defaults(func=cmd_list)
+
+    p = sub.add_parser("export", parents=[common], help="export demos to one file")
+    p.add_argument("--task", required=True)
+    p.add_argument("--format", choices=FORMATS, required=True)
+    p.add_argument("--demos", default=None, help="selector: all, ids:1,2, tag:NAME, source:NAME, success")
+    p.add_argument("-o", "--output", type=Path, required=True)
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("replay", parents=[common],
+                       help="replay every demo of a task open-loop from its initial state")
+    p.add_argument("--task", required=True)
+    p.add_argument("--demos", default=None, help="selector (default: all demos of the task)")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("tag", parents=[common], help="set a demo's tags and/or notes")
+    p.add_argument("id", type=int)
+    p.add_argument("--tags", default=None, help="comma-separated tags (replaces existing)")
+    p.add_argument("--notes", default=None)
+    p.set_defaults(func=cmd_tag)
+
+    p = sub.add_parser("delete", parents=[common], help="delete demos by id")
+    p.add_argument("ids", type=int, nargs="+")
+    p.set_defaults(func=cmd_delete)
+
+    try:
+        from backend.commands.policies import register_generate
+    except ModuleNotFoundError as exc:
+        if exc.name != "backend.commands.policies":
+            raise
+    else:
+        register_generate(sub, common)
+
+
+def open_store(args: argparse.Namespace) -> Store:
+    try:
+        return Store.open(settings_from(args).db)
+    except StoreError as exc:
+        raise CommandError(str(exc)) from exc
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from backend.store.transfer import import_demos
+
+    if not args.file.is_file():
+        raise CommandError(f"no such file: {args.file}")
+    data = args.file.read_bytes()
+    store = open_store(args)
+    try:
+        fmt = args.format or detect_format(args.file.name, data)
+        ids = import_demos(store, data, fmt, args.task, demonstrator=args.demonstrator,
+                           tags=args.tag)
+    except (FormatError, StoreError, ValueError) as exc:
+        raise CommandError(f"{args.file}: {exc} (nothing was imported)") from exc
+    print(f"imported {len(ids)} demo(s) into {store.path}")
+    print(json.dumps({"task": args.task, "ids": ids}))
+    return 0
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    store = open_store(args)
+    records = store.demos.list(task=args.task, source=args.source)
+    if args.json:
+        for r in records:
+            print(json.dumps(r.to_dict()))
+        return 0
+    print(f"{'id':>5}  {'task':<9}{'source':<10}{'demonstrator':<18}{'len':>5}  {'success':<8}"
+          f"{'score':>9}  created")
+    for r in records:
+        ok = "?" if r.success is None else ("yes" if r.success else "no")
+        print(f"{r.id:>5}  {r.task:<9}{r.source:<10}{r.demonstrator[:17]:<18}{r.length:>5}  "
+              f"{ok:<8}{r.score:>9.1f}  {r.created_at[:19]}")
+    print(f"{len(records)} demo(s)")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from backend.store.transfer import export_demos
+
+    store = open_store(args)
+    try:
+        ids = store.demos.select(args.task, args.demos)
+        if not ids:
+            raise CommandError(f"no {args.task} demos match {args.demos or 'all'}")
+        data = export_demos(store, ids, args.format)
+    except (StoreError, ValueError) as exc:
+        raise CommandError(str(exc)) from exc
+    output = args.output
+    if output.suffix == "":
+        output = output.with_suffix("." + EXTENSIONS[args.format])
+    output.write_bytes(data)
+    print(f"wrote {len(ids)} demo(s) to {output} ({len(data)} bytes)")
+    print(json.dumps({"task": args.task, "demos": len(ids), "format": args.format,
+                      "file": str(output)}))
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from backend.sim.env import Simulation
+    from backend.sim.replay import replay
+    from backend.sim.tasks import load
+
+    store = open_store(args)
+    try:
+        task = load(args.task)
+        ids = store.demos.select(args.task, args.demos)
+    except (KeyError, ValueError, StoreError) as exc:
+        raise CommandError(str(exc)) from exc
+    sim = Simulation(task)
+    successes = 0
+    replayed = 0
+    for demo_id in ids:
+        demo = store.demos.load(demo_id)
+        if not demo.init_state:
+            print(f"demo {demo_id}: no initial state, skipped", file=sys.stderr)
+            continue
+        result = replay(task, demo, sim)
+        ok = task.episode_success(result.goal_achieved)
+        successes += int(ok)
+        replayed += 1
+        print(f"demo {demo_id}: {result.success_steps} success steps of {result.length}"
+              f"{'  (success)' if ok else ''}")
+    print(json.dumps({"task": args.task, "demos": replayed, "successes": successes}))
+    return 0
+
+
+def cmd_tag(args: argparse.Namespace) -> int:
+    store = open_store(args)
+    tags = None if args.tags is None else [t.strip() for t in args.tags.split(",") if t.strip()]
+    try:
+        record = store.demos.update(args.id, tags=tags, notes=args.notes)
+    except (NotFound, ValueError) as exc:
+        raise CommandError(str(exc)) from exc
+    print(json.dumps({"id": record.id, "tags": record.tags, "notes": record.notes}))
+    return 0
+
+
+def cmd_delete(args: argparse.Namespace) -> int:
+    store = open_store(args)
+    for demo_id in args.ids:
+        try:
+            store.demos.delete(demo_id)
+        except NotFound as exc:
+            raise CommandError(str(exc)) from exc
+        print(f"deleted demo {demo_id}")
+    return 0

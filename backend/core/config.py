@@ -1,0 +1,54 @@
+"""Settings of a DexStudio process (API server, worker, CLI), from the environment and flags.
+
+Environment variables are prefixed `DEXSTUDIO_` (e.g. `DEXSTUDIO_DB`, `DEXSTUDIO_PORT`); CLI
+flags override them (`Settings(**flag_values)`). Paths are relative to the working directory
+unless absolute.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+class Settings(BaseSettings):
+    """Process settings; one instance per process, built once at start-up."""
+
+    model_config = SettingsConfigDict(env_prefix="DEXSTUDIO_", extra="ignore")
+
+    db: Path = Field(default=Path("demos_db/dexstudio.sqlite"),
+                     description="SQLite database file (created with its folder if missing).")
+    artifacts: Path | None = Field(
+        default=None,
+        description="Folder for run checkpoints and policies (default: `<db folder>/artifacts`).")
+    host: str = Field(default="127.0.0.1", description="Interface the API server binds.")
+    port: int = Field(default=8000, ge=1, le=65535, description="Port of the API server.")
+    workers: int = Field(default=1, ge=0, le=64,
+                         description="Local worker processes started with the API (`serve`).")
+    worker_concurrency: int = Field(default=1, ge=1, le=16,
+                                    description="Runs each worker process executes at once.")
+    sampler_threads: int = Field(default=2, ge=1, le=64,
+                                 description="Threads of the batched sampler in a training run.")
+    max_upload_mb: float = Field(default=64.0, gt=0, le=4096,
+                                 description="Largest accepted upload (demos, keypoint files).")
+    lease_seconds: float = Field(default=30.0, gt=0.5, le=3600,
+                                 description="A running run whose heartbeat is older is reclaimed.")
+    heartbeat_seconds: float = Field(default=5.0, gt=0.05, le=600,
+                                     description="How often a worker renews its runs' leases.")
+    auth: bool = Field(default=True, description="Require API tokens (turn off only for local demos).")
+    viser_port: int = Field(default=0, ge=0, le=65535,
+                            description="Port of the embedded viser server (0: pick a free one).")
+    max_studio_sessions: int = Field(default=8, ge=1, le=256,
+                                     description="Concurrent studio sessions allowed.")
+    max_queued_runs_per_token: int = Field(default=32, ge=1, le=10_000,
+                                           description="Queued runs one token may have at once.")
+    keypoint_rate_limit_hz: float = Field(default=240.0, gt=0, le=10_000,
+                                          description="Keypoint messages per second per session.")
+
+    @property
+    def artifacts_dir(self) -> Path:
+        return self.artifacts if self.artifacts is not None else self.db.parent / "artifacts"

@@ -1,0 +1,106 @@
+"""A simulation of one task (model + data) and the Gymnasium-compatible environment over it.
+
+`Simulation` is the low-level unit that the samplers, the retargeter/PSO and the studio step;
+`AdroitEnv` wraps one for code that expects the Gymnasium API. Must not import torch, FastAPI
+or the store.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium
+import mujoco
+import numpy as np
+
+from backend.sim.tasks import Task, load
+
+
+class Simulation:
+    """One MuJoCo model/data pair running a task's MDP (private model copy: see tasks.py)."""
+
+    def __init__(self, task: Task) -> None:
+        self.task = task
+        self.model = task.new_model()
+        self.data = mujoco.MjData(self.model)
+        self.frame_skip = task.config.frame_skip
+        mujoco.mj_forward(self.model, self.data)
+
+    def reset(self, state: dict[str, Any]) -> np.ndarray:
+        """Set an init_state_dict (DAPG format); returns the observation."""
+        self.task.set_state(self.model, self.data, state)
+        return self.task.observe(self.model, self.data)
+
+    def apply(self, action: np.ndarray) -> None:
+        """Send a [-1, 1] action to the actuators and advance one control step."""
+        self.data.ctrl[:] = self.task.scale_action(action)
+        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
+
+    def apply_ctrl(self, ctrl: np.ndarray) -> None:
+        """Advance one control step with raw actuator targets (already in actuator units)."""
+        self.data.ctrl[:] = ctrl
+        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        """apply() then (observation, reward, goal_achieved)."""
+        self.apply(action)
+        reward, goal = self.task.reward(self.model, self.data)
+        return self.task.observe(self.model, self.data), reward, goal
+
+    def observe(self) -> np.ndarray:
+        return self.task.observe(self.model, self.data)
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        return self.task.get_state(self.model, self.data)
+
+    def copy_from(self, other: Simulation) -> None:
+        """Make this simulation an exact copy of another of the same task (layout and state)."""
+        self.model.body_pos[:] = other.model.body_pos
+        self.model.body_quat[:] = other.model.body_quat
+        self.model.site_pos[:] = other.model.site_pos
+        mujoco.mj_copyData(self.data, other.model, other.data)
+
+
+class AdroitEnv(gymnasium.Env):
+    """Gymnasium environment of an Adroit task (observations as gymnasium-robotics v1,
+    rewards as DAPG's mj_envs). `info` holds the per-step `goal_achieved` and, at the end of
+    an episode, `episode_success` by the task's success rule."""
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+
+    def __init__(self, task: Task | str = "relocate", **task_overrides: Any) -> None:
+        self.task = load(task, **task_overrides) if isinstance(task, str) else task
+        self.sim = Simulation(self.task)
+        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.obs_dim,), np.float64)
+        self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (self.task.act_dim,), np.float32)
+        self._t = 0
+        self._goal_steps = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if options and "initial_state_dict" in options:
+            state = options["initial_state_dict"]
+        else:
+            state = self.task.sample_initial_state(self.np_random)
+        obs = self.sim.reset(state)
+        self._t = 0
+        self._goal_steps = 0
+        return obs, {"goal_achieved": False}
+
+    def step(self, action):
+        obs, reward, goal = self.sim.step(np.asarray(action, dtype=np.float64))
+        self._t += 1
+        self._goal_steps += int(goal)
+        truncated = self._t >= self.task.config.horizon
+        info: dict[str, Any] = {"goal_achieved": goal, "success": goal}
+        if truncated:
+            info["episode_success"] = self._goal_steps > self.task.config.success_steps
+        return obs, reward, False, truncated, info
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Current state as a DAPG init_state_dict."""
+        return self.sim.get_state()
+
+    def set_state(self, init_state_dict: dict[str, Any]) -> np.ndarray:
+        """Set a DAPG init_state_dict (any task's format); returns the observation."""
+        return self.sim.reset(init_state_dict)

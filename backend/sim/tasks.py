@@ -1,0 +1,549 @@
+"""The four Adroit tasks (relocate, door, hammer, pen) as MDP definitions over raw MuJoCo.
+
+Each task = MJCF (from gymnasium-robotics) + actuator set-up + observation + the original DAPG
+(mj_envs) dense reward + per-step goal + episode success rule + reset distribution + the DAPG
+`init_state_dict` format. Observations and action scaling are identical to gymnasium-robotics
+v1; the reward is mj_envs' (gymnasium-robotics 1.4.2 flips the sign of the palm-distance term
+in relocate, door and hammer: not inherited here).
+
+A task object is stateless apart from cached ids: the per-episode randomisation lives in the
+MjModel (body/site positions, as in mj_envs), so every simulation owns its own model copy
+(`Task.new_model()`). Registry: `default_config(name)`, `load(name, **overrides)`.
+
+Must not import torch, FastAPI or the store.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from functools import cache
+from typing import Any, ClassVar
+
+import mujoco
+import numpy as np
+
+from backend.sim import constants as C
+
+
+class StateError(ValueError):
+    """An init_state_dict that this task cannot accept (missing/unknown key, bad shape)."""
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """Settings of a task's MDP; the defaults are the DAPG / thesis values."""
+
+    name: str
+    """Task name: relocate, door, hammer or pen."""
+    horizon: int = 200
+    """Control steps per episode (DAPG: 200; pen 100)."""
+    frame_skip: int = C.FRAME_SKIP
+    """Physics steps per control step (timestep 0.002 s → 100 Hz control)."""
+    success_steps: int = 25
+    """An episode succeeds when the goal holds on more than this many steps."""
+    reward_type: str = "dense"
+    """`dense`: the original DAPG shaped reward; `sparse`: +10 on goal steps, −0.1 otherwise."""
+
+    def __post_init__(self) -> None:
+        if self.name not in C.TASK_NAMES:
+            raise ValueError(f"unknown task {self.name!r}; expected one of {', '.join(C.TASK_NAMES)}")
+        if not 1 <= self.horizon <= 10_000:
+            raise ValueError(f"horizon must be in [1, 10000], got {self.horizon}")
+        if not 1 <= self.frame_skip <= 100:
+            raise ValueError(f"frame_skip must be in [1, 100], got {self.frame_skip}")
+        # success_steps >= horizon is allowed (short smoke-test episodes then never succeed).
+        if not 0 <= self.success_steps <= 10_000:
+            raise ValueError(f"success_steps must be in [0, 10000], got {self.success_steps}")
+        if self.reward_type not in ("dense", "sparse"):
+            raise ValueError(f"reward_type must be 'dense' or 'sparse', got {self.reward_type!r}")
+
+
+def _euler2quat(euler: np.ndarray) -> np.ndarray:
+    """gymnasium-robotics' euler → quaternion convention (used by pen's target orientation)."""
+    ai, aj, ak = euler[2] / 2, -euler[1] / 2, euler[0] / 2
+    si, sj, sk = np.sin(ai), np.sin(aj), np.sin(ak)
+    ci, cj, ck = np.cos(ai), np.cos(aj), np.cos(ak)
+    cc, cs, sc, ss = ci * ck, ci * sk, si * ck, si * sk
+    return np.array([cj * cc + sj * ss, cj * cs - sj * sc, -(cj * ss + sj * cc), cj * sc - sj * cs])
+
+
+def _mat2euler(mat: np.ndarray) -> np.ndarray:
+    """gymnasium-robotics' rotation matrix → euler convention (used by hammer's observation)."""
+    cy = np.sqrt(mat[2, 2] * mat[2, 2] + mat[1, 2] * mat[1, 2])
+    if cy > 4 * np.finfo(np.float64).eps:
+        return np.array([-np.arctan2(mat[1, 2], mat[2, 2]), -np.arctan2(-mat[0, 2], cy),
+                         -np.arctan2(mat[0, 1], mat[0, 0])])
+    return np.array([0.0, -np.arctan2(-mat[0, 2], cy), -np.arctan2(-mat[1, 0], mat[1, 1])])
+
+
+@dataclass(frozen=True)
+class Augmentation:
+    """Where the positional parts of a task's observation and action live, for z-rotation.
+
+    `obs_vectors`: start indices of world-frame 3-vectors in the observation;
+    `base_slides`: (obs index, action index, joint name) of base translation joints whose world
+    axes are horizontal; `base_yaw`: (obs index, action index) of the base joint rotating about
+    world z, or None.
+    """
+
+    obs_vectors: tuple[int, ...]
+    base_slides: tuple[tuple[int, int, str], ...] = ()
+    base_yaw: tuple[int, int] | None = None
+
+
+class Task(ABC):
+    """One Adroit task's MDP. Subclasses fill in the task-specific parts."""
+
+    name: ClassVar[str]
+    obs_dim: ClassVar[int]
+    act_dim: ClassVar[int]
+    #: keys of the DAPG init_state_dict that set_state needs, with their shapes
+    state_shapes: ClassVar[dict[str, tuple[int, ...]]]
+    #: keys that DAPG/mj_envs also write into init_state_dict but which are derived (ignored)
+    derived_state_keys: ClassVar[tuple[str, ...]] = ()
+    #: AIRL state masking: the reward sees observation[reward_mask_start:] (thesis 4.4/5.5)
+    reward_mask_start: ClassVar[int] = 30
+    augmentation: ClassVar[Augmentation | None] = None
+
+    def __init__(self, config: TaskConfig) -> None:
+        self.config = config
+        self._base_model = self._load_model()
+        self.act_mean = np.mean(self._base_model.actuator_ctrlrange, axis=1)
+        self.act_rng = 0.5 * (self._base_model.actuator_ctrlrange[:, 1]
+                              - self._base_model.actuator_ctrlrange[:, 0])
+        self.init_qpos = self._base_model.qpos0.copy()
+        self.init_qvel = np.zeros(self._base_model.nv)
+        self._cache_ids(self._base_model)
+
+    # ----------------------------------------------------------------- model
+    def _load_model(self) -> mujoco.MjModel:
+        model = _load_xml(self.name)
+        model = copy.deepcopy(model)
+        aid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n)  # noqa: E731
+        # Same actuator gains as mj_envs / gymnasium-robotics: wrist kp 10, fingers kp 1.
+        wr0, wr1 = aid("A_WRJ1"), aid("A_WRJ0")
+        f0, f1 = aid("A_FFJ3"), aid("A_THJ0")
+        model.actuator_gainprm[wr0:wr1 + 1, :3] = np.array([10, 0, 0])
+        model.actuator_gainprm[f0:f1 + 1, :3] = np.array([1, 0, 0])
+        model.actuator_biasprm[wr0:wr1 + 1, :3] = np.array([0, -10, 0])
+        model.actuator_biasprm[f0:f1 + 1, :3] = np.array([0, -1, 0])
+        return model
+
+    def new_model(self) -> mujoco.MjModel:
+        """A private copy of the model: reset randomisation writes into it."""
+        return copy.deepcopy(self._base_model)
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The pristine model (read-only use: names, ranges, rendering)."""
+        return self._base_model
+
+    def _cache_ids(self, model: mujoco.MjModel) -> None:
+        self.grasp_site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, C.GRASP_SITE)
+
+    def _site(self, model: mujoco.MjModel, name: str) -> int:
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)
+
+    def _body(self, model: mujoco.MjModel, name: str) -> int:
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+
+    # ----------------------------------------------------------------- control
+    def scale_action(self, action: np.ndarray) -> np.ndarray:
+        """[-1, 1] action → actuator targets, exactly as gymnasium-robotics (clip, then affine)."""
+        return self.act_mean + np.clip(action, -1.0, 1.0) * self.act_rng
+
+    def unscale_ctrl(self, ctrl: np.ndarray) -> np.ndarray:
+        """Inverse of scale_action (without clipping)."""
+        return (np.asarray(ctrl) - self.act_mean) / self.act_rng
+
+    # ----------------------------------------------------------------- state
+    def sample_initial_state(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """Draw a DAPG init_state_dict from the task's reset distribution.
+
+        The draws happen in gymnasium-robotics' order, so `np.random.default_rng`-style
+        generators seeded like gymnasium's give the same states as `env.reset(seed=…)`.
+        """
+        state = self._sample_layout(rng)
+        state["qpos"] = self.init_qpos.copy()
+        state["qvel"] = self.init_qvel.copy()
+        return state
+
+    @abstractmethod
+    def _sample_layout(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """The randomised scene part of the init state (object/target/door/board/orientation)."""
+
+    def check_state(self, state: dict[str, Any]) -> dict[str, np.ndarray]:
+        """Validate an init_state_dict; returns the required entries as float arrays."""
+        if not isinstance(state, dict):
+            raise StateError(f"init_state_dict must be a dict, got {type(state).__name__}")
+        unknown = set(state) - set(self.state_shapes) - set(self.derived_state_keys)
+        if unknown:
+            raise StateError(
+                f"{self.name}: unknown init_state_dict key(s) {sorted(unknown)}; "
+                f"expected {sorted(self.state_shapes)}")
+        out = {}
+        for key, shape in self.state_shapes.items():
+            if key not in state:
+                raise StateError(f"{self.name}: init_state_dict is missing {key!r}")
+            value = np.asarray(state[key], dtype=np.float64)
+            if value.shape != shape:
+                raise StateError(
+                    f"{self.name}: init_state_dict[{key!r}] must have shape {shape}, got {value.shape}")
+            if not np.all(np.isfinite(value)):
+                raise StateError(f"{self.name}: init_state_dict[{key!r}] has non-finite values")
+            out[key] = value
+        return out
+
+    def set_state(self, model: mujoco.MjModel, data: mujoco.MjData, state: dict[str, Any]) -> None:
+        """Put a simulation into an init_state_dict (DAPG format) and run forward kinematics."""
+        checked = self.check_state(state)
+        mujoco.mj_resetData(model, data)
+        self._apply_layout(model, checked)
+        data.qpos[:] = checked["qpos"]
+        data.qvel[:] = checked["qvel"]
+        mujoco.mj_forward(model, data)
+
+    @abstractmethod
+    def _apply_layout(self, model: mujoco.MjModel, state: dict[str, np.ndarray]) -> None:
+        """Write the scene part of the state into the model."""
+
+    @abstractmethod
+    def get_state(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        """The current state in DAPG init_state_dict format (required keys only)."""
+
+    # ----------------------------------------------------------------- MDP
+    @abstractmethod
+    def observe(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+        """Observation, identical to gymnasium-robotics v1."""
+
+    @abstractmethod
+    def dense_reward(self, model: mujoco.MjModel, data: mujoco.MjData) -> tuple[float, bool]:
+        """(DAPG dense reward, goal achieved on this step)."""
+
+    def reward(self, model: mujoco.MjModel, data: mujoco.MjData) -> tuple[float, bool]:
+        """(reward of the configured type, goal achieved on this step)."""
+        dense, goal = self.dense_reward(model, data)
+        if self.config.reward_type == "sparse":
+            return (10.0 if goal else -0.1), goal
+        return dense, goal
+
+    def goals_from_observations(self, observations: np.ndarray) -> np.ndarray | None:
+        """Per-step goal recomputed from recorded observations (T, obs_dim), or None where the
+        observation does not determine it (hammer). Used for imported demos without goals."""
+        return None
+
+    def episode_success(self, goal_achieved: np.ndarray) -> bool:
+        """DESIGN's episode rule: the goal held on more than `success_steps` steps."""
+        return int(np.sum(goal_achieved)) > self.config.success_steps
+
+    def object_position(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+        """World position of the manipulated object (for PSO, studio and reward maps)."""
+        return data.xpos[self._body(model, "Object")].copy()
+
+    def palm_position(self, data: mujoco.MjData) -> np.ndarray:
+        return data.site_xpos[self.grasp_site].copy()
+
+
+# ====================================================================== tasks
+class Relocate(Task):
+    """Grasp the ball and move it to the green target (the thesis's main task)."""
+
+    name = "relocate"
+    obs_dim = 39
+    act_dim = 30
+    state_shapes: ClassVar = {"qpos": (36,), "qvel": (36,), "obj_pos": (3,), "target_pos": (3,)}
+    derived_state_keys = ("hand_qpos", "palm_pos")
+    reward_mask_start = 30
+    # Base: ARTx world axis ≈ −x, ARTz ≈ +y (horizontal); ARRy rotates about world +z.
+    augmentation = Augmentation(obs_vectors=(30, 33, 36),
+                                base_slides=((0, 0, "ARTx"), (2, 2, "ARTz")),
+                                base_yaw=(4, 4))
+
+    def _cache_ids(self, model: mujoco.MjModel) -> None:
+        super()._cache_ids(model)
+        self.obj_body = self._body(model, "Object")
+        self.target_site = self._site(model, "target")
+
+    def _sample_layout(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        obj = self._base_model.body_pos[self.obj_body].copy()
+        target = self._base_model.site_pos[self.target_site].copy()
+        obj[0] = rng.uniform(low=-0.15, high=0.15)
+        obj[1] = rng.uniform(low=-0.15, high=0.3)
+        target[0] = rng.uniform(low=-0.2, high=0.2)
+        target[1] = rng.uniform(low=-0.2, high=0.2)
+        target[2] = rng.uniform(low=0.15, high=0.35)
+        return {"obj_pos": obj, "target_pos": target}
+
+    def _apply_layout(self, model, state):
+        model.body_pos[self.obj_body] = state["obj_pos"]
+        model.site_pos[self.target_site] = state["target_pos"]
+
+    def get_state(self, model, data):
+        # The layout (body/site offsets), not the object's current world position: set_state
+        # writes obj_pos into body_pos and the object joints in qpos add to it. (mj_envs
+        # returns xpos here, which only round-trips while the object joints are zero.)
+        return {"qpos": data.qpos.copy(), "qvel": data.qvel.copy(),
+                "obj_pos": model.body_pos[self.obj_body].copy(),
+                "target_pos": model.site_pos[self.target_site].copy()}
+
+    def observe(self, model, data):
+        qpos = data.qpos
+        obj = data.xpos[self.obj_body]
+        palm = data.site_xpos[self.grasp_site]
+        target = data.site_xpos[self.target_site]
+        return np.concatenate([qpos[:-6], palm - obj, palm - target, obj - target])
+
+    def dense_reward(self, model, data):
+        obj = data.xpos[self.obj_body]
+        palm = data.site_xpos[self.grasp_site]
+        target = data.site_xpos[self.target_site]
+        goal_distance = float(np.linalg.norm(obj - target))
+        reward = -0.1 * float(np.linalg.norm(palm - obj))  # take hand to object
+        if obj[2] > 0.04:  # object lifted off the table
+            reward += 1.0
+            reward += -0.5 * float(np.linalg.norm(palm - target))
+            reward += -0.5 * goal_distance
+        if goal_distance < 0.1:
+            reward += 10.0
+        if goal_distance < 0.05:
+            reward += 20.0
+        return reward, goal_distance < 0.1
+
+    def target_position(self, model, data) -> np.ndarray:
+        return data.site_xpos[self.target_site].copy()
+
+    def goals_from_observations(self, observations):
+        return np.linalg.norm(observations[:, 36:39], axis=1) < 0.1
+
+
+class Door(Task):
+    """Undo the latch and swing the door open."""
+
+    name = "door"
+    obs_dim = 39
+    act_dim = 28
+    state_shapes: ClassVar = {"qpos": (30,), "qvel": (30,), "door_body_pos": (3,)}
+    # The hand's joint features are obs[:27]; the rest (latch, hinge, palm, handle) is the task.
+    reward_mask_start = 27
+    augmentation = Augmentation(obs_vectors=(29, 32, 35))
+
+    def _cache_ids(self, model):
+        super()._cache_ids(model)
+        self.hinge_qpos = model.jnt_qposadr[
+            mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "door_hinge")]
+        self.handle_site = self._site(model, "S_handle")
+        self.door_body = self._body(model, "frame")
+
+    def _sample_layout(self, rng):
+        pos = self._base_model.body_pos[self.door_body].copy()
+        pos[0] = rng.uniform(low=-0.3, high=-0.2)
+        pos[1] = rng.uniform(low=0.25, high=0.35)
+        pos[2] = rng.uniform(low=0.252, high=0.35)
+        return {"door_body_pos": pos}
+
+    def _apply_layout(self, model, state):
+        model.body_pos[self.door_body] = state["door_body_pos"]
+
+    def get_state(self, model, data):
+        return {"qpos": data.qpos.copy(), "qvel": data.qvel.copy(),
+                "door_body_pos": model.body_pos[self.door_body].copy()}
+
+    def observe(self, model, data):
+        qpos = data.qpos
+        handle = data.site_xpos[self.handle_site]
+        palm = data.site_xpos[self.grasp_site]
+        door = qpos[self.hinge_qpos]
+        door_open = 1.0 if door > 1.0 else -1.0
+        return np.concatenate([qpos[1:-2], [qpos[-1]], [door], palm, handle, palm - handle,
+                               [door_open]])
+
+    def dense_reward(self, model, data):
+        handle = data.site_xpos[self.handle_site]
+        palm = data.site_xpos[self.grasp_site]
+        door = float(data.qpos[self.hinge_qpos])
+        reward = -0.1 * float(np.linalg.norm(palm - handle))
+        reward += -0.1 * (door - 1.57) * (door - 1.57)
+        reward += -1e-5 * float(np.sum(data.qvel * data.qvel))
+        if door > 0.2:
+            reward += 2
+        if door > 1.0:
+            reward += 8
+        if door > 1.35:
+            reward += 10
+        return reward, door >= 1.35
+
+    def object_position(self, model, data):
+        return data.site_xpos[self.handle_site].copy()
+
+    def goals_from_observations(self, observations):
+        return observations[:, 28] >= 1.35
+
+
+class Hammer(Task):
+    """Pick up the hammer and drive the nail into the board."""
+
+    name = "hammer"
+    obs_dim = 46
+    act_dim = 26
+    state_shapes: ClassVar = {"qpos": (33,), "qvel": (33,), "board_pos": (3,)}
+    derived_state_keys = ("target_pos",)
+    reward_mask_start = 30
+    augmentation = None  # the board is fixed in x/y: a z-rotation is not a valid symmetry
+
+    def _cache_ids(self, model):
+        super()._cache_ids(model)
+        self.target_site = self._site(model, "S_target")
+        self.obj_body = self._body(model, "Object")
+        self.tool_site = self._site(model, "tool")
+        self.goal_site = self._site(model, "nail_goal")
+        self.board_body = self._body(model, "nail_board")
+        self.nail_sensor_adr = model.sensor_adr[
+            mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, "S_nail")]
+
+    def _sample_layout(self, rng):
+        pos = self._base_model.body_pos[self.board_body].copy()
+        pos[2] = rng.uniform(low=0.1, high=0.25)
+        return {"board_pos": pos}
+
+    def _apply_layout(self, model, state):
+        model.body_pos[self.board_body] = state["board_pos"]
+
+    def get_state(self, model, data):
+        return {"qpos": data.qpos.copy(), "qvel": data.qvel.copy(),
+                "board_pos": model.body_pos[self.board_body].copy()}
+
+    def observe(self, model, data):
+        qp = data.qpos
+        qv = np.clip(data.qvel[-6:], -1.0, 1.0)
+        obj_rot = _mat2euler(data.xmat[self.obj_body].reshape(3, 3))
+        nail_impact = np.clip(data.sensordata[self.nail_sensor_adr], -1.0, 1.0)
+        return np.concatenate([qp[:-6], qv, data.site_xpos[self.grasp_site],
+                               data.xpos[self.obj_body], obj_rot,
+                               data.site_xpos[self.target_site], [nail_impact]])
+
+    def dense_reward(self, model, data):
+        hammer = data.xpos[self.obj_body]
+        palm = data.site_xpos[self.grasp_site]
+        head = data.site_xpos[self.tool_site]
+        nail = data.site_xpos[self.target_site]
+        goal = data.site_xpos[self.goal_site]
+        goal_distance = float(np.linalg.norm(nail - goal))
+        reward = -0.1 * float(np.linalg.norm(palm - hammer))  # take hand to hammer
+        reward -= float(np.linalg.norm(head - nail))  # take hammer head to nail
+        reward -= 10 * goal_distance  # make nail go inside
+        reward -= 1e-2 * float(np.linalg.norm(data.qvel))  # velocity penalty
+        if hammer[2] > 0.04 and head[2] > 0.04:
+            reward += 2
+        if goal_distance < 0.020:
+            reward += 25
+        if goal_distance < 0.010:
+            reward += 75
+        return reward, goal_distance < 0.01
+
+
+class Pen(Task):
+    """Rotate the pen in hand to the target orientation."""
+
+    name = "pen"
+    obs_dim = 45
+    act_dim = 24
+    state_shapes: ClassVar = {"qpos": (30,), "qvel": (30,), "desired_orien": (4,)}
+    reward_mask_start = 30
+    augmentation = None  # orientation goal: z-rotation would need quaternion handling
+
+    def _cache_ids(self, model):
+        super()._cache_ids(model)
+        self.target_body = self._body(model, "target")
+        self.obj_body = self._body(model, "Object")
+        self.eps_ball_site = self._site(model, "eps_ball")
+        self.obj_top, self.obj_bottom = self._site(model, "object_top"), self._site(model, "object_bottom")
+        self.tar_top, self.tar_bottom = self._site(model, "target_top"), self._site(model, "target_bottom")
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        # Rigid bodies: the site distances are constants (gymnasium computes them at reset).
+        self.pen_length = float(np.linalg.norm(data.site_xpos[self.obj_top] - data.site_xpos[self.obj_bottom]))
+        self.tar_length = float(np.linalg.norm(data.site_xpos[self.tar_top] - data.site_xpos[self.tar_bottom]))
+
+    def _sample_layout(self, rng):
+        euler = np.zeros(3)
+        euler[0] = rng.uniform(low=-1, high=1)
+        euler[1] = rng.uniform(low=-1, high=1)
+        return {"desired_orien": _euler2quat(euler)}
+
+    def _apply_layout(self, model, state):
+        model.body_quat[self.target_body] = state["desired_orien"]
+
+    def get_state(self, model, data):
+        return {"qpos": data.qpos.copy(), "qvel": data.qvel.copy(),
+                "desired_orien": model.body_quat[self.target_body].copy()}
+
+    def _orientations(self, data):
+        obj_orien = (data.site_xpos[self.obj_top] - data.site_xpos[self.obj_bottom]) / self.pen_length
+        desired = (data.site_xpos[self.tar_top] - data.site_xpos[self.tar_bottom]) / self.tar_length
+        return obj_orien, desired
+
+    def observe(self, model, data):
+        obj_pos = data.xpos[self.obj_body]
+        desired_pos = data.site_xpos[self.eps_ball_site]
+        obj_orien, desired = self._orientations(data)
+        return np.concatenate([data.qpos[:-6], obj_pos, data.qvel[-6:], obj_orien, desired,
+                               obj_pos - desired_pos, obj_orien - desired])
+
+    def dense_reward(self, model, data):
+        obj_pos = data.xpos[self.obj_body]
+        goal_distance = float(np.linalg.norm(obj_pos - data.site_xpos[self.eps_ball_site]))
+        obj_orien, desired = self._orientations(data)
+        similarity = float(np.dot(obj_orien, desired))
+        reward = -goal_distance + similarity
+        if goal_distance < 0.075 and similarity > 0.9:
+            reward += 10
+        if goal_distance < 0.075 and similarity > 0.95:
+            reward += 50
+        if obj_pos[2] < 0.075:  # dropped the pen
+            reward -= 5
+        return reward, goal_distance < 0.075 and similarity > 0.95
+
+    def goals_from_observations(self, observations):
+        distance = np.linalg.norm(observations[:, 39:42], axis=1)
+        similarity = np.einsum("ij,ij->i", observations[:, 33:36], observations[:, 36:39])
+        return (distance < 0.075) & (similarity > 0.95)
+
+
+# ====================================================================== registry
+_TASKS: dict[str, type[Task]] = {cls.name: cls for cls in (Relocate, Door, Hammer, Pen)}
+_DEFAULTS: dict[str, dict[str, Any]] = {
+    "relocate": {},
+    "door": {},
+    "hammer": {},
+    "pen": {"horizon": 100, "success_steps": 20},
+}
+
+
+@cache
+def _load_xml(task: str) -> mujoco.MjModel:
+    # Parsing the MJCF with its meshes costs ~0.1 s; later models are deep copies.
+    return mujoco.MjModel.from_xml_path(str(C.task_xml(task)))
+
+
+def task_names() -> tuple[str, ...]:
+    return tuple(_TASKS)
+
+
+def default_config(name: str) -> TaskConfig:
+    """The task's default MDP settings."""
+    if name not in _TASKS:
+        raise KeyError(f"unknown task {name!r}; expected one of {', '.join(_TASKS)}")
+    return TaskConfig(name=name, **_DEFAULTS[name])
+
+
+def load(name: str, **overrides: Any) -> Task:
+    """Build a task from its default config with field overrides (unknown fields raise)."""
+    config = default_config(name)
+    allowed = {f.name for f in dataclasses.fields(TaskConfig)} - {"name"}
+    bad = set(overrides) - allowed
+    if bad:
+        raise KeyError(f"unknown task setting(s) {sorted(bad)}; allowed: {sorted(allowed)}")
+    return _TASKS[name](dataclasses.replace(config, **overrides))

@@ -1,0 +1,42 @@
+"""The SQLite store: demonstrations, demonstrators, runs and tokens behind one `Store` object.
+
+`Store.open(path)` creates or migrates the database. Repositories share the per-thread
+connections of one `Database`; every write is a BEGIN IMMEDIATE transaction (see db.py).
+This package must not import FastAPI, torch or the learning code.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from backend.store.db import Database, NotFound, StoreError
+from backend.store.demos import (
+    DemoMeta,
+    DemonstratorRepository,
+    DemoRecord,
+    DemoRepository,
+    DemoValidationError,
+)
+from backend.store.schema import MIGRATIONS
+
+__all__ = ["DemoMeta", "DemoRecord", "DemoValidationError", "NotFound", "Store", "StoreError"]
+
+
+class Store:
+    """All repositories over one database file."""
+
+    def __init__(self, database: Database) -> None:
+        self.database = database
+        self.demos = DemoRepository(database)
+        self.demonstrators = DemonstratorRepository(database)
+
+    @classmethod
+    def open(cls, path: str | Path) -> Store:
+        return cls(Database(path, MIGRATIONS))
+
+    @property
+    def path(self) -> Path:
+        return self.database.path
+
+    def close(self) -> None:
+        self.database.close()

@@ -1,0 +1,161 @@
+"""SQLite connection handling for several processes: WAL, busy timeout, `BEGIN IMMEDIATE` writes,
+and schema migrations.
+
+Measured on the target machine (DESIGN.md): with WAL and a 30 s busy timeout, deferred
+transactions still fail with "database is locked" under concurrent writers, because a reader
+that later upgrades to a writer cannot wait for the lock. Every write here therefore starts
+with `BEGIN IMMEDIATE`, which takes the write lock up front and lets the busy timeout work.
+
+Connections are per thread (FastAPI runs sync routes on a thread pool). sqlite-utils is used
+on top of the raw connection for schema work and queries; its own `atomic()` nests as a
+savepoint inside our transaction, so it never commits early.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import sqlite3
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import sqlite_utils
+
+log = logging.getLogger(__name__)
+
+BUSY_TIMEOUT_S = 30.0
+
+
+class StoreError(Exception):
+    """A database problem a user can act on (locked, read-only, corrupt, missing)."""
+
+
+class NotFound(StoreError):
+    """A requested row does not exist."""
+
+
+Migration = Callable[[sqlite_utils.Database], None]
+
+
+class Database:
+    """A SQLite database file shared by threads and processes."""
+
+    def __init__(self, path: str | Path, migrations: list[Migration]) -> None:
+        self.path = Path(path)
+        self._local = threading.local()
+        self._migrations = migrations
+        if str(self.path) != ":memory:":
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._migrate()
+
+    # ---------------------------------------------------------------- connections
+    def _connect(self) -> sqlite_utils.Database:
+        try:
+            conn = sqlite3.connect(str(self.path), timeout=BUSY_TIMEOUT_S, isolation_level=None,
+                                   check_same_thread=False)
+            conn.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
+            conn.execute("PRAGMA foreign_keys = ON")
+            mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+            if mode.lower() != "wal" and str(self.path) != ":memory:":
+                log.warning("SQLite journal mode is %s, not WAL, for %s", mode, self.path)
+            conn.execute("PRAGMA synchronous = NORMAL")  # safe with WAL: durable at checkpoint
+        except sqlite3.OperationalError as exc:
+            raise StoreError(f"cannot open database {self.path}: {exc}") from exc
+        return sqlite_utils.Database(conn)
+
+    @property
+    def db(self) -> sqlite_utils.Database:
+        """This thread's connection (opened on first use)."""
+        db = getattr(self._local, "db", None)
+        if db is None:
+            db = self._connect()
+            self._local.db = db
+        return db
+
+    def close(self) -> None:
+        """Close this thread's connection."""
+        db = getattr(self._local, "db", None)
+        if db is not None:
+            db.close()
+            self._local.db = None
+
+    # ---------------------------------------------------------------- transactions
+    @contextlib.contextmanager
+    def write(self, retries: int = 3) -> Iterator[sqlite_utils.Database]:
+        """A write transaction started with BEGIN IMMEDIATE; commits on success, rolls back on
+        any exception. Acquiring the lock is retried (it is safe: nothing has been done yet)."""
+        db = self.db
+        if db.conn.in_transaction:  # nested use: join the outer transaction
+            yield db
+            return
+        for attempt in range(retries + 1):
+            try:
+                db.conn.execute("BEGIN IMMEDIATE")
+                break
+            except sqlite3.OperationalError as exc:
+                message = str(exc).lower()
+                if "readonly" in message or "read-only" in message:
+                    raise StoreError(f"database {self.path} is read-only: {exc}") from exc
+                if "locked" in message or "busy" in message:
+                    if attempt == retries:
+                        raise StoreError(
+                            f"database {self.path} stayed locked for "
+                            f"{BUSY_TIMEOUT_S * (retries + 1):.0f} s; another process holds "
+                            "a long write transaction") from exc
+                    time.sleep(0.05 * (attempt + 1))
+                    continue
+                raise StoreError(f"cannot start a write on {self.path}: {exc}") from exc
+        try:
+            yield db
+        except BaseException:
+            if db.conn.in_transaction:
+                db.conn.execute("ROLLBACK")
+            raise
+        try:
+            db.conn.execute("COMMIT")
+        except sqlite3.OperationalError as exc:
+            if db.conn.in_transaction:
+                db.conn.execute("ROLLBACK")
+            raise _translate(exc, self.path) from exc
+
+    # ---------------------------------------------------------------- migrations
+    def _migrate(self) -> None:
+        db = self.db
+        try:
+            with self.write():
+                version = db.conn.execute("PRAGMA user_version").fetchone()[0]
+                for number, migration in enumerate(self._migrations[version:], start=version + 1):
+                    log.info("migrating %s to schema version %d", self.path, number)
+                    migration(db)
+                    db.conn.execute(f"PRAGMA user_version = {number}")
+        except sqlite3.DatabaseError as exc:
+            raise _translate(exc, self.path) from exc
+
+    @property
+    def schema_version(self) -> int:
+        return int(self.db.conn.execute("PRAGMA user_version").fetchone()[0])
+
+    def integrity_check(self) -> str:
+        """`PRAGMA integrity_check` result ("ok" when healthy)."""
+        return str(self.db.conn.execute("PRAGMA integrity_check").fetchone()[0])
+
+    def backup(self, destination: str | Path) -> None:
+        """Online backup to a new file (consistent even while other processes write)."""
+        target = sqlite3.connect(str(destination))
+        try:
+            self.db.conn.backup(target)
+        finally:
+            target.close()
+
+
+def _translate(exc: sqlite3.DatabaseError, path: Path) -> StoreError:
+    message = str(exc).lower()
+    if "readonly" in message or "read-only" in message:
+        return StoreError(f"database {path} is read-only: {exc}")
+    if "locked" in message or "busy" in message:
+        return StoreError(f"database {path} is locked by another process: {exc}")
+    if "malformed" in message or "not a database" in message:
+        return StoreError(f"database {path} is corrupt or not a DexStudio database: {exc}")
+    return StoreError(f"database error on {path}: {exc}")

@@ -1,0 +1,326 @@
+"""Repository of demonstrations: metadata rows + array blobs, saved atomically.
+
+A demo's metadata row and its arrays are written in one BEGIN IMMEDIATE transaction, so a
+crash at any point leaves either the whole demo or nothing. Listing reads only the metadata.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+
+from backend.core.trajectory import Trajectory
+from backend.store.db import Database, NotFound, StoreError
+from backend.store.formats import decode_arrays, encode_arrays
+
+SOURCES = ("import", "studio", "stream", "webcam", "teleop", "synthetic", "retarget", "policy")
+CONTROL_MODES = ("position", "velocity")
+ORDER_COLUMNS = ("id", "created_at", "task", "demonstrator", "source", "length", "score",
+                 "success", "success_steps")
+TAG_MAX = 64
+
+
+class DemoValidationError(StoreError, ValueError):
+    """Demo metadata or arrays a user must fix (bad task, source, tag...)."""
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
+
+
+@dataclass
+class DemoMeta:
+    """What a demonstration was: who, how, with which assistance."""
+
+    task: str
+    demonstrator: str = "unknown"
+    source: str = "import"
+    control_mode: str = "position"
+    pso_enabled: bool = False
+    pso_settings: dict[str, Any] = field(default_factory=dict)
+    tags: list[str] = field(default_factory=list)
+    notes: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+    success: bool | None = None  # None: derive from goal_achieved by the task's rule
+
+    def validate(self) -> None:
+        from backend.sim.tasks import task_names
+
+        if self.task not in task_names():
+            raise DemoValidationError(
+                f"unknown task {self.task!r}; expected one of {', '.join(task_names())}")
+        if self.source not in SOURCES:
+            raise DemoValidationError(
+                f"unknown source {self.source!r}; expected one of {', '.join(SOURCES)}")
+        if self.control_mode not in CONTROL_MODES:
+            raise DemoValidationError(
+                f"unknown control_mode {self.control_mode!r}; expected position or velocity")
+        if not self.demonstrator or len(self.demonstrator) > 128:
+            raise DemoValidationError("demonstrator must be 1-128 characters")
+        check_tags(self.tags)
+        if len(self.notes) > 10_000:
+            raise DemoValidationError("notes must be at most 10000 characters")
+
+
+def check_tags(tags: Iterable[str]) -> list[str]:
+    tags = list(tags)
+    if len(tags) > 32:
+        raise DemoValidationError(f"at most 32 tags, got {len(tags)}")
+    for tag in tags:
+        if not isinstance(tag, str) or not tag.strip() or len(tag) > TAG_MAX or "," in tag:
+            raise DemoValidationError(
+                f"bad tag {tag!r}: tags are 1-{TAG_MAX} characters without commas")
+    return tags
+
+
+@dataclass
+class DemoRecord:
+    """A stored demonstration's metadata (no arrays)."""
+
+    id: int
+    task: str
+    demonstrator: str
+    source: str
+    control_mode: str
+    pso_enabled: bool
+    pso_settings: dict[str, Any]
+    pso_steps: int
+    length: int
+    obs_dim: int
+    act_dim: int
+    success: bool | None
+    success_steps: int
+    score: float
+    has_keypoints: bool
+    init_state: dict[str, list[float]]
+    tags: list[str]
+    notes: str
+    extra: dict[str, Any]
+    created_at: str
+
+    @classmethod
+    def from_row(cls, row: dict[str, Any]) -> DemoRecord:
+        return cls(
+            id=row["id"], task=row["task"], demonstrator=row["demonstrator"],
+            source=row["source"], control_mode=row["control_mode"],
+            pso_enabled=bool(row["pso_enabled"]), pso_settings=json.loads(row["pso_settings"] or "{}"),
+            pso_steps=row["pso_steps"] or 0, length=row["length"], obs_dim=row["obs_dim"],
+            act_dim=row["act_dim"], success=None if row["success"] is None else bool(row["success"]),
+            success_steps=row["success_steps"] or 0, score=row["score"],
+            has_keypoints=bool(row["has_keypoints"]), init_state=json.loads(row["init_state"] or "{}"),
+            tags=json.loads(row["tags"] or "[]"), notes=row["notes"] or "",
+            extra=json.loads(row["extra"] or "{}"), created_at=row["created_at"])
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class DemoRepository:
+    """Demonstrations in the `demos` / `demo_data` tables."""
+
+    def __init__(self, database: Database) -> None:
+        self.database = database
+
+    # ---------------------------------------------------------------- writes
+    def _row(self, traj: Trajectory, meta: DemoMeta) -> dict[str, Any]:
+        from backend.sim.tasks import default_config
+
+        meta.validate()
+        if traj.task != meta.task:
+            raise DemoValidationError(f"trajectory is for task {traj.task!r}, metadata says {meta.task!r}")
+        success = meta.success
+        if success is None and traj.goal_achieved is not None:
+            success = traj.success_steps > default_config(meta.task).success_steps
+        pso_steps = int(traj.pso_active.sum()) if traj.pso_active is not None else 0
+        return {
+            "task": meta.task, "demonstrator": meta.demonstrator, "source": meta.source,
+            "control_mode": meta.control_mode, "pso_enabled": int(meta.pso_enabled),
+            "pso_settings": json.dumps(meta.pso_settings), "pso_steps": pso_steps,
+            "length": traj.length, "obs_dim": traj.obs_dim, "act_dim": traj.act_dim,
+            "success": None if success is None else int(success),
+            "success_steps": traj.success_steps, "score": traj.score,
+            "has_keypoints": int(traj.keypoints is not None),
+            "init_state": json.dumps({k: np.asarray(v).tolist() for k, v in traj.init_state.items()}),
+            "tags": json.dumps(list(meta.tags)), "notes": meta.notes,
+            "extra": json.dumps(meta.extra), "created_at": _now(),
+        }
+
+    def add(self, traj: Trajectory, meta: DemoMeta) -> int:
+        """Store one demo atomically; returns its id."""
+        return self.add_many([(traj, meta)])[0]
+
+    def add_many(self, demos: Sequence[tuple[Trajectory, DemoMeta]]) -> list[int]:
+        """Store several demos in one transaction: all of them or none."""
+        prepared = [(self._row(traj, meta), encode_arrays(traj)) for traj, meta in demos]
+        ids = []
+        with self.database.write() as db:
+            for row, blob in prepared:
+                cursor = db.conn.execute(
+                    f"INSERT INTO demos ({', '.join(row)}) VALUES ({', '.join('?' * len(row))})",
+                    list(row.values()))
+                demo_id = int(cursor.lastrowid)
+                db.conn.execute("INSERT INTO demo_data (demo_id, arrays, sha256) VALUES (?, ?, ?)",
+                                (demo_id, blob, hashlib.sha256(blob).hexdigest()))
+                ids.append(demo_id)
+        return ids
+
+    def update(self, demo_id: int, *, tags: list[str] | None = None,
+               notes: str | None = None) -> DemoRecord:
+        """Replace a demo's tags and/or notes."""
+        changes: dict[str, Any] = {}
+        if tags is not None:
+            changes["tags"] = json.dumps(check_tags(tags))
+        if notes is not None:
+            if len(notes) > 10_000:
+                raise DemoValidationError("notes must be at most 10000 characters")
+            changes["notes"] = notes
+        with self.database.write() as db:
+            self._require(demo_id)
+            if changes:
+                assignments = ", ".join(f"{k} = ?" for k in changes)
+                db.conn.execute(f"UPDATE demos SET {assignments} WHERE id = ?",
+                                [*changes.values(), demo_id])
+        return self.get(demo_id)
+
+    def delete(self, demo_id: int) -> None:
+        with self.database.write() as db:
+            self._require(demo_id)
+            db.conn.execute("DELETE FROM demos WHERE id = ?", (demo_id,))
+
+    # ---------------------------------------------------------------- reads
+    def _require(self, demo_id: int) -> dict[str, Any]:
+        rows = list(self.database.db.query("SELECT * FROM demos WHERE id = ?", [demo_id]))
+        if not rows:
+            raise NotFound(f"demo {demo_id} does not exist")
+        return rows[0]
+
+    def get(self, demo_id: int) -> DemoRecord:
+        return DemoRecord.from_row(self._require(demo_id))
+
+    def load(self, demo_id: int) -> Trajectory:
+        """The demo's arrays as a Trajectory."""
+        record = self.get(demo_id)
+        rows = list(self.database.db.query("SELECT arrays FROM demo_data WHERE demo_id = ?",
+                                           [demo_id]))
+        if not rows:
+            raise NotFound(f"demo {demo_id} has no stored arrays")
+        return decode_arrays(rows[0]["arrays"], record.task)
+
+    def load_many(self, ids: Sequence[int]) -> list[Trajectory]:
+        return [self.load(i) for i in ids]
+
+    def _where(self, *, task: str | None = None, demonstrator: str | None = None,
+               source: str | None = None, pso: bool | None = None, success: bool | None = None,
+               tag: str | None = None, created_after: str | None = None,
+               created_before: str | None = None, ids: Sequence[int] | None = None,
+               ) -> tuple[str, list[Any]]:
+        clauses, params = [], []
+        for column, value in (("task", task), ("demonstrator", demonstrator), ("source", source)):
+            if value is not None:
+                clauses.append(f"{column} = ?")
+                params.append(value)
+        if pso is not None:
+            clauses.append("pso_enabled = ?")
+            params.append(int(pso))
+        if success is not None:
+            clauses.append("success = ?")
+            params.append(int(success))
+        if tag is not None:
+            clauses.append("EXISTS (SELECT 1 FROM json_each(demos.tags) WHERE value = ?)")
+            params.append(tag)
+        if created_after is not None:
+            clauses.append("created_at >= ?")
+            params.append(created_after)
+        if created_before is not None:
+            clauses.append("created_at <= ?")
+            params.append(created_before)
+        if ids is not None:
+            clauses.append(f"id IN ({', '.join('?' * len(ids)) or 'NULL'})")
+            params.extend(int(i) for i in ids)
+        return (" WHERE " + " AND ".join(clauses)) if clauses else "", params
+
+    def list(self, *, limit: int | None = None, offset: int = 0, order_by: str = "id",
+             descending: bool = False, **filters: Any) -> list[DemoRecord]:
+        """Demos matching the filters (task, demonstrator, source, pso, success, tag,
+        created_after, created_before, ids), ordered and paginated."""
+        if order_by not in ORDER_COLUMNS:
+            raise DemoValidationError(
+                f"cannot order by {order_by!r}; expected one of {', '.join(ORDER_COLUMNS)}")
+        where, params = self._where(**filters)
+        sql = f"SELECT * FROM demos{where} ORDER BY {order_by} {'DESC' if descending else 'ASC'}, id"
+        if limit is not None:
+            sql += " LIMIT ? OFFSET ?"
+            params += [int(limit), int(offset)]
+        return [DemoRecord.from_row(r) for r in self.database.db.query(sql, params)]
+
+    def count(self, **filters: Any) -> int:
+        where, params = self._where(**filters)
+        return int(self.database.db.execute(f"SELECT COUNT(*) FROM demos{where}", params).fetchone()[0])
+
+    def summary(self) -> list[dict[str, Any]]:
+        """Counts per task and source with success counts (for the overview page)."""
+        return list(self.database.db.query(
+            "SELECT task, source, COUNT(*) AS demos, SUM(success = 1) AS successes, "
+            "SUM(success IS NULL) AS unknown FROM demos GROUP BY task, source ORDER BY task, source"))
+
+    def select(self, task: str, selector: str | None = None) -> list[int]:
+        """Resolve a demo selector to ids (in id order) for `task`.
+
+        Selectors: None or "all" (every demo of the task), "ids:1,2,3", "tag:NAME",
+        "source:NAME", "demonstrator:NAME", "success" (successful demos only). Several may be
+        joined with "+" (all must hold), e.g. "source:policy+success".
+        """
+        filters: dict[str, Any] = {"task": task}
+        if selector and selector.strip() not in ("", "all"):
+            for part in selector.split("+"):
+                kind, _, value = part.strip().partition(":")
+                if kind == "ids":
+                    try:
+                        filters["ids"] = [int(x) for x in value.split(",") if x.strip()]
+                    except ValueError as exc:
+                        raise DemoValidationError(f"bad demo ids in selector {selector!r}") from exc
+                elif kind in ("tag", "source", "demonstrator") and value:
+                    filters[kind] = value
+                elif kind == "success" and not value:
+                    filters["success"] = True
+                else:
+                    raise DemoValidationError(
+                        f"bad demo selector {part!r}; use all, ids:1,2, tag:NAME, source:NAME, "
+                        "demonstrator:NAME or success (joined with +)")
+        ids = [r.id for r in self.list(**filters)]
+        if "ids" in filters:
+            missing = sorted(set(filters["ids"]) - set(ids))
+            if missing:
+                raise DemoValidationError(
+                    f"demo(s) {missing} do not exist or are not {task} demos")
+        return ids
+
+
+class DemonstratorRepository:
+    """Per-demonstrator data, e.g. the retargeting calibration."""
+
+    def __init__(self, database: Database) -> None:
+        self.database = database
+
+    def set_calibration(self, name: str, calibration: dict[str, Any]) -> None:
+        now = _now()
+        with self.database.write() as db:
+            db.conn.execute(
+                "INSERT INTO demonstrators (name, calibration, created_at, updated_at) "
+                "VALUES (?, ?, ?, ?) ON CONFLICT(name) DO UPDATE SET "
+                "calibration = excluded.calibration, updated_at = excluded.updated_at",
+                (name, json.dumps(calibration), now, now))
+
+    def get_calibration(self, name: str) -> dict[str, Any] | None:
+        rows = list(self.database.db.query(
+            "SELECT calibration FROM demonstrators WHERE name = ?", [name]))
+        return json.loads(rows[0]["calibration"]) if rows and rows[0]["calibration"] else None
+
+    def names(self) -> list[str]:
+        return [r["name"] for r in self.database.db.query("SELECT name FROM demonstrators ORDER BY name")]

@@ -1,0 +1,36 @@
+"""Shared fixtures: paths to the shared real data, temporary stores."""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("DEXSTUDIO_SHARED", REPO.parent / "shared"))
+DOOR_DEMOS = SHARED / "data" / "dapg" / "door-v0_demos.pickle"
+POLICIES = SHARED / "data" / "dapg" / "policies"
+
+warnings.filterwarnings("ignore", message=".*environment's reward functions were updated.*")
+
+
+def require_shared(path: Path) -> Path:
+    if not path.exists():  # CI has ../shared beside the checkout: missing data is a failure
+        pytest.fail(f"shared data not found at {path} (set DEXSTUDIO_SHARED)")
+    return path
+
+
+@pytest.fixture
+def door_demos_path() -> Path:
+    return require_shared(DOOR_DEMOS)
+
+
+@pytest.fixture
+def store(tmp_path):
+    from backend.store import Store
+
+    s = Store.open(tmp_path / "test.sqlite")
+    yield s
+    s.close()

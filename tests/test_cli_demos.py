@@ -1,0 +1,69 @@
+"""The `dexstudio demos` commands through the real console script."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tests.conftest import REPO
+
+
+def dexstudio(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    proc = subprocess.run([sys.executable, "-m", "backend.cli", *args], cwd=REPO,
+                          capture_output=True, text=True, timeout=300)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"dexstudio {' '.join(args)} failed:\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+def last_json(proc: subprocess.CompletedProcess) -> dict:
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_import_list_export_replay_door(tmp_path, door_demos_path):
+    db = str(tmp_path / "cli.sqlite")
+    out = last_json(dexstudio("demos", "import", str(door_demos_path), "--task", "door",
+                              "--demonstrator", "dapg-human", "--db", db))
+    assert out["ids"] == list(range(1, 26))
+    listing = dexstudio("demos", "list", "--task", "door", "--db", db).stdout
+    assert "25 demo(s)" in listing
+    exported = tmp_path / "door.pickle"
+    assert last_json(dexstudio("demos", "export", "--task", "door", "--format", "dapg",
+                               "-o", str(exported), "--db", db))["demos"] == 25
+    with exported.open("rb") as f:
+        paths = pickle.load(f)  # our own export: trusted here
+    with door_demos_path.open("rb") as f:
+        original = pickle.load(f)
+    for a, b in zip(paths, original, strict=True):
+        np.testing.assert_array_equal(a["actions"], b["actions"])
+    replay = dexstudio("demos", "replay", "--task", "door", "--db", db)
+    result = last_json(replay)
+    assert result == {"task": "door", "demos": 25, "successes": 6}
+    # The replay succeeds on the same demos that the recorded data says succeeded.
+    recorded = {i + 1 for i, p in enumerate(original) if (p["observations"][:, 28] >= 1.35).sum() > 25}
+    replayed = {int(line.split()[1].rstrip(":")) for line in replay.stdout.splitlines()
+                if line.endswith("(success)")}
+    assert replayed == recorded and len(recorded) == 6
+
+
+@pytest.mark.parametrize("fmt", ["npz", "json"])
+def test_export_formats_and_bad_input(tmp_path, door_demos_path, fmt):
+    db = str(tmp_path / "cli.sqlite")
+    dexstudio("demos", "import", str(door_demos_path), "--task", "door", "--db", db)
+    target = tmp_path / f"out.{fmt}"
+    dexstudio("demos", "export", "--task", "door", "--format", fmt, "--demos", "ids:1,2",
+              "-o", str(target), "--db", db)
+    again = last_json(dexstudio("demos", "import", str(target), "--task", "door", "--db", db))
+    assert len(again["ids"]) == 2
+    bad = dexstudio("demos", "import", str(door_demos_path), "--task", "relocate", "--db", db,
+                    check=False)
+    assert bad.returncode == 2 and "actions have 28 dims, the task has 30" in bad.stderr
+    assert "nothing was imported" in bad.stderr
+    missing = dexstudio("demos", "export", "--task", "door", "--format", fmt, "--demos", "ids:99",
+                        "-o", str(target), "--db", db, check=False)
+    assert missing.returncode == 2 and "99" in missing.stderr

@@ -1,0 +1,72 @@
+"""Samplers: same seeds → same trajectories in serial and threaded samplers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from backend.sim.sampler import SerialSampler, ThreadedSampler, episode_streams
+from backend.sim.tasks import load
+
+
+class LinearPolicy:
+    """Batch-invariant linear-tanh policy (row-wise reductions, no BLAS)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, seed: int = 0) -> None:
+        self.w = np.random.default_rng(seed).normal(0, 0.2, (act_dim, obs_dim))
+
+    def __call__(self, obs, noise):
+        mean = np.tanh((obs[:, None, :] * self.w[None]).sum(-1))
+        return mean if noise is None else mean + 0.2 * noise
+
+
+@pytest.mark.parametrize("task_name", ["relocate", "door", "hammer", "pen"])
+def test_serial_and_threaded_agree(task_name):
+    task = load(task_name, horizon=30)
+    policy = LinearPolicy(task.obs_dim, task.act_dim)
+    serial = SerialSampler(task).sample(policy, 5, seed=7)
+    with ThreadedSampler(task, n_envs=3, n_threads=2) as threaded:  # 2 waves, uneven shares
+        batched = threaded.sample(policy, 5, seed=7)
+    assert len(serial) == len(batched) == 5
+    for a, b in zip(serial, batched, strict=True):
+        for key in ("observations", "actions", "rewards", "goal_achieved", "qpos", "qvel",
+                    "final_observation"):
+            np.testing.assert_array_equal(a.arrays()[key], b.arrays()[key])
+        for key, value in a.init_state.items():
+            np.testing.assert_array_equal(value, b.init_state[key])
+
+
+def test_seeds_change_episodes_and_deterministic_mode():
+    task = load("relocate", horizon=10)
+    policy = LinearPolicy(task.obs_dim, task.act_dim)
+    sampler = SerialSampler(task)
+    a = sampler.sample(policy, 2, seed=1)
+    b = sampler.sample(policy, 2, seed=2)
+    assert not np.array_equal(a[0].init_state["obj_pos"], b[0].init_state["obj_pos"])
+    assert not np.array_equal(a[0].init_state["obj_pos"], a[1].init_state["obj_pos"])
+    det = sampler.sample(policy, 1, seed=1, deterministic=True)[0]
+    mean = policy(det.observations, None)
+    np.testing.assert_allclose(det.actions, mean)
+    # The episode's initial state comes from its own stream: same as a direct draw.
+    layout, _ = episode_streams(1, 0)
+    np.testing.assert_array_equal(task.sample_initial_state(layout)["target_pos"],
+                                  a[0].init_state["target_pos"])
+
+
+def test_initial_states_and_errors():
+    task = load("door", horizon=5)
+    policy = LinearPolicy(task.obs_dim, task.act_dim)
+    states = [task.sample_initial_state(np.random.default_rng(i)) for i in range(2)]
+    with ThreadedSampler(task, n_envs=2) as sampler:
+        out = sampler.sample(policy, 2, seed=0, initial_states=states)
+        np.testing.assert_array_equal(out[1].init_state["door_body_pos"], states[1]["door_body_pos"])
+        with pytest.raises(ValueError, match="initial_states has 2 entries for 3"):
+            sampler.sample(policy, 3, seed=0, initial_states=states)
+
+        def broken(obs, noise):
+            return np.full((obs.shape[0], task.act_dim + 1), 0.0)
+
+        with pytest.raises(ValueError):
+            sampler.sample(broken, 2, seed=0)
+        # The pool still works after a failed call.
+        assert len(sampler.sample(policy, 1, seed=0)) == 1
