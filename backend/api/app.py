@@ -10,7 +10,8 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
-from backend.api.routes import health
+from backend.api import errors
+from backend.api.routes import access, demos, health, policies, runs
 from backend.core.config import Settings
 from backend.store import Store
 
@@ -37,5 +38,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="DexStudio", version="0.1.0", description=API_DESCRIPTION,
                   lifespan=lifespan)
     app.state.settings = settings
+    errors.install(app)
     app.include_router(health.router)
+    app.include_router(access.router)
+    app.include_router(demos.router)
+    app.include_router(runs.router)
+    app.include_router(policies.router)
     return app

@@ -19,12 +19,33 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p.set_defaults(func=cmd_serve)
 
 
+def print_login_link(settings) -> None:
+    """A fresh admin token in a login URL, as Jupyter does (earlier links are revoked)."""
+    from backend.store import Store
+
+    store = Store.open(settings.db)
+    store.tokens.revoke_auto()
+    token, _ = store.tokens.create("login-link", "admin", auto=True)
+    store.close()
+    host = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
+    print(f"\n    DexStudio is starting. Open this link to log in (admin):\n"
+          f"    http://{host}:{settings.port}/login?token={token}\n", flush=True)
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from backend.api.app import create_app
+    from workers.supervisor import LocalWorkerPool
 
     settings = settings_from(args, host=args.host, port=args.port, workers=args.workers)
     app = create_app(settings)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info")
+    if settings.auth:
+        print_login_link(settings)
+    pool = LocalWorkerPool(settings, settings.workers)
+    pool.start()
+    try:
+        uvicorn.run(app, host=settings.host, port=settings.port, log_level="info")
+    finally:
+        pool.stop()
     return 0

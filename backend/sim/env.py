@@ -19,9 +19,9 @@ from backend.sim.tasks import Task, load
 class Simulation:
     """One MuJoCo model/data pair running a task's MDP (private model copy: see tasks.py)."""
 
-    def __init__(self, task: Task) -> None:
+    def __init__(self, task: Task, *, sensors: bool | None = True) -> None:
         self.task = task
-        self.model = task.new_model()
+        self.model = task.new_model(sensors=sensors)
         self.data = mujoco.MjData(self.model)
         self.frame_skip = task.config.frame_skip
         mujoco.mj_forward(self.model, self.data)

@@ -17,7 +17,6 @@ Must not import torch, FastAPI or the store.
 
 from __future__ import annotations
 
-import itertools
 import threading
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
@@ -117,9 +116,9 @@ class Sampler(ABC):
 class SerialSampler(Sampler):
     """One simulation, one episode after another, the policy called on a batch of one."""
 
-    def __init__(self, task: Task) -> None:
+    def __init__(self, task: Task, *, sensors: bool | None = None) -> None:
         super().__init__(task)
-        self.sim = Simulation(task)
+        self.sim = Simulation(task, sensors=sensors)
 
     def sample(self, policy, n_episodes, *, seed, deterministic=False, initial_states=None,
                horizon=None, record_state=True):
@@ -146,28 +145,38 @@ class SerialSampler(Sampler):
 
 
 class ThreadedSampler(Sampler):
-    """Many simulations stepped together by a pool of threads, one batched policy call per
-    control step. The calling thread works as one of the `n_threads` steppers."""
+    """Many simulations stepped by a pool of threads with batched policy calls.
 
-    def __init__(self, task: Task, *, n_envs: int = 32, n_threads: int = 2) -> None:
+    Each stepper thread owns `n_envs / n_threads` simulations and runs a batch of episodes on
+    them in lockstep: one policy call for its whole batch per control step, then `mj_step` on
+    each simulation (the GIL is released inside). Threads never wait for each other during a
+    batch — a global barrier per control step would make both cores wait for the slower half
+    — and take the next batch of episodes from a shared queue; the last episodes are split
+    evenly so that the threads finish together. The calling thread is stepper 0.
+    """
+
+    def __init__(self, task: Task, *, n_envs: int = 32, n_threads: int = 2,
+                 sensors: bool | None = None) -> None:
         super().__init__(task)
         if n_envs < 1 or n_threads < 1:
             raise ValueError(f"n_envs and n_threads must be >= 1, got {n_envs}, {n_threads}")
-        self.n_envs = n_envs
         self.n_threads = min(n_threads, n_envs)
-        self.sims = [Simulation(task) for _ in range(n_envs)]
-        self._work: list[Any] = [None] * self.n_threads
+        self.slots = max(1, n_envs // self.n_threads)
+        self.n_envs = self.slots * self.n_threads
+        self.sims = [[Simulation(task, sensors=sensors) for _ in range(self.slots)]
+                     for _ in range(self.n_threads)]
+        self._jobs: list[Any] = [None] * self.n_threads
         self._start = threading.Barrier(self.n_threads)
         self._done = threading.Barrier(self.n_threads)
         self._closed = False
-        self._error: BaseException | None = None
+        self._errors: list[BaseException] = []
         self._threads = [threading.Thread(target=self._loop, args=(k,), daemon=True,
                                           name=f"sampler-{k}")
                          for k in range(1, self.n_threads)]
         for thread in self._threads:
             thread.start()
 
-    # Each worker thread waits at `_start`, runs its share of the current job, meets at `_done`.
+    # Worker threads wait at `_start`, run their job for the current call, meet at `_done`.
     def _loop(self, k: int) -> None:
         while True:
             try:
@@ -177,29 +186,13 @@ class ThreadedSampler(Sampler):
             if self._closed:
                 return
             try:
-                job = self._work[k]
-                if job is not None:
-                    job()
-            except BaseException as exc:  # surfaced in the calling thread after the step
-                self._error = exc
+                self._jobs[k]()
+            except BaseException as exc:  # surfaced in the calling thread after the call
+                self._errors.append(exc)
             try:
                 self._done.wait()
             except threading.BrokenBarrierError:
                 return
-
-    def _run_parallel(self, jobs: list[Any]) -> None:
-        """Run jobs[k] on stepper k (k = 0 is the calling thread) and wait for all."""
-        for k in range(1, self.n_threads):
-            self._work[k] = jobs[k]
-        self._start.wait()
-        try:
-            if jobs[0] is not None:
-                jobs[0]()
-        finally:
-            self._done.wait()
-        if self._error is not None:
-            error, self._error = self._error, None
-            raise error
 
     def sample(self, policy, n_episodes, *, seed, deterministic=False, initial_states=None,
                horizon=None, record_state=True):
@@ -207,59 +200,74 @@ class ThreadedSampler(Sampler):
             raise RuntimeError("sampler is closed")
         self._check(n_episodes, initial_states)
         horizon = horizon or self.task.config.horizon
-        results: list[Trajectory] = []
-        for start in range(0, n_episodes, self.n_envs):
-            count = min(self.n_envs, n_episodes - start)
-            episodes = [self._new_episode(start + j, seed, deterministic, initial_states,
-                                          horizon, record_state) for j in range(count)]
-            results.extend(self._run_wave(policy, episodes, horizon, record_state))
-        return results
+        results: list[Trajectory | None] = [None] * n_episodes
+        lock = threading.Lock()
+        next_episode = [0]
 
-    def _run_wave(self, policy: BatchPolicy, episodes: list[_Episode], horizon: int,
-                  record_state: bool) -> list[Trajectory]:
-        count = len(episodes)
-        sims = self.sims[:count]
+        def take_batch() -> list[int]:
+            # Full batches while there is enough work for every thread; then an even split.
+            with lock:
+                start = next_episode[0]
+                remaining = n_episodes - start
+                if remaining <= 0:
+                    return []
+                size = self.slots if remaining >= self.n_threads * self.slots else \
+                    max(1, -(-remaining // self.n_threads))
+                next_episode[0] = start + min(size, remaining)
+                return list(range(start, next_episode[0]))
+
+        def stepper(k: int) -> None:
+            while batch := take_batch():
+                episodes = [self._new_episode(i, seed, deterministic, initial_states, horizon,
+                                              record_state) for i in batch]
+                trajs = self._run_batch(policy, self.sims[k][:len(batch)], episodes, horizon,
+                                        record_state)
+                for i, traj in zip(batch, trajs, strict=True):
+                    results[i] = traj
+
+        for k in range(1, self.n_threads):
+            self._jobs[k] = lambda k=k: stepper(k)
+        self._start.wait()
+        try:
+            stepper(0)
+        except BaseException as exc:
+            self._errors.append(exc)
+        finally:
+            self._done.wait()
+        if self._errors:
+            error = self._errors[0]
+            self._errors.clear()
+            raise error
+        return results  # type: ignore[return-value]
+
+    def _run_batch(self, policy: BatchPolicy, sims: list[Simulation], episodes: list[_Episode],
+                   horizon: int, record_state: bool) -> list[Trajectory]:
         task = self.task
+        count = len(episodes)
         obs = np.empty((count, task.obs_dim))
-        actions = np.empty((count, task.act_dim))
-        bounds = np.linspace(0, count, self.n_threads + 1).astype(int)
-        t_box = [0]
-
-        def reset_share(lo: int, hi: int) -> None:
-            for j in range(lo, hi):
-                obs[j] = sims[j].reset(episodes[j].init_state)
-
-        def step_share(lo: int, hi: int) -> None:
-            t = t_box[0]
-            for j in range(lo, hi):
-                sim, ep = sims[j], episodes[j]
-                model, data = sim.model, sim.data
-                if record_state:
-                    ep.qpos[t] = data.qpos
-                    ep.qvel[t] = data.qvel
-                data.ctrl[:] = task.scale_action(actions[j])
-                mujoco.mj_step(model, data, nstep=sim.frame_skip)  # releases the GIL
-                ep.rewards[t], ep.goals[t] = task.reward(model, data)
-                obs[j] = task.observe(model, data)
-
-        def shares(fn):
-            return [(lambda lo=lo, hi=hi: fn(lo, hi)) if hi > lo else None
-                    for lo, hi in itertools.pairwise(bounds)]
-
-        self._run_parallel(shares(reset_share))
-        step_jobs = shares(step_share)
-        deterministic = episodes[0].noise is None
-        noise = None if deterministic else np.empty((count, task.act_dim))
+        for j in range(count):
+            obs[j] = sims[j].reset(episodes[j].init_state)
+        noise = None if episodes[0].noise is None else np.empty((count, task.act_dim))
+        act_mean, act_rng = task.act_mean, task.act_rng
+        reward, observe = task.reward, task.observe
+        pairs = [(sim.model, sim.data, ep) for sim, ep in zip(sims, episodes, strict=True)]
+        frame_skip = task.config.frame_skip
         for t in range(horizon):
             if noise is not None:
                 for j, ep in enumerate(episodes):
                     noise[j] = ep.noise[t]
-            actions[:] = policy(obs, noise)
-            for j, ep in enumerate(episodes):
+            actions = policy(obs, noise)
+            ctrl = act_mean + np.clip(actions, -1.0, 1.0) * act_rng
+            for j, (model, data, ep) in enumerate(pairs):
                 ep.observations[t] = obs[j]
                 ep.actions[t] = actions[j]
-            t_box[0] = t
-            self._run_parallel(step_jobs)
+                if record_state:
+                    ep.qpos[t] = data.qpos
+                    ep.qvel[t] = data.qvel
+                data.ctrl[:] = ctrl[j]
+                mujoco.mj_step(model, data, nstep=frame_skip)  # releases the GIL
+                ep.rewards[t], ep.goals[t] = reward(model, data)
+                obs[j] = observe(model, data)
         return [self._finish(ep, obs[j].copy()) for j, ep in enumerate(episodes)]
 
     def close(self) -> None:

@@ -107,6 +107,8 @@ class Task(ABC):
     #: AIRL state masking: the reward sees observation[reward_mask_start:] (thesis 4.4/5.5)
     reward_mask_start: ClassVar[int] = 30
     augmentation: ClassVar[Augmentation | None] = None
+    #: whether observe() reads data.sensordata (then samplers keep MuJoCo's sensor stage on)
+    observes_sensors: ClassVar[bool] = False
 
     def __init__(self, config: TaskConfig) -> None:
         self.config = config
@@ -132,9 +134,17 @@ class Task(ABC):
         model.actuator_biasprm[f0:f1 + 1, :3] = np.array([0, -1, 0])
         return model
 
-    def new_model(self) -> mujoco.MjModel:
-        """A private copy of the model: reset randomisation writes into it."""
-        return copy.deepcopy(self._base_model)
+    def new_model(self, *, sensors: bool | None = True) -> mujoco.MjModel:
+        """A private copy of the model: reset randomisation writes into it.
+
+        `sensors=False` skips MuJoCo's sensor stage (65 touch sensors, ~20% of a free-hand
+        step) — sensors never affect the dynamics; `None` keeps them only if the task's
+        observation reads them (hammer's nail sensor). Samplers use None.
+        """
+        model = copy.deepcopy(self._base_model)
+        if sensors is False or (sensors is None and not self.observes_sensors):
+            model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR
+        return model
 
     @property
     def model(self) -> mujoco.MjModel:
@@ -392,6 +402,7 @@ class Hammer(Task):
     derived_state_keys = ("target_pos",)
     reward_mask_start = 30
     augmentation = None  # the board is fixed in x/y: a z-rotation is not a valid symmetry
+    observes_sensors = True  # the nail impact sensor
 
     def _cache_ids(self, model):
         super()._cache_ids(model)

@@ -17,9 +17,12 @@ from backend.store.demos import (
     DemoRepository,
     DemoValidationError,
 )
+from backend.store.runs import LeaseLost, RunRecord, RunRepository, RunSpec, RunStateError
 from backend.store.schema import MIGRATIONS
+from backend.store.tokens import TokenRepository
 
-__all__ = ["DemoMeta", "DemoRecord", "DemoValidationError", "NotFound", "Store", "StoreError"]
+__all__ = ["DemoMeta", "DemoRecord", "DemoValidationError", "LeaseLost", "NotFound", "RunRecord",
+           "RunSpec", "RunStateError", "Store", "StoreError"]
 
 
 class Store:
@@ -29,6 +32,8 @@ class Store:
         self.database = database
         self.demos = DemoRepository(database)
         self.demonstrators = DemonstratorRepository(database)
+        self.runs = RunRepository(database)
+        self.tokens = TokenRepository(database)
 
     @classmethod
     def open(cls, path: str | Path) -> Store:

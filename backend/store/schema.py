@@ -43,4 +43,70 @@ def _v1_demos(db: sqlite_utils.Database) -> None:
                                 "updated_at": str}, pk="name")
 
 
-MIGRATIONS = [_v1_demos]
+
+def _v2_runs(db: sqlite_utils.Database) -> None:
+    db["runs"].create({
+        "id": int,
+        "name": str,
+        "algo": str,
+        "task": str,
+        "preset": str,
+        "config": str,  # JSON of the algorithm's config dataclass
+        "task_overrides": str,  # JSON of TaskConfig overrides (e.g. horizon)
+        "demo_selector": str,
+        "demo_ids": str,  # JSON list, resolved at launch
+        "seed": int,
+        "group_id": str,  # seeds of one launch share a group
+        "status": str,  # queued | running | succeeded | failed | cancelled
+        "backend": str,  # local | ray
+        "owner": str,  # token name that launched it
+        "worker_id": str,
+        "lease_expires_at": float,  # unix time; a running run past it is reclaimed
+        "heartbeat_at": float,
+        "attempts": int,
+        "cancel_requested": int,
+        "iterations": int,  # configured number of iterations
+        "iteration": int,  # last completed iteration (-1: none)
+        "checkpoint_iteration": int,  # iteration of the stored checkpoint (-1: none)
+        "best_success": float,
+        "last_success": float,
+        "error": str,
+        "created_at": str,
+        "started_at": str,
+        "finished_at": str,
+        "updated_at": str,
+    }, pk="id", not_null={"algo", "task", "config", "status", "created_at"})
+    db["runs"].create_index(["status", "id"])
+    db["runs"].create_index(["group_id"])
+    db["run_metrics"].create({"run_id": int, "iteration": int, "data": str, "created_at": float},
+                             pk=("run_id", "iteration"), foreign_keys=[("run_id", "runs", "id")])
+    # checkpoint (latest only), policy_final, policy_best, reward_map (one per iteration)
+    db["run_artifacts"].create({"run_id": int, "kind": str, "iteration": int, "data": bytes,
+                                "meta": str, "created_at": str},
+                               pk=("run_id", "kind", "iteration"),
+                               foreign_keys=[("run_id", "runs", "id")])
+    db["run_logs"].create({"id": int, "run_id": int, "ts": float, "level": str, "message": str},
+                          pk="id", foreign_keys=[("run_id", "runs", "id")])
+    db["run_logs"].create_index(["run_id", "id"])
+    for table in ("run_metrics", "run_artifacts", "run_logs"):
+        db.execute(f"""CREATE TRIGGER {table}_cascade AFTER DELETE ON runs
+                       BEGIN DELETE FROM {table} WHERE run_id = OLD.id; END""")
+
+
+
+def _v3_tokens(db: sqlite_utils.Database) -> None:
+    db["tokens"].create({
+        "id": int,
+        "name": str,
+        "role": str,  # demonstrator | researcher | admin
+        "token_hash": str,  # SHA-256 hex of the token (tokens are 256-bit random: no KDF needed)
+        "prefix": str,  # first characters, to recognise a token in listings
+        "created_at": str,
+        "last_used_at": str,
+        "revoked_at": str,
+        "auto": int,  # created by `serve` for its login link
+    }, pk="id", not_null={"name", "role", "token_hash", "created_at"})
+    db["tokens"].create_index(["token_hash"], unique=True)
+
+
+MIGRATIONS = [_v1_demos, _v2_runs, _v3_tokens]

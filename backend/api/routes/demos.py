@@ -1,0 +1,235 @@
+"""Demonstrations: list/filter, metadata, download (DAPG pickle / NPZ / JSON), bulk export,
+upload (all-or-nothing import), tags/notes, delete, and per-demo trajectory series for plots."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from fastapi import APIRouter, Depends, File, Form, Query, Request, Response, UploadFile, status
+from pydantic import BaseModel, ConfigDict, Field
+
+from backend.api.auth import require
+from backend.api.deps import StoreDep
+from backend.api.errors import invalid
+from backend.store import DemoRecord
+from backend.store.demos import ORDER_COLUMNS
+from backend.store.formats import EXTENSIONS, MEDIA_TYPES, detect_format
+
+router = APIRouter(tags=["demos"])
+READ = [Depends(require("demonstrator"))]  # demo metadata: everyone who records
+FULL = [Depends(require("researcher"))]  # downloads and changes
+
+Format = Literal["dapg", "npz", "json"]
+
+
+class DemoPublic(BaseModel):
+    """A stored demonstration's metadata."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "id": 12, "task": "door", "demonstrator": "dapg-human", "source": "import",
+        "control_mode": "position", "pso_enabled": False, "pso_settings": {}, "pso_steps": 0,
+        "length": 271, "obs_dim": 39, "act_dim": 28, "success": True, "success_steps": 70,
+        "score": 1101.2, "has_keypoints": False, "init_state": {}, "tags": ["clean"],
+        "notes": "", "extra": {}, "created_at": "2026-12-12T07:00:00.000+00:00"}]})
+
+    id: int
+    task: str
+    demonstrator: str
+    source: str
+    control_mode: str
+    pso_enabled: bool
+    pso_settings: dict[str, Any]
+    pso_steps: int
+    length: int
+    obs_dim: int
+    act_dim: int
+    success: bool | None
+    success_steps: int
+    score: float
+    has_keypoints: bool
+    init_state: dict[str, Any]
+    tags: list[str]
+    notes: str
+    extra: dict[str, Any]
+    created_at: str
+
+
+class DemoPage(BaseModel):
+    demos: list[DemoPublic]
+    total: int = Field(description="demos matching the filters (all pages)")
+    limit: int
+    offset: int
+
+
+class DemoUpdate(BaseModel):
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"tags": ["clean", "fast"], "notes": "good grasp"}]})
+
+    tags: list[str] | None = Field(None, description="replaces the demo's tags")
+    notes: str | None = Field(None, max_length=10_000)
+
+
+class ImportResult(BaseModel):
+    ids: list[int]
+    task: str
+    format: str
+
+
+class DemoSummary(BaseModel):
+    rows: list[dict[str, Any]] = Field(description="per task and source: demos, successes, unknown")
+    total: int
+
+
+def public(record: DemoRecord) -> DemoPublic:
+    return DemoPublic(**record.to_dict())
+
+
+def _filters(task, demonstrator, source, pso, success, tag, created_after, created_before):
+    return {"task": task, "demonstrator": demonstrator, "source": source, "pso": pso,
+            "success": success, "tag": tag, "created_after": created_after,
+            "created_before": created_before}
+
+
+@router.get("/api/demos", response_model=DemoPage, operation_id="list_demos", dependencies=READ,
+            summary="List demonstrations")
+def list_demos(store: StoreDep, task: str | None = None, demonstrator: str | None = None,
+               source: str | None = None, pso: bool | None = None, success: bool | None = None,
+               tag: str | None = None,
+               created_after: Annotated[str | None, Query(description="ISO date/time")] = None,
+               created_before: Annotated[str | None, Query(description="ISO date/time")] = None,
+               order_by: Annotated[str, Query(description=f"one of {', '.join(ORDER_COLUMNS)}")] = "id",
+               descending: bool = False, limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+               offset: Annotated[int, Query(ge=0)] = 0) -> DemoPage:
+    """Filter by task, demonstrator, source, PSO, success, tag and creation date; sort and page."""
+    if order_by not in ORDER_COLUMNS:
+        raise invalid(["query", "order_by"], f"cannot order by {order_by!r}; expected one of "
+                                             f"{', '.join(ORDER_COLUMNS)}")
+    filters = _filters(task, demonstrator, source, pso, success, tag, created_after, created_before)
+    records = store.demos.list(limit=limit, offset=offset, order_by=order_by,
+                               descending=descending, **filters)
+    return DemoPage(demos=[public(r) for r in records], total=store.demos.count(**filters),
+                    limit=limit, offset=offset)
+
+
+@router.get("/api/demos/summary", response_model=DemoSummary, operation_id="demo_summary", dependencies=READ,
+            summary="Demo counts per task and source")
+def demo_summary(store: StoreDep) -> DemoSummary:
+    rows = store.demos.summary()
+    return DemoSummary(rows=rows, total=sum(r["demos"] for r in rows))
+
+
+def _download(data: bytes, fmt: str, stem: str) -> Response:
+    return Response(data, media_type=MEDIA_TYPES[fmt], headers={
+        "Content-Disposition": f'attachment; filename="{stem}.{EXTENSIONS[fmt]}"'})
+
+
+@router.get("/api/demos/export", operation_id="export_demos", dependencies=FULL,
+            summary="Download many demos as one file",
+            responses={200: {"content": {"application/octet-stream": {}}}})
+def export_demos_route(store: StoreDep, task: str, format: Format = "dapg",
+                       ids: Annotated[str | None, Query(description="comma-separated ids")] = None,
+                       demos: Annotated[str | None, Query(description="selector (instead of ids)")] = None
+                       ) -> Response:
+    """One DAPG pickle / NPZ / JSON with the selected demos of `task` (by `ids`, by selector,
+    or all demos of the task)."""
+    from backend.store.transfer import export_demos
+
+    selector = demos
+    if ids:
+        try:
+            selector = "ids:" + ",".join(str(int(x)) for x in ids.split(",") if x.strip())
+        except ValueError as exc:
+            raise invalid(["query", "ids"], f"bad demo ids {ids!r}") from exc
+    try:
+        selected = store.demos.select(task, selector)
+    except ValueError as exc:
+        raise invalid(["query", "ids" if ids else "demos"], str(exc)) from exc
+    if not selected:
+        raise invalid(["query", "task"], f"no {task} demos selected")
+    return _download(export_demos(store, selected, format), format, f"{task}-demos")
+
+
+@router.post("/api/demos/import", response_model=ImportResult, status_code=status.HTTP_201_CREATED,
+             operation_id="import_demos", dependencies=READ, summary="Upload demos (all-or-nothing)")
+async def import_demos_route(request: Request, store: StoreDep,
+                             file: Annotated[UploadFile, File(description="DAPG pickle, NPZ or JSON")],
+                             task: Annotated[str, Form()],
+                             demonstrator: Annotated[str | None, Form()] = None,
+                             format: Annotated[Format | None, Form()] = None,
+                             tags: Annotated[str, Form(description="comma-separated")] = "",
+                             ) -> ImportResult:
+    """Multipart upload of a DAPG pickle (read with a restricted unpickler), NPZ or JSON.
+    Every demo is validated before anything is stored; one bad demo and nothing is imported
+    (422 naming the problem). Larger than the configured limit: 413."""
+    from fastapi.concurrency import run_in_threadpool
+
+    from backend.sim.tasks import task_names
+    from backend.store.transfer import import_demos
+
+    if task not in task_names():
+        raise invalid(["body", "task"], f"unknown task {task!r}; expected one of {', '.join(task_names())}")
+    limit = int(request.app.state.settings.max_upload_mb * 1024 * 1024)
+    data = await file.read(limit + 1)
+    if len(data) > limit:
+        return Response(status_code=413, media_type="application/json",
+                        content=f'{{"detail": "upload larger than {limit} bytes"}}')
+    fmt = format or detect_format(file.filename, data)
+    tag_list = [t.strip() for t in tags.split(",") if t.strip()]
+    ids = await run_in_threadpool(import_demos, store, data, fmt, task,
+                                  demonstrator=demonstrator, tags=tag_list)
+    return ImportResult(ids=ids, task=task, format=fmt)
+
+
+@router.get("/api/demos/{demo_id}", response_model=DemoPublic, operation_id="get_demo", dependencies=READ,
+            summary="A demo's metadata")
+def get_demo(demo_id: int, store: StoreDep) -> DemoPublic:
+    return public(store.demos.get(demo_id))
+
+
+@router.get("/api/demos/{demo_id}/download", operation_id="download_demo", dependencies=FULL,
+            summary="Download one demo",
+            responses={200: {"content": {"application/octet-stream": {}}}})
+def download_demo(demo_id: int, store: StoreDep, format: Format = "dapg") -> Response:
+    from backend.store.transfer import export_demos
+
+    record = store.demos.get(demo_id)
+    return _download(export_demos(store, [demo_id], format), format, f"{record.task}-demo-{demo_id}")
+
+
+@router.get("/api/demos/{demo_id}/series", operation_id="demo_series", dependencies=READ,
+            summary="Per-step series of a demo for plotting")
+def demo_series(demo_id: int, store: StoreDep) -> dict[str, Any]:
+    """Time series derived from the stored arrays: reward, goal achieved, PSO activity and, for
+    relocate, object–target and palm–object distances (from the observation's relative
+    vectors); for door the hinge angle."""
+    record = store.demos.get(demo_id)
+    traj = store.demos.load(demo_id)
+    obs = traj.observations
+    series: dict[str, Any] = {"step": list(range(traj.length)), "reward": traj.rewards.tolist()}
+    if traj.goal_achieved is not None:
+        series["goal_achieved"] = traj.goal_achieved.astype(int).tolist()
+    if traj.pso_active is not None:
+        series["pso_active"] = traj.pso_active.astype(int).tolist()
+    if record.task == "relocate" and obs.shape[1] >= 39:
+        series["object_target_distance"] = np.linalg.norm(obs[:, 36:39], axis=1).tolist()
+        series["palm_object_distance"] = np.linalg.norm(obs[:, 30:33], axis=1).tolist()
+    elif record.task == "door":
+        series["door_hinge"] = obs[:, 28].tolist()
+        series["palm_handle_distance"] = np.linalg.norm(obs[:, 35:38], axis=1).tolist()
+    elif record.task == "pen":
+        series["object_target_distance"] = np.linalg.norm(obs[:, 39:42], axis=1).tolist()
+    return {"id": demo_id, "task": record.task, "series": series}
+
+
+@router.patch("/api/demos/{demo_id}", response_model=DemoPublic, operation_id="update_demo", dependencies=FULL,
+              summary="Set tags and/or notes")
+def update_demo(demo_id: int, body: DemoUpdate, store: StoreDep) -> DemoPublic:
+    return public(store.demos.update(demo_id, tags=body.tags, notes=body.notes))
+
+
+@router.delete("/api/demos/{demo_id}", status_code=status.HTTP_204_NO_CONTENT,
+               operation_id="delete_demo", dependencies=FULL, summary="Delete a demo")
+def delete_demo(demo_id: int, store: StoreDep) -> Response:
+    store.demos.delete(demo_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

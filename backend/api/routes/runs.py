@@ -1,0 +1,294 @@
+"""Training runs: launch, list, inspect, cancel, delete; metrics (JSON/CSV), live events
+(server-sent), logs, policies and reward maps."""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import io
+import json
+import uuid
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Depends, Query, Request, Response, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import StreamingResponse
+
+from backend.api.auth import require
+from backend.api.deps import StoreDep
+from backend.api.errors import config_error_loc, invalid
+from backend.api.schemas import (
+    AlgorithmCatalogue,
+    AlgorithmInfo,
+    LogLine,
+    PresetInfo,
+    RunCreate,
+    RunLaunched,
+    RunList,
+    RunPublic,
+    RunStatus,
+)
+from backend.store import RunRecord, RunSpec
+from backend.store.demos import DemoValidationError
+from backend.store.runs import TERMINAL
+
+router = APIRouter(tags=["runs"], dependencies=[Depends(require("researcher"))])
+
+#: Algorithms that learn without demonstrations.
+DEMO_FREE = frozenset({"npg"})
+
+
+def public(record: RunRecord) -> RunPublic:
+    values = record.to_dict()
+    for key in ("lease_expires_at", "heartbeat_at"):
+        values.pop(key)
+    return RunPublic(**values, progress=record.progress)
+
+
+@router.get("/api/algorithms", response_model=AlgorithmCatalogue, operation_id="list_algorithms",
+            summary="Algorithms, their config schemas and named presets")
+def list_algorithms() -> AlgorithmCatalogue:
+    """Each algorithm's config schema (type, default, description and range of every field)
+    and the named presets of the thesis's experiments. The dashboard builds its launch form
+    from this."""
+    from backend.learn.configs import CONFIG_CLASSES, PRESETS
+    from backend.sim.tasks import task_names
+
+    algorithms = [AlgorithmInfo(algo=algo, description=(cls.__doc__ or "").strip().splitlines()[0],
+                                config_schema=cls.json_schema(), needs_demos=algo not in DEMO_FREE)
+                  for algo, cls in CONFIG_CLASSES.items()]
+    presets = [PresetInfo(name=name, algo=algo, overrides=values)
+               for name, (algo, values) in PRESETS.items()]
+    return AlgorithmCatalogue(algorithms=algorithms, presets=presets, tasks=list(task_names()))
+
+
+def build_specs(body: RunCreate, store: Any, owner: str = "") -> list[RunSpec]:
+    """Validate a launch request into run specs, raising 422s that name the bad field."""
+    from backend.learn.configs import ALGORITHMS, PRESETS, ConfigError, make_config
+    from backend.sim.tasks import load, task_names
+
+    preset_overrides: dict[str, Any] = {}
+    algo = body.algo
+    if body.preset is not None:
+        if body.preset not in PRESETS:
+            raise invalid(["body", "preset"], f"unknown preset {body.preset!r}; expected one of "
+                                              f"{', '.join(PRESETS)}")
+        preset_algo, preset_overrides = PRESETS[body.preset]
+        if algo is not None and algo != preset_algo:
+            raise invalid(["body", "algo"], f"preset {body.preset!r} is {preset_algo}, not {algo}")
+        algo = preset_algo
+    if algo is None:
+        raise invalid(["body", "algo"], "give an algorithm (algo) or a preset")
+    if algo not in ALGORITHMS:
+        raise invalid(["body", "algo"], f"unknown algorithm {algo!r}; expected one of {', '.join(ALGORITHMS)}")
+    if body.task not in task_names():
+        raise invalid(["body", "task"], f"unknown task {body.task!r}; expected one of {', '.join(task_names())}")
+    try:
+        load(body.task, **body.task_overrides)
+    except (KeyError, ValueError, TypeError) as exc:
+        raise invalid(["body", "task_overrides"], str(exc).strip('"')) from exc
+    if len(set(body.seeds)) != len(body.seeds):
+        raise invalid(["body", "seeds"], f"duplicate seeds in {body.seeds}")
+    configs = []
+    for seed in body.seeds:
+        try:
+            configs.append(make_config(algo, {**preset_overrides, **body.config, "seed": seed}))
+        except ConfigError as exc:
+            loc = config_error_loc(str(exc), ["body", "config"])
+            if loc[-1] == "seed":
+                loc = ["body", "seeds"]
+            raise invalid(loc, str(exc)) from exc
+    try:
+        demo_ids = store.demos.select(body.task, body.demos)
+    except DemoValidationError as exc:
+        raise invalid(["body", "demos"], str(exc)) from exc
+    if not demo_ids and algo not in DEMO_FREE:
+        raise invalid(["body", "demos"], f"selector {body.demos!r} selects no {body.task} demos; "
+                                         f"{algo} needs demonstrations")
+    group_id = uuid.uuid4().hex[:12]
+    return [RunSpec(algo=algo, task=body.task, config=cfg.to_dict(), seed=cfg.seed,
+                    demo_ids=demo_ids, iterations=int(getattr(cfg, "iterations", None)
+                                                      or getattr(cfg, "epochs", 1)),
+                    group_id=group_id, demo_selector=body.demos, preset=body.preset,
+                    task_overrides=dict(body.task_overrides), name=body.name, owner=owner,
+                    backend=body.backend)
+            for cfg in configs]
+
+
+@router.post("/api/runs", response_model=RunLaunched, status_code=status.HTTP_201_CREATED,
+             operation_id="launch_runs", summary="Launch a run per seed")
+def launch_runs(body: RunCreate, store: StoreDep, request: Request) -> RunLaunched:
+    """Validate the configuration against the algorithm's schema, resolve the demo selector to
+    exact demo ids, and queue one run per seed (all in one group). Nothing is queued if any
+    part is invalid (422 naming the field)."""
+    owner = getattr(request.state, "principal_name", "")
+    specs = build_specs(body, store, owner)
+    cap = request.app.state.settings.max_queued_runs_per_token
+    if owner and store.runs.count_active(owner) + len(specs) > cap:
+        raise invalid(["body", "seeds"], f"token {owner!r} may have at most {cap} queued or "
+                                         "running runs", "limit_exceeded")
+    ids = store.runs.create_many(specs)
+    return RunLaunched(group_id=specs[0].group_id, runs=[public(store.runs.get(i)) for i in ids])
+
+
+@router.get("/api/runs", response_model=RunList, operation_id="list_runs", summary="List runs")
+def list_runs(store: StoreDep, status_: Annotated[RunStatus | None, Query(alias="status")] = None,
+              algo: str | None = None, task: str | None = None, group: str | None = None,
+              ids: Annotated[str | None, Query(description="comma-separated run ids")] = None,
+              limit: Annotated[int, Query(ge=1, le=1000)] = 200,
+              offset: Annotated[int, Query(ge=0)] = 0) -> RunList:
+    """Newest first; filter by status, algorithm, task, group or ids."""
+    id_list = None
+    if ids:
+        try:
+            id_list = [int(x) for x in ids.split(",") if x.strip()]
+        except ValueError as exc:
+            raise invalid(["query", "ids"], f"bad run ids {ids!r}") from exc
+    runs = store.runs.list(status=status_, algo=algo, task=task, group_id=group, ids=id_list,
+                           limit=limit, offset=offset)
+    return RunList(runs=[public(r) for r in runs], count=len(runs))
+
+
+@router.get("/api/runs/{run_id}", response_model=RunPublic, operation_id="get_run",
+            summary="One run")
+def get_run(run_id: int, store: StoreDep) -> RunPublic:
+    return public(store.runs.get(run_id))
+
+
+@router.post("/api/runs/{run_id}/cancel", response_model=RunPublic, operation_id="cancel_run",
+             summary="Cancel a run")
+def cancel_run(run_id: int, store: StoreDep) -> RunPublic:
+    """A queued run is cancelled at once; a running one stops within one iteration and keeps
+    its metrics. 409 if the run already finished."""
+    return public(store.runs.request_cancel(run_id))
+
+
+@router.delete("/api/runs/{run_id}", status_code=status.HTTP_204_NO_CONTENT,
+               operation_id="delete_run", summary="Delete a run and its data")
+def delete_run(run_id: int, store: StoreDep) -> Response:
+    """409 while it is running (cancel it first)."""
+    store.runs.delete(run_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+def metrics_csv(rows: list[dict[str, Any]]) -> str:
+    columns: list[str] = ["iteration"]
+    for row in rows:
+        columns.extend(k for k in row if k not in columns)
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: "" if row.get(k) is None else row[k] for k in columns})
+    return buffer.getvalue()
+
+
+@router.get("/api/runs/{run_id}/metrics", operation_id="get_run_metrics",
+            summary="Per-iteration metrics (JSON or CSV)",
+            responses={200: {"content": {"application/json": {}, "text/csv": {}}}})
+def get_metrics(run_id: int, store: StoreDep,
+                format: Literal["json", "csv"] = "json",
+                after: Annotated[int, Query(ge=-1, description="only iterations after this")] = -1
+                ) -> Response:
+    """One row per iteration: success_rate, return_mean/min/max, learned_reward_mean/std,
+    disc_loss, disc_accuracy, norm_mu, norm_sigma, entropy, kl, samples, wall_time_s, ..."""
+    store.runs.get(run_id)
+    rows = store.runs.metrics(run_id, after)
+    if format == "csv":
+        return Response(metrics_csv(rows), media_type="text/csv", headers={
+            "Content-Disposition": f'attachment; filename="run-{run_id}-metrics.csv"'})
+    return Response(json.dumps({"run_id": run_id, "metrics": rows}), media_type="application/json")
+
+
+@router.get("/api/runs/{run_id}/events", operation_id="run_events",
+            summary="Server-sent events: new metric rows and status changes",
+            responses={200: {"content": {"text/event-stream": {}}}})
+async def run_events(run_id: int, store: StoreDep, request: Request,
+                     after: Annotated[int, Query(ge=-1)] = -1) -> StreamingResponse:
+    """`event: metric` with one metric row (JSON) per new iteration, `event: status` with the
+    run (JSON) whenever it changes; the stream ends after the run reaches a final status.
+    `after` skips iterations already shown (reconnecting clients)."""
+    await run_in_threadpool(store.runs.get, run_id)  # 404 before the stream starts
+
+    async def stream():
+        last_iteration = after
+        last_updated = None
+        idle = 0
+        while True:
+            if await request.is_disconnected():
+                return
+            newest, updated = await run_in_threadpool(store.runs.versions, run_id)
+            if newest < last_iteration:  # resumed from an earlier checkpoint
+                last_iteration = min(last_iteration, newest)
+            if newest > last_iteration:
+                for row in await run_in_threadpool(store.runs.metrics, run_id, last_iteration):
+                    last_iteration = row["iteration"]
+                    yield f"event: metric\nid: {last_iteration}\ndata: {json.dumps(row)}\n\n"
+            if updated != last_updated:
+                last_updated = updated
+                current = await run_in_threadpool(store.runs.get, run_id)
+                yield f"event: status\ndata: {public(current).model_dump_json()}\n\n"
+                if current.status in TERMINAL:
+                    yield "event: end\ndata: {}\n\n"
+                    return
+            idle += 1
+            if idle % 30 == 0:
+                yield ": keep-alive\n\n"
+            await asyncio.sleep(0.5)
+
+    return StreamingResponse(stream(), media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+
+@router.get("/api/runs/{run_id}/logs", response_model=list[LogLine], operation_id="get_run_logs",
+            summary="Log lines of a run")
+def get_logs(run_id: int, store: StoreDep, after: Annotated[int, Query(ge=0)] = 0) -> list[LogLine]:
+    store.runs.get(run_id)
+    return [LogLine(**row) for row in store.runs.logs(run_id, after)]
+
+
+POLICY_KINDS = {"final": "policy_final", "best": "policy_best", "latest": "policy_latest"}
+
+
+def policy_download(store: Any, run_id: int, fmt: str, which: str) -> Response:
+    from workers.artifacts import policy_to_torchscript
+
+    store.runs.get(run_id)
+    data, _, iteration = store.runs.get_artifact(run_id, POLICY_KINDS[which])
+    if fmt == "torchscript":
+        data = policy_to_torchscript(data)
+        filename = f"run-{run_id}-{which}-policy.ts.pt"
+    else:
+        filename = f"run-{run_id}-{which}-policy.pt"
+    return Response(data, media_type="application/octet-stream", headers={
+        "Content-Disposition": f'attachment; filename="{filename}"',
+        "X-Policy-Iteration": str(iteration)})
+
+
+@router.get("/api/runs/{run_id}/policy", operation_id="download_run_policy",
+            summary="Download the run's policy",
+            responses={200: {"content": {"application/octet-stream": {}}}})
+def download_policy(run_id: int, store: StoreDep,
+                    format: Literal["state_dict", "torchscript"] = "state_dict",
+                    which: Literal["final", "best", "latest"] = "final") -> Response:
+    """`state_dict`: a `torch.save`d dict (`state_dict`, `architecture`, `normalisation`,
+    `task`, `algo`, `config`) readable with `torch.load(f, weights_only=True)`.
+    `torchscript`: a module mapping a (B, obs_dim) float32 tensor to mean actions, loadable
+    with `torch.jit.load` without DexStudio. `which`: final, best (highest success rate) or
+    latest (last checkpoint, available while running)."""
+    return policy_download(store, run_id, format, which)
+
+
+@router.get("/api/runs/{run_id}/reward-map", operation_id="get_run_reward_map",
+            summary="Learned reward over object positions (AIRL/GAIL)")
+def get_reward_map(run_id: int, store: StoreDep,
+                   iteration: Annotated[int | None, Query(ge=0)] = None) -> dict[str, Any]:
+    """The learned reward on an xy grid around the target at the target's height, and versus
+    object–target distance (thesis fig. 6.1), for the latest or the given checkpoint
+    iteration. `iterations` lists every iteration with a map."""
+    store.runs.get(run_id)
+    data, _, it = store.runs.get_artifact(run_id, "reward_map", iteration)
+    body = json.loads(data)
+    body.update(run_id=run_id, iteration=it,
+                iterations=store.runs.artifact_iterations(run_id, "reward_map"))
+    return body

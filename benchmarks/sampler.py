@@ -1,0 +1,143 @@
+"""Sampling speed on contact-heavy relocate: our batched sampler vs gymnasium-robotics.
+
+All contenders run the released DAPG relocate policy (2×32 tanh MLP, imported with the
+restricted unpickler) with the same number of control steps:
+  ours             ThreadedSampler (batched policy call per control step, `--threads` steppers)
+  gymnasium_loop   AdroitHandRelocate-v1, one env, one process, policy per step
+  gymnasium_async  gymnasium.vector.AsyncVectorEnv with 2 worker processes
+  ceiling          raw mujoco.mj_step on exactly our run's controls in one thread, × cores
+Last line JSON: {"ours", "gymnasium_loop", "gymnasium_async", "ceiling", "vs_ceiling",
+"vs_loop", "vs_async", ...} in control steps per second.
+
+    python benchmarks/sampler.py [--episodes 64] [--threads 2] [--cores 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+warnings.filterwarnings("ignore")
+
+from backend.learn.mjrl_import import import_mjrl_policy  # noqa: E402
+from backend.sim.sampler import ThreadedSampler  # noqa: E402
+from backend.sim.tasks import load  # noqa: E402
+
+POLICY = REPO.parent / "shared" / "data" / "dapg" / "policies" / "relocate-v0.pickle"
+
+
+def bench_ours(task, policy, episodes, threads, envs, seed):
+    with ThreadedSampler(task, n_envs=envs, n_threads=threads) as sampler:
+        sampler.sample(policy, min(envs, 4), seed=seed + 1)  # warm-up (thread start, caches)
+        start = time.perf_counter()
+        trajs = sampler.sample(policy, episodes, seed=seed)
+        elapsed = time.perf_counter() - start
+    steps = sum(t.length for t in trajs)
+    return steps / elapsed, trajs
+
+
+def bench_ceiling(task, trajs, sensors=None):
+    """Raw physics on the same controls, one thread (no observation, reward or policy).
+    `sensors=None` is the model our sampler steps (MuJoCo's sensor stage off for tasks that
+    do not observe sensors); `sensors=True` is the model as gymnasium steps it."""
+    model = task.new_model(sensors=sensors)
+    data = mujoco.MjData(model)
+    controls = [task.act_mean + np.clip(t.actions, -1, 1) * task.act_rng for t in trajs]
+    start = time.perf_counter()
+    steps = 0
+    for traj, ctrl in zip(trajs, controls, strict=True):
+        task.set_state(model, data, traj.init_state)
+        for row in ctrl:
+            data.ctrl[:] = row
+            mujoco.mj_step(model, data, nstep=task.config.frame_skip)
+        steps += len(ctrl)
+    return steps / (time.perf_counter() - start)
+
+
+def make_gym_env():
+    import gymnasium as gym
+    import gymnasium_robotics
+
+    gym.register_envs(gymnasium_robotics)
+    return gym.make("AdroitHandRelocate-v1", max_episode_steps=200)
+
+
+def bench_gym_loop(policy, trajs):
+    env = make_gym_env()
+    steps = 0
+    start = time.perf_counter()
+    for traj in trajs:
+        obs, _ = env.reset(options={"initial_state_dict": traj.init_state})
+        for _ in range(traj.length):
+            action = policy.mean(obs[None])[0]
+            obs, _, _, _, _ = env.step(action)
+            steps += 1
+    return steps / (time.perf_counter() - start)
+
+
+def bench_gym_async(policy, total_steps, workers=2):
+    import gymnasium as gym
+
+    envs = gym.vector.AsyncVectorEnv([make_gym_env] * workers)
+    obs, _ = envs.reset(seed=0)
+    envs.step(policy.mean(obs))  # warm-up: worker start-up is not counted
+    steps = 0
+    start = time.perf_counter()
+    while steps < total_steps:
+        obs, _, _, _, _ = envs.step(policy.mean(obs))
+        steps += workers
+    elapsed = time.perf_counter() - start
+    envs.close()
+    return steps / elapsed
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=64)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--envs", type=int, default=32)
+    parser.add_argument("--cores", type=int, default=os.cpu_count() or 2)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+
+    task = load("relocate")
+    policy = import_mjrl_policy(POLICY, obs_dim=task.obs_dim, act_dim=task.act_dim).snapshot()
+    ours, trajs = bench_ours(task, policy, args.episodes, args.threads, args.envs, args.seed)
+    total = sum(t.length for t in trajs)
+    lifted = float(np.mean([np.mean(t.qpos[:, 32] > 0.005) for t in trajs]))  # OBJTz > 5 mm
+    success = float(np.mean([task.episode_success(t.goal_achieved) for t in trajs]))
+    print(f"ours: {ours:.0f} steps/s over {total} steps ({args.threads} threads, {args.envs} envs); "
+          f"object lifted on {lifted:.0%} of steps, {success:.0%} episodes succeed", flush=True)
+    single = bench_ceiling(task, trajs)
+    ceiling = single * args.cores
+    print(f"physics ceiling: {single:.0f} steps/s on one thread × {args.cores} = {ceiling:.0f}",
+          flush=True)
+    single_sensors = bench_ceiling(task, trajs, sensors=True)
+    print(f"  (with MuJoCo's sensor stage on, as gymnasium steps it: {single_sensors:.0f} on one "
+          "thread)", flush=True)
+    loop = bench_gym_loop(policy, trajs)
+    print(f"gymnasium loop: {loop:.0f} steps/s", flush=True)
+    vec = bench_gym_async(policy, total)
+    print(f"gymnasium AsyncVectorEnv(2): {vec:.0f} steps/s", flush=True)
+    print(json.dumps({
+        "ours": round(ours, 1), "gymnasium_loop": round(loop, 1), "gymnasium_async": round(vec, 1),
+        "ceiling": round(ceiling, 1), "vs_ceiling": round(ours / ceiling, 3),
+        "vs_loop": round(ours / loop, 3), "vs_async": round(ours / vec, 3),
+        "steps": total, "threads": args.threads, "cores": args.cores,
+        "single_thread_physics": round(single, 1),
+        "single_thread_physics_with_sensors": round(single_sensors, 1), "lifted_fraction": round(lifted, 3),
+        "episode_success": round(success, 3)}))
+
+
+if __name__ == "__main__":
+    main()
