@@ -8,7 +8,6 @@ and worker shutdown turn into exceptions raised at the next iteration boundary.
 
 from __future__ import annotations
 
-import importlib
 import io
 import logging
 import math
@@ -137,18 +136,10 @@ class StoreHooks:
         self.ctx.store.runs.log(self.ctx.run.id, level, message)
 
 
-def train_module(algo: str) -> Any:
-    """The learning module of an algorithm (each exposes the same `train` signature)."""
-    from backend.learn.configs import ALGORITHMS
-
-    if algo not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {algo!r}")
-    return importlib.import_module(f"backend.learn.{algo}")
-
-
 def execute_local(ctx: RunContext) -> str:
     """Run the training in this process; returns the final status."""
     from backend.learn.configs import make_config
+    from backend.learn.training import run_training
     from backend.sim.sampler import ThreadedSampler
     from backend.sim.tasks import load
 
@@ -166,13 +157,16 @@ def execute_local(ctx: RunContext) -> str:
             else:
                 hooks.log("info", f"starting {run.algo} on {run.task} with {len(demos)} demos, "
                                   f"seed {run.seed}")
-            publisher = ArtifactPublisher(ctx, task)
+            publisher = ArtifactPublisher(ctx, task, demos)
             with ThreadedSampler(task, n_envs=32, n_threads=ctx.sampler_threads) as sampler:
-                result = train_module(run.algo).train(
-                    cfg, task, demos, sampler, progress=hooks.progress,
-                    checkpoint=lambda state: (hooks.checkpoint(state), publisher.on_checkpoint(state)),
-                    resume_from=resume_from)
-            publisher.on_finish(result, hooks)
+                def on_checkpoint(state: dict[str, Any]) -> None:
+                    hooks.checkpoint(state)
+                    publisher.on_checkpoint(state)
+
+                result = run_training(run.algo, cfg, task, demos, sampler,
+                                      progress=hooks.progress, checkpoint=on_checkpoint,
+                                      resume_from=resume_from)
+            publisher.on_finish(result)
             store.runs.finish(run.id, ctx.worker_id, "succeeded")
             hooks.log("info", f"finished: {result.final.get('success_rate')} success rate")
             return "succeeded"
@@ -200,9 +194,12 @@ def execute_local(ctx: RunContext) -> str:
 class ArtifactPublisher:
     """Turns checkpoints and results into downloadable artifacts: policies, reward maps."""
 
-    def __init__(self, ctx: RunContext, task: Any) -> None:
+    def __init__(self, ctx: RunContext, task: Any, demos: list[Any]) -> None:
+        from workers.artifacts import reference_for_maps
+
         self.ctx = ctx
         self.task = task
+        self.reference = reference_for_maps(task, demos)
 
     def _put(self, kind: str, iteration: int, data: bytes, meta: dict[str, Any], *,
              replace_kind: bool = False) -> None:
@@ -214,22 +211,18 @@ class ArtifactPublisher:
         from workers.artifacts import policy_artifact, reward_map_artifact
 
         iteration = int(state["iteration"])
-        self._put("policy_latest", 0, *policy_artifact(state, self.task), replace_kind=True)
-        reward_map = reward_map_artifact(state, self.task)
+        self._put("policy_latest", iteration, *policy_artifact(state, self.task),
+                  replace_kind=True)
+        reward_map = reward_map_artifact(state, self.task, self.reference)
         if reward_map is not None:
             self._put("reward_map", iteration, *reward_map)
 
-    def on_finish(self, result: Any, hooks: StoreHooks) -> None:
-        from workers.artifacts import best_policy_state, policy_artifact, reward_map_artifact
+    def on_finish(self, result: Any) -> None:
+        from workers.artifacts import best_policy_artifact, policy_artifact
 
-        final_iteration = int(result.state["iteration"])
-        self._put("policy_final", final_iteration, *policy_artifact(result.state, self.task),
+        iteration = int(result.state["iteration"])
+        self._put("policy_final", iteration, *policy_artifact(result.state, self.task),
                   replace_kind=True)
-        best = best_policy_state(result)
+        best = best_policy_artifact(result, self.task)
         if best is not None:
-            iteration, state = best
-            self._put("policy_best", iteration, *policy_artifact(state, self.task),
-                      replace_kind=True)
-        reward_map = reward_map_artifact(result.state, self.task)
-        if reward_map is not None:
-            self._put("reward_map", final_iteration, *reward_map)
+            self._put("policy_best", best[0], best[1], best[2], replace_kind=True)

@@ -1,0 +1,274 @@
+"""`dexstudio train` (a training run in the foreground) and `dexstudio eval` (success rate of a
+policy file).
+
+train: config from the algorithm's defaults (or a preset), `--set key=value` overrides,
+demonstrations from the store (`--demos SELECTOR`, default every demo of the task) or a DAPG
+pickle (`--demos-file`); writes a run folder (config.json, metrics.jsonl, checkpoint.pt,
+policy.pt, policy.ts); one line per iteration on stdout, a progress bar on stderr when it is a
+terminal, and last a JSON line with the final metrics. `--resume DIR` continues a run folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from backend.cli import CommandError
+from backend.commands import settings_from
+
+log = logging.getLogger(__name__)
+
+
+def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
+    from backend.learn.configs import ALGORITHMS, PRESETS
+    from backend.sim.constants import TASK_NAMES
+
+    p = subparsers.add_parser("train", parents=[common], help="train a policy (foreground)",
+                              description="Train BC, NPG, DAPG, AIRL or GAIL on a task.")
+    p.add_argument("--algo", choices=ALGORITHMS, help="algorithm (or give --preset)")
+    p.add_argument("--preset", choices=list(PRESETS), help="named experiment set-up (sets --algo)")
+    p.add_argument("--task", choices=TASK_NAMES, help="task (required unless --resume)")
+    p.add_argument("--demos", default=None, metavar="SELECTOR",
+                   help="stored demos: ids:1,2,3 | tag:NAME | source:policy | success "
+                        "(default: every demo of the task)")
+    p.add_argument("--demos-file", default=None, metavar="PICKLE",
+                   help="read demos from a DAPG demo pickle instead of the store")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override (repeatable), e.g. --set step_size=0.05")
+    p.add_argument("--seed", type=int, default=None, help="run seed (default: the config's, 0)")
+    p.add_argument("--iterations", type=int, default=None,
+                   help="iterations (epochs for bc)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="run folder (default: <artifacts>/runs/<algo>-<task>-seed<S>-<time>)")
+    p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR")
+    p.add_argument("--sampler", choices=("threaded", "serial"), default="threaded")
+    p.add_argument("--envs", type=int, default=50, help="simulations stepped together")
+    p.set_defaults(func=cmd_train)
+
+    e = subparsers.add_parser("eval", parents=[common], help="success rate of a policy",
+                              description="Evaluate a policy (.pt or DAPG pickle) on a task "
+                                          "from fixed seeded initial states.")
+    e.add_argument("policy", help="policy file (.pt from DexStudio, or an mjrl/DAPG pickle)")
+    e.add_argument("--task", choices=TASK_NAMES, required=True)
+    e.add_argument("--episodes", type=int, default=100)
+    e.add_argument("--seed", type=int, default=0, help="seed of the initial states")
+    e.add_argument("--sampled", action="store_true",
+                   help="also evaluate with sampled actions (default: mean action only)")
+    e.add_argument("--envs", type=int, default=50)
+    e.set_defaults(func=cmd_eval)
+
+
+# ============================================================================ helpers
+class ProgressBar:
+    """A one-line bar on stderr, drawn only when stderr is a terminal."""
+
+    def __init__(self, total: int, stream: Any = None) -> None:
+        self.total = max(total, 1)
+        self.stream = stream or sys.stderr
+        self.enabled = hasattr(self.stream, "isatty") and self.stream.isatty()
+
+    def update(self, done: int, text: str) -> None:
+        if not self.enabled:
+            return
+        width = 30
+        filled = int(width * min(done / self.total, 1.0))
+        self.stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{self.total} {text}")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _json_value(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def _atomic_torch_save(obj: Any, path: Path) -> None:
+    import torch
+
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def load_demos(args: argparse.Namespace, task: str, algo: str) -> tuple[list, dict[str, Any]]:
+    """Demonstrations for a run: (trajectories, description for config.json)."""
+    if args.demos_file:
+        from backend.learn.mjrl_import import MjrlImportError, UnsafePickleError, load_dapg_demos
+
+        try:
+            demos = load_dapg_demos(args.demos_file, task)
+        except (OSError, MjrlImportError, UnsafePickleError) as exc:
+            raise CommandError(f"cannot read demos from {args.demos_file}: {exc}") from exc
+        return demos, {"file": str(args.demos_file), "count": len(demos)}
+    if algo == "npg" and args.demos is None:
+        return [], {"count": 0}
+    try:
+        from backend.store import Store
+    except ImportError as exc:
+        raise CommandError(f"the demo store is not available ({exc}); use --demos-file") from exc
+    store = Store.open(settings_from(args).db)
+    try:
+        ids = store.demos.select(task, args.demos)
+    except ValueError as exc:
+        raise CommandError(f"--demos {args.demos!r}: {exc}") from exc
+    if not ids:
+        raise CommandError(f"no stored demos of task {task!r} match {args.demos or 'all'!r}; "
+                           "record some, `dexstudio demos generate`, or use --demos-file")
+    return store.demos.load_many(ids), {"selector": args.demos, "ids": list(ids)}
+
+
+# ============================================================================ train
+def cmd_train(args: argparse.Namespace) -> int:
+    import torch
+
+    from backend.learn.configs import ConfigError, config_class, make_config, preset
+    from backend.learn.export import export_torchscript, save_policy
+    from backend.learn.training import config_from_state, run_training
+    from backend.sim import tasks
+    from backend.sim.sampler import make_sampler
+
+    resume_state = None
+    if args.resume:
+        if args.overrides or args.algo or args.preset or args.iterations is not None:
+            raise CommandError("--resume continues a run with its stored config; "
+                               "do not combine it with --algo, --preset, --set or --iterations")
+        run_dir = Path(args.resume)
+        ckpt = run_dir / "checkpoint.pt"
+        if not ckpt.is_file():
+            raise CommandError(f"--resume: {ckpt} does not exist")
+        resume_state = torch.load(ckpt, weights_only=True)
+        algo, cfg = config_from_state(resume_state)
+        task_name = resume_state["task"]
+        meta = json.loads((run_dir / "config.json").read_text())
+        demo_args = argparse.Namespace(**{**vars(args), "demos": meta["demos"].get("selector"),
+                                          "demos_file": meta["demos"].get("file")})
+        if "ids" in meta["demos"]:
+            demo_args.demos = "ids:" + ",".join(str(i) for i in meta["demos"]["ids"])
+    else:
+        if not args.task:
+            raise CommandError("--task is required")
+        task_name = args.task
+        try:
+            if args.preset:
+                algo, cfg = preset(args.preset)
+                if args.algo and args.algo != algo:
+                    raise CommandError(f"--preset {args.preset!r} is algorithm {algo!r}, not {args.algo!r}")
+            elif args.algo:
+                algo, cfg = args.algo, make_config(args.algo)
+            else:
+                raise CommandError("give --algo or --preset")
+            changes = config_class(algo).parse_overrides(args.overrides)
+            if args.seed is not None:
+                changes["seed"] = args.seed
+            if args.iterations is not None:
+                changes["epochs" if algo == "bc" else "iterations"] = args.iterations
+            cfg = cfg.replace(**changes)
+        except ConfigError as exc:
+            raise CommandError(str(exc)) from exc
+        run_dir = Path(args.out) if args.out else (
+            settings_from(args).artifacts_dir / "runs"
+            / f"{algo}-{task_name}-seed{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
+        demo_args = args
+
+    task = tasks.load(task_name)
+    demos, demo_info = load_demos(demo_args, task_name, algo)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if resume_state is None:
+        (run_dir / "config.json").write_text(json.dumps(
+            {"algo": algo, "task": task_name, "config": cfg.to_dict(), "demos": demo_info},
+            indent=2))
+    total = cfg.epochs if algo == "bc" else cfg.iterations
+    bar = ProgressBar(total)
+    metrics_file = (run_dir / "metrics.jsonl").open("a")
+
+    def progress(metrics: dict[str, Any]) -> None:
+        metrics_file.write(json.dumps({k: _json_value(v) for k, v in metrics.items()}) + "\n")
+        metrics_file.flush()
+        line = (f"iter {metrics['iteration']:>4}  success {_fmt(metrics['success_rate'])}  "
+                f"return {_fmt(metrics['return_mean'])}  kl {_fmt(metrics['kl'])}  "
+                f"disc {_fmt(metrics['disc_loss'])}  t {metrics['wall_time_s']:.0f}s")
+        print(line, flush=True)
+        bar.update(int(metrics["iteration"]), f"success {_fmt(metrics['success_rate'])}")
+
+    def checkpoint(state: dict[str, Any]) -> None:
+        _atomic_torch_save(state, run_dir / "checkpoint.pt")
+
+    n_envs = max(1, min(args.envs, getattr(cfg, "trajectories", args.envs)))
+    sampler = (make_sampler(task, "serial") if args.sampler == "serial" else
+               make_sampler(task, "threaded", n_envs=n_envs,
+                            n_threads=settings_from(args).sampler_threads))
+    try:
+        result = run_training(algo, cfg, task, demos, sampler, progress=progress,
+                              checkpoint=checkpoint, resume_from=resume_state)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from exc
+    finally:
+        bar.close()
+        metrics_file.close()
+        sampler.close()
+    policy_path = save_policy(result.policy, run_dir / "policy.pt", task=task_name,
+                              metadata={"algo": algo, "config": cfg.to_dict()})
+    export_torchscript(result.policy, run_dir / "policy.ts")
+    final = {k: _json_value(v) for k, v in result.final.items()}
+    print(json.dumps({"algo": algo, "task": task_name, "seed": cfg.seed, **final,
+                      "run_dir": str(run_dir), "policy": str(policy_path)}))
+    return 0
+
+
+# ============================================================================ eval
+def cmd_eval(args: argparse.Namespace) -> int:
+    from backend.learn.evaluation import evaluate
+    from backend.learn.export import PolicyFileError, load_any_policy
+    from backend.learn.mjrl_import import MjrlImportError, UnsafePickleError
+    from backend.sim import tasks
+    from backend.sim.sampler import make_sampler
+
+    if args.episodes < 1:
+        raise CommandError(f"--episodes must be >= 1, got {args.episodes}")
+    task = tasks.load(args.task)
+    try:
+        policy = load_any_policy(args.policy, obs_dim=task.obs_dim, act_dim=task.act_dim)
+    except (PolicyFileError, MjrlImportError, UnsafePickleError, OSError) as exc:
+        raise CommandError(f"cannot load policy {args.policy}: {exc}") from exc
+    sampler = make_sampler(task, "threaded", n_envs=max(1, min(args.envs, args.episodes)),
+                           n_threads=settings_from(args).sampler_threads)
+    try:
+        det = evaluate(policy, task, sampler, args.episodes, seed=args.seed)
+        out: dict[str, Any] = {"success_rate": det.success_rate, "return_mean": det.return_mean,
+                               "episodes": args.episodes, "seed": args.seed, "task": args.task}
+        print(f"mean action: success {det.success_rate:.3f}, return {det.return_mean:.1f}")
+        if args.sampled:
+            sto = evaluate(policy, task, sampler, args.episodes, seed=args.seed,
+                           deterministic=False)
+            out.update(success_rate_sampled=sto.success_rate, return_mean_sampled=sto.return_mean)
+            print(f"sampled:     success {sto.success_rate:.3f}, return {sto.return_mean:.1f}")
+    finally:
+        sampler.close()
+    print(json.dumps(out))
+    return 0

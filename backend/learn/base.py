@@ -1,0 +1,187 @@
+"""What the learners share: the per-iteration metric record, the result and checkpoint state
+types, the batch of sampled episodes as arrays, RNG state helpers and seeding.
+
+Must not import FastAPI or the store.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from backend.core.trajectory import Trajectory
+
+#: Keys of the dict passed to `progress` once per iteration (None where not applicable).
+METRIC_KEYS = (
+    "iteration",  # completed iterations (1-based)
+    "success_rate",  # deterministic evaluation from fixed initial states (or training samples)
+    "train_success_rate",  # success of the sampled (stochastic) training episodes
+    "return_mean", "return_min", "return_max",  # true (task) reward of the training episodes
+    "eval_return_mean",  # true return of the deterministic evaluation episodes
+    "learned_reward_mean", "learned_reward_std",  # IRL reward before normalisation
+    "disc_loss", "disc_accuracy", "disc_updated",  # discriminator (AIRL, GAIL)
+    "norm_mu", "norm_sigma",  # reward normaliser state (thesis eq. 4.6)
+    "entropy", "log_std_mean",  # policy
+    "kl", "step_alpha", "demo_weight", "vf_loss", "bc_loss",  # update statistics
+    "samples",  # environment steps of training episodes so far
+    "wall_time_s",  # seconds of training so far (carried over a resume)
+)
+
+ProgressFn = Callable[[dict[str, Any]], None]
+CheckpointFn = Callable[[dict[str, Any]], None]
+STATE_FORMAT = "dexstudio-train-state"
+
+
+def empty_metrics(iteration: int) -> dict[str, Any]:
+    """A metric record with every key present (None) and the iteration set."""
+    record: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
+    record["iteration"] = iteration
+    return record
+
+
+@dataclass
+class Result:
+    """What a training run returns."""
+
+    algo: str
+    config: Any
+    policy: Any  # GaussianMLPPolicy
+    history: list[dict[str, Any]]
+    state: dict[str, Any]  # the final checkpoint state (resumable)
+    reward_model: Any | None = None  # AIRL / GAIL discriminator (frozen copy usable as reward)
+    initial_metrics: dict[str, Any] | None = None  # after BC pre-training, before the first update
+    final: dict[str, Any] = field(default_factory=dict)
+    best: dict[str, Any] | None = None  # {"iteration", "success_rate", "policy"}: best evaluation
+
+    def __post_init__(self) -> None:
+        if not self.final and self.history:
+            self.final = dict(self.history[-1])
+
+
+class BestTracker:
+    """The policy parameters at the best evaluation so far (kept across resumes)."""
+
+    def __init__(self, saved: dict[str, Any] | None = None) -> None:
+        self.best = saved
+
+    def update(self, iteration: int, success_rate: float | None, policy: torch.nn.Module) -> None:
+        if success_rate is None:
+            return
+        if self.best is None or success_rate > self.best["success_rate"]:
+            self.best = {"iteration": int(iteration), "success_rate": float(success_rate),
+                         "policy": detached_copy(policy.state_dict())}
+
+
+def iteration_seed(seed: int, iteration: int) -> int:
+    """The sampler seed of training iteration `iteration` (independent streams per iteration)."""
+    return int(np.random.SeedSequence([int(seed), int(iteration), 0x5A11]).generate_state(1)[0])
+
+
+def make_rng(seed: int, purpose: int = 0) -> np.random.Generator:
+    """The learner's own numpy generator (minibatches, augmentation angles, noise samples)."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), 0xD3C, int(purpose)]))
+
+
+def rng_state(rng: np.random.Generator) -> dict[str, Any]:
+    return copy.deepcopy(rng.bit_generator.state)
+
+
+def set_rng_state(rng: np.random.Generator, state: dict[str, Any]) -> None:
+    rng.bit_generator.state = copy.deepcopy(state)
+
+
+def detached_copy(obj: Any) -> Any:
+    """Deep copy of a (nested) state with tensors cloned, so a stored checkpoint does not
+    change when training goes on."""
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().clone()
+    if isinstance(obj, dict):
+        return {k: detached_copy(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return type(obj)(detached_copy(v) for v in obj)
+    return copy.deepcopy(obj)
+
+
+def check_state(state: dict[str, Any], algo: str, task_name: str) -> None:
+    """Refuse to resume from a state of another format, algorithm or task."""
+    if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+        raise ValueError("resume_from is not a DexStudio training state")
+    if state.get("algo") != algo:
+        raise ValueError(f"cannot resume a {state.get('algo')!r} state with algorithm {algo!r}")
+    if state.get("task") != task_name:
+        raise ValueError(f"cannot resume a state of task {state.get('task')!r} on task {task_name!r}")
+
+
+@dataclass
+class EpisodeBatch:
+    """Equal-length sampled episodes as stacked arrays (N episodes × T steps)."""
+
+    observations: np.ndarray  # (N, T, obs_dim)
+    actions: np.ndarray  # (N, T, act_dim)
+    next_observations: np.ndarray  # (N, T, obs_dim)
+    rewards: np.ndarray  # (N, T) true task reward
+    goals: np.ndarray  # (N, T) bool
+
+    @classmethod
+    def from_trajectories(cls, trajectories: Sequence[Trajectory]) -> EpisodeBatch:
+        lengths = {t.length for t in trajectories}
+        if len(lengths) != 1:
+            raise ValueError(f"sampled episodes must have one length, got {sorted(lengths)}")
+        return cls(
+            observations=np.stack([t.observations for t in trajectories]),
+            actions=np.stack([t.actions for t in trajectories]),
+            next_observations=np.stack([t.next_observations() for t in trajectories]),
+            rewards=np.stack([t.rewards for t in trajectories]),
+            goals=np.stack([t.goal_achieved if t.goal_achieved is not None
+                            else np.zeros(t.length, bool) for t in trajectories]))
+
+    @property
+    def n_episodes(self) -> int:
+        return int(self.observations.shape[0])
+
+    @property
+    def horizon(self) -> int:
+        return int(self.observations.shape[1])
+
+    @property
+    def size(self) -> int:
+        return self.n_episodes * self.horizon
+
+    def flat(self, name: str) -> np.ndarray:
+        """(N·T, ...) view of one of the arrays."""
+        value = getattr(self, name)
+        return value.reshape(self.size, *value.shape[2:])
+
+    def timesteps(self) -> np.ndarray:
+        """(N, T) step index of every sample."""
+        return np.broadcast_to(np.arange(self.horizon), (self.n_episodes, self.horizon))
+
+
+@dataclass
+class DemoArrays:
+    """Demonstrations flattened to transitions (variable-length episodes concatenated)."""
+
+    observations: np.ndarray  # (M, obs_dim)
+    actions: np.ndarray  # (M, act_dim)
+    next_observations: np.ndarray  # (M, obs_dim)
+
+    @classmethod
+    def from_trajectories(cls, demos: Sequence[Trajectory], obs_dim: int,
+                          act_dim: int) -> DemoArrays:
+        if not demos:
+            raise ValueError("no demonstrations given (this algorithm learns from demonstrations)")
+        for i, d in enumerate(demos):
+            if d.obs_dim != obs_dim or d.act_dim != act_dim:
+                raise ValueError(f"demonstration {i} has obs/act dims {d.obs_dim}/{d.act_dim}, "
+                                 f"the task needs {obs_dim}/{act_dim}")
+        return cls(observations=np.concatenate([d.observations for d in demos]),
+                   actions=np.concatenate([d.actions for d in demos]),
+                   next_observations=np.concatenate([d.next_observations() for d in demos]))
+
+    def __len__(self) -> int:
+        return int(self.observations.shape[0])

@@ -1,0 +1,130 @@
+"""Policy files: our `.pt` (state dict + architecture, readable by plain
+`torch.load(weights_only=True)`) and TorchScript (mean action with normalisation, loadable by
+plain `torch.jit.load` without DexStudio).
+
+Must not import FastAPI or the store.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from backend.learn.mjrl_import import import_mjrl_policy
+from backend.learn.networks import GaussianMLPPolicy, policy_from_architecture
+
+POLICY_FORMAT = "dexstudio-policy"
+POLICY_VERSION = 1
+
+
+class PolicyFileError(ValueError):
+    """A file that is not a DexStudio policy (or one of another version)."""
+
+
+def policy_to_dict(policy: GaussianMLPPolicy, *, task: str | None = None,
+                   metadata: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The policy as a plain dict: format, version, task, architecture, state_dict, metadata."""
+    return {"format": POLICY_FORMAT, "version": POLICY_VERSION, "task": task,
+            "architecture": policy.architecture(),
+            "state_dict": {k: v.detach().clone() for k, v in policy.state_dict().items()},
+            "metadata": dict(metadata or {})}
+
+
+def policy_from_dict(data: dict[str, Any]) -> GaussianMLPPolicy:
+    """Inverse of policy_to_dict."""
+    if not isinstance(data, dict) or data.get("format") != POLICY_FORMAT:
+        raise PolicyFileError("not a DexStudio policy (missing format marker)")
+    if data.get("version") != POLICY_VERSION:
+        raise PolicyFileError(f"unsupported policy file version {data.get('version')!r}")
+    policy = policy_from_architecture(data["architecture"])
+    policy.load_state_dict(data["state_dict"])
+    return policy
+
+
+def _atomic_write(path: Path, write: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def save_policy(policy: GaussianMLPPolicy, path: str | Path, *, task: str | None = None,
+                metadata: dict[str, Any] | None = None) -> Path:
+    """Write the policy `.pt` (atomically); returns the path."""
+    path = Path(path)
+    data = policy_to_dict(policy, task=task, metadata=metadata)
+    _atomic_write(path, lambda tmp: torch.save(data, tmp))
+    return path
+
+
+def load_policy(path: str | Path) -> tuple[GaussianMLPPolicy, dict[str, Any]]:
+    """(policy, info) from a `.pt` written by save_policy; info has task and metadata."""
+    try:
+        data = torch.load(Path(path), weights_only=True)
+    except (RuntimeError, EOFError, OSError) as exc:
+        raise PolicyFileError(f"{path}: not a readable policy file ({exc})") from exc
+    policy = policy_from_dict(data)
+    return policy, {"task": data.get("task"), "metadata": data.get("metadata", {}),
+                    "architecture": data["architecture"]}
+
+
+class MeanActionModule(nn.Module):
+    """TorchScript-able mean action: (B, obs_dim) float tensor → (B, act_dim) float32."""
+
+    def __init__(self, policy: GaussianMLPPolicy) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        for i, layer in enumerate(policy.layers):
+            linear = nn.Linear(layer.in_features, layer.out_features)
+            with torch.no_grad():
+                linear.weight.copy_(layer.weight.detach().float())
+                linear.bias.copy_(layer.bias.detach().float())
+            layers.append(linear)
+            if i < len(policy.layers) - 1:
+                layers.append(nn.Tanh())
+        self.net = nn.Sequential(*layers)
+        self.register_buffer("in_shift", policy.in_shift.detach().float().clone())
+        self.register_buffer("in_scale", policy.in_scale.detach().float().clone())
+        self.register_buffer("out_shift", policy.out_shift.detach().float().clone())
+        self.register_buffer("out_scale", policy.out_scale.detach().float().clone())
+        self.register_buffer("log_std", policy.log_std.detach().float().clone())
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        x = (observations.to(torch.float32) - self.in_shift) / (self.in_scale + 1e-8)
+        return self.net(x) * self.out_scale + self.out_shift
+
+
+def export_torchscript(policy: GaussianMLPPolicy, path: str | Path) -> Path:
+    """Write a TorchScript file of the policy's mean action (log_std kept as a buffer)."""
+    path = Path(path)
+    scripted = torch.jit.script(MeanActionModule(policy).eval())
+    _atomic_write(path, lambda tmp: torch.jit.save(scripted, tmp))
+    return path
+
+
+def load_any_policy(path: str | Path, *, obs_dim: int | None = None,
+                    act_dim: int | None = None) -> GaussianMLPPolicy:
+    """A policy from our `.pt` or from a released mjrl/DAPG pickle (restricted import)."""
+    path = Path(path)
+    if not path.is_file():
+        raise PolicyFileError(f"policy file {path} does not exist")
+    with path.open("rb") as fh:
+        magic = fh.read(2)
+    if magic == b"PK":  # torch.save's zip container
+        policy, _ = load_policy(path)
+        if obs_dim is not None and policy.obs_dim != obs_dim:
+            raise PolicyFileError(f"{path}: policy obs_dim {policy.obs_dim}, task needs {obs_dim}")
+        if act_dim is not None and policy.act_dim != act_dim:
+            raise PolicyFileError(f"{path}: policy act_dim {policy.act_dim}, task needs {act_dim}")
+        return policy
+    return import_mjrl_policy(path, obs_dim=obs_dim, act_dim=act_dim)

@@ -1,0 +1,103 @@
+"""One entry point for every algorithm, resuming from a stored state, and the fixed-reward
+evaluation of a learned reward (thesis table 5.1).
+
+`run_training(algo, cfg, task, demos, sampler, progress=…, checkpoint=…, resume_from=…)`
+dispatches to `<algo>.train`. `progress(metrics)` is called once per iteration with the keys
+of `base.METRIC_KEYS`; `checkpoint(state)` every `cfg.checkpoint_every` iterations and after
+the last, with a state dict (tensors, numbers, strings, lists: `torch.save`-able and readable
+with `torch.load(weights_only=True)`) from which `resume_from=state` continues with the same
+subsequent metrics as an uninterrupted run. Must not import FastAPI or the store.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from backend.core.trajectory import Trajectory
+from backend.learn import airl, bc, dapg, gail, npg
+from backend.learn.base import METRIC_KEYS, CheckpointFn, EpisodeBatch, ProgressFn, Result
+from backend.learn.configs import ALGORITHMS, AIRLConfig, NPGConfig, _Config, config_class
+from backend.learn.networks import GaussianMLPPolicy
+from backend.sim.sampler import Sampler
+from backend.sim.tasks import Task
+
+__all__ = ["ALGORITHMS", "METRIC_KEYS", "Result", "config_from_state",
+           "discriminator_from_state", "fixed_reward_evaluation", "policy_from_state",
+           "run_training"]
+
+_TRAINERS: dict[str, Callable[..., Result]] = {
+    "bc": bc.train, "npg": npg.train, "dapg": dapg.train, "airl": airl.train, "gail": gail.train}
+
+
+def run_training(algo: str, cfg: _Config, task: Task, demos: Sequence[Trajectory],
+                 sampler: Sampler, *, progress: ProgressFn | None = None,
+                 checkpoint: CheckpointFn | None = None,
+                 resume_from: dict[str, Any] | None = None) -> Result:
+    """Train `algo` (bc, npg, dapg, airl, gail) with its config on `task`."""
+    if algo not in _TRAINERS:
+        raise ValueError(f"unknown algorithm {algo!r}; expected one of {', '.join(ALGORITHMS)}")
+    expected = config_class(algo)
+    if type(cfg) is not expected:
+        raise TypeError(f"algorithm {algo!r} needs a {expected.__name__}, got {type(cfg).__name__}")
+    return _TRAINERS[algo](cfg, task, demos, sampler, progress=progress, checkpoint=checkpoint,
+                           resume_from=resume_from)
+
+
+def config_from_state(state: dict[str, Any]) -> tuple[str, _Config]:
+    """(algo, config) stored in a training state (to resume it)."""
+    algo = state.get("algo")
+    if algo not in _TRAINERS:
+        raise ValueError(f"training state names an unknown algorithm {algo!r}")
+    return algo, config_class(algo).from_dict(state["config"])
+
+
+def policy_from_state(state: dict[str, Any]) -> GaussianMLPPolicy:
+    """The policy stored in a training state (checkpoint), ready to evaluate or export."""
+    _, cfg = config_from_state(state)
+    weights = state["policy"]
+    policy = GaussianMLPPolicy(int(weights["in_shift"].shape[0]), int(weights["out_shift"].shape[0]),
+                               cfg.policy_hidden, min_log_std=cfg.min_log_std)
+    policy.load_state_dict(weights)
+    return policy
+
+
+def discriminator_from_state(state: dict[str, Any], task: Task) -> airl.AIRLDiscriminator | None:
+    """AIRL's g/h networks from a training state (None for other algorithms): what reward
+    maps need (`reward_maps.reward_map_xy(disc_reward(...), ...)`)."""
+    if state.get("algo") != "airl" or state.get("reward_model") is None:
+        return None
+    _, cfg = config_from_state(state)
+    assert isinstance(cfg, AIRLConfig)
+    start = 0
+    if cfg.state_masking:
+        start = cfg.mask_start if cfg.mask_start is not None else task.reward_mask_start
+    disc = airl.AIRLDiscriminator(task.obs_dim, cfg.disc_hidden, start)
+    disc.load_state_dict(state["reward_model"]["network"])
+    return disc
+
+
+def fixed_reward_evaluation(reward: airl.AIRLReward | Callable[[EpisodeBatch], np.ndarray],
+                            task: Task, sampler: Sampler, cfg: NPGConfig | None = None, *,
+                            demos: Sequence[Trajectory] = (),
+                            progress: ProgressFn | None = None) -> dict[str, Any]:
+    """Thesis table 5.1: train a fresh policy (NPG from scratch by default, 10 iterations)
+    on a frozen learned reward and report the true (task) return it reaches.
+
+    Returns `true_return_max` (the best mean true return over the iterations, the thesis's
+    figure), `true_return_last`, `success_max`, and the per-iteration curves.
+    """
+    cfg = cfg or NPGConfig(iterations=10)
+    frozen = reward.frozen_reward() if isinstance(reward, airl.AIRLReward) else reward
+    result = npg.run_policy_gradient(f"fixed-reward-{cfg.ALGO}", cfg, task, demos, sampler,
+                                     progress=progress, frozen_reward=frozen)
+    returns = [m["return_mean"] for m in result.history]
+    success = [m["success_rate"] for m in result.history]
+    return {"true_return_max": float(np.max(returns)), "true_return_last": float(returns[-1]),
+            "success_max": float(np.max(success)), "true_return_curve": returns,
+            "success_curve": success,
+            "learned_return_curve": [m["learned_reward_mean"] * task.config.horizon
+                                     for m in result.history],
+            "iterations": cfg.iterations}

@@ -1,0 +1,162 @@
+"""Learning-quality benchmark: success-rate curve of one algorithm on one task.
+
+Examples (issue 3, each prints per-iteration lines, then one JSON line last):
+
+    # DAPG on the 25 real human door demos (target: ≥ 90% within 42 iterations, ≤ 20 min)
+    python benchmarks/learning.py --algo dapg --task door
+    # BC alone on the same demos; NPG from scratch for a few iterations
+    python benchmarks/learning.py --algo bc --task door
+    python benchmarks/learning.py --algo npg --task door --iterations 5
+    # AIRL vanilla vs AIRL + masking on relocate, 25 expert demos from the released policy
+    python benchmarks/learning.py --preset "AIRL vanilla" --task relocate --iterations 100
+    python benchmarks/learning.py --preset "AIRL + masking" --task relocate --iterations 100
+    # transfer (thesis 5.6): hammer and pen, 50 expert demos, AIRL + masking vs DAPG
+    python benchmarks/learning.py --preset "AIRL + masking" --task hammer
+    python benchmarks/learning.py --algo dapg --task pen
+
+Demonstrations: door defaults to the DAPG human demos; the other tasks to `--n-demos` expert
+episodes (25, or 50 for hammer and pen) rolled out with the mean action of the released DAPG
+policy. Last line: {"algo", "task", "preset", "iterations_to_90", "minutes_to_90",
+"final_success", "curve"}; the full history goes to `--out` (default
+benchmarks/results/learning-<algo>-<task>-seed<S>.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+DAPG_DATA = SHARED / "data" / "dapg"
+sys.path.insert(0, str(REPO))
+
+from backend.learn.configs import ALGORITHMS, PRESETS, config_class, make_config, preset  # noqa: E402
+from backend.learn.evaluation import evaluate  # noqa: E402
+from backend.learn.export import load_any_policy  # noqa: E402
+from backend.learn.mjrl_import import load_dapg_demos  # noqa: E402
+from backend.learn.training import run_training  # noqa: E402
+from backend.sim import tasks  # noqa: E402
+from backend.sim.constants import TASK_NAMES  # noqa: E402
+from backend.sim.sampler import make_sampler  # noqa: E402
+
+EXPERT_DEMO_SEED = 424_242  # initial states of generated expert demos (not the eval states)
+FINAL_EVAL_SEED = 7_777_777
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--algo", choices=ALGORITHMS)
+    p.add_argument("--preset", choices=list(PRESETS))
+    p.add_argument("--task", choices=TASK_NAMES, required=True)
+    p.add_argument("--demos-file", default=None, help="DAPG demo pickle (default for door)")
+    p.add_argument("--expert", default=None,
+                   help="expert policy for generated demos (default: the released DAPG policy)")
+    p.add_argument("--n-demos", type=int, default=None, help="generated expert demos (25; 50 for hammer/pen)")
+    p.add_argument("--only-successful", action="store_true",
+                   help="keep only generated expert demos that meet the success rule")
+    p.add_argument("--iterations", type=int, default=None, help="iterations (epochs for bc)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--final-episodes", type=int, default=100,
+                   help="episodes of the final deterministic evaluation")
+    p.add_argument("--envs", type=int, default=50)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--out", default=None, help="JSON file for the curve and history")
+    args = p.parse_args(argv)
+    if not args.algo and not args.preset:
+        p.error("give --algo or --preset")
+    return args
+
+
+def build_config(args: argparse.Namespace) -> tuple[str, Any]:
+    if args.preset:
+        algo, cfg = preset(args.preset)
+        if args.algo and args.algo != algo:
+            raise SystemExit(f"--preset {args.preset!r} is {algo!r}, not {args.algo!r}")
+    else:
+        algo, cfg = args.algo, make_config(args.algo)
+    changes = config_class(algo).parse_overrides(args.overrides)
+    changes["seed"] = args.seed
+    if args.iterations is not None:
+        changes["epochs" if algo == "bc" else "iterations"] = args.iterations
+    return algo, cfg.replace(**changes)
+
+
+def demonstrations(args: argparse.Namespace, task: Any, sampler: Any, algo: str) -> tuple[list, str]:
+    if algo == "npg":
+        return [], "none"
+    if args.demos_file or (args.task == "door" and not args.expert):
+        path = Path(args.demos_file) if args.demos_file else DAPG_DATA / "door-v0_demos.pickle"
+        return load_dapg_demos(path, args.task), f"file:{path.name}"
+    expert_path = Path(args.expert) if args.expert else DAPG_DATA / "policies" / f"{args.task}-v0.pickle"
+    expert = load_any_policy(expert_path, obs_dim=task.obs_dim, act_dim=task.act_dim)
+    n = args.n_demos or (50 if args.task in ("hammer", "pen") else 25)
+    # With --only-successful, roll out 3n episodes and keep the first n successful ones.
+    rolled = sampler.sample(expert.snapshot(), 3 * n if args.only_successful else n,
+                            seed=EXPERT_DEMO_SEED, deterministic=True, record_state=False)
+    if args.only_successful:
+        rolled = [d for d in rolled if task.episode_success(d.goal_achieved)]
+    demos = rolled[:n]
+    if len(demos) < n:
+        logging.warning("only %d successful expert demos of the %d asked for", len(demos), n)
+    ok = sum(task.episode_success(d.goal_achieved) for d in demos)
+    logging.info("generated %d expert demos from %s (%d successful)", len(demos),
+                 expert_path.name, ok)
+    return demos, f"expert:{expert_path.name}:{len(demos)}:{ok}ok"
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    args = parse_args(argv)
+    algo, cfg = build_config(args)
+    task = tasks.load(args.task)
+    n_envs = max(1, min(args.envs, getattr(cfg, "trajectories", args.envs)))
+    sampler = make_sampler(task, "threaded", n_envs=n_envs, n_threads=args.threads)
+    start = time.perf_counter()
+    history: list[dict[str, Any]] = []
+
+    def progress(metrics: dict[str, Any]) -> None:
+        history.append(metrics)
+        print(f"iter {metrics['iteration']:>4}  success {metrics['success_rate']:.3f}  "
+              f"train {metrics['train_success_rate'] if metrics['train_success_rate'] is not None else '-'}  "
+              f"return {metrics['return_mean'] if metrics['return_mean'] is not None else '-'}  "
+              f"t {metrics['wall_time_s']:.0f}s", flush=True)
+
+    try:
+        demos, demo_source = demonstrations(args, task, sampler, algo)
+        result = run_training(algo, cfg, task, demos, sampler, progress=progress)
+        final = evaluate(result.policy, task, sampler, args.final_episodes, seed=FINAL_EVAL_SEED)
+    finally:
+        sampler.close()
+    curve = [m["success_rate"] for m in history]
+    hit = next((m for m in history if m["success_rate"] >= 0.9), None)
+    summary = {
+        "algo": algo, "task": args.task, "preset": args.preset, "seed": args.seed,
+        "demos": demo_source,
+        "iterations_to_90": None if hit is None else hit["iteration"],
+        "minutes_to_90": None if hit is None else round(hit["wall_time_s"] / 60.0, 2),
+        "final_success": final.success_rate,
+        "initial_success": None if result.initial_metrics is None
+        else result.initial_metrics["success_rate"],
+        "total_minutes": round((time.perf_counter() - start) / 60.0, 2),
+        "curve": curve,
+    }
+    out = Path(args.out) if args.out else (
+        REPO / "benchmarks" / "results"
+        / f"learning-{algo}-{args.task}-{(args.preset or algo).replace(' ', '').replace('+', '-')}"
+          f"-seed{args.seed}.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({**summary, "config": cfg.to_dict(), "history": history}, indent=1))
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

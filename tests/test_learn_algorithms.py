@@ -1,0 +1,217 @@
+"""Every algorithm on every task for two tiny iterations; checkpoint/resume gives bitwise the
+same metrics as an uninterrupted run; reward maps and the fixed-reward evaluation."""
+
+from __future__ import annotations
+
+import io
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from backend.learn.airl import AIRLReward, state_reward_fn
+from backend.learn.base import METRIC_KEYS
+from backend.learn.configs import ALGORITHMS, NPGConfig, make_config
+from backend.learn.mjrl_import import load_dapg_demos
+from backend.learn.networks import GaussianMLPPolicy
+from backend.learn.reward_maps import (
+    observations_for_offsets,
+    reference_observation,
+    reward_map_xy,
+    reward_vs_distance,
+)
+from backend.learn.training import (
+    discriminator_from_state,
+    fixed_reward_evaluation,
+    policy_from_state,
+    run_training,
+)
+from backend.sim import tasks
+from backend.sim.env import Simulation
+from backend.sim.sampler import SerialSampler
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+DOOR_DEMOS = SHARED / "data" / "dapg" / "door-v0_demos.pickle"
+TASKS = ("relocate", "door", "hammer", "pen")
+HORIZON = 10
+
+
+@cache
+def tiny_task(name: str):
+    return tasks.load(name, horizon=HORIZON, success_steps=2)
+
+
+@cache
+def tiny_demos(name: str):
+    if name == "door" and DOOR_DEMOS.is_file():
+        return tuple(t.slice(0, 40) for t in load_dapg_demos(DOOR_DEMOS, "door")[:2])
+    task = tiny_task(name)
+    policy = GaussianMLPPolicy(task.obs_dim, task.act_dim, seed=5)
+    return tuple(SerialSampler(task).sample(policy.snapshot(), 2, seed=9))
+
+
+def tiny_overrides(algo: str, **extra):
+    values = {"eval_episodes": 1, "seed": 3}
+    if algo == "bc":
+        values.update(epochs=2, batch_size=16)
+    else:
+        values.update(iterations=2, trajectories=3, vf_epochs=1, vf_batch_size=16, cg_iters=3)
+    if algo in ("dapg", "airl"):
+        values.update(bc_epochs=1, bc_batch_size=16)
+    if algo in ("airl", "gail"):
+        values.update(disc_steps=2, disc_batch_size=8)
+    values.update(extra)
+    return values
+
+
+@pytest.mark.parametrize("task_name", TASKS)
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_smoke_every_algorithm_on_every_task(algo: str, task_name: str) -> None:
+    task = tiny_task(task_name)
+    extra = {}
+    if algo == "airl":  # every extension on where the task allows it
+        extra = {"state_masking": True, "normalise_reward": True, "noise_samples": True,
+                 "exploration_temperature": 0.5, "augment": task.augmentation is not None}
+    cfg = make_config(algo, tiny_overrides(algo, **extra))
+    seen, states = [], []
+    result = run_training(algo, cfg, task, list(tiny_demos(task_name)), SerialSampler(task),
+                          progress=seen.append, checkpoint=states.append)
+    assert [m["iteration"] for m in seen] == [1, 2]
+    for record in seen:
+        assert set(record) == set(METRIC_KEYS)
+        assert 0.0 <= record["success_rate"] <= 1.0
+        assert np.isfinite(record["entropy"]) and record["wall_time_s"] >= 0
+    if algo != "bc":
+        assert seen[-1]["samples"] == 2 * 3 * HORIZON
+        assert np.isfinite(seen[-1]["kl"]) and np.isfinite(seen[-1]["return_mean"])
+    if algo in ("airl", "gail"):
+        assert seen[-1]["disc_loss"] is not None and seen[-1]["learned_reward_mean"] is not None
+    assert states and states[-1]["iteration"] == 2
+    obs = np.zeros((1, task.obs_dim))
+    assert np.all(np.isfinite(result.policy.mean_action(obs)))
+
+
+def _roundtrip(state):
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    buf.seek(0)
+    return torch.load(buf, weights_only=True)
+
+
+@pytest.mark.parametrize("algo", ["bc", "dapg", "airl", "gail"])
+def test_resume_gives_bitwise_equal_metrics(algo: str) -> None:
+    task = tiny_task("relocate")
+    demos = list(tiny_demos("relocate"))
+    extra = {"checkpoint_every": 2}
+    if algo == "bc":
+        extra.update(epochs=4)
+    else:
+        extra.update(iterations=4)
+    if algo == "airl":
+        extra.update(state_masking=True, normalise_reward=True, norm_beta=0.1, augment=True,
+                     noise_samples=True, exploration_temperature=0.3,
+                     generator_updates_max=2, generator_ramp_iterations=2)
+    cfg = make_config(algo, tiny_overrides(algo, **extra))
+    full, states = [], []
+    whole = run_training(algo, cfg, task, demos, SerialSampler(task), progress=full.append,
+                         checkpoint=states.append)
+    mid = _roundtrip(states[0])
+    assert mid["iteration"] == 2
+    resumed = []
+    rest = run_training(algo, cfg, task, demos, SerialSampler(task), progress=resumed.append,
+                        resume_from=mid)
+
+    def strip(records):
+        return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in records]
+
+    assert strip(resumed) == strip(full[2:])
+    restored = policy_from_state(_roundtrip(whole.state))
+    assert torch.equal(restored.flat_parameters(), whole.policy.flat_parameters())
+    if algo == "airl":
+        disc = discriminator_from_state(whole.state, task)
+        obs = np.random.default_rng(0).normal(size=(3, task.obs_dim))
+        np.testing.assert_array_equal(state_reward_fn(disc)(obs),
+                                      whole.reward_model.state_reward(obs))
+    assert torch.equal(rest.policy.flat_parameters(), whole.policy.flat_parameters())
+    assert [m["iteration"] for m in rest.history] == [1, 2, 3, 4]
+
+
+def test_resume_refuses_other_algorithm_or_task() -> None:
+    task = tiny_task("relocate")
+    cfg = make_config("npg", tiny_overrides("npg", iterations=1))
+    states = []
+    run_training("npg", cfg, task, [], SerialSampler(task), checkpoint=states.append)
+    with pytest.raises(ValueError, match="task"):
+        run_training("npg", cfg, tiny_task("pen"), [], SerialSampler(tiny_task("pen")),
+                     resume_from=states[0])
+    with pytest.raises(TypeError):
+        run_training("dapg", cfg, task, [], SerialSampler(task))
+
+
+# ----------------------------------------------------------------------------- reward maps
+def _airl_reward() -> AIRLReward:
+    task = tiny_task("relocate")
+    cfg = make_config("airl", tiny_overrides("airl", state_masking=True))
+    return AIRLReward(cfg, task, list(tiny_demos("relocate")))
+
+
+def test_reward_map_recomputes_relocate_observation_consistently() -> None:
+    task = tasks.load("relocate")
+    state = task.sample_initial_state(np.random.default_rng(0))
+    reference = reference_observation(task, state)
+    offsets = np.array([[0.05, -0.1, 0.0], [-0.2, 0.15, 0.0]])
+    # the palm stays put: compare with the simulator, object placed at target + offset
+    computed = observations_for_offsets(reference, offsets, hold_object=False)
+    for offset, obs in zip(offsets, computed, strict=True):
+        moved = dict(state, obj_pos=state["target_pos"] + offset)
+        physical = Simulation(task).reset(moved)
+        np.testing.assert_allclose(obs, physical, atol=1e-9)
+    held = observations_for_offsets(reference, offsets, hold_object=True)
+    np.testing.assert_allclose(held[:, 30:33], np.repeat(reference[None, 30:33], 2, 0))
+    np.testing.assert_allclose(held[:, 36:39], offsets)
+
+
+def test_reward_map_arrays() -> None:
+    task = tasks.load("relocate")
+    reference = reference_observation(task, task.sample_initial_state(np.random.default_rng(1)))
+
+    def distance_reward(obs):  # a known reward: −‖obj − tgt‖
+        return -np.linalg.norm(obs[:, 36:39], axis=1)
+
+    grid = reward_map_xy(distance_reward, reference, extent=0.2, resolution=21)
+    assert grid["values"].shape == (21, 21) and grid["x"].shape == (21,)
+    assert np.unravel_index(np.argmax(grid["values"]), (21, 21)) == (10, 10)
+    curve = reward_vs_distance(distance_reward, reference, max_distance=0.3, points=7)
+    np.testing.assert_allclose(curve["mean"], -curve["distance"], atol=1e-12)
+    learned = reward_map_xy(_airl_reward(), reference, resolution=5)
+    assert learned["values"].shape == (5, 5) and np.all(np.isfinite(learned["values"]))
+    with pytest.raises(ValueError, match="relocate"):
+        reward_map_xy(distance_reward, np.zeros(39), task="door")
+
+
+def test_fixed_reward_evaluation_reports_true_return() -> None:
+    task = tiny_task("relocate")
+    reward = _airl_reward()
+    cfg = NPGConfig(iterations=2, trajectories=3, vf_epochs=1, eval_episodes=1, cg_iters=3)
+    out = fixed_reward_evaluation(reward, task, SerialSampler(task), cfg)
+    assert len(out["true_return_curve"]) == 2
+    assert out["true_return_max"] == max(out["true_return_curve"])
+    assert np.isfinite(out["true_return_last"])
+
+
+def test_airl_schedule_and_exploration_temperature() -> None:
+    task = tiny_task("relocate")
+    cfg = make_config("airl", tiny_overrides("airl", exploration_temperature=0.5,
+                                             generator_updates_max=4,
+                                             generator_ramp_iterations=150))
+    reward = AIRLReward(cfg, task, list(tiny_demos("relocate")))
+    assert [reward.generator_updates(i) for i in (0, 49, 50, 100, 150, 1000)] == [1, 1, 2, 3, 4, 4]
+    # thesis eq. 4.8-4.9: log σ · (1 + 0.95^i · T)
+    assert reward.log_std_scale(0) == pytest.approx(1.5)
+    assert reward.log_std_scale(10) == pytest.approx(1 + 0.95 ** 10 * 0.5)
+    policy = GaussianMLPPolicy(39, 30, init_log_std=-1.0)
+    np.testing.assert_allclose(policy.snapshot(reward.log_std_scale(0)).std, np.exp(-1.5))
+    assert AIRLReward(make_config("airl", tiny_overrides("airl")), task,
+                      list(tiny_demos("relocate"))).log_std_scale(3) == 1.0
