@@ -1,7 +1,9 @@
-# DexStudio services. `docker compose up` runs the API (dashboard, studio, REST) and one
-# worker sharing the SQLite database in the demos_db volume.
-# `docker compose --profile ray up` adds a Ray head and worker; the `worker-ray` service then
-# executes runs on the cluster (the database stays the record).
+# DexStudio services.
+#   docker compose up                  API (dashboard, studio, REST) + one local worker, sharing
+#                                      the SQLite database in the demos_db volume
+#   docker compose --profile ray up    adds a Ray head and a Ray worker node; `worker-ray`
+#                                      executes runs on that cluster (the database stays the record)
+# The API binds 0.0.0.0 inside its container only; the host publishes it on 127.0.0.1.
 name: dexstudio
 
 x-app: &app
@@ -9,8 +11,11 @@ x-app: &app
   image: dexstudio:latest
   environment:
     DEXSTUDIO_DB: /data/dexstudio.sqlite
+    RAY_AUTH_MODE: ${RAY_AUTH_MODE:-token}
+    RAY_AUTH_TOKEN: ${RAY_AUTH_TOKEN:-}
   volumes:
     - demos_db:/data
+  restart: unless-stopped
 
 services:
   api:
@@ -27,9 +32,36 @@ services:
   worker:
     <<: *app
     command: ["dexstudio", "worker", "--concurrency", "1"]
+    stop_signal: SIGTERM
+    stop_grace_period: 60s
     depends_on:
       api:
         condition: service_healthy
+
+  ray-head:
+    <<: *app
+    profiles: ["ray"]
+    command: ["ray", "start", "--head", "--block", "--port", "6379", "--num-cpus", "2",
+              "--include-dashboard", "false", "--disable-usage-stats"]
+    shm_size: "2gb"
+
+  ray-worker:
+    <<: *app
+    profiles: ["ray"]
+    command: ["ray", "start", "--block", "--address", "ray-head:6379", "--disable-usage-stats"]
+    shm_size: "2gb"
+    depends_on:
+      - ray-head
+
+  worker-ray:
+    <<: *app
+    profiles: ["ray"]
+    command: ["dexstudio", "worker", "--backend", "ray", "--ray-address", "ray-head:6379"]
+    stop_signal: SIGTERM
+    stop_grace_period: 60s
+    depends_on:
+      - ray-head
+      - api
 
 volumes:
   demos_db: {}

@@ -81,12 +81,15 @@ def add_log_std_from_data(policy: GaussianMLPPolicy, actions: np.ndarray) -> Non
 
 
 def pretrain(policy: GaussianMLPPolicy, demos: DemoArrays, *, epochs: int, lr: float,
-             batch_size: int, rng: np.random.Generator) -> list[float]:
-    """DAPG's BC initialisation: normalisation from the demos, MSE epochs, log-std from data."""
-    policy.set_normalisation(*normalisation_from_demos(demos.observations, demos.actions))
+             batch_size: int, rng: np.random.Generator, transforms: bool = True) -> list[float]:
+    """DAPG's BC initialisation: MSE epochs; with `transforms` (mjrl's set_transforms) the
+    input/output normalisation comes from the demos and log σ from the demo actions' spread,
+    without it the policy sees raw observations and keeps its initial log σ."""
+    if transforms:
+        policy.set_normalisation(*normalisation_from_demos(demos.observations, demos.actions))
     losses = behaviour_clone(policy, demos.observations, demos.actions, epochs=epochs, lr=lr,
                              batch_size=batch_size, loss="mse", rng=rng)
-    if epochs > 0:
+    if epochs > 0 and transforms:
         add_log_std_from_data(policy, demos.actions)
     return losses
 

@@ -196,6 +196,8 @@ class DAPGConfig(NPGConfig):
     """Behaviour-cloning Adam learning rate."""
     bc_batch_size: Annotated[int, Range(1, 1_000_000)] = 32
     """Behaviour-cloning minibatch size."""
+    bc_transforms: bool = True
+    """Normalise policy inputs/outputs with the demos' mean/std and set log σ from the demo actions' spread (mjrl BC set_transforms); off: raw inputs, log σ stays at init_log_std (the released DAPG job script)."""
     lambda0: Annotated[float, Range(0.0, 1e6)] = 0.1
     """λ0 of the demo weight w = λ0·λ1^k (DAPG paper: 0.1); 0 turns the demo term off."""
     lambda1: Annotated[float, Range(0.0, 1.0)] = 0.95

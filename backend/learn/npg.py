@@ -252,7 +252,8 @@ def run_policy_gradient(algo: str, cfg: NPGConfig, task: Task, demos: Sequence[T
 
     if resume_from is None and is_dapg and cfg.bc_epochs > 0 and demo_data is not None:
         losses = bc.pretrain(policy, demo_data, epochs=cfg.bc_epochs, lr=cfg.bc_lr,
-                             batch_size=cfg.bc_batch_size, rng=rng)
+                             batch_size=cfg.bc_batch_size, rng=rng,
+                             transforms=cfg.bc_transforms)
         initial = base.empty_metrics(0)
         initial.update(bc_loss=losses[-1], samples=0, entropy=float(policy.entropy().detach()),
                        log_std_mean=float(policy.log_std.detach().mean()))

@@ -68,9 +68,12 @@ class Sampler(ABC):
     def sample(self, policy: BatchPolicy, n_episodes: int, *, seed: int,
                deterministic: bool = False,
                initial_states: Sequence[dict[str, Any]] | None = None,
-               horizon: int | None = None, record_state: bool = True) -> list[Trajectory]:
+               horizon: int | None = None, record_state: bool = True,
+               first_episode: int = 0) -> list[Trajectory]:
         """`n_episodes` episodes (in episode order). `initial_states[i]`, if given, replaces
-        the seeded reset of episode i; `deterministic` uses the policy's mean action."""
+        the seeded reset of episode i; `deterministic` uses the policy's mean action.
+        `first_episode` numbers the episodes from there in the seeding scheme (a shard of a
+        larger call: the Ray sampler gives each actor a range)."""
 
     def close(self) -> None:  # noqa: B027 - optional hook, most samplers hold nothing
         """Release threads/actors (no-op by default)."""
@@ -84,8 +87,8 @@ class Sampler(ABC):
     # ---------------------------------------------------------------- shared
     def _new_episode(self, i: int, seed: int, deterministic: bool,
                      initial_states: Sequence[dict[str, Any]] | None, horizon: int,
-                     record_state: bool) -> _Episode:
-        layout_rng, noise_rng = episode_streams(seed, i)
+                     record_state: bool, first_episode: int = 0) -> _Episode:
+        layout_rng, noise_rng = episode_streams(seed, first_episode + i)
         if initial_states is not None:
             init = self.task.check_state(initial_states[i])
         else:
@@ -93,7 +96,7 @@ class Sampler(ABC):
         noise = None if deterministic else noise_rng.standard_normal((horizon, self.task.act_dim))
         nq, nv = self.task.model.nq, self.task.model.nv
         return _Episode(
-            index=i, init_state=init, noise=noise,
+            index=first_episode + i, init_state=init, noise=noise,
             observations=np.empty((horizon, self.task.obs_dim)),
             actions=np.empty((horizon, self.task.act_dim)),
             rewards=np.empty(horizon), goals=np.empty(horizon, dtype=bool),
@@ -121,13 +124,14 @@ class SerialSampler(Sampler):
         self.sim = Simulation(task, sensors=sensors)
 
     def sample(self, policy, n_episodes, *, seed, deterministic=False, initial_states=None,
-               horizon=None, record_state=True):
+               horizon=None, record_state=True, first_episode=0):
         self._check(n_episodes, initial_states)
         horizon = horizon or self.task.config.horizon
         out = []
         task, sim = self.task, self.sim
         for i in range(n_episodes):
-            ep = self._new_episode(i, seed, deterministic, initial_states, horizon, record_state)
+            ep = self._new_episode(i, seed, deterministic, initial_states, horizon, record_state,
+                                   first_episode)
             obs = sim.reset(ep.init_state)
             for t in range(horizon):
                 noise = None if ep.noise is None else ep.noise[t:t + 1]
@@ -195,7 +199,7 @@ class ThreadedSampler(Sampler):
                 return
 
     def sample(self, policy, n_episodes, *, seed, deterministic=False, initial_states=None,
-               horizon=None, record_state=True):
+               horizon=None, record_state=True, first_episode=0):
         if self._closed:
             raise RuntimeError("sampler is closed")
         self._check(n_episodes, initial_states)
@@ -219,7 +223,7 @@ class ThreadedSampler(Sampler):
         def stepper(k: int) -> None:
             while batch := take_batch():
                 episodes = [self._new_episode(i, seed, deterministic, initial_states, horizon,
-                                              record_state) for i in batch]
+                                              record_state, first_episode) for i in batch]
                 trajs = self._run_batch(policy, self.sims[k][:len(batch)], episodes, horizon,
                                         record_state)
                 for i, traj in zip(batch, trajs, strict=True):

@@ -1,0 +1,17 @@
+# DexStudio image for docker-compose.yml (API, workers, Ray nodes).
+FROM python:3.11-slim
+ENV PIP_NO_CACHE_DIR=1 PYTHONUNBUFFERED=1 MUJOCO_GL=egl
+RUN apt-get update && apt-get install -y --no-install-recommends nodejs npm libgl1 libegl1 \
+    && rm -rf /var/lib/apt/lists/*
+WORKDIR /app
+# The CPU build of the pinned torch (the default index would pull a CUDA build).
+RUN pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
+COPY pyproject.toml README.md ./
+COPY backend backend
+COPY workers workers
+RUN pip install ".[ray]"
+COPY frontend frontend
+RUN cd frontend && npm ci --no-audit --no-fund
+COPY assets assets
+EXPOSE 8000
+CMD ["dexstudio", "serve", "--host", "0.0.0.0"]
