@@ -39,7 +39,8 @@ class LocalWorkerPool:
 
     def start(self) -> None:
         self.procs = [self._spawn() for _ in range(self.count)]
-        self._monitor.start()
+        if self.count:
+            self._monitor.start()
 
     def _watch(self) -> None:
         while not self._stopping.wait(1.0):

@@ -7,11 +7,13 @@ from __future__ import annotations
 
 import logging
 from contextlib import asynccontextmanager
+from typing import Any
 
 from fastapi import FastAPI
 
 from backend.api import errors
-from backend.api.routes import access, demos, health, policies, runs
+from backend.api.routes import access, demos, docs, health, pages, policies, runs
+from backend.api.routes import studio as studio_routes
 from backend.core.config import Settings
 from backend.store import Store
 
@@ -24,7 +26,10 @@ GAIL) and serves the results.
 """
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None, *, worker_pool: Any | None = None) -> FastAPI:
+    """The app for `settings`; a `worker_pool` (with start()/stop()) lives as long as the app
+    — stopped in the lifespan, because uvicorn re-raises SIGTERM after its shutdown and code
+    after `uvicorn.run` would never run."""
     settings = settings or Settings()
 
     @asynccontextmanager
@@ -32,16 +37,28 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.store = Store.open(settings.db)
         log.info("DexStudio API on %s (database %s)", f"http://{settings.host}:{settings.port}",
                  settings.db)
-        yield
-        app.state.store.close()
+        studio_routes.start_studio(app)
+        if worker_pool is not None:
+            worker_pool.start()
+        try:
+            yield
+        finally:
+            if worker_pool is not None:
+                worker_pool.stop()
+            studio_routes.stop_studio(app)
+            app.state.store.close()
 
+    # Docs are served by routes/docs.py (self-hosted Swagger UI, behind a token).
     app = FastAPI(title="DexStudio", version="0.1.0", description=API_DESCRIPTION,
-                  lifespan=lifespan)
+                  lifespan=lifespan, docs_url=None, redoc_url=None, openapi_url=None)
     app.state.settings = settings
     errors.install(app)
     app.include_router(health.router)
+    app.include_router(docs.router)
     app.include_router(access.router)
     app.include_router(demos.router)
     app.include_router(runs.router)
     app.include_router(policies.router)
+    app.include_router(pages.router)
+    app.include_router(studio_routes.router)
     return app

@@ -39,13 +39,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from workers.supervisor import LocalWorkerPool
 
     settings = settings_from(args, host=args.host, port=args.port, workers=args.workers)
-    app = create_app(settings)
+    pool = LocalWorkerPool(settings, settings.workers) if settings.workers > 0 else None
+    app = create_app(settings, worker_pool=pool)
     if settings.auth:
         print_login_link(settings)
-    pool = LocalWorkerPool(settings, settings.workers)
-    pool.start()
-    try:
-        uvicorn.run(app, host=settings.host, port=settings.port, log_level="info")
-    finally:
-        pool.stop()
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info")
     return 0

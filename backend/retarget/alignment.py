@@ -1,0 +1,276 @@
+"""Base alignment: where the robot hand's base goes, from the human wrist + knuckle pattern.
+
+Three steps, each a small function or class:
+
+1. `WorkspaceMapping` maps tracker-frame keypoints into the world (table) frame. The hand's
+   *shape* is rotated into world axes and scaled by the demonstrator's calibration; the hand's
+   *position* (its wrist) is mapped with a translation gain around two origins::
+
+       wrist_w = world_origin + gain · R_tw (wrist_t − tracker_origin)
+       p_w     = wrist_w + R_tw (p_t' − wrist_t)          (p_t' = calibrated landmark)
+
+   Defaults: the tracker is an OpenCV-style camera facing the demonstrator (x image-right,
+   y image-down, z away from the camera), so the demonstrator's right, forward and up are the
+   camera's −x, −z, −y; world x right, y forward (away from the arm), z up. `tracker_origin`
+   (0, 0, 0.5) is a hand held half a metre from the camera, `world_origin` the robot's wrist
+   landmark with the base at zero, `gain` 1 (tracker metres = table metres). The Adroit base
+   can then move ±0.25 m sideways, −0.3…+0.5 m forward and 0…0.2 m up (plus ±0.75 rad of
+   rotation about each axis); targets beyond that are clamped.
+2. `umeyama` — the least-squares similarity transform between two point sets.
+3. `BaseKinematics` converts the aligned pose into the six base joint targets (ARTx, ARTy,
+   ARTz slides then ARRx, ARRy, ARRz hinges of the `forearm` body) and clamps them to their
+   ranges.
+
+Must not import torch, FastAPI or the store.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from backend.sim import constants as C
+
+
+class AlignmentError(ValueError):
+    """Point sets that do not define a transform (too few, degenerate, mismatched shapes)."""
+
+
+def umeyama(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = True
+            ) -> tuple[float, np.ndarray, np.ndarray]:
+    """Least-squares similarity transform dst ≈ s · R @ src + t (Umeyama 1991).
+
+    src, dst: (N, 3) corresponding points, N ≥ 3 and not collinear.
+    Returns (s, R (3, 3) proper rotation, t (3,)); s = 1 when `with_scale` is False.
+    """
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    if src.ndim != 2 or src.shape[1] != 3 or src.shape != dst.shape:
+        raise AlignmentError(f"umeyama needs two (N, 3) arrays, got {src.shape} and {dst.shape}")
+    n = src.shape[0]
+    if n < 3:
+        raise AlignmentError(f"umeyama needs at least 3 points, got {n}")
+    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
+    xs, xd = src - mu_s, dst - mu_d
+    var_s = float(np.sum(xs * xs)) / n
+    if var_s < 1e-18:
+        raise AlignmentError("umeyama: source points coincide")
+    cov = xd.T @ xs / n
+    u, sigma, vt = np.linalg.svd(cov)
+    if sigma[1] < 1e-12 * max(sigma[0], 1e-300):
+        raise AlignmentError("umeyama: points are collinear; rotation is undefined")
+    d = np.ones(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0:  # reflection → flip the weakest axis
+        d[2] = -1.0
+    rot = (u * d) @ vt
+    scale = float(np.sum(sigma * d) / var_s) if with_scale else 1.0
+    trans = mu_d - scale * rot @ mu_s
+    return scale, rot, trans
+
+
+# Camera facing the demonstrator → world: right = −x_cam, forward = −z_cam, up = −y_cam.
+CAMERA_TO_WORLD = np.array([[-1.0, 0.0, 0.0],
+                            [0.0, 0.0, -1.0],
+                            [0.0, -1.0, 0.0]])
+
+
+@dataclass
+class WorkspaceMapping:
+    """Tracker frame → world (table) frame; see the module docstring for the formula."""
+
+    rotation: np.ndarray = field(default_factory=lambda: CAMERA_TO_WORLD.copy())
+    """R_tw (3, 3): tracker axes expressed in world axes."""
+    tracker_origin: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.5]))
+    """Tracker-frame wrist position that maps to `world_origin`, metres."""
+    world_origin: np.ndarray = field(default_factory=lambda: np.array([0.0, -0.27, 0.2]))
+    """World position of the robot's wrist landmark with the base at zero, metres."""
+    gain: float = 1.0
+    """World metres of hand travel per tracker metre (the hand's size is not scaled by it)."""
+
+    def __post_init__(self) -> None:
+        self.rotation = np.asarray(self.rotation, dtype=np.float64)
+        self.tracker_origin = np.asarray(self.tracker_origin, dtype=np.float64)
+        self.world_origin = np.asarray(self.world_origin, dtype=np.float64)
+        if self.rotation.shape != (3, 3) or not np.allclose(
+                self.rotation @ self.rotation.T, np.eye(3), atol=1e-6) or np.linalg.det(
+                self.rotation) < 0:
+            raise ValueError(f"workspace rotation must be a proper 3×3 rotation, got {self.rotation}")
+        if not 0.0 < self.gain <= 10.0:
+            raise ValueError(f"workspace gain must be in (0, 10], got {self.gain}")
+
+    def to_world(self, keypoints: np.ndarray, wrist_index: int = 0) -> np.ndarray:
+        """(21, 3) calibrated tracker-frame keypoints → (21, 3) world keypoints."""
+        wrist_t = keypoints[wrist_index]
+        wrist_w = self.world_origin + self.gain * self.rotation @ (wrist_t - self.tracker_origin)
+        return wrist_w + (keypoints - wrist_t) @ self.rotation.T
+
+    def to_tracker(self, world_keypoints: np.ndarray, wrist_index: int = 0) -> np.ndarray:
+        """Inverse of `to_world` (used by teleoperation and the synthetic demonstrator)."""
+        wrist_w = world_keypoints[..., wrist_index:wrist_index + 1, :]
+        wrist_t = self.tracker_origin + ((wrist_w - self.world_origin) @ self.rotation) / self.gain
+        return wrist_t + (world_keypoints - wrist_w) @ self.rotation
+
+    def to_dict(self) -> dict[str, object]:
+        return {"rotation": self.rotation.tolist(), "tracker_origin": self.tracker_origin.tolist(),
+                "world_origin": self.world_origin.tolist(), "gain": self.gain}
+
+    @classmethod
+    def from_dict(cls, values: dict[str, object]) -> WorkspaceMapping:
+        return cls(**values)  # type: ignore[arg-type]
+
+
+def euler_xyz(rot: np.ndarray) -> np.ndarray:
+    """Intrinsic x-y-z angles (a, b, c) with rot = Rx(a) @ Ry(b) @ Rz(c); |b| < π/2 assumed."""
+    b = np.arcsin(np.clip(rot[0, 2], -1.0, 1.0))
+    a = np.arctan2(-rot[1, 2], rot[2, 2])
+    c = np.arctan2(-rot[0, 1], rot[0, 0])
+    return np.array([a, b, c])
+
+
+def rot_xyz(angles: np.ndarray) -> np.ndarray:
+    """Rx(a) @ Ry(b) @ Rz(c), the inverse of `euler_xyz`."""
+    a, b, c = angles
+    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    return np.array([
+        [cb * cc, -cb * sc, sb],
+        [ca * sc + sa * sb * cc, ca * cc - sa * sb * sc, -sa * cb],
+        [sa * sc - ca * sb * cc, sa * cc + ca * sb * sc, ca * cb],
+    ])
+
+
+@dataclass(frozen=True)
+class BasePose:
+    """A base target: the six joint values and whether clamping changed them."""
+
+    q: np.ndarray  # (6,) ARTx, ARTy, ARTz (m), ARRx, ARRy, ARRz (rad), clamped
+    clamped: bool
+    unclamped: np.ndarray  # (6,) what the alignment asked for
+
+
+class BaseKinematics:
+    """Forward and inverse kinematics of the Adroit base (the `forearm` body's six joints).
+
+    MuJoCo applies a body's joints in order in the body frame: the three slides move the body
+    along its zero-pose axes, then the hinges compose intrinsically, so the forearm pose is
+    p = p0 + R0 @ q[:3], R = R0 @ Rx(q3) @ Ry(q4) @ Rz(q5). Both directions are closed form.
+    """
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "forearm")
+        if body < 0:
+            raise ValueError("model has no 'forearm' body: not an Adroit relocate-style model")
+        if model.body_parentid[body] != 0:
+            raise ValueError("the forearm body must be a child of the world")
+        self.p0 = model.body_pos[body].copy()
+        rot0 = np.zeros(9)
+        mujoco.mju_quat2Mat(rot0, model.body_quat[body])
+        self.R0 = rot0.reshape(3, 3)
+        ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n) for n in C.BASE_JOINTS]
+        if min(ids) < 0:
+            raise ValueError(f"model lacks base joints {C.BASE_JOINTS}")
+        axes = model.jnt_axis[ids]
+        if not np.allclose(axes, np.vstack([np.eye(3), np.eye(3)])):
+            raise ValueError("base joints must be slides then hinges along the body's x, y, z")
+        self.qpos_index = model.jnt_qposadr[ids].copy()
+        self.lower = model.jnt_range[ids, 0].copy()
+        self.upper = model.jnt_range[ids, 1].copy()
+
+    def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """q (6,) → forearm (R (3, 3), p (3,)) in world."""
+        return self.R0 @ rot_xyz(q[3:]), self.p0 + self.R0 @ q[:3]
+
+    def inverse(self, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """Forearm world pose → unclamped base joints (6,)."""
+        return np.concatenate([self.R0.T @ (pos - self.p0), euler_xyz(self.R0.T @ rot)])
+
+    def clamp(self, q: np.ndarray) -> BasePose:
+        clamped = np.clip(q, self.lower, self.upper)
+        return BasePose(q=clamped, clamped=bool(np.any(clamped != q)), unclamped=q.copy())
+
+    def transform_points(self, q: np.ndarray, ref_points: np.ndarray) -> np.ndarray:
+        """Points given in world at base zero (N, 3) → where they are with base joints q."""
+        rot, pos = self.forward(q)
+        local = (ref_points - self.p0) @ self.R0  # into the forearm frame at zero
+        return local @ rot.T + pos
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """The result of aligning one frame: base target and the human→reference transform."""
+
+    base: BasePose
+    rotation: np.ndarray  # (3, 3) robot reference frame → world
+    translation: np.ndarray  # (3,)
+    scale: float  # Umeyama's residual scale (≈1 after calibration), for diagnostics
+    rms_m: float  # RMS residual of the palm pattern after the rigid fit
+
+    def to_reference(self, world_points: np.ndarray) -> np.ndarray:
+        """World points → the robot's base-zero frame (where finger IK works)."""
+        return (world_points - self.translation) @ self.rotation
+
+
+@dataclass(frozen=True)
+class PalmFit:
+    """The rigid placement of the robot's palm pattern onto the human's."""
+
+    rotation: np.ndarray  # (3, 3) robot base-zero frame → world
+    centroid: np.ndarray  # (3,) human palm-pattern centroid, world
+    scale: float  # Umeyama's residual scale (≈1 after calibration), for diagnostics
+    rms_m: float  # RMS residual of the pattern after the rigid fit
+
+
+def fit_palm(human_palm: np.ndarray, robot_palm: np.ndarray) -> PalmFit:
+    """Umeyama fit of the robot's base-zero palm pattern onto the human's ((N, 3) each).
+
+    The translation is the rigid one (centroids coincide, scale 1) because the calibration
+    already sized the human hand to the robot's; the fitted scale is kept for diagnostics.
+    """
+    scale, rot, _ = umeyama(robot_palm, human_palm, with_scale=True)
+    centroid = human_palm.mean(axis=0)
+    residual = (robot_palm - robot_palm.mean(axis=0)) @ rot.T + centroid - human_palm
+    rms = float(np.sqrt(np.mean(np.sum(residual * residual, axis=1))))
+    return PalmFit(rotation=rot, centroid=centroid, scale=scale, rms_m=rms)
+
+
+def base_target(rotation: np.ndarray, centroid: np.ndarray, robot_palm: np.ndarray,
+                base: BaseKinematics, *, scale: float = 1.0, rms_m: float = 0.0) -> Alignment:
+    """The base joints that put the robot's palm pattern (base-zero, (N, 3)) at `centroid`
+    with `rotation`, clamped to the base ranges."""
+    trans = centroid - rotation @ robot_palm.mean(axis=0)
+    q = base.inverse(rotation @ base.R0, rotation @ base.p0 + trans)
+    return Alignment(base=base.clamp(q), rotation=rotation, translation=trans, scale=scale,
+                     rms_m=rms_m)
+
+
+def align_base(human_palm: np.ndarray, robot_palm: np.ndarray, base: BaseKinematics
+               ) -> Alignment:
+    """`fit_palm` then `base_target`: one frame's base target from the palm patterns."""
+    fit = fit_palm(human_palm, robot_palm)
+    return base_target(fit.rotation, fit.centroid, robot_palm, base, scale=fit.scale,
+                       rms_m=fit.rms_m)
+
+
+def rotation_log(rot: np.ndarray) -> np.ndarray:
+    """Rotation matrix → rotation vector (3,) (axis × angle, angle in [0, π])."""
+    cos = np.clip((np.trace(rot) - 1.0) / 2.0, -1.0, 1.0)
+    angle = float(np.arccos(cos))
+    vec = np.array([rot[2, 1] - rot[1, 2], rot[0, 2] - rot[2, 0], rot[1, 0] - rot[0, 1]])
+    if angle < 1e-8:
+        return 0.5 * vec
+    if np.pi - angle < 1e-6:  # near π the antisymmetric part vanishes: use the diagonal
+        axis = np.sqrt(np.maximum((np.diag(rot) + 1.0) / 2.0, 0.0))
+        axis *= np.sign(vec + (vec == 0))
+        return angle * axis / np.linalg.norm(axis)
+    return angle * vec / (2.0 * np.sin(angle))
+
+
+def rotation_exp(vec: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) → rotation matrix (Rodrigues)."""
+    angle = float(np.linalg.norm(vec))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = vec / angle
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * kx @ kx

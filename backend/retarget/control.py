@@ -1,0 +1,271 @@
+"""Control modes: how retargeted joint targets become actuator commands (thesis 2.2.2, 5.1).
+
+Both modes take the 30 joint targets q* (actuator order: 6 base, 2 wrist, 22 fingers) and
+their rate q̇* from the retargeter, and turn them into an action in [−1, 1] and the actuator
+`ctrl` it stands for.
+
+**Position** (default; the Adroit MDP as DAPG uses it). The Adroit position servos do not land
+where they are told: the base actuators have gain 500 and bias −200, so a command c settles at
+2.5·c before gravity pulls it down, and the finger servos (gain 1) sag under gravity. The
+command therefore inverts the servo model, with gravity and damping feed-forward::
+
+    ctrl = (kp·q* + g(q) + d·q̇* + I) / gain        (per joint; kp = −biasprm₁, gain = gainprm₀)
+
+where g is MuJoCo's bias force at the current state (gravity, Coriolis), d the joint damping
+and I an integral of the tracking error on the base and wrist only, which absorbs loads the
+model does not know (the held ball). The fingers get no integral term: a finger blocked by the
+object should press as hard as the demonstrator's target says, not wind up.
+
+**Velocity** (thesis 5.1: the demonstrator's motion applied as joint-velocity targets). The
+simulation's actuators are switched to velocity servos, force = kv·(ctrl − q̇), and the
+command is the demonstrator's joint velocity plus a position-error term that keeps it from
+drifting, with gravity feed-forward::
+
+    ctrl = clip(q̇* + k·(q* − q) + g(q)/kv, ±v_max),   action = ctrl / v_max
+
+The observation then also carries the hand's joint velocities (what the actuators act on):
+`obs = [task observation (39 for relocate), qvel of the 24 hand joints WRJ1…THJ0]` → 63
+for relocate, as in the thesis.
+
+Must not import torch, FastAPI or the store.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import asdict, dataclass
+from typing import Any, ClassVar
+
+import mujoco
+import numpy as np
+
+from backend.sim.env import Simulation
+
+CONTROL_MODES = ("position", "velocity")
+
+
+class ControlMode(ABC):
+    """Turns joint targets into actions for one simulation (one instance per session)."""
+
+    name: ClassVar[str]
+
+    def configure(self, sim: Simulation) -> None:
+        """Adapt a simulation to this mode (called once per simulation, PSO forks included)."""
+        self._dof = sim.model.jnt_dofadr[sim.model.actuator_trnid[:, 0]].copy()
+        self._qpos = sim.model.jnt_qposadr[sim.model.actuator_trnid[:, 0]].copy()
+
+    @abstractmethod
+    def command(self, sim: Simulation, q_target: np.ndarray, qd_target: np.ndarray
+                ) -> np.ndarray:
+        """Action (nu,) in [−1, 1] for joint targets (nu,) and their rates (nu,)."""
+
+    @abstractmethod
+    def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
+        """The actuator ctrl an action stands for."""
+
+    @abstractmethod
+    def target_gain(self) -> np.ndarray:
+        """d action / d joint target (nu,): how PSO turns target offsets into actions."""
+
+    def observe(self, sim: Simulation) -> np.ndarray:
+        return sim.observe()
+
+    def reset(self) -> None:
+        """Forget per-episode state (integrators)."""
+
+    def apply(self, sim: Simulation, action: np.ndarray) -> None:
+        """Advance `sim` one control step under `action`."""
+        sim.apply_ctrl(self.action_to_ctrl(action))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"mode": self.name}
+
+
+@dataclass(frozen=True)
+class PositionControlConfig:
+    """Settings of position control's servo compensation."""
+
+    gravity_feedforward: bool = True
+    """Add MuJoCo's bias force g(q) so the servos do not sag."""
+    damping_feedforward: bool = True
+    """Add joint damping × target rate so moving targets are not tracked late."""
+    base_stiffness: float = 4.0
+    """Extra stiffness of the base slides as a multiple of the servo's own kp (0 disables);
+    the servos alone lag a moving hand by centimetres (stable up to ≥ 8 when measured)."""
+    rotation_stiffness: float = 0.5
+    """The same for the base hinges and the wrist. Lower: with ~0.5 kg·m² about a pivot half
+    a metre behind the palm, a stiffer hinge oscillates at the 100 Hz control rate (2.5 did)."""
+    base_damping_ratio: float = 0.9
+    """Damping ratio of the stiffened base/wrist servo (sets the velocity-error gain)."""
+    inertia_feedforward: bool = False
+    """Add the base/wrist inertia × target acceleration. Off by default: differencing tracker
+    targets twice turns millimetres of tracking noise into large force noise (measured:
+    grasp-site error 7 → 42 mm at 3 mm tracking noise)."""
+    integral_gain: float = 1.0
+    """Integral gain on base and wrist tracking error, 1/s (0 disables)."""
+    integral_limit: float = 0.1
+    """Bound of the integral term as a fraction of each actuator's force range."""
+
+
+class PositionControl(ControlMode):
+    """The Adroit position servos with feed-forward and integral correction."""
+
+    name = "position"
+
+    def __init__(self, config: PositionControlConfig | None = None) -> None:
+        self.config = config or PositionControlConfig()
+        self._integral: np.ndarray | None = None
+
+    def configure(self, sim: Simulation) -> None:
+        super().configure(sim)
+        m = sim.model
+        self.gain = m.actuator_gainprm[:, 0].copy()
+        self.kp = -m.actuator_biasprm[:, 1].copy()
+        self.damping = m.dof_damping[self._dof].copy()
+        self.low, self.high = m.actuator_ctrlrange[:, 0].copy(), m.actuator_ctrlrange[:, 1].copy()
+        self.act_mean = sim.task.act_mean
+        self.act_rng = sim.task.act_rng
+        self.dt = m.opt.timestep * sim.frame_skip
+        # Feedback and integral on base + wrist (first 8 actuators): they carry the hand and
+        # the load; fingers keep the servo's own compliance (see the module docstring).
+        self._integrated = np.zeros(m.nu, dtype=bool)
+        self._integrated[:8] = True
+        mass = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, sim.data, mass)
+        inertia = np.diag(mass)[self._dof]
+        stiffness = np.zeros(m.nu)
+        stiffness[:3] = self.config.base_stiffness
+        stiffness[3:8] = self.config.rotation_stiffness
+        self.k_fb = stiffness * self.kp
+        total_k = self.kp + self.k_fb
+        critical = 2.0 * np.sqrt(total_k * inertia)
+        self.d_fb = np.where(self._integrated, np.maximum(
+            self.config.base_damping_ratio * critical - self.damping, 0.0), 0.0)
+        self.inertia = np.where(self._integrated, inertia, 0.0)
+        self._prev_qd: np.ndarray | None = None
+        self._integral_max = self.config.integral_limit * self.gain * (self.high - self.low)
+        self._integral = np.zeros(m.nu)
+
+    def reset(self) -> None:
+        if self._integral is not None:
+            self._integral[:] = 0.0
+        self._prev_qd = None
+
+    def command(self, sim, q_target, qd_target):
+        data = sim.data
+        force = self.kp * q_target
+        if self.config.gravity_feedforward:
+            force = force + data.qfrc_bias[self._dof]
+        if self.config.damping_feedforward:
+            force = force + self.damping * qd_target
+        if self.config.inertia_feedforward:
+            if self._prev_qd is not None:
+                force = force + self.inertia * (qd_target - self._prev_qd) / self.dt
+            self._prev_qd = np.array(qd_target, dtype=np.float64)
+        error = q_target - data.qpos[self._qpos]
+        force = force + self.k_fb * error + self.d_fb * (qd_target - data.qvel[self._dof])
+        if self.config.integral_gain > 0:
+            self._integral += np.where(self._integrated,
+                                       self.config.integral_gain * self.kp * error * self.dt, 0.0)
+            np.clip(self._integral, -self._integral_max, self._integral_max, out=self._integral)
+            force = force + self._integral
+        ctrl = np.clip(force / self.gain, self.low, self.high)
+        return np.clip((ctrl - self.act_mean) / self.act_rng, -1.0, 1.0)
+
+    def action_to_ctrl(self, action):
+        return self.act_mean + np.clip(action, -1.0, 1.0) * self.act_rng
+
+    def target_gain(self):
+        return (self.kp + self.k_fb) / self.gain / self.act_rng
+
+    def to_dict(self):
+        return {"mode": self.name, **asdict(self.config)}
+
+
+@dataclass(frozen=True)
+class VelocityControlConfig:
+    """Settings of velocity control (velocity servos on every actuated joint)."""
+
+    time_constant: float = 0.01
+    """Velocity-servo time constant, s: kv = joint inertia (diagonal of M) / time_constant."""
+    position_gain: float = 20.0
+    """k in ctrl = q̇* + k (q* − q), 1/s: keeps the integrated motion on the targets."""
+    v_max_base: float = 2.0
+    """Largest base velocity target, m/s or rad/s (action ±1)."""
+    v_max_hand: float = 8.0
+    """Largest wrist/finger velocity target, rad/s (action ±1)."""
+    gravity_feedforward: bool = True
+    """Add g(q)/kv so the velocity servos hold their weight."""
+
+    def __post_init__(self) -> None:
+        if self.time_constant < 0.002:
+            raise ValueError(f"time_constant {self.time_constant} s is below one timestep")
+
+
+class VelocityControl(ControlMode):
+    """Velocity servos driven by the demonstrator's joint velocities (see module docstring)."""
+
+    name = "velocity"
+
+    def __init__(self, config: VelocityControlConfig | None = None) -> None:
+        self.config = config or VelocityControlConfig()
+
+    def configure(self, sim: Simulation) -> None:
+        super().configure(sim)
+        m, cfg = sim.model, self.config
+        mass = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, sim.data, mass)
+        damping = m.dof_damping[self._dof]
+        # kv from the inertia, but never below twice the joint's passive damping: a servo
+        # weaker than the damping (the base hinges: 20 N·m·s against kv ≈ 1) hardly moves.
+        kv = np.maximum(np.diag(mass)[self._dof] / cfg.time_constant, 2.0 * damping)
+        self._damping_factor = 1.0 + damping / kv
+        v_max = np.full(m.nu, cfg.v_max_hand)
+        v_max[:6] = cfg.v_max_base
+        # Velocity servo: force = kv·ctrl − kv·q̇ (MuJoCo affine bias on the joint velocity).
+        m.actuator_gainprm[:, :3] = 0.0
+        m.actuator_gainprm[:, 0] = kv
+        m.actuator_biasprm[:, :3] = 0.0
+        m.actuator_biasprm[:, 2] = -kv
+        m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1] = -v_max, v_max
+        m.actuator_ctrllimited[:] = 1
+        m.actuator_forcelimited[:] = 0
+        # Stiff velocity servos on a coupled arm are unstable under explicit Euler (the
+        # effective inertia along some directions is far below the diagonal); implicitfast
+        # integrates the servo's velocity feedback implicitly. This is part of the velocity
+        # MDP, like its actuators; position control keeps the task's own integrator.
+        m.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        self.kv, self.v_max = kv, v_max
+        self._hand_dofs = np.arange(6, m.nu)
+
+    def command(self, sim, q_target, qd_target):
+        data = sim.data
+        # Steady state of kv·(ctrl − v) = damping·v: scale the wanted velocity up accordingly.
+        wanted = qd_target + self.config.position_gain * (q_target - data.qpos[self._qpos])
+        ctrl = wanted * self._damping_factor
+        if self.config.gravity_feedforward:
+            ctrl = ctrl + data.qfrc_bias[self._dof] / self.kv
+        return np.clip(ctrl / self.v_max, -1.0, 1.0)
+
+    def action_to_ctrl(self, action):
+        return np.clip(action, -1.0, 1.0) * self.v_max
+
+    def target_gain(self):
+        return self.config.position_gain * self._damping_factor / self.v_max
+
+    def observe(self, sim):
+        return np.concatenate([sim.observe(), sim.data.qvel[self._hand_dofs]])
+
+    def to_dict(self):
+        return {"mode": self.name, **asdict(self.config)}
+
+
+def make_control(mode: str, **settings: Any) -> ControlMode:
+    """A control mode by name ('position' or 'velocity'), with config overrides."""
+    if mode == "position":
+        return PositionControl(PositionControlConfig(**settings))
+    if mode == "velocity":
+        return VelocityControl(VelocityControlConfig(**settings))
+    raise ValueError(f"unknown control mode {mode!r}; expected one of {', '.join(CONTROL_MODES)}")
+
+

@@ -1,0 +1,216 @@
+"""Finger inverse kinematics: landmark targets in the hand's frame → 22 finger joint angles.
+
+`HandKinematics` is a kinematic-only copy of the Adroit hand (base, wrist and the object
+removed, so the forearm is welded at its base-zero pose and the wrist is straight): its 21
+`LANDMARK_FRAMES` are the robot's counterparts of the MediaPipe landmarks. It gives the robot
+palm pattern for the base alignment and forward kinematics for the synthetic demonstrator.
+
+`FingerIK` solves 16 position targets (each finger's middle joints and tip, the little finger's
+knuckle) with `mink` (a maintained differential-IK library on MuJoCo, QP solver `daqp`) under
+the joint limits, warm-started from the previous frame's solution so that one or two QP
+iterations per frame track a moving hand. A hand-rolled damped least-squares step is faster
+(DESIGN: ~0.09 ms vs ~0.45 ms) but clipping at the limits costs accuracy; mink keeps the limits
+inside the QP, and one iteration fits the 1 ms frame budget, so it is the solver here.
+
+Must not import torch, FastAPI or the store.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import mink
+import mujoco
+import numpy as np
+
+from backend.retarget import keypoints as K
+from backend.sim import constants as C
+from backend.sim.tasks import Task
+
+log = logging.getLogger(__name__)
+
+# Robot frame of each MediaPipe landmark (index = landmark index).
+LANDMARK_FRAMES: tuple[tuple[str, str], ...] = (
+    ("palm", "body"),  # wrist: the WRJ0 axis at the base of the palm
+    ("thbase", "body"), ("thhub", "body"), ("thdistal", "body"), ("S_thtip", "site"),
+    ("ffknuckle", "body"), ("ffmiddle", "body"), ("ffdistal", "body"), ("S_fftip", "site"),
+    ("mfknuckle", "body"), ("mfmiddle", "body"), ("mfdistal", "body"), ("S_mftip", "site"),
+    ("rfknuckle", "body"), ("rfmiddle", "body"), ("rfdistal", "body"), ("S_rftip", "site"),
+    ("lfknuckle", "body"), ("lfmiddle", "body"), ("lfdistal", "body"), ("S_lftip", "site"),
+)
+
+# Landmarks that are IK targets: everything that moves with the finger joints.
+IK_TARGETS: tuple[int, ...] = (
+    K.THUMB_MCP, K.THUMB_IP, K.THUMB_TIP,
+    K.INDEX_PIP, K.INDEX_DIP, K.INDEX_TIP,
+    K.MIDDLE_PIP, K.MIDDLE_DIP, K.MIDDLE_TIP,
+    K.RING_PIP, K.RING_DIP, K.RING_TIP,
+    K.PINKY_MCP, K.PINKY_PIP, K.PINKY_DIP, K.PINKY_TIP,
+)
+TIP_LANDMARKS = (K.THUMB_TIP, K.INDEX_TIP, K.MIDDLE_TIP, K.RING_TIP, K.PINKY_TIP)
+
+# The 22 finger joints driven by IK (the wrist joints WRJ1/WRJ0 are held straight: a hand
+# tracker sees no forearm, so wrist flexion and base rotation cannot be told apart).
+FINGER_JOINTS = tuple(a[2:] for a in C.FINGER_ACTUATORS[2:])
+
+
+@dataclass(frozen=True)
+class IKConfig:
+    """Settings of the finger IK."""
+
+    tip_cost: float = 1.0
+    """Weight of fingertip position targets."""
+    joint_cost: float = 0.4
+    """Weight of intermediate-joint (PIP, DIP, thumb MCP/IP, little knuckle) targets."""
+    posture_cost: float = 1e-3
+    """Pull towards the previous solution's neighbourhood (regularises redundant fingers)."""
+    damping: float = 1e-3
+    """Levenberg-Marquardt damping of the QP."""
+    iterations: int = 1
+    """QP iterations per frame (warm start makes one enough at 100 Hz)."""
+    solver: str = "daqp"
+    """qpsolvers backend used by mink."""
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1:
+            raise ValueError(f"IK iterations must be ≥ 1, got {self.iterations}")
+        if min(self.tip_cost, self.joint_cost) <= 0:
+            raise ValueError("IK target costs must be positive")
+
+
+def _hand_only_spec(task: Task) -> mujoco.MjSpec:
+    spec = mujoco.MjSpec.from_file(str(C.task_xml(task.name)))
+    for name in (*C.BASE_JOINTS, "WRJ1", "WRJ0"):
+        spec.delete(spec.joint(name))
+    obj = spec.body("Object")
+    if obj is not None:
+        spec.delete(obj)
+    for sensor in list(spec.sensors):
+        spec.delete(sensor)
+    for tendon in list(spec.tendons):  # joint-coupling tendons reference the deleted wrist
+        spec.delete(tendon)
+    for actuator in list(spec.actuators):
+        spec.delete(actuator)
+    return spec
+
+
+class HandKinematics:
+    """Kinematic model of the hand with the base at zero and the wrist straight.
+
+    `bone_scale` (body or site name → factor) lengthens individual bones, for hands with other
+    proportions (the synthetic demonstrator); the retargeter uses the unscaled robot hand.
+    Positions are world coordinates of the base-zero pose ("reference frame").
+    """
+
+    def __init__(self, task: Task, bone_scale: Mapping[str, float] | None = None) -> None:
+        self.model = _hand_only_spec(task).compile()
+        for name, factor in (bone_scale or {}).items():
+            body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
+            if body >= 0:
+                self.model.body_pos[body] *= factor
+                continue
+            site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, name)
+            if site < 0:
+                raise KeyError(f"bone_scale names {name!r}, which is no body or site of the hand")
+            self.model.site_pos[site] *= factor
+        self.data = mujoco.MjData(self.model)
+        names = [mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_JOINT, j)
+                 for j in range(self.model.njnt)]
+        if tuple(names) != FINGER_JOINTS:
+            raise RuntimeError(f"hand-only model joints {names} differ from {FINGER_JOINTS}")
+        self.lower = self.model.jnt_range[:, 0].copy()
+        self.upper = self.model.jnt_range[:, 1].copy()
+        self._frames = []
+        for name, kind in LANDMARK_FRAMES:
+            obj = mujoco.mjtObj.mjOBJ_BODY if kind == "body" else mujoco.mjtObj.mjOBJ_SITE
+            self._frames.append((kind, mujoco.mj_name2id(self.model, obj, name)))
+        self._body_rows = np.array([i for i, (k, _) in enumerate(self._frames) if k == "body"])
+        self._body_ids = np.array([fid for k, fid in self._frames if k == "body"])
+        self._site_rows = np.array([i for i, (k, _) in enumerate(self._frames) if k == "site"])
+        self._site_ids = np.array([fid for k, fid in self._frames if k == "site"])
+        self.rest = self.landmarks(np.zeros(self.model.nq))
+
+    def landmarks(self, q: np.ndarray) -> np.ndarray:
+        """Finger joints (22,) → the 21 landmark positions (21, 3), reference frame."""
+        self.data.qpos[:] = q
+        mujoco.mj_kinematics(self.model, self.data)
+        return self.read_landmarks(self.data)
+
+    def read_landmarks(self, data: mujoco.MjData) -> np.ndarray:
+        out = np.empty((K.NUM_LANDMARKS, 3))
+        out[self._body_rows] = data.xpos[self._body_ids]
+        out[self._site_rows] = data.site_xpos[self._site_ids]
+        return out
+
+    @property
+    def palm_points(self) -> np.ndarray:
+        """The wrist + knuckle pattern (len(PALM_POINTS), 3) at rest, for the base alignment."""
+        return self.rest[list(K.PALM_POINTS)]
+
+    def finger_lengths(self) -> dict[str, float]:
+        """Sum of bone lengths per finger chain (pose independent), metres."""
+        lengths = K.bone_lengths(self.rest)
+        out = {}
+        for finger, chain in K.FINGERS.items():
+            bones = [i for i, (a, b) in enumerate(K.BONES) if a in chain and b in chain]
+            out[finger] = float(lengths[bones].sum())
+        return out
+
+
+def finger_qpos_index(model: mujoco.MjModel) -> np.ndarray:
+    """qpos addresses of the 22 IK finger joints in a full task model."""
+    ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n) for n in FINGER_JOINTS]
+    if min(ids) < 0:
+        raise ValueError("model lacks some Adroit finger joints")
+    return model.jnt_qposadr[ids].copy()
+
+
+class FingerIK:
+    """Warm-started mink IK of the 16 finger targets (see the module docstring)."""
+
+    def __init__(self, hand: HandKinematics, config: IKConfig | None = None) -> None:
+        self.hand = hand
+        self.config = config or IKConfig()
+        self.configuration = mink.Configuration(hand.model)
+        cfg = self.config
+        self.tasks = []
+        for index in IK_TARGETS:
+            name, kind = LANDMARK_FRAMES[index]
+            cost = cfg.tip_cost if index in TIP_LANDMARKS else cfg.joint_cost
+            self.tasks.append(mink.FrameTask(name, kind, position_cost=cost, orientation_cost=0.0))
+        self.posture = mink.PostureTask(hand.model, cost=cfg.posture_cost)
+        self.limits = [mink.ConfigurationLimit(hand.model)]
+        self.reset()
+
+    def reset(self, q: np.ndarray | None = None) -> None:
+        """Restart from q (22,) (default: the open hand)."""
+        q0 = np.zeros(self.hand.model.nq) if q is None else np.asarray(q, dtype=np.float64)
+        self.q = np.clip(q0, self.hand.lower, self.hand.upper)
+        self.configuration.update(self.q)
+
+    def solve(self, targets: np.ndarray, *, iterations: int | None = None) -> np.ndarray:
+        """targets: (16, 3) positions of the `IK_TARGETS` landmarks, reference frame.
+
+        Returns the finger joints (22,), within limits; the solver state keeps them for the
+        next frame's warm start.
+        """
+        if targets.shape != (len(IK_TARGETS), 3):
+            raise ValueError(f"IK targets must have shape ({len(IK_TARGETS)}, 3), got {targets.shape}")
+        for task, target in zip(self.tasks, targets, strict=True):
+            task.set_target(mink.SE3.from_translation(target))
+        self.posture.set_target(self.q)
+        tasks = [*self.tasks, self.posture]
+        for _ in range(iterations or self.config.iterations):
+            velocity = mink.solve_ik(self.configuration, tasks, 1.0, self.config.solver,
+                                     damping=self.config.damping, limits=self.limits)
+            self.configuration.integrate_inplace(velocity, 1.0)
+        # integrate_inplace can leave q a hair outside a limit; keep the contract exact.
+        self.q = np.clip(self.configuration.q, self.hand.lower, self.hand.upper)
+        return self.q.copy()
+
+    def target_errors(self, targets: np.ndarray) -> np.ndarray:
+        """Distance of each target landmark from its target at the current solution (16,)."""
+        reached = self.hand.landmarks(self.q)[list(IK_TARGETS)]
+        return np.linalg.norm(reached - targets, axis=1)

@@ -1,0 +1,506 @@
+"""Particle swarm grasp refinement (thesis 3.3, appendix A.3) with pyswarms.
+
+While the palm is within `activation_distance` of the object, each control step's 30 joint
+targets y (from base alignment + IK) are refined: a particle x is an offset of those targets,
+normalised by a per-joint search radius, and its energy is
+
+    E(x) = w_pose · E_pose(x, y) + w_task · E_task(x, object)
+
+where E_pose is the mean squared normalised deviation from the IK targets and E_task is
+measured by *simulating* the particle's action for one control step from the current state
+(a fork of the session's simulation, so gravity, contacts and the servos' sag are in it):
+
+* fingertips far from the object surface (thumb weighted double),
+* missing contacts (thumb–object, finger–object, palm–object; opposition is what holds),
+* too little grip force (hand–object normal force, up to a cap),
+* the object moving relative to the palm (pushing it away, slipping, dropping).
+
+The swarm is `pyswarms.single.GlobalBestPSO` in inertia form; the thesis's constriction-form
+coefficients (c1 2.8, c2 1.3, χ from φ = 4.1) are w 0.7298, c1 2.044, c2 0.949. Particle 0 is the
+IK solution itself and particle 1 the previous step's best offset, so the result is never
+worse than the seed: `refine` returns the best evaluated particle. Initial velocities are
+drawn symmetric (pyswarms' default is 0…1, i.e. always positive); boundaries clip.
+
+Particles are simulated on a small thread pool (MuJoCo releases the GIL in mj_step), each
+thread with its own simulation. pyswarms is configured not to write `report.log` and not to
+touch the root logger, and runs without its progress bar; its randomness comes from numpy's
+global generator, which is seeded per call from this object's own generator and restored.
+
+Must not import torch, FastAPI or the store.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import logging
+import os
+import tempfile
+import threading
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from backend.retarget.control import ControlMode
+from backend.sim import constants as C
+from backend.sim.env import Simulation
+from backend.sim.tasks import Task
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PSOConfig:
+    """Settings of the PSO grasp refinement (stored with every demo recorded with it)."""
+
+    n_particles: int = 16
+    """Swarm size (thesis: 16)."""
+    iterations: int = 5
+    """Optimisation steps per control step (thesis: 5)."""
+    w: float = 0.7298
+    """Inertia weight (constriction factor χ of the thesis's c1 2.8 / c2 1.3)."""
+    c1: float = 2.044
+    """Cognitive coefficient, χ · 2.8."""
+    c2: float = 0.949
+    """Social coefficient, χ · 1.3."""
+    ftol: float = 5e-5
+    """Stop early when the best energy improves by less than this (relative; thesis 5e-5)."""
+    ftol_iter: int = 1
+    """Iterations the ftol criterion must hold before stopping."""
+    activation_distance: float = 0.075
+    """PSO runs while ‖palm − object‖ is below this, metres (thesis: 0.075)."""
+    radius_base_m: float = 0.0
+    """Search radius of the base slide targets, metres. 0 by default: moving the arm to
+    chase a one-step energy displaced the hand and lost more grasps than it saved."""
+    radius_base_rad: float = 0.0
+    """Search radius of the base rotation targets, radians (0: see radius_base_m; a
+    hundredth of a radian moves the hand 5 mm)."""
+    radius_wrist_rad: float = 0.0
+    """Search radius of the wrist targets, radians (0: see radius_base_m)."""
+    radius_finger_rad: float = 0.3
+    """Search radius of the finger targets, radians."""
+    grasp_ramp_m: tuple[float, float] = (0.06, 0.035)
+    """Palm–object distances over which the grasp terms of E_task fade in (see
+    `GraspEnergy.components`)."""
+    init_spread: float = 0.3
+    """Std of the initial particles around the IK seed, in units of the radius."""
+    synergy_range: tuple[float, float] = (-0.2, 0.8)
+    """Initial particles are also moved along the hand's closing synergy by an amount drawn
+    from this range (units of the radius): closing more or less is the likeliest fix."""
+    velocity_clamp: float = 0.5
+    """Particle speeds are clamped to ±this (units of the radius); initial speeds uniform in it."""
+    w_pose: float = 0.15
+    """Weight of E_pose's first part: stay close to the IK targets (what was shown)."""
+    w_smooth: float = 1.0
+    """Weight of E_pose's second part: stay close to the previous step's refinement, so a
+    refinement persists instead of flickering from one random particle to the next."""
+    w_task: float = 1.0
+    """Weight of E_task (secure grasp)."""
+    w_gap: float = 1.0
+    """E_task: finger–surface gap term."""
+    w_contact: float = 1.0
+    """E_task: missing-contact term."""
+    w_force: float = 1.0
+    """E_task: grip-force term."""
+    w_slip: float = 0.5
+    """E_task: object motion relative to the palm (push-away, slip)."""
+    squeeze_depth_m: float = 0.01
+    """How far inside the object surface a finger target may lie before it counts as
+    over-squeezing (the position servos press with ≈ kp × the depth's joint angle)."""
+    grip_force_n: float = 8.0
+    """Total hand–object normal force that counts as a firm grip, newtons (the ball weighs
+    1.8 N; friction 1 between two opposing sides then holds it with margin)."""
+    threads: int = 2
+    """Threads simulating particles (one simulation each)."""
+    seed: int | None = None
+    """Seed of the swarm's randomness (None: fresh entropy)."""
+
+    def __post_init__(self) -> None:
+        if self.n_particles < 2:
+            raise ValueError(f"PSO needs at least 2 particles, got {self.n_particles}")
+        if self.iterations < 1:
+            raise ValueError(f"PSO iterations must be ≥ 1, got {self.iterations}")
+        if self.threads < 1:
+            raise ValueError(f"PSO threads must be ≥ 1, got {self.threads}")
+        if self.activation_distance <= 0:
+            raise ValueError("activation_distance must be positive")
+
+
+@dataclass(frozen=True)
+class PSOResult:
+    """One refinement: the chosen action and what the swarm found."""
+
+    action: np.ndarray  # (nu,) in [-1, 1]
+    energy: float  # energy of `action` (≤ seed_energy)
+    seed_energy: float  # energy of the IK action itself
+    offset: np.ndarray  # (nu,) chosen joint-target offset, rad or m (0 = the IK targets)
+    iterations: int  # iterations run (ftol may stop early)
+    evaluations: int  # particles simulated
+
+
+# The direction in which a hand closes, per Adroit actuator (6 base, 2 wrist, 22 fingers):
+# flexion of every finger joint, the thumb rotating into opposition and flexing (its IP joint
+# THJ0 flexes towards negative angles), abduction joints unchanged.
+_CLOSING = {"FFJ2": 1, "FFJ1": 1, "FFJ0": 1, "MFJ2": 1, "MFJ1": 1, "MFJ0": 1,
+            "RFJ2": 1, "RFJ1": 1, "RFJ0": 1, "LFJ4": 0.5, "LFJ2": 1, "LFJ1": 1, "LFJ0": 1,
+            "THJ4": 1, "THJ3": 1, "THJ2": 0.5, "THJ0": -1}
+
+
+def closing_synergy(model: mujoco.MjModel) -> np.ndarray:
+    """(nu,) unit-free closing direction over the actuators (see `_CLOSING`)."""
+    out = np.zeros(model.nu)
+    for a in range(model.nu):
+        joint = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, model.actuator_trnid[a, 0])
+        out[a] = _CLOSING.get(joint or "", 0.0)
+    return out
+
+
+# ---------------------------------------------------------------------- pyswarms set-up
+_LOG_CFG_LOCK = threading.Lock()
+_LOG_CFG_PATH: str | None = None
+
+
+def _quiet_log_config() -> str:
+    """A logging config file that changes nothing (incremental, no handlers).
+
+    pyswarms' Reporter, built by every optimiser and at import, reads the file named by
+    $LOG_CFG; without one it installs a root handler and opens ./report.log.
+    """
+    global _LOG_CFG_PATH
+    if _LOG_CFG_PATH is None:
+        fd, path = tempfile.mkstemp(prefix="dexstudio-pyswarms-", suffix=".yaml")
+        with os.fdopen(fd, "w") as fh:
+            fh.write("version: 1\nincremental: true\n")
+        atexit.register(_remove_quietly, path)
+        _LOG_CFG_PATH = path
+    return _LOG_CFG_PATH
+
+
+def _remove_quietly(path: str) -> None:
+    with contextlib.suppress(FileNotFoundError):  # already gone: nothing to clean
+        os.unlink(path)
+
+
+@contextlib.contextmanager
+def _pyswarms_env() -> Iterator[None]:
+    with _LOG_CFG_LOCK:
+        previous = os.environ.get("LOG_CFG")
+        os.environ["LOG_CFG"] = _quiet_log_config()
+        try:
+            yield
+        finally:
+            if previous is None:
+                os.environ.pop("LOG_CFG", None)
+            else:
+                os.environ["LOG_CFG"] = previous
+
+
+def make_optimizer(dimensions: int, config: PSOConfig):
+    """A GlobalBestPSO over [-1, 1]^dimensions, quiet, with symmetric velocity clamp."""
+    with _pyswarms_env():
+        from pyswarms.single import GlobalBestPSO
+
+        # pyswarms logs an info/debug line per optimize(): keep its loggers at WARNING.
+        logging.getLogger("pyswarms").setLevel(logging.WARNING)
+        bound = np.ones(dimensions)
+        return GlobalBestPSO(
+            n_particles=config.n_particles, dimensions=dimensions,
+            options={"c1": config.c1, "c2": config.c2, "w": config.w},
+            bounds=(-bound, bound), bh_strategy="nearest",
+            velocity_clamp=(-config.velocity_clamp, config.velocity_clamp),
+            ftol=config.ftol, ftol_iter=config.ftol_iter,
+            init_pos=np.zeros((config.n_particles, dimensions)))
+
+
+# ---------------------------------------------------------------------- energy
+class GraspEnergy:
+    """E_task of a particle (see `components`); ids cached per model."""
+
+    # Finger groups of hand geoms: 0 palm/back of hand, 1 thumb, 2..5 index..little.
+    _GROUP_PREFIX = (("th", 1), ("ff", 2), ("mf", 3), ("rf", 4), ("lfk", 5), ("lfp", 5),
+                     ("lfm", 5), ("lfd", 5))
+    # Points along each finger (thumb, index, middle, ring, little) that can touch the ball.
+    _FINGER_POINTS = (("thmiddle", "thdistal", "S_thtip"), ("ffmiddle", "ffdistal", "S_fftip"),
+                      ("mfmiddle", "mfdistal", "S_mftip"), ("rfmiddle", "rfdistal", "S_rftip"),
+                      ("lfmiddle", "lfdistal", "S_lftip"))
+    _FINGER_WEIGHTS = np.array([2.0, 1.0, 1.0, 1.0, 0.5])  # the thumb opposes all the others
+    _FINGER_RADIUS = 0.009  # bone axis to finger surface, metres
+
+    def __init__(self, task: Task, model: mujoco.MjModel, config: PSOConfig) -> None:
+        self.config = config
+        self.obj_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "Object")
+        if self.obj_body < 0:
+            raise ValueError(f"task {task.name!r} has no 'Object' body for the grasp energy")
+        self.palm_site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, C.GRASP_SITE)
+        bodies, sites = [], []
+        for finger, names in enumerate(self._FINGER_POINTS):
+            for name in names:
+                site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)
+                if site >= 0:
+                    sites.append((finger, site))
+                else:
+                    bodies.append((finger, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)))
+        self._point_bodies = np.array([b for _, b in bodies])
+        self._point_sites = np.array([s for _, s in sites])
+        self._point_finger = np.array([f for f, _ in bodies] + [f for f, _ in sites])
+        obj_geoms = np.flatnonzero(model.geom_bodyid == self.obj_body)
+        self.is_object = np.zeros(model.ngeom, dtype=bool)
+        self.is_object[obj_geoms] = True
+        self.radius = float(model.geom_size[obj_geoms[0], 0]) if len(obj_geoms) else 0.035
+        forearm = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "forearm")
+        self.group = np.full(model.ngeom, -1)
+        for g in range(model.ngeom):
+            body = model.geom_bodyid[g]
+            if body < forearm or body == self.obj_body:
+                continue
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body) or ""
+            group = 0
+            for prefix, value in self._GROUP_PREFIX:
+                if name.startswith(prefix):
+                    group = value
+            self.group[g] = group
+        self._force = np.zeros(6)
+        self._velocity = np.zeros(6)
+
+    # ------------------------------------------------------------------ pieces
+    def finger_gaps(self, data: mujoco.MjData, obj: np.ndarray) -> np.ndarray:
+        """(5,) signed gap between each finger's nearest segment and the object surface, m
+        (negative: the finger is inside the object, i.e. it would press on it)."""
+        points = np.concatenate([data.xpos[self._point_bodies], data.site_xpos[self._point_sites]])
+        distance = np.linalg.norm(points - obj, axis=1)
+        nearest = np.full(len(self._FINGER_POINTS), np.inf)
+        np.minimum.at(nearest, self._point_finger, distance)
+        return nearest - self.radius - self._FINGER_RADIUS
+
+    def relative_velocity(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+        """Linear velocity of the object relative to the palm's grasp site, world frame (3,)."""
+        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_BODY, self.obj_body,
+                                 self._velocity, 0)
+        obj = self._velocity[3:].copy()
+        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, self.palm_site,
+                                 self._velocity, 0)
+        return obj - self._velocity[3:]
+
+    def snapshot(self, model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, ...]:
+        """What `components` compares against: (object, palm, relative velocity) now."""
+        return (data.xpos[self.obj_body].copy(), data.site_xpos[self.palm_site].copy(),
+                self.relative_velocity(model, data))
+
+    def components(self, model: mujoco.MjModel, data: mujoco.MjData,
+                   target_gaps: np.ndarray, before: tuple[np.ndarray, ...]) -> dict[str, float]:
+        """The E_task terms of a particle.
+
+        `target_gaps` (5,) are `finger_gaps` of the particle's joint *targets* (forward
+        kinematics: where the fingers are sent; one control step of simulation moves a finger
+        only a fraction of the way, so the targets are what tells a grasp from an open hand);
+        `data` is the simulation one control step after applying the particle; `before` is
+        `snapshot` of the state it started from.
+
+        gap: per finger, the target's gap to the object surface plus any pressing deeper
+        than `squeeze_depth_m`, per cm, weighted mean (thumb double, little finger half);
+        contact: −(0.4 thumb + 0.15 per finger + 0.1 palm touching) / 1.1 after the step;
+        force: shortfall of the hand–object normal force from `grip_force_n`, as a fraction
+        of it (a firm grip is enough; squeezing harder only risks pushing the ball out);
+        slip: the object's velocity relative to the palm after the step once the hand is at
+        it (× readiness: a held ball moves with the palm; fingers pushing it along the palm
+        show here), plus the change of that velocity over the step (a squeeze accelerating
+        it out of the hand, a knock before the grasp), both per 10 cm/s, plus its receding
+        from the palm, per 5 mm;
+        readiness: 0 beyond `grasp_ramp_m[0]` … 1 within `grasp_ramp_m[1]` (about where a
+        held ball sits): the grasp terms (gap, contact, force) only count as the palm
+        arrives, so the swarm does not close the fingers on a ball the hand has not reached
+        yet (that pushes it away).
+        """
+        cfg = self.config
+        obj = data.xpos[self.obj_body]
+        palm = data.site_xpos[self.palm_site]
+        error = np.maximum(target_gaps, 0.0) + np.maximum(-target_gaps - cfg.squeeze_depth_m, 0.0)
+        gap = float(np.minimum(error, 0.05) @ self._FINGER_WEIGHTS) / (
+            0.01 * float(self._FINGER_WEIGHTS.sum()))
+        touching = np.zeros(6, dtype=bool)
+        force = 0.0
+        ncon = data.ncon
+        if ncon:
+            pairs = data.contact.geom[:ncon]
+            first_obj = self.is_object[pairs[:, 0]]
+            second_obj = self.is_object[pairs[:, 1]]
+            other = np.where(first_obj, pairs[:, 1], pairs[:, 0])
+            groups = self.group[other]
+            for i in np.flatnonzero((first_obj ^ second_obj) & (groups >= 0)):
+                touching[groups[i]] = True
+                mujoco.mj_contactForce(model, data, int(i), self._force)
+                force += abs(self._force[0])
+        contact = -(0.4 * touching[1] + 0.15 * touching[2:].sum() + 0.1 * touching[0]) / 1.1
+        obj0, palm0, relative0 = before
+        distance = float(np.linalg.norm(palm - obj))
+        recede = max(0.0, distance - float(np.linalg.norm(palm0 - obj0)))
+        start, full = cfg.grasp_ramp_m
+        readiness = float(np.clip((start - distance) / max(start - full, 1e-6), 0.0, 1.0))
+        relative = self.relative_velocity(model, data)
+        slip = (readiness * float(np.linalg.norm(relative))
+                + float(np.linalg.norm(relative - relative0))) / 0.1
+        return {"gap": gap, "contact": contact,
+                "force": max(0.0, cfg.grip_force_n - force) / cfg.grip_force_n,
+                "slip": slip + recede / 0.005, "readiness": readiness}
+
+    def task_energy(self, model: mujoco.MjModel, data: mujoco.MjData,
+                    target_gaps: np.ndarray, before: tuple[np.ndarray, ...]) -> float:
+        """E_task of a particle (see `components`)."""
+        cfg = self.config
+        c = self.components(model, data, target_gaps, before)
+        grasp = cfg.w_gap * c["gap"] + cfg.w_contact * c["contact"] + cfg.w_force * c["force"]
+        return c["readiness"] * grasp + cfg.w_slip * c["slip"]
+
+
+# ---------------------------------------------------------------------- the swarm
+class _Worker:
+    """One thread's simulation (a fork target) and kinematics scratch space."""
+
+    def __init__(self, task: Task, control: ControlMode) -> None:
+        self.sim = Simulation(task)
+        control.configure(self.sim)
+        self.kinematics = mujoco.MjData(self.sim.model)
+
+
+class GraspPSO:
+    """PSO refinement of one session's joint targets (one instance per retargeter).
+
+    The swarm searches the joints whose search radius is positive (by default the 22 finger
+    joints), in units of that radius, within [-1, 1].
+    """
+
+    def __init__(self, task: Task, sim: Simulation, control: ControlMode,
+                 config: PSOConfig | None = None) -> None:
+        self.config = cfg = config or PSOConfig()
+        self.task = task
+        self.control = control
+        nu = sim.model.nu
+        radius = np.full(nu, cfg.radius_finger_rad)
+        radius[:3], radius[3:6] = cfg.radius_base_m, cfg.radius_base_rad
+        radius[6:8] = cfg.radius_wrist_rad
+        self.searched = np.flatnonzero(radius > 0)
+        if len(self.searched) == 0:
+            raise ValueError("every PSO search radius is 0: nothing to optimise")
+        self.radius = radius[self.searched]
+        joints = sim.model.actuator_trnid[self.searched, 0]
+        self._target_qpos = sim.model.jnt_qposadr[joints]
+        self.energy = GraspEnergy(task, sim.model, cfg)
+        self.synergy = closing_synergy(sim.model)[self.searched]
+        self._workers = [_Worker(task, control)
+                         for _ in range(min(cfg.threads, cfg.n_particles))]
+        self._pool = (ThreadPoolExecutor(max_workers=len(self._workers),
+                                         thread_name_prefix="pso")
+                      if len(self._workers) > 1 else None)
+        self._optimizer = make_optimizer(len(self.searched), cfg)
+        self._rng = np.random.default_rng(cfg.seed)
+        self._previous: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ API
+    def active(self, sim: Simulation) -> bool:
+        """Whether the palm is close enough to the object for PSO to run."""
+        palm = sim.data.site_xpos[self.energy.palm_site]
+        obj = sim.data.xpos[self.energy.obj_body]
+        return bool(np.linalg.norm(palm - obj) < self.config.activation_distance)
+
+    def idle(self) -> None:
+        """PSO not active this step: the previous best offset no longer applies."""
+        self._previous = None
+
+    def reset(self) -> None:
+        self._previous = None
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def pose_energy(self, offsets: np.ndarray) -> np.ndarray:
+        """w_pose·E_pose (P,) of normalised offsets (P, D): distance to the IK targets plus
+        distance to the previous step's refinement."""
+        cfg = self.config
+        energy = cfg.w_pose * np.mean(offsets * offsets, axis=1)
+        if self._previous is not None and cfg.w_smooth > 0:
+            change = offsets - self._previous
+            energy = energy + cfg.w_smooth * np.mean(change * change, axis=1)
+        return energy
+
+    def evaluate(self, sim: Simulation, q_target: np.ndarray, action: np.ndarray,
+                 offsets: np.ndarray) -> np.ndarray:
+        """Energies (P,) of normalised offsets (P, D) of the joint targets `q_target` (nu,),
+        whose unrefined action is `action` (nu,)."""
+        before = self.energy.snapshot(sim.model, sim.data)
+        actions = self.actions_for(action, offsets)
+        targets = q_target[self.searched] + offsets * self.radius
+        obj = sim.data.xpos[self.energy.obj_body].copy()
+        n = offsets.shape[0]
+        task_energy = np.empty(n)
+        chunks = np.array_split(np.arange(n), len(self._workers))
+
+        def run(worker: _Worker, rows: np.ndarray) -> None:
+            kin = worker.kinematics
+            for row in rows:
+                kin.qpos[:] = sim.data.qpos
+                kin.qpos[self._target_qpos] = targets[row]
+                mujoco.mj_kinematics(worker.sim.model, kin)
+                gaps = self.energy.finger_gaps(kin, obj)
+                worker.sim.copy_from(sim)
+                self.control.apply(worker.sim, actions[row])
+                task_energy[row] = self.energy.task_energy(worker.sim.model, worker.sim.data,
+                                                           gaps, before)
+
+        if self._pool is None:
+            run(self._workers[0], chunks[0])
+        else:
+            futures = [self._pool.submit(run, w, rows)
+                       for w, rows in zip(self._workers, chunks, strict=True) if len(rows)]
+            for future in futures:
+                future.result()
+        return self.pose_energy(offsets) + self.config.w_task * task_energy
+
+    def actions_for(self, action: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Actions (P, nu) of normalised target offsets (P, D) around `action`."""
+        gain = self.control.target_gain()[self.searched] * self.radius
+        out = np.repeat(action[None], offsets.shape[0], axis=0)
+        out[:, self.searched] += offsets * gain
+        return np.clip(out, -1.0, 1.0)
+
+    def refine(self, sim: Simulation, q_target: np.ndarray, action: np.ndarray) -> PSOResult:
+        """Refine the joint targets `q_target` (nu,) whose control-mode action is `action`
+        (the seed); returns the best particle's action, never worse than the seed."""
+        cfg = self.config
+        dims = len(self.searched)
+        best = {"energy": np.inf, "offset": np.zeros(dims), "evaluations": 0}
+
+        def objective(positions: np.ndarray) -> np.ndarray:
+            energies = self.evaluate(sim, q_target, action, positions)
+            i = int(np.argmin(energies))
+            if energies[i] < best["energy"]:
+                best["energy"], best["offset"] = float(energies[i]), positions[i].copy()
+            best["evaluations"] += positions.shape[0]
+            if "seed" not in best:
+                best["seed"] = float(energies[0])
+            return energies
+
+        init = self._rng.normal(0.0, cfg.init_spread, (cfg.n_particles, dims))
+        init += self._rng.uniform(*cfg.synergy_range, (cfg.n_particles, 1)) * self.synergy
+        init[0] = 0.0  # the IK solution itself
+        if self._previous is not None:
+            init[1] = self._previous  # last step's refinement, carried over
+        opt = self._optimizer
+        opt.init_pos = np.clip(init, -1.0, 1.0)
+        global_state = np.random.get_state()
+        np.random.seed(int(self._rng.integers(2**32)))
+        try:
+            opt.reset()
+            opt.optimize(objective, iters=cfg.iterations, verbose=False)
+        finally:
+            np.random.set_state(global_state)
+        self._previous = best["offset"].copy()
+        offset = np.zeros(action.shape[0])
+        offset[self.searched] = best["offset"] * self.radius
+        return PSOResult(action=self.actions_for(action, best["offset"][None])[0],
+                         energy=best["energy"], seed_energy=best["seed"], offset=offset,
+                         iterations=len(opt.cost_history), evaluations=best["evaluations"])

@@ -1,0 +1,461 @@
+"""Keypoints → Adroit actions: the online retargeter and offline retargeting of a recording.
+
+Per frame (`OnlineRetargeter.step`, thesis 2.3 / DESIGN "Demonstration acquisition"):
+
+1. validate (shape, finite, bone lengths, strictly increasing time); a bad frame raises
+   `KeypointError` and leaves every piece of state untouched;
+2. mirror a left hand; hold landmarks whose confidence is below `min_confidence` at their
+   last value (occlusion);
+3. one-euro filter the landmarks (tracking jitter; it lags little when the hand moves fast);
+4. size the hand to the robot's (`HandCalibration`) and map it to the table (`WorkspaceMapping`);
+5. base: Umeyama fit of the wrist + knuckle pattern → six base joint targets, clamped;
+6. fingers: mink IK of the 16 finger targets in the hand frame, warm-started; the DIP joints
+   are then kept inside the band the Adroit coupling tendons allow;
+7. control: the control mode turns the 30 joint targets (and their rates) into an action,
+   compensating the Adroit servos (position) or as velocity targets (velocity);
+8. PSO (optional): while the palm is within `activation_distance` of the object, the swarm
+   refines the joint targets by simulating candidates forward from the current state.
+
+The caller steps the simulation with the returned action (`control.apply(sim, action)`), so
+the studio, the CLI and the benchmark share this object. `retarget_frames` runs it over a
+whole recording and returns a `Trajectory` with the keypoints and PSO activity filled in.
+
+Must not import torch, FastAPI or the store.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from backend.core.trajectory import Trajectory
+from backend.retarget import keypoints as K
+from backend.retarget.alignment import (
+    AlignmentError,
+    BaseKinematics,
+    WorkspaceMapping,
+    base_target,
+    fit_palm,
+    rotation_exp,
+    rotation_log,
+)
+from backend.retarget.calibration import HandCalibration
+from backend.retarget.control import ControlMode, make_control
+from backend.retarget.ik import IK_TARGETS, FingerIK, HandKinematics, IKConfig
+from backend.retarget.pso import GraspPSO, PSOConfig
+from backend.sim.env import Simulation
+from backend.sim.tasks import Task
+
+log = logging.getLogger(__name__)
+
+# Adroit coupling tendons T_*J1c keep 0.00705·J0 − 0.00805·J1 within ±0.001 (DIP follows PIP).
+_COUPLING = (0.00705, 0.00805, 0.001)
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """One-euro filter on the landmarks (Casiez et al. 2012)."""
+
+    min_cutoff_hz: float = 3.0
+    """Cut-off at rest: lower removes more jitter from a still hand."""
+    beta: float = 2.0
+    """Cut-off increase per m/s of landmark speed: higher lags less in fast motion."""
+    d_cutoff_hz: float = 5.0
+    """Cut-off of the speed estimate."""
+    enabled: bool = True
+    """Switch the filter off for already-smooth input."""
+
+
+@dataclass(frozen=True)
+class PoseFilterConfig:
+    """One-euro filter on the fitted palm pose. Orientation gets its own, stronger one: the
+    base pivots 0.5 m behind the palm, so every milliradian of orientation jitter moves the
+    base slides by half a millimetre."""
+
+    position_min_cutoff_hz: float = 4.0
+    """Cut-off of the palm position at rest."""
+    position_beta: float = 10.0
+    """Cut-off increase per m/s of palm speed."""
+    rotation_min_cutoff_hz: float = 0.5
+    """Cut-off of the palm orientation at rest."""
+    rotation_beta: float = 0.3
+    """Cut-off increase per rad/s of palm rotation."""
+    d_cutoff_hz: float = 5.0
+    """Cut-off of the speed estimates."""
+    enabled: bool = True
+    """Switch the pose filter off."""
+
+
+@dataclass(frozen=True)
+class RetargetConfig:
+    """Everything that decides how a session's keypoints become actions (stored with demos)."""
+
+    control: str = "position"
+    """Control mode: position (default) or velocity (thesis 5.1)."""
+    pso_enabled: bool = True
+    """Refine grasps with PSO while the palm is near the object."""
+    pso: PSOConfig = field(default_factory=PSOConfig)
+    """PSO settings."""
+    ik: IKConfig = field(default_factory=IKConfig)
+    """Finger IK settings."""
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    """Landmark smoothing."""
+    pose_filter: PoseFilterConfig = field(default_factory=PoseFilterConfig)
+    """Palm pose smoothing (drives the base)."""
+    min_confidence: float = 0.3
+    """Landmarks below this confidence keep their last value."""
+    max_joint_rate: float = 20.0
+    """Clip of the target rates fed forward (rad/s or m/s), against tracking spikes."""
+    first_frame_ik_iterations: int = 30
+    """IK iterations for the first frame (no warm start yet)."""
+    bone_limits: K.BoneLimits = field(default_factory=K.BoneLimits)
+    """Plausible bone lengths for validation."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class StepTimings:
+    """Where one frame's time went (milliseconds) and whether PSO refined it."""
+
+    prepare_ms: float = 0.0  # validation, filter, calibration, workspace mapping, base fit
+    ik_ms: float = 0.0
+    control_ms: float = 0.0
+    pso_ms: float = 0.0
+    total_ms: float = 0.0
+    pso_active: bool = False
+    pso_energy_gain: float = 0.0
+    base_clamped: bool = False
+
+
+class OneEuroFilter:
+    """Vectorised one-euro filter over an array of any shape; `peek` is pure, `commit` keeps."""
+
+    def __init__(self, config: FilterConfig) -> None:
+        self.config = config
+        self.x: np.ndarray | None = None
+        self.dx: np.ndarray | None = None
+
+    @staticmethod
+    def _alpha(cutoff: np.ndarray | float, dt: float) -> np.ndarray | float:
+        tau = 1.0 / (2.0 * math.pi * cutoff)
+        return 1.0 / (1.0 + tau / dt)
+
+    def peek(self, x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        if self.x is None or not self.config.enabled:
+            return x.copy(), np.zeros_like(x)
+        cfg = self.config
+        dx = (x - self.x) / dt
+        a_d = self._alpha(cfg.d_cutoff_hz, dt)
+        dx_hat = a_d * dx + (1.0 - a_d) * self.dx
+        speed = np.linalg.norm(dx_hat, axis=-1, keepdims=True)
+        a = self._alpha(cfg.min_cutoff_hz + cfg.beta * speed, dt)
+        return a * x + (1.0 - a) * self.x, dx_hat
+
+    def commit(self, x: np.ndarray, dx: np.ndarray) -> None:
+        self.x, self.dx = x, dx
+
+    def reset(self) -> None:
+        self.x = self.dx = None
+
+
+class PalmPoseFilter:
+    """One-euro filtering of a pose: position in R³, orientation on SO(3) (pure `peek`)."""
+
+    def __init__(self, config: PoseFilterConfig) -> None:
+        self.config = config
+        self.state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def peek(self, rot: np.ndarray, pos: np.ndarray, dt: float
+             ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+        cfg = self.config
+        if self.state is None or not cfg.enabled:
+            state = (rot, pos, np.zeros(3), np.zeros(3))
+            return rot, pos, state
+        rot0, pos0, dpos0, drot0 = self.state
+        alpha = OneEuroFilter._alpha
+        a_d = alpha(cfg.d_cutoff_hz, dt)
+        dpos = a_d * (pos - pos0) / dt + (1.0 - a_d) * dpos0
+        a = alpha(cfg.position_min_cutoff_hz + cfg.position_beta * np.linalg.norm(dpos), dt)
+        pos_f = pos0 + a * (pos - pos0)
+        delta = rotation_log(rot0.T @ rot)
+        drot = a_d * delta / dt + (1.0 - a_d) * drot0
+        a = alpha(cfg.rotation_min_cutoff_hz + cfg.rotation_beta * np.linalg.norm(drot), dt)
+        rot_f = rot0 @ rotation_exp(a * delta)
+        return rot_f, pos_f, (rot_f, pos_f, dpos, drot)
+
+    def commit(self, state: tuple[np.ndarray, ...]) -> None:
+        self.state = state  # type: ignore[assignment]
+
+    def reset(self) -> None:
+        self.state = None
+
+
+class OnlineRetargeter:
+    """One demonstrator session: keypoint frames in, actions for `sim` out.
+
+    `sim` is the session's simulation (the retargeter reads its state for the servo
+    compensation and forks it for PSO; the caller steps it). `calibration` sizes this
+    demonstrator's hand; `workspace` maps the tracker to the table.
+    """
+
+    def __init__(self, task: Task, sim: Simulation, *, config: RetargetConfig | None = None,
+                 calibration: HandCalibration | None = None,
+                 workspace: WorkspaceMapping | None = None,
+                 control: ControlMode | None = None) -> None:
+        self.task = task
+        self.sim = sim
+        self.config = config or RetargetConfig()
+        self.calibration = calibration or HandCalibration()
+        self.workspace = workspace or WorkspaceMapping()
+        self.control = control or make_control(self.config.control)
+        self.control.configure(sim)
+        self.hand = HandKinematics(task)
+        self.base = BaseKinematics(sim.model)
+        self.ik = FingerIK(self.hand, self.config.ik)
+        self._robot_palm = self.hand.palm_points
+        self._ik_targets = list(IK_TARGETS)
+        self._palm_rows = list(K.PALM_POINTS)
+        self.dt = sim.model.opt.timestep * sim.frame_skip
+        self._finger_cols = np.arange(8, 30)  # actuator order: 6 base, 2 wrist, 22 fingers
+        self.pso: GraspPSO | None = None
+        if self.config.pso_enabled:
+            self.pso = GraspPSO(task, sim, self.control, self.config.pso)
+        self._filter = OneEuroFilter(self.config.filter)
+        self._pose_filter = PalmPoseFilter(self.config.pose_filter)
+        self._clock = K.TimeChecker()
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Start a new episode (after `sim.reset`): forget filter, clock, warm starts."""
+        self._filter.reset()
+        self._pose_filter.reset()
+        self._clock.reset()
+        self.ik.reset()
+        self.control.reset()
+        if self.pso is not None:
+            self.pso.reset()
+        self._raw_last: np.ndarray | None = None
+        self._q_target: np.ndarray | None = None
+        self.last_alignment = None
+        self.frames = 0
+
+    def close(self) -> None:
+        """Release the PSO worker threads (the retargeter is unusable afterwards)."""
+        if self.pso is not None:
+            self.pso.close()
+
+    @property
+    def q_target(self) -> np.ndarray | None:
+        """The current 30 joint targets (actuator order), None before the first frame."""
+        return None if self._q_target is None else self._q_target.copy()
+
+    # ------------------------------------------------------------------ per frame
+    def _prepare(self, frame: K.KeypointFrame) -> tuple[np.ndarray, float, np.ndarray, Any]:
+        """Everything that can reject a frame, without touching state."""
+        K.validate_frame(frame, self.config.bone_limits)
+        self._clock.check(frame.t)
+        raw = frame.keypoints
+        if frame.handedness == "left":
+            raw = K.mirror_to_right(raw)
+        if self._raw_last is not None:
+            occluded = frame.confidence < self.config.min_confidence
+            if occluded.any():
+                raw = np.where(occluded[:, None], self._raw_last, raw)
+        dt = self.dt if self._clock.last_t is None else float(frame.t - self._clock.last_t)
+        filtered, speed = self._filter.peek(raw, dt)
+        world = self.workspace.to_world(self.calibration.apply(filtered))
+        if not np.all(np.isfinite(world)):
+            raise K.KeypointError("keypoints map to non-finite world positions")
+        try:
+            fit = fit_palm(world[self._palm_rows], self._robot_palm)
+        except AlignmentError as exc:
+            raise K.KeypointError(f"wrist and knuckles do not define a hand pose: {exc}") from exc
+        rot, centroid, pose_state = self._pose_filter.peek(fit.rotation, fit.centroid, dt)
+        alignment = base_target(rot, centroid, self._robot_palm, self.base, scale=fit.scale,
+                                rms_m=fit.rms_m)
+        return raw, dt, np.stack([filtered, speed]), (alignment, world, pose_state)
+
+    def _couple_distal(self, q_fingers: np.ndarray) -> np.ndarray:
+        a, b, tol = _COUPLING
+        for j1 in (2, 6, 10, 15):  # FFJ1, MFJ1, RFJ1, LFJ1 within the 22 finger joints
+            lo = (b * q_fingers[j1] - tol) / a
+            hi = (b * q_fingers[j1] + tol) / a
+            q_fingers[j1 + 1] = min(max(q_fingers[j1 + 1], lo), hi)
+        return q_fingers
+
+    def step(self, frame: K.KeypointFrame | None) -> tuple[np.ndarray, StepTimings]:
+        """Action for the next control step.
+
+        `frame=None` holds the last targets (no new tracker frame this control tick).
+        Raises KeypointError for an invalid frame; the retargeter's state is then unchanged.
+        """
+        timings = StepTimings()
+        t0 = time.perf_counter()
+        if frame is None:
+            if self._q_target is None:
+                raise K.KeypointError("no keypoint frame received yet; nothing to hold")
+            q_target = self._q_target
+            qd_target = np.zeros_like(q_target)
+        else:
+            raw, dt, (filtered, speed), (alignment, world, pose_state) = self._prepare(frame)
+            t_align = time.perf_counter()
+            timings.prepare_ms = (t_align - t0) * 1e3
+            targets = alignment.to_reference(world[self._ik_targets])
+            first = self._q_target is None
+            iterations = self.config.first_frame_ik_iterations if first else None
+            q_fingers = self._couple_distal(self.ik.solve(targets, iterations=iterations))
+            timings.ik_ms = (time.perf_counter() - t_align) * 1e3
+            q_target = np.zeros(self.sim.model.nu)
+            q_target[:6] = alignment.base.q
+            q_target[self._finger_cols] = q_fingers
+            if first:
+                qd_target = np.zeros_like(q_target)
+            else:
+                rate = self.config.max_joint_rate
+                qd_target = np.clip((q_target - self._q_target) / max(dt, 1e-4), -rate, rate)
+            # Commit: from here on the frame is accepted.
+            self._clock.accept(frame.t)
+            self._filter.commit(filtered, speed)
+            self._pose_filter.commit(pose_state)
+            self._raw_last = raw
+            self._q_target = q_target
+            self.last_alignment = alignment
+            self.frames += 1
+            timings.base_clamped = alignment.base.clamped
+        t_ctrl = time.perf_counter()
+        action = self.control.command(self.sim, q_target, qd_target)
+        t_pso = time.perf_counter()
+        timings.control_ms = (t_pso - t_ctrl) * 1e3
+        if self.pso is not None and self.pso.active(self.sim):
+            result = self.pso.refine(self.sim, q_target, action)
+            action = result.action
+            timings.pso_active = True
+            timings.pso_energy_gain = result.seed_energy - result.energy
+            timings.pso_ms = (time.perf_counter() - t_pso) * 1e3
+        elif self.pso is not None:
+            self.pso.idle()
+        timings.total_ms = (time.perf_counter() - t0) * 1e3
+        return action, timings
+
+
+# ---------------------------------------------------------------------- offline
+@dataclass
+class EpisodeStats:
+    """Summary of a retargeted episode."""
+
+    steps: int
+    success: bool
+    score: float
+    pso_steps: int
+    mean_step_ms: float
+    mean_pso_step_ms: float
+    rejected_frames: int
+    control_hz: float
+
+
+def frames_to_ticks(frames: Sequence[K.KeypointFrame], dt: float,
+                    steps: int | None = None) -> list[K.KeypointFrame | None]:
+    """Zero-order hold of a recording onto control ticks: the newest frame at or before each
+    tick, None where no new frame arrived (the retargeter then holds)."""
+    if not frames:
+        return []
+    t0 = frames[0].t
+    n = steps if steps is not None else int(math.floor((frames[-1].t - t0) / dt + 1e-9)) + 1
+    ticks: list[K.KeypointFrame | None] = []
+    index = 0
+    for k in range(n):
+        t_tick = t0 + k * dt + 1e-9
+        newest = None
+        while index < len(frames) and frames[index].t <= t_tick:
+            newest = frames[index]
+            index += 1
+        ticks.append(newest)
+    return ticks
+
+
+def run_episode(retargeter: OnlineRetargeter, frames: Iterable[K.KeypointFrame | None],
+                init_state: dict[str, np.ndarray], *, keep_going_on_error: bool = True
+                ) -> tuple[Trajectory, EpisodeStats]:
+    """Retarget a sequence of control-tick frames from `init_state` into a Trajectory.
+
+    Invalid frames are logged and held over (a tracker glitch must not end a demonstration)
+    unless `keep_going_on_error` is False; the keypoints stored for a held step are the last
+    accepted ones.
+    """
+    sim, task, control = retargeter.sim, retargeter.task, retargeter.control
+    sim.reset(init_state)
+    retargeter.reset()
+    obs, actions, rewards, goals, qpos, qvel, kps, pso_flags = [], [], [], [], [], [], [], []
+    step_ms, pso_ms, rejected = [], [], 0
+    last_kp = None
+    for frame in frames:
+        try:
+            action, timings = retargeter.step(frame)
+            if frame is not None:
+                last_kp = frame.keypoints
+        except K.KeypointError as exc:
+            if not keep_going_on_error:
+                raise
+            rejected += 1
+            if retargeter.q_target is None:
+                log.warning("frame rejected before any was accepted, skipped: %s", exc)
+                continue
+            log.warning("frame rejected, holding the last targets: %s", exc)
+            action, timings = retargeter.step(None)
+        if last_kp is None:
+            continue  # nothing tracked yet: no step to record
+        obs.append(control.observe(sim))
+        qpos.append(sim.data.qpos.copy())
+        qvel.append(sim.data.qvel.copy())
+        t_sim = time.perf_counter()
+        control.apply(sim, action)
+        sim_ms = (time.perf_counter() - t_sim) * 1e3
+        reward, goal = task.reward(sim.model, sim.data)
+        actions.append(action)
+        rewards.append(reward)
+        goals.append(goal)
+        kps.append(last_kp)
+        pso_flags.append(timings.pso_active)
+        step_ms.append(timings.total_ms + sim_ms)
+        if timings.pso_active:
+            pso_ms.append(timings.total_ms + sim_ms)
+    if not actions:
+        raise K.KeypointError("the recording has no valid frame")
+    traj = Trajectory(task=task.name, observations=np.array(obs), actions=np.array(actions),
+                      rewards=np.array(rewards), goal_achieved=np.array(goals),
+                      qpos=np.array(qpos), qvel=np.array(qvel), keypoints=np.array(kps),
+                      pso_active=np.array(pso_flags), init_state=dict(init_state),
+                      final_observation=control.observe(sim))
+    mean_ms = float(np.mean(step_ms))
+    stats = EpisodeStats(steps=traj.length, success=task.episode_success(traj.goal_achieved),
+                         score=traj.score, pso_steps=int(np.sum(pso_flags)),
+                         mean_step_ms=mean_ms,
+                         mean_pso_step_ms=float(np.mean(pso_ms)) if pso_ms else 0.0,
+                         rejected_frames=rejected, control_hz=1e3 / mean_ms)
+    return traj, stats
+
+
+def retarget_frames(task: Task, frames: Sequence[K.KeypointFrame],
+                    init_state: dict[str, np.ndarray], *, config: RetargetConfig | None = None,
+                    calibration: HandCalibration | None = None,
+                    workspace: WorkspaceMapping | None = None, steps: int | None = None
+                    ) -> tuple[Trajectory, EpisodeStats]:
+    """Offline retargeting of a whole recording (with or without PSO, per `config`)."""
+    sim = Simulation(task)
+    sim.reset(init_state)
+    retargeter = OnlineRetargeter(task, sim, config=config, calibration=calibration,
+                                  workspace=workspace)
+    try:
+        ticks = frames_to_ticks(list(frames), retargeter.dt, steps)
+        return run_episode(retargeter, ticks, init_state)
+    finally:
+        retargeter.close()

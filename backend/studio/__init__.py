@@ -1,0 +1,5 @@
+"""The demonstration studio: viser scene of a task, per-client sessions, recorder, playback.
+
+`server.StudioServer` runs the embedded viser server and the session registry; the FastAPI
+routes in `backend.api.routes.studio` relay viser's websocket and the keypoint stream to it.
+"""

@@ -1,0 +1,906 @@
+"""One demonstrator's studio session: simulation, retargeter, recorder, fixed-rate control loop.
+
+Each session owns a private `Simulation` of its task, an `OnlineRetargeter` (keypoints →
+actions, with PSO when enabled, position or velocity control), a `Recorder` and a thread that
+runs the control loop at a fixed rate (100 Hz by default, the MDP's real time: frame_skip 5 ×
+2 ms). Inputs never step the simulation themselves; they leave their newest frame here and
+the loop consumes it on the next tick (zero-order hold in between, as the offline retargeter
+does). Frames arriving faster than the control rate are superseded (counted, not queued), so
+a fast tracker cannot build up lag.
+
+Input sources: `webcam` and `stream` send keypoint frames over the session's WebSocket;
+`teleop` turns the wrist gizmo's pose and the grasp slider into keypoints of the robot's own
+hand (`TeleopHand`), which go through the same retargeter, so teleoperated demos get the same
+control compensation and PSO as tracked ones.
+
+Modes: `live` (inputs drive the hand), `playback` (a stored demo scrubbed or played in the
+scene, see playback.py) and `watch` (a trained policy acting in this session's own
+simulation). Viewers: every viser client attached to the session gets its own `StudioScene`
+and GUI (`client.scene` / `client.gui`); poses are pushed from the control thread at most
+`scene_rate_hz` times a second (viser sends at most one batch per 1/60 s anyway).
+
+Must not import FastAPI. Thread safety: `_lock` (re-entrant) guards the simulation, the
+retargeter and mode changes; the control thread holds it for one tick at a time.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from backend.retarget import keypoints as K
+from backend.retarget.alignment import WorkspaceMapping
+from backend.retarget.calibration import HandCalibration
+from backend.retarget.pso import PSOConfig
+from backend.retarget.retargeter import OnlineRetargeter, RetargetConfig, StepTimings
+from backend.sim import tasks as task_registry
+from backend.sim.env import Simulation
+from backend.studio.recorder import Recorder, RecorderError, RecordingMeta
+from backend.studio.scene import Overlay, StudioScene
+
+log = logging.getLogger(__name__)
+
+INPUT_SOURCES = ("webcam", "stream", "teleop")
+MODES = ("live", "playback", "watch")
+
+Listener = Callable[[dict[str, Any]], None]
+
+
+class SessionError(RuntimeError):
+    """A session command that cannot be carried out now (wrong state); the message says what
+    to change."""
+
+
+class SettingsError(SessionError, ValueError):
+    """A session setting with a bad value; the message names it."""
+
+
+# Bounds of the PSO settings a session accepts (a swarm of a million particles would take
+# the server down, not help a demonstrator).
+PSO_LIMITS: dict[str, tuple[float, float]] = {
+    "n_particles": (2, 256), "iterations": (1, 100), "ftol_iter": (1, 100), "threads": (1, 8),
+    "activation_distance": (0.005, 0.5), "w": (0.0, 2.0), "c1": (0.0, 5.0), "c2": (0.0, 5.0),
+}
+
+
+@dataclass(frozen=True)
+class SessionSettings:
+    """What a session runs; changing task, control mode or PSO rebuilds sim and retargeter."""
+
+    task: str = "relocate"
+    """Task name (relocate, door, hammer, pen)."""
+    demonstrator: str = "anonymous"
+    """Who demonstrates (stored with every demo; selects the hand calibration)."""
+    input_source: str = "webcam"
+    """webcam | stream | teleop."""
+    control_mode: str = "position"
+    """position | velocity (see backend.retarget.control)."""
+    pso_enabled: bool = False
+    """Refine grasps with PSO while the palm is near the object."""
+    pso: dict[str, Any] = field(default_factory=dict)
+    """Overrides of PSOConfig fields (n_particles, iterations, c1, c2, ...)."""
+    seed: int = 0
+    """Seed of the initial-state draw (reset with a new seed for a new layout)."""
+    control_rate_hz: float = 100.0
+    """Control-loop rate; 100 Hz is the simulation's real time."""
+    max_record_steps: int = 0
+    """A recording stops itself after this many steps (0: the task's horizon)."""
+    scene_rate_hz: float = 60.0
+    """Most pose updates pushed to each viewer per second."""
+
+    def validate(self) -> None:
+        if self.task not in task_registry.task_names():
+            raise SettingsError(f"unknown task {self.task!r}; expected one of "
+                               f"{', '.join(task_registry.task_names())}")
+        if self.input_source not in INPUT_SOURCES:
+            raise SettingsError(f"unknown input_source {self.input_source!r}; expected one of "
+                               f"{', '.join(INPUT_SOURCES)}")
+        if self.control_mode not in ("position", "velocity"):
+            raise SettingsError(f"unknown control_mode {self.control_mode!r}; expected position "
+                               "or velocity")
+        if not self.demonstrator or len(self.demonstrator) > 128:
+            raise SettingsError("demonstrator must be 1-128 characters")
+        if not 1.0 <= self.control_rate_hz <= 1000.0:
+            raise SettingsError(f"control_rate_hz must be in [1, 1000], got {self.control_rate_hz}")
+        if not 1.0 <= self.scene_rate_hz <= 240.0:
+            raise SettingsError(f"scene_rate_hz must be in [1, 240], got {self.scene_rate_hz}")
+        if not 0 <= self.max_record_steps <= 20_000:
+            raise SettingsError(f"max_record_steps must be in [0, 20000], got {self.max_record_steps}")
+        self.pso_config()
+
+    def pso_config(self) -> PSOConfig:
+        allowed = {f for f in PSOConfig.__dataclass_fields__}
+        unknown = set(self.pso) - allowed
+        if unknown:
+            raise SettingsError(f"unknown PSO setting(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+        for key, value in self.pso.items():
+            if value is None and key == "seed":
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise SettingsError(f"PSO setting {key!r} must be a finite number, got {value!r}")
+            low, high = PSO_LIMITS.get(key, (-1e6, 1e6))
+            if not low <= value <= high:
+                raise SettingsError(f"PSO setting {key!r} must be in [{low:g}, {high:g}], got {value!r}")
+        try:
+            return PSOConfig(**self.pso)
+        except (TypeError, ValueError) as exc:
+            raise SettingsError(f"bad PSO settings: {exc}") from exc
+
+    def retarget_config(self) -> RetargetConfig:
+        return RetargetConfig(control=self.control_mode, pso_enabled=self.pso_enabled,
+                              pso=self.pso_config())
+
+
+# ---------------------------------------------------------------------- teleoperation
+# Finger joints (rad) of the teleop hand fully closed: a loose power grasp around a ball, the
+# DIP joints following the PIP ones as the Adroit coupling tendons make them.
+TELEOP_GRASP: dict[str, float] = {
+    **{f"{f}J2": 1.1 for f in ("FF", "MF", "RF", "LF")},
+    **{f"{f}J1": 1.2 for f in ("FF", "MF", "RF", "LF")},
+    **{f"{f}J0": 1.2 * 1.142 for f in ("FF", "MF", "RF", "LF")},
+    "LFJ4": 0.4, "THJ4": 0.9, "THJ3": 1.1, "THJ2": 0.2, "THJ1": 0.4, "THJ0": -0.5,
+}
+
+
+class TeleopHand:
+    """Wrist pose + grasp amount → keypoints of the robot's own hand in the tracker frame.
+
+    The wrist gizmo gives the wrist landmark's world pose; the grasp amount (0 open, 1 closed)
+    blends the finger joints towards a power-grasp posture; forward kinematics of the robot
+    hand gives the 21 landmarks, and the workspace mapping's inverse puts them into the
+    tracker frame, where the retargeter expects them (its calibration is the identity for
+    teleop sessions: the hand already has the robot's size).
+    """
+
+    def __init__(self, retargeter: OnlineRetargeter) -> None:
+        from backend.retarget.ik import FINGER_JOINTS
+
+        self.hand = retargeter.hand
+        self.workspace = retargeter.workspace
+        self.rest = self.hand.rest
+        self.wrist_rest = self.rest[K.WRIST].copy()
+        closed = np.array([TELEOP_GRASP.get(name, 0.0) for name in FINGER_JOINTS])
+        opened = 0.1 * closed
+        opened[FINGER_JOINTS.index("THJ4")] = 0.5  # thumb a little opposed, as a relaxed hand
+        self.open = np.clip(opened, self.hand.lower, self.hand.upper)
+        self.closed = np.clip(closed, self.hand.lower, self.hand.upper)
+        self.position = self.wrist_rest.copy()
+        self.rotation = np.eye(3)
+        self.grasp = 0.0
+
+    def keypoints(self) -> np.ndarray:
+        """The current teleop hand as tracker-frame keypoints (21, 3)."""
+        q = (1.0 - self.grasp) * self.open + self.grasp * self.closed
+        ref = self.hand.landmarks(q)
+        world = self.position + (ref - self.wrist_rest) @ self.rotation.T
+        return self.workspace.to_tracker(world)
+
+
+def _quat_to_matrix(wxyz: np.ndarray) -> np.ndarray:
+    w, x, y, z = np.asarray(wxyz, dtype=np.float64) / max(np.linalg.norm(wxyz), 1e-12)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+# ---------------------------------------------------------------------- viewers
+@dataclass
+class Viewer:
+    """One viser client attached to the session: its scene and GUI."""
+
+    client: Any
+    scene: StudioScene
+    gui: Any = None  # backend.studio.gui.StudioGui, built after the scene
+
+
+@dataclass
+class PendingFrame:
+    frame: K.KeypointFrame
+    seq: int | None
+    received: float  # perf_counter when the socket got it
+
+
+class RateMeter:
+    """Events per second over a sliding window."""
+
+    def __init__(self, window_s: float = 1.0) -> None:
+        self.window_s = window_s
+        self._times: list[float] = []
+
+    def tick(self, now: float) -> None:
+        self._times.append(now)
+        cutoff = now - self.window_s
+        while self._times and self._times[0] < cutoff:
+            self._times.pop(0)
+
+    def rate(self, now: float) -> float:
+        cutoff = now - self.window_s
+        recent = [t for t in self._times if t >= cutoff]
+        return len(recent) / self.window_s
+
+    def rate_now(self) -> float:
+        return self.rate(time.perf_counter())
+
+
+class StudioSession:
+    """See the module docstring."""
+
+    def __init__(self, session_id: str, settings: SessionSettings, *, store: Any = None,
+                 owner: str = "local") -> None:
+        settings.validate()
+        self.id = session_id
+        self.owner = owner  # the principal that created it; only it (or an admin) may use it
+        self.settings = settings
+        self.store = store
+        self.created = time.time()
+        self._lock = threading.RLock()
+        self._frame_lock = threading.Lock()
+        self._pending: PendingFrame | None = None
+        self._listeners: list[Listener] = []
+        self._viewers: dict[int, Viewer] = {}
+        self._sockets = 0
+        self.idle_since: float | None = time.monotonic()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.mode = "live"
+        self.playback: Any = None  # backend.studio.playback.DemoPlayback
+        self.watch: Any = None  # backend.studio.playback.PolicyWatch
+        self.reward_field: tuple[np.ndarray, np.ndarray] | None = None
+        self.last_error: str | None = None
+        self.keypoint_bucket: Any = None  # the keypoint socket's per-session rate limiter
+        #: called after close with (session id, viewer client ids); the server disconnects them
+        self.on_close: Callable[[str, list[int]], None] | None = None
+        # statistics
+        self.control_rate = RateMeter()
+        self.frame_rate = RateMeter()
+        self.frames_accepted = 0
+        self.frames_superseded = 0
+        self.frames_rejected = 0
+        self.last_timings = StepTimings()
+        self._last_push = 0.0
+        self._last_status_push = 0.0
+        self._build()
+
+    # ------------------------------------------------------------ construction
+    def _calibration(self) -> HandCalibration:
+        if self.settings.input_source == "teleop" or self.store is None:
+            return HandCalibration()
+        try:
+            values = self.store.demonstrators.get_calibration(self.settings.demonstrator)
+            return HandCalibration.from_dict(values) if values else HandCalibration()
+        except Exception as exc:  # a broken store/calibration must not stop a demonstrator
+            log.warning("could not use the calibration of %r (uncalibrated instead): %s",
+                        self.settings.demonstrator, exc)
+            return HandCalibration()
+
+    def _build(self) -> None:
+        """(Re)build task, simulation, retargeter, recorder from the settings; reset."""
+        s = self.settings
+        old = getattr(self, "retargeter", None)
+        self.task = task_registry.load(s.task)
+        self.sim = Simulation(self.task)
+        self.retargeter: OnlineRetargeter | None = None
+        self.live_error: str | None = None
+        try:
+            self.retargeter = OnlineRetargeter(self.task, self.sim, config=s.retarget_config(),
+                                               calibration=self._calibration(),
+                                               workspace=WorkspaceMapping())
+        except (ValueError, TypeError, KeyError, RuntimeError) as exc:
+            # The retargeter may not know every task's hand mounting; the scene, playback
+            # and watching a run still work, live input is refused with this reason.
+            self.live_error = (f"live retargeting is not available for {s.task}: "
+                               f"{type(exc).__name__}: {exc}")
+            log.warning("session %s: %s", self.id, self.live_error)
+        if old is not None:
+            old.close()
+        self.control = self.retargeter.control if self.retargeter is not None else None
+        self.teleop = TeleopHand(self.retargeter) if self.retargeter is not None else None
+        self._teleop_dirty = False
+        self._teleop_frame: np.ndarray | None = None
+        self._teleop_t = 0.0
+        max_steps = s.max_record_steps or self.task.config.horizon
+        self.recorder = Recorder(max_steps=max_steps)
+        actuated = self.sim.model.actuator_trnid[:, 0]
+        self._actuated_qpos = self.sim.model.jnt_qposadr[actuated].copy()
+        self.reset(s.seed)
+
+    # ------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name=f"studio-{self.id[:6]}",
+                                        daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop the loop and release resources; an unsaved episode is dropped."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+        with self._lock:
+            dropped = self.recorder.discard()
+            if dropped:
+                log.info("session %s closed with an unsaved episode of %d steps (dropped)",
+                         self.id, dropped)
+            if self.retargeter is not None:
+                self.retargeter.close()
+            if self.watch is not None:
+                self.watch.close()
+            viewers = list(self._viewers)
+            self._viewers.clear()
+        # Tell the keypoint sockets (they close with 4404) and the server (it disconnects
+        # the viewers), outside the lock: both call back into other threads.
+        self._emit({"type": "closed", "message": f"studio session {self.id} was closed"})
+        with self._lock:
+            self._listeners.clear()
+        if self.on_close is not None:
+            self.on_close(self.id, viewers)
+
+    @property
+    def closed(self) -> bool:
+        return self._stop.is_set()
+
+    def _touch(self) -> None:
+        self.idle_since = None if (self._viewers or self._sockets) else time.monotonic()
+
+    # ------------------------------------------------------------ keypoint input
+    def socket_opened(self) -> None:
+        with self._lock:
+            self._sockets += 1
+            self._touch()
+
+    def socket_closed(self) -> None:
+        with self._lock:
+            self._sockets = max(0, self._sockets - 1)
+            self._touch()
+
+    def add_listener(self, listener: Listener) -> None:
+        with self._lock:
+            self._listeners.append(listener)
+
+    def remove_listener(self, listener: Listener) -> None:
+        with self._lock:
+            if listener in self._listeners:
+                self._listeners.remove(listener)
+
+    def submit_frame(self, frame: K.KeypointFrame, seq: int | None = None) -> None:
+        """Leave a validated frame for the next control tick (replacing an unused one)."""
+        now = time.perf_counter()
+        with self._frame_lock:
+            if self._pending is not None:
+                self.frames_superseded += 1
+            self._pending = PendingFrame(frame, seq, now)
+        self.frame_rate.tick(now)
+
+    def _take_frame(self) -> PendingFrame | None:
+        with self._frame_lock:
+            pending, self._pending = self._pending, None
+        return pending
+
+    def _emit(self, message: dict[str, Any]) -> None:
+        for listener in list(self._listeners):
+            try:
+                listener(message)
+            except Exception:  # one broken socket must not stop the control loop
+                log.exception("session %s: a listener failed", self.id)
+
+    # ------------------------------------------------------------ commands
+    def reset(self, seed: int | None = None) -> dict[str, Any]:
+        """New initial state from `seed` (default: the next seed); refused while recording."""
+        with self._lock:
+            if self.recorder.state == "recording":
+                raise SessionError("stop the recording before resetting")
+            if seed is None:
+                seed = self.settings.seed + 1
+            if not 0 <= int(seed) < 2**63:
+                raise SettingsError(f"seed must be a non-negative integer, got {seed}")
+            self.settings = replace(self.settings, seed=int(seed))
+            state = self.task.sample_initial_state(np.random.default_rng(int(seed)))
+            self.sim.reset(state)
+            if self.retargeter is not None:
+                self.retargeter.reset()
+            if self.teleop is not None:
+                self.teleop.position = self.teleop.wrist_rest.copy()
+                self.teleop.rotation = np.eye(3)
+                self.teleop.grasp = 0.0
+            self._teleop_dirty = True
+            self._take_frame()
+            self.step_count = 0
+            self.goal_steps = 0
+            self.goal = False
+            self.last_keypoints: np.ndarray | None = None
+            self.ghost: np.ndarray | None = None
+            self._hold_target = self.sim.data.qpos[self._actuated_qpos].copy()
+            if self.mode == "live":
+                self._push_scene(force=True)
+            for viewer in list(self._viewers.values()):
+                if viewer.gui is not None:
+                    viewer.gui.on_reset()
+            return {"seed": int(seed), "init_state": {k: v.tolist() for k, v in state.items()}}
+
+    def configure(self, **changes: Any) -> SessionSettings:
+        """Change settings. Task, control mode, PSO and episode-length changes rebuild the
+        simulation and retargeter (a fresh seeded reset); they are refused while an episode
+        is being recorded or waits to be saved or discarded."""
+        with self._lock:
+            if self.recorder.state == "recording":
+                raise SessionError("stop the recording before changing settings")
+            unknown = set(changes) - set(SessionSettings.__dataclass_fields__)
+            if unknown:
+                raise SettingsError(f"unknown session setting(s) {sorted(unknown)}")
+            try:
+                new = replace(self.settings, **changes)
+            except TypeError as exc:
+                raise SettingsError(str(exc)) from exc
+            new.validate()
+            rebuild_keys = ("task", "control_mode", "pso_enabled", "pso", "max_record_steps")
+            rebuild = any(getattr(new, k) != getattr(self.settings, k) for k in rebuild_keys)
+            if rebuild and self.recorder.state == "stopped":
+                raise SessionError("save or discard the recorded episode before changing the "
+                                   "task, control mode or PSO settings")
+            task_changed = new.task != self.settings.task
+            recalibrate = (new.input_source != self.settings.input_source
+                           or new.demonstrator != self.settings.demonstrator)
+            self.settings = new
+            if rebuild:
+                self._end_watch()
+                self.playback = None
+                self.mode = "live"
+                self._build()
+            elif recalibrate and self.retargeter is not None:
+                # Teleop drives the robot-sized hand (identity); tracked hands use the
+                # demonstrator's calibration. Neither needs a new simulation.
+                self.retargeter.calibration = self._calibration()
+                self.retargeter.reset()
+                self._teleop_dirty = True
+            if task_changed:
+                for viewer in list(self._viewers.values()):
+                    self._rebuild_viewer_scene(viewer)
+            for viewer in list(self._viewers.values()):
+                if viewer.gui is not None:
+                    viewer.gui.on_settings()
+            return self.settings
+
+    def set_teleop(self, *, position: np.ndarray | None = None, wxyz: np.ndarray | None = None,
+                   grasp: float | None = None) -> None:
+        """Wrist pose (world, metres / quaternion wxyz) and grasp amount (0–1) of teleop."""
+        with self._lock:
+            if self.teleop is None:
+                raise SessionError(self.live_error or "teleoperation is not available")
+            if position is not None:
+                p = np.asarray(position, dtype=np.float64)
+                if p.shape != (3,) or not np.all(np.isfinite(p)):
+                    raise SettingsError("teleop position must be 3 finite numbers (metres)")
+                self.teleop.position = p
+            if wxyz is not None:
+                q = np.asarray(wxyz, dtype=np.float64)
+                if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-6:
+                    raise SettingsError("teleop orientation must be a non-zero quaternion wxyz")
+                self.teleop.rotation = _quat_to_matrix(q)
+            if grasp is not None:
+                if not (math.isfinite(grasp) and 0.0 <= grasp <= 1.0):
+                    raise SettingsError(f"grasp must be in [0, 1], got {grasp}")
+                self.teleop.grasp = float(grasp)
+            self._teleop_dirty = True
+
+    # recording --------------------------------------------------------------
+    def _recording_meta(self) -> RecordingMeta:
+        s = self.settings
+        assert self.retargeter is not None and self.control is not None
+        return RecordingMeta(
+            task=s.task, demonstrator=s.demonstrator, input_source=s.input_source,
+            control_mode=s.control_mode, pso_enabled=s.pso_enabled,
+            pso_settings=asdict(s.pso_config()) if s.pso_enabled else {},
+            extra={"studio_session": self.id, "seed": s.seed,
+                   "control_rate_hz": s.control_rate_hz,
+                   "retarget": {"control": self.control.to_dict(),
+                                "calibration": self.retargeter.calibration.to_dict(),
+                                "workspace": self.retargeter.workspace.to_dict()}})
+
+    def record_start(self) -> dict[str, Any]:
+        with self._lock:
+            if self.mode != "live":
+                raise SessionError(f"recording needs live mode; the session is in {self.mode}")
+            if self.retargeter is None:
+                raise SessionError(self.live_error or "live input is not available")
+            try:
+                self.recorder.start(self.sim.get_state(), self._recording_meta())
+            except RecorderError as exc:
+                raise SessionError(str(exc)) from exc
+            return self.recorder.status()
+
+    def record_stop(self) -> dict[str, Any]:
+        with self._lock:
+            self.recorder.stop()
+            return self.recorder.status()
+
+    def record_discard(self) -> dict[str, Any]:
+        with self._lock:
+            dropped = self.recorder.discard()
+            return {**self.recorder.status(), "dropped_steps": dropped}
+
+    def record_save(self, *, tags: list[str] | None = None, notes: str = "") -> dict[str, Any]:
+        """Store the episode (atomic); returns {demo_id, steps}."""
+        if self.store is None:
+            raise SessionError("this session has no store to save into")
+        with self._lock:
+            steps = self.recorder.length
+            try:
+                demo_id = self.recorder.save(self.store, tags=tags, notes=notes)
+            except RecorderError as exc:
+                raise SessionError(str(exc)) from exc
+            log.info("session %s saved demo %d (%d steps)", self.id, demo_id, steps)
+            return {"demo_id": demo_id, "steps": steps}
+
+    # playback / watch --------------------------------------------------------
+    def play_demo(self, demo_id: int) -> dict[str, Any]:
+        from backend.studio.playback import DemoPlayback
+
+        if self.store is None:
+            raise SessionError("this session has no store to load demos from")
+        with self._lock:
+            if self.recorder.state == "recording":
+                raise SessionError("stop the recording before replaying a demo")
+            record = self.store.demos.get(demo_id)
+            if record.task != self.settings.task:
+                self.configure(task=record.task)
+            playback = DemoPlayback(self.task, self.sim, self.store.demos.load(demo_id),
+                                    demo_id=demo_id)
+            self._end_watch()
+            self.playback = playback
+            self.mode = "playback"
+            playback.seek(0)
+            self._push_scene(force=True)
+            for viewer in list(self._viewers.values()):
+                if viewer.gui is not None:
+                    viewer.gui.on_playback()
+            return playback.status()
+
+    def seek(self, step: int) -> dict[str, Any]:
+        with self._lock:
+            if self.mode != "playback" or self.playback is None:
+                raise SessionError("no demo is being replayed; select one first")
+            self.playback.seek(step)
+            self._push_scene(force=True)
+            return self.playback.status()
+
+    def set_playing(self, playing: bool) -> dict[str, Any]:
+        with self._lock:
+            if self.mode == "playback" and self.playback is not None:
+                self.playback.playing = bool(playing)
+                return self.playback.status()
+            if self.mode == "watch" and self.watch is not None:
+                self.watch.playing = bool(playing)
+                return self.watch.status()
+            raise SessionError("nothing to play: replay a demo or watch a run first")
+
+    def watch_run(self, run_id: int, which: str = "final", seed: int | None = None
+                  ) -> dict[str, Any]:
+        from backend.studio.playback import PolicyWatch, load_run_policy
+
+        if self.store is None:
+            raise SessionError("this session has no store to load runs from")
+        with self._lock:
+            if self.recorder.state == "recording":
+                raise SessionError("stop the recording before watching a run")
+            task_name, policy = load_run_policy(self.store, run_id, which)
+            if task_name != self.settings.task:
+                self.configure(task=task_name)
+            watch = PolicyWatch(self.task, policy, run_id=run_id, which=which,
+                                seed=self.settings.seed if seed is None else seed)
+            self._end_watch()
+            self.playback = None
+            self.watch = watch
+            self.mode = "watch"
+            self._push_scene(force=True)
+            for viewer in list(self._viewers.values()):
+                if viewer.gui is not None:
+                    viewer.gui.on_playback()
+            return watch.status()
+
+    def _end_watch(self) -> None:
+        if self.watch is not None:
+            self.watch.close()
+            self.watch = None
+
+    def go_live(self) -> dict[str, Any]:
+        """Back to live demonstration from playback or watch (a fresh reset)."""
+        with self._lock:
+            self._end_watch()
+            self.playback = None
+            self.mode = "live"
+            self.reset(self.settings.seed)
+            for viewer in list(self._viewers.values()):
+                if viewer.gui is not None:
+                    viewer.gui.on_playback()
+            return self.status()
+
+    def show_reward_field(self, run_id: int | None) -> dict[str, Any]:
+        """Show a run's learned reward around the target as coloured points (None hides)."""
+        from backend.studio.playback import reward_field_for_run
+
+        with self._lock:
+            if run_id is None:
+                self.reward_field = None
+                info: dict[str, Any] = {"shown": False}
+            else:
+                if self.store is None:
+                    raise SessionError("this session has no store to load runs from")
+                target = self.task.target_position(self.sim.model, self.sim.data) if hasattr(
+                    self.task, "target_position") else None
+                points, values, info = reward_field_for_run(self.store, run_id, self.task,
+                                                            self.sim, target)
+                self.reward_field = (points, values)
+                info = {"shown": True, **info}
+            for viewer in list(self._viewers.values()):
+                field_ = self.reward_field
+                viewer.scene.set_reward_field(*(field_ if field_ else (None, None)))
+            return info
+
+    # ------------------------------------------------------------ viewers
+    def attach_viewer(self, client: Any) -> None:
+        """Build this session's scene and GUI in a viser client (called from viser's pool)."""
+        from backend.studio.gui import StudioGui
+
+        with self._lock:
+            if self.closed:
+                return
+            scene = StudioScene(client, self.settings.task)
+            scene.build(self._display_data())
+            viewer = Viewer(client=client, scene=scene)
+            self._viewers[client.client_id] = viewer
+            viewer.gui = StudioGui(self, viewer)
+            if self.reward_field is not None:
+                scene.set_reward_field(*self.reward_field)
+            self._touch()
+            self._push_scene(force=True)
+        log.info("session %s: viewer %d attached", self.id, client.client_id)
+
+    def detach_viewer(self, client_id: int) -> None:
+        with self._lock:
+            if self._viewers.pop(client_id, None) is not None:
+                log.info("session %s: viewer %d detached", self.id, client_id)
+            self._touch()
+
+    @property
+    def viewer_count(self) -> int:
+        return len(self._viewers)
+
+    def _rebuild_viewer_scene(self, viewer: Viewer) -> None:
+        viewer.scene.remove()
+        viewer.scene = StudioScene(viewer.client, self.settings.task)
+        viewer.scene.build(self._display_data())
+        if viewer.gui is not None:
+            viewer.gui.on_scene_rebuilt()
+
+    def _display_data(self) -> Any:
+        if self.mode == "watch" and self.watch is not None:
+            return self.watch.sim.data
+        return self.sim.data
+
+    def _display_sim(self) -> Simulation:
+        if self.mode == "watch" and self.watch is not None:
+            return self.watch.sim
+        return self.sim
+
+    # ------------------------------------------------------------ control loop
+    def _run(self) -> None:
+        period = 1.0 / self.settings.control_rate_hz
+        next_tick = time.perf_counter()
+        while not self._stop.is_set():
+            try:
+                self.tick()
+            except Exception as exc:  # keep the session alive; report what failed
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                log.exception("session %s: control tick failed", self.id)
+                self._emit({"type": "error", "code": "internal", "message": self.last_error})
+            period = 1.0 / self.settings.control_rate_hz
+            next_tick += period
+            delay = next_tick - time.perf_counter()
+            if delay < -period:  # fell behind (PSO, a slow machine): do not burst to catch up
+                next_tick = time.perf_counter()
+            elif delay > 0:
+                self._stop.wait(delay)
+
+    def tick(self) -> None:
+        """One control step (live), one replay step (playback) or one policy step (watch)."""
+        messages: list[dict[str, Any]] = []
+        with self._lock:
+            if self.mode == "live":
+                messages = self._live_tick()
+            elif self.mode == "playback" and self.playback is not None:
+                if self.playback.playing:
+                    self.playback.advance()
+            elif self.mode == "watch" and self.watch is not None and self.watch.playing:
+                self.watch.step()
+            now = time.perf_counter()
+            self.control_rate.tick(now)
+            self._push_scene()
+            if now - self._last_status_push > 0.25:
+                self._last_status_push = now
+                for viewer in list(self._viewers.values()):
+                    if viewer.gui is not None:
+                        viewer.gui.update_status()
+        for message in messages:
+            self._emit(message)
+
+    def _hold_tick(self) -> list[dict[str, Any]]:
+        """A live tick of a task the retargeter cannot drive: the hand holds its pose."""
+        messages: list[dict[str, Any]] = []
+        pending = self._take_frame()
+        if pending is not None:
+            messages.append({"type": "error", "code": "not_supported", "seq": pending.seq,
+                             "message": self.live_error})
+        self.sim.apply(self.task.unscale_ctrl(self._hold_target))
+        _reward, goal = self.task.reward(self.sim.model, self.sim.data)
+        self.step_count += 1
+        self.goal = bool(goal)
+        self.goal_steps += int(goal)
+        return messages
+
+    def _live_tick(self) -> list[dict[str, Any]]:
+        if self.retargeter is None or self.control is None or self.teleop is None:
+            return self._hold_tick()
+        messages: list[dict[str, Any]] = []
+        pending: PendingFrame | None = None
+        frame: K.KeypointFrame | None = None
+        if self.settings.input_source == "teleop":
+            self._take_frame()  # tracker frames are ignored while teleoperating
+            # A frame every tick, like a tracker at the control rate: the retargeter's
+            # filter then converges on the gizmo pose instead of holding a filtered step.
+            if self._teleop_dirty or self._teleop_frame is None:
+                self._teleop_frame = self.teleop.keypoints()
+                self._teleop_dirty = False
+            self._teleop_t += 1.0 / self.settings.control_rate_hz
+            frame = K.KeypointFrame(keypoints=self._teleop_frame, t=self._teleop_t)
+        else:
+            pending = self._take_frame()
+            frame = pending.frame if pending is not None else None
+        timings = StepTimings()
+        action = None
+        if frame is not None:
+            try:
+                action, timings = self.retargeter.step(frame)
+                self.frames_accepted += 1
+                if self.settings.input_source != "teleop":
+                    self.last_keypoints = frame.keypoints
+                self.ghost = self._ghost(frame)
+            except K.KeypointError as exc:
+                self.frames_rejected += 1
+                messages.append({"type": "error", "code": "bad_keypoints",
+                                 "seq": pending.seq if pending else None, "message": str(exc)})
+                pending = None
+        if action is None:
+            if self.retargeter.q_target is not None:
+                action, timings = self.retargeter.step(None)
+            else:  # nothing tracked yet: hold the initial pose
+                action = self.control.command(self.sim, self._hold_target,
+                                              np.zeros_like(self._hold_target))
+        self.last_timings = timings
+        recording = self.recorder.state == "recording"
+        if recording:  # what the step starts from (observations are only needed for demos)
+            observation = self.control.observe(self.sim)
+            qpos, qvel = self.sim.data.qpos.copy(), self.sim.data.qvel.copy()
+        self.control.apply(self.sim, action)
+        reward, goal = self.task.reward(self.sim.model, self.sim.data)
+        self.step_count += 1
+        self.goal = bool(goal)
+        self.goal_steps += int(goal)
+        if recording:
+            stopped = self.recorder.record_step(
+                observation, action, reward, goal, qpos, qvel,
+                None if self.settings.input_source == "teleop" else self.last_keypoints,
+                timings.pso_active, self.control.observe(self.sim))
+            if stopped:
+                messages.append({"type": "recording", **self.recorder.status(),
+                                 "reason": "max_steps"})
+        if pending is not None:
+            # Push the pose this frame produced now (not at the next tick), within the
+            # scene-rate cap; the state reply goes out after it is queued for the viewers.
+            pushed_at = self._push_scene()
+            messages.append(self._state_message(pending, timings, pushed_at))
+        return messages
+
+    def _ghost(self, frame: K.KeypointFrame) -> np.ndarray | None:
+        assert self.retargeter is not None
+        kp = frame.keypoints
+        if frame.handedness == "left":
+            kp = K.mirror_to_right(kp)
+        return self.retargeter.workspace.to_world(self.retargeter.calibration.apply(kp))
+
+    def _state_message(self, pending: PendingFrame, timings: StepTimings,
+                       pushed_at: float | None) -> dict[str, Any]:
+        sim = self.sim
+        palm = self.task.palm_position(sim.data)
+        obj = self.task.object_position(sim.model, sim.data)
+        return {
+            "type": "state", "seq": pending.seq, "t": pending.frame.t, "step": self.step_count,
+            "server_ms": round((time.perf_counter() - pending.received) * 1e3, 3),
+            # perf_counter when this frame's pose was queued for the viewers (None: the scene
+            # rate cap deferred it to the next push); viser stamps its batches with the same
+            # clock, which lets a client measure keypoint-in → pose-out.
+            "scene_time": pushed_at,
+            "palm": np.round(palm, 5).tolist(),
+            "palm_object_m": round(float(np.linalg.norm(palm - obj)), 5),
+            "pso_active": timings.pso_active, "goal": self.goal,
+            "success": self.success,
+            "recording": self.recorder.state == "recording",
+            "recorded_steps": self.recorder.length,
+            "retarget_ms": round(timings.total_ms, 3),
+        }
+
+    def _overlay(self) -> Overlay:
+        sim = self._display_sim()
+        target = None
+        if hasattr(self.task, "target_position"):
+            target = self.task.target_position(sim.model, sim.data)
+        if self.mode == "live":
+            return Overlay(target=target, goal=self.goal, success=self.success,
+                           pso_active=self.last_timings.pso_active,
+                           palm=self.task.palm_position(sim.data), ghost=self.ghost)
+        goal, success = False, False
+        source = self.playback if self.mode == "playback" else self.watch
+        if source is not None:
+            goal, success = source.goal, source.success
+        return Overlay(target=target, goal=goal, success=success,
+                       palm=self.task.palm_position(sim.data))
+
+    def _push_scene(self, force: bool = False) -> float | None:
+        """Send the current poses to every viewer (at most `scene_rate_hz` unless forced);
+        returns the perf_counter time of the push, None if nothing was pushed."""
+        if not self._viewers:
+            return None
+        now = time.perf_counter()
+        if not force and now - self._last_push < 1.0 / self.settings.scene_rate_hz:
+            return None
+        self._last_push = now
+        data = self._display_data()
+        overlay = self._overlay()
+        for viewer in list(self._viewers.values()):
+            try:
+                viewer.scene.update(data, overlay)
+            except Exception:  # a viewer that went away mid-update; it is detached by viser
+                log.exception("session %s: scene update of viewer %d failed", self.id,
+                              viewer.client.client_id)
+        return now
+
+    # ------------------------------------------------------------ status
+    @property
+    def success(self) -> bool:
+        return self.goal_steps > self.task.config.success_steps
+
+    def status_distance(self) -> float:
+        """Palm–object distance in the displayed simulation, metres."""
+        sim = self._display_sim()
+        palm = self.task.palm_position(sim.data)
+        return float(np.linalg.norm(palm - self.task.object_position(sim.model, sim.data)))
+
+    def status(self) -> dict[str, Any]:
+        with self._lock:
+            now = time.perf_counter()
+            sim = self._display_sim()
+            palm = self.task.palm_position(sim.data)
+            obj = self.task.object_position(sim.model, sim.data)
+            out = {
+                "id": self.id, "mode": self.mode, "settings": asdict(self.settings),
+                "step": self.step_count, "goal": self.goal, "goal_steps": self.goal_steps,
+                "success": self.success,
+                "palm_object_m": float(np.linalg.norm(palm - obj)),
+                "pso_active": bool(self.last_timings.pso_active),
+                "control_rate_hz": self.control_rate.rate(now),
+                "keypoint_rate_hz": self.frame_rate.rate(now),
+                "frames_accepted": self.frames_accepted,
+                "frames_superseded": self.frames_superseded,
+                "frames_rejected": self.frames_rejected,
+                "recording": self.recorder.status(),
+                "viewers": len(self._viewers), "sockets": self._sockets,
+                "last_error": self.last_error, "live_error": self.live_error,
+                "playback": self.playback.status() if self.playback is not None else None,
+                "watch": self.watch.status() if self.watch is not None else None,
+            }
+            return out

@@ -1,0 +1,311 @@
+"""Studio speed through a real server: keypoint-in → pose-out latency and sustained control rate.
+
+Starts `dexstudio serve` (127.0.0.1, a free port, no workers) on a temporary database and, per
+scenario, creates studio sessions over REST. Each session gets what a demonstrator's browser
+would give it: a viser client connected through the app's relay (a headless one, see
+`backend.studio.headless`) and a keypoint WebSocket on which the synthetic demonstrator's
+relocate keypoints are sent at 100 Hz.
+
+Scenarios: 1 session without PSO, 4 concurrent sessions without PSO, 1 session with PSO
+(16 particles × 5 iterations, the thesis's settings).
+
+* control rate: control steps per second of each session over the streaming window (from
+  its step counter); with PSO, over the steps on which PSO was active;
+* latency: from sending a keypoint frame to the arrival, at the viser client, of the first
+  scene batch that carries the palm pose computed from it (or from a later frame). The
+  server stamps the `state` reply with the perf_counter time it queued the pose, viser stamps
+  each batch with its perf_counter time; both are CLOCK_MONOTONIC on Linux, shared by the
+  processes of one machine. `ack` latency (frame → state reply) is reported too.
+
+Targets (issue 6): ≥ 60 Hz per session without PSO with 4 sessions, ≥ 30 Hz with PSO with 1.
+Last line JSON: {"hz_1_session", "hz_4_sessions", "hz_pso_1_session", "latency_ms_p50",
+"latency_ms_p99", ...} (hz_4_sessions is the slowest of the four sessions; latencies are
+from the 1-session run without PSO).
+
+    python benchmarks/studio.py [--seconds 6] [--rate 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import itertools
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from backend.retarget.synthetic import SyntheticDemonstrator  # noqa: E402
+from backend.sim import tasks  # noqa: E402
+from backend.studio import headless  # noqa: E402
+
+PALM = "/studio/bodies/palm"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class ServerProcess:
+    """`dexstudio serve` in a subprocess, stopped by its own PID."""
+
+    def __init__(self, db: Path) -> None:
+        import httpx
+
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.log_path = db.with_suffix(".serve.log")
+        self._log = self.log_path.open("w")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "backend.cli", "serve", "--db", str(db), "--host",
+             "127.0.0.1", "--port", str(self.port), "--workers", "0"],
+            cwd=REPO, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"server exited:\n{self.log_path.read_text()[-3000:]}")
+            try:
+                if httpx.get(self.url + "/api/health", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        else:
+            raise TimeoutError("server did not start")
+        match = re.search(r"login\?token=(\S+)", self.log_path.read_text())
+        if match is None:
+            raise RuntimeError("no login token in the server output")
+        self.token = match.group(1)
+        self.headers = {"Authorization": f"Bearer {self.token}"}
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
+        self._log.close()
+
+
+async def drive_session(server: ServerProcess, session_id: str,
+                        frames: list[dict[str, Any]], rate_hz: float) -> dict[str, Any]:
+    """Stream `frames` into one session with a headless viewer attached; raw measurements."""
+    import httpx
+    import websockets
+
+    def get_status() -> dict[str, Any]:
+        # A fresh connection each time: uvicorn drops keep-alive connections idle for 5 s.
+        response = httpx.get(f"{server.url}/api/studio/sessions/{session_id}",
+                             headers=server.headers, timeout=30)
+        response.raise_for_status()
+        return response.json()
+
+    host = server.url.removeprefix("http://")
+    sent: dict[int, float] = {}
+    states: list[tuple[float, dict[str, Any]]] = []
+    palm_batches: list[tuple[float, float]] = []  # (server time, received)
+    done = asyncio.Event()
+
+    async with websockets.connect(f"ws://{host}/viser/ws/{session_id}", max_size=None,
+                                  subprotocols=[headless.subprotocol()],
+                                  additional_headers=server.headers) as viewer, \
+            websockets.connect(f"ws://{host}/ws/studio/{session_id}",
+                               additional_headers=server.headers) as keypoints:
+        await viewer.send(headless.camera_message())
+
+        async def read_viewer() -> None:
+            while not done.is_set():
+                try:
+                    payload = await asyncio.wait_for(viewer.recv(), 0.5)
+                except TimeoutError:
+                    continue
+                except websockets.ConnectionClosedOK:
+                    return
+                received = time.perf_counter()
+                batch = headless.decode_batch(payload, received)
+                if any(m.get("type") == "SetPositionMessage" and m.get("name") == PALM
+                       for m in batch.messages):
+                    palm_batches.append((batch.server_time, received))
+
+        async def read_keypoints() -> None:
+            while not done.is_set():
+                try:
+                    text = await asyncio.wait_for(keypoints.recv(), 0.5)
+                except TimeoutError:
+                    continue
+                except websockets.ConnectionClosedOK:
+                    return
+                message = json.loads(text)
+                if message["type"] == "state":
+                    states.append((time.perf_counter(), message))
+                elif message["type"] == "error":
+                    raise RuntimeError(f"session {session_id}: {message}")
+
+        json.loads(await asyncio.wait_for(keypoints.recv(), 10))  # welcome
+        readers = [asyncio.create_task(read_viewer()), asyncio.create_task(read_keypoints())]
+        # Wait until the viewer is attached (its scene is built) before timing anything.
+        for _ in range(200):
+            status = await asyncio.to_thread(get_status)
+            if status["viewers"] == 1:
+                break
+            await asyncio.sleep(0.05)
+        step0 = status["step"]
+        t_start = time.perf_counter()
+        for k, frame in enumerate(frames):
+            target = t_start + k / rate_hz
+            delay = target - time.perf_counter()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            sent[k] = time.perf_counter()
+            await keypoints.send(json.dumps({"type": "keypoints", "seq": k, **frame}))
+        t_end = time.perf_counter()
+        status = await asyncio.to_thread(get_status)
+        step1 = status["step"]
+        await asyncio.sleep(0.3)  # the last replies and scene batches
+        done.set()
+        await asyncio.gather(*readers, return_exceptions=True)
+    return {"sent": sent, "states": states, "palm_batches": palm_batches,
+            "control_hz": (step1 - step0) / (t_end - t_start), "status": status}
+
+
+def pose_out_latencies(run: dict[str, Any]) -> tuple[list[float], list[float]]:
+    """(pose-out, ack) latencies in ms for every frame that got a state reply."""
+    sent, states = run["sent"], sorted(run["states"], key=lambda s: s[1]["seq"])
+    batches = sorted(run["palm_batches"])
+    batch_times = np.array([b[0] for b in batches])
+    pose, ack = [], []
+    # The push that carries a frame's pose: its own, or the next frame's that pushed.
+    next_push: float | None = None
+    for received, message in reversed(states):
+        if message["scene_time"] is not None:
+            next_push = message["scene_time"]
+        ack.append((received - sent[message["seq"]]) * 1e3)
+        if next_push is None or not len(batch_times):
+            continue
+        i = int(np.searchsorted(batch_times, next_push))
+        if i < len(batches):
+            pose.append((batches[i][1] - sent[message["seq"]]) * 1e3)
+    return pose, ack
+
+
+def pso_control_hz(run: dict[str, Any]) -> tuple[float, int]:
+    """Control steps per second while PSO was active: over every pair of consecutive state
+    replies that both had PSO active (the held ticks between them ran PSO too);
+    (hz, PSO-active replies)."""
+    ordered = sorted(run["states"], key=lambda s: s[1]["seq"])
+    steps = seconds = 0.0
+    active = 0
+    for (r0, m0), (r1, m1) in itertools.pairwise(ordered):
+        active += int(m0["pso_active"])
+        if m0["pso_active"] and m1["pso_active"]:
+            steps += m1["step"] - m0["step"]
+            seconds += r1 - r0
+    return (steps / seconds if seconds > 0 else 0.0), active
+
+
+def scenario(server: ServerProcess, sessions: int, pso: bool, seconds: float, rate_hz: float,
+             pso_settings: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    import httpx
+
+    http = httpx.Client(base_url=server.url, headers=server.headers, timeout=30,
+                        transport=httpx.HTTPTransport(retries=2))
+    task = tasks.load("relocate")
+    ids, all_frames = [], []
+    for i in range(sessions):
+        created = http.post("/api/studio/sessions", json={
+            "input_source": "stream", "pso_enabled": pso, "pso": pso_settings or {},
+            "demonstrator": f"bench-{i}", "seed": 10 + i})
+        created.raise_for_status()
+        sid = created.json()["id"]
+        reset = http.post(f"/api/studio/sessions/{sid}/reset", json={"seed": 10 + i}).json()
+        init = {k: np.asarray(v) for k, v in reset["init_state"].items()}
+        demo = SyntheticDemonstrator(task, seed=20 + i)
+        all_frames.append([f.to_json() for f in demo.episode(init, steps=int(seconds * rate_hz),
+                                                             seed=20 + i)])
+        ids.append(sid)
+
+    async def run_all() -> list[dict[str, Any]]:
+        return await asyncio.gather(*(drive_session(server, sid, frames, rate_hz)
+                                      for sid, frames in zip(ids, all_frames, strict=True)))
+
+    try:
+        return asyncio.run(run_all())
+    finally:
+        for sid in ids:
+            http.delete(f"/api/studio/sessions/{sid}")
+        http.close()
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=6.0, help="streaming time per scenario")
+    parser.add_argument("--rate", type=float, default=100.0, help="keypoint frames per second")
+    args = parser.parse_args()
+
+    with tempfile.TemporaryDirectory(prefix="dexstudio-bench-") as tmp:
+        server = ServerProcess(Path(tmp) / "bench.sqlite")
+        try:
+            one = scenario(server, 1, False, args.seconds, args.rate)
+            four = scenario(server, 4, False, args.seconds, args.rate)
+            pso = scenario(server, 1, True, args.seconds, args.rate)
+        except BaseException:
+            print(server.log_path.read_text()[-4000:], file=sys.stderr)
+            raise
+        finally:
+            server.stop()
+
+    pose1, ack1 = pose_out_latencies(one[0])
+    pose4 = [x for run in four for x in pose_out_latencies(run)[0]]
+    pose_pso, _ = pose_out_latencies(pso[0])
+    hz4 = [run["control_hz"] for run in four]
+    hz_pso, pso_steps = pso_control_hz(pso[0])
+    print(f"1 session : {one[0]['control_hz']:.1f} Hz control, pose-out p50 "
+          f"{_pct(pose1, 50):.1f} ms p99 {_pct(pose1, 99):.1f} ms, ack p50 {_pct(ack1, 50):.1f} ms")
+    print(f"4 sessions: {', '.join(f'{h:.1f}' for h in hz4)} Hz control, pose-out p50 "
+          f"{_pct(pose4, 50):.1f} ms p99 {_pct(pose4, 99):.1f} ms")
+    print(f"PSO       : {hz_pso:.1f} Hz over {pso_steps} PSO-active steps "
+          f"({pso[0]['control_hz']:.1f} Hz over the whole run), pose-out p50 "
+          f"{_pct(pose_pso, 50):.1f} ms p99 {_pct(pose_pso, 99):.1f} ms")
+    result = {
+        "hz_1_session": round(one[0]["control_hz"], 1),
+        "hz_4_sessions": round(min(hz4), 1),
+        "hz_pso_1_session": round(hz_pso, 1),
+        "latency_ms_p50": round(_pct(pose1, 50), 2),
+        "latency_ms_p99": round(_pct(pose1, 99), 2),
+        "hz_4_sessions_mean": round(float(np.mean(hz4)), 1),
+        "pso_active_steps": pso_steps,
+        "ack_latency_ms_p50": round(_pct(ack1, 50), 2),
+        "ack_latency_ms_p99": round(_pct(ack1, 99), 2),
+        "latency_4_sessions_ms_p50": round(_pct(pose4, 50), 2),
+        "latency_4_sessions_ms_p99": round(_pct(pose4, 99), 2),
+        "latency_pso_ms_p50": round(_pct(pose_pso, 50), 2),
+        "latency_pso_ms_p99": round(_pct(pose_pso, 99), 2),
+        "frames_per_session": int(args.seconds * args.rate), "keypoint_rate_hz": args.rate,
+        "cpu_count": os.cpu_count(),
+    }
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

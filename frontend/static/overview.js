@@ -1,0 +1,146 @@
+/* Overview page: demo counts per task and source, demo success ratio, active and recent runs
+ * (active runs refresh every few seconds). */
+"use strict";
+
+(() => {
+  const { api, el, clear, $, num, pct, when, statusBadge, progressBar, plot, emptyPlot, color, plotText } = Dex;
+  const REFRESH_MS = 4000;
+
+  function runRow(run) {
+    return el("tr", { dataset: { runId: run.id } },
+      el("td", {}, el("a", { href: `/runs/${run.id}` }, `#${run.id}`)),
+      el("td", {}, run.name || run.preset || run.algo),
+      el("td", {}, run.algo), el("td", {}, run.task),
+      el("td", {}, statusBadge(run.status)),
+      el("td", {}, progressBar(run.progress, `${Math.max(0, run.iteration)} / ${run.iterations}`)),
+      el("td", { class: "num" }, pct(run.best_success)),
+      el("td", {}, when(run.created_at)));
+  }
+
+  function runTable(table, runs, emptyText) {
+    const head = el("thead", {}, el("tr", {}, ["Run", "Name", "Algorithm", "Task", "Status",
+      "Progress", "Best success", "Created"].map((h) => el("th", {}, h))));
+    const body = el("tbody", {}, runs.length ? runs.map(runRow)
+      : el("tr", {}, el("td", { class: "empty", colspan: 8 }, emptyText)));
+    clear(table, head, body);
+  }
+
+  function summarise(rows) {
+    const tasks = new Map();
+    for (const row of rows) {
+      const t = tasks.get(row.task) || { task: row.task, demos: 0, successes: 0, unknown: 0, sources: {} };
+      t.demos += row.demos;
+      t.successes += row.successes || 0;
+      t.unknown += row.unknown || 0;
+      t.sources[row.source] = (t.sources[row.source] || 0) + row.demos;
+      tasks.set(row.task, t);
+    }
+    return [...tasks.values()];
+  }
+
+  function ratio(successes, demos, unknown) {
+    const known = demos - unknown;
+    return known > 0 ? successes / known : null;
+  }
+
+  function renderDemos(summary) {
+    const tasks = summarise(summary.rows);
+    const totalSuccess = tasks.reduce((n, t) => n + t.successes, 0);
+    const totalUnknown = tasks.reduce((n, t) => n + t.unknown, 0);
+    return { tasks, totalSuccess, totalUnknown };
+  }
+
+  function drawDemoPlots(summary, tasks) {
+    const sources = [...new Set(summary.rows.map((r) => r.source))];
+    if (!tasks.length) {
+      emptyPlot("demos-per-task", $("#plot-demos-per-task"), "Demonstrations per task",
+        "No demonstrations yet: record some in the studio or upload a file on the Demos page.");
+      emptyPlot("demo-success", $("#plot-demo-success"), "Demo success ratio per task", "No demonstrations yet.");
+      return;
+    }
+    plot("demos-per-task", $("#plot-demos-per-task"), sources.map((source, i) => ({
+      type: "bar", name: plotText(source), x: tasks.map((t) => t.task),
+      y: tasks.map((t) => t.sources[source] || 0), marker: { color: color(i) },
+      hovertemplate: `%{x}: %{y} demos from ${plotText(source)}<extra></extra>`,
+    })), {
+      title: "Demonstrations per task (by source)", barmode: "stack", hovermode: "closest",
+      xaxis: { title: { text: "task" } }, yaxis: { title: { text: "demonstrations" } },
+    });
+    plot("demo-success", $("#plot-demo-success"), [{
+      type: "bar", name: "success ratio", x: tasks.map((t) => t.task),
+      y: tasks.map((t) => ratio(t.successes, t.demos, t.unknown)),
+      customdata: tasks.map((t) => [t.successes, t.demos - t.unknown, t.unknown]),
+      marker: { color: color(2) },
+      hovertemplate: "%{x}: %{y:.0%} (%{customdata[0]} of %{customdata[1]} with a known outcome; %{customdata[2]} unknown)<extra></extra>",
+    }], {
+      title: "Demo success ratio per task", hovermode: "closest", showlegend: false,
+      xaxis: { title: { text: "task" } },
+      yaxis: { title: { text: "successful demos" }, tickformat: ".0%", range: [0, 1] },
+    });
+  }
+
+  function drawSummaryTable(summary) {
+    const head = el("thead", {}, el("tr", {}, ["Task", "Source", "Demos", "Successful", "Unknown",
+      "Success ratio", ""].map((h, i) => el("th", { class: i >= 2 && i <= 5 ? "num" : "" }, h))));
+    const rows = summary.rows.map((r) => el("tr", {},
+      el("td", {}, r.task), el("td", {}, r.source),
+      el("td", { class: "num" }, num(r.demos)), el("td", { class: "num" }, num(r.successes || 0)),
+      el("td", { class: "num" }, num(r.unknown || 0)),
+      el("td", { class: "num" }, pct(ratio(r.successes || 0, r.demos, r.unknown || 0))),
+      el("td", {}, el("a", { href: `/demos?task=${encodeURIComponent(r.task)}&source=${encodeURIComponent(r.source)}` }, "browse"))));
+    clear($("#summary-table"), head, el("tbody", {}, rows.length ? rows
+      : el("tr", {}, el("td", { class: "empty", colspan: 7 }, "No demonstrations stored."))));
+  }
+
+  function card(value, label, href) {
+    const inner = [el("div", { class: "value" }, value), el("div", { class: "label" }, label)];
+    return href ? el("a", { class: "card", href }, inner) : el("div", { class: "card" }, inner);
+  }
+
+  let demoInfo = null;
+
+  async function loadDemos() {
+    const summary = await api("/api/demos/summary");
+    const { tasks, totalSuccess, totalUnknown } = renderDemos(summary);
+    drawDemoPlots(summary, tasks);
+    drawSummaryTable(summary);
+    demoInfo = { total: summary.total, tasks: tasks.length, success: ratio(totalSuccess, summary.total, totalUnknown) };
+  }
+
+  async function loadRuns() {
+    const [running, queued, recent] = await Promise.all([
+      api("/api/runs?status=running&limit=100"), api("/api/runs?status=queued&limit=100"),
+      api("/api/runs?limit=10")]);
+    const active = [...running.runs, ...queued.runs];
+    runTable($("#active-runs"), active, "No run is queued or running.");
+    runTable($("#recent-runs"), recent.runs, "No runs yet.");
+    $("#active-updated").textContent = `updated ${new Date().toLocaleTimeString()}`;
+    const cards = [
+      card(num(demoInfo ? demoInfo.total : 0), "demonstrations", "/demos"),
+      card(num(demoInfo ? demoInfo.tasks : 0), "tasks with demos"),
+      card(pct(demoInfo ? demoInfo.success : null), "of demos succeed"),
+      card(num(running.count), "runs running", "/runs?status=running"),
+      card(num(queued.count), "runs queued", "/runs?status=queued"),
+    ];
+    clear($("#cards"), cards);
+    document.body.dataset.ready = "1";
+  }
+
+  async function refresh() {
+    try {
+      await loadRuns();
+    } catch (error) {
+      Dex.reportError(error, "refreshing runs");
+    }
+    setTimeout(refresh, REFRESH_MS);
+  }
+
+  document.addEventListener("DOMContentLoaded", async () => {
+    try {
+      await loadDemos();
+    } catch (error) {
+      Dex.reportError(error, "loading demos");
+    }
+    refresh();
+  });
+})();

@@ -1,0 +1,403 @@
+// DexStudio studio page: one studio session per page, its viser scene in an iframe (same
+// origin, socket relayed by our server), webcam hand tracking with MediaPipe Hands served by
+// our server, landmarks streamed to the session's keypoint WebSocket, and controls that call
+// the session's REST routes. Protocol: README "Keypoint stream protocol".
+"use strict";
+
+(() => {
+  const $ = (id) => document.getElementById(id);
+  const params = new URLSearchParams(location.search);
+  const state = {
+    session: null,
+    ws: null,
+    wsOpen: false,
+    seq: 0,
+    sent: [],      // send times (ms) for the sent-rate indicator
+    camera: [],    // MediaPipe result times (ms)
+    acks: [],      // state replies (ms)
+    lastState: null,
+    hands: null,
+    handsReady: false,
+    stream: null,
+    running: false,
+    errors: 0,
+  };
+  window.dexStudio = state; // for tests and the curious
+
+  // ------------------------------------------------------------------ REST
+  function csrf() {
+    const m = document.cookie.match(/(?:^|; )dex_csrf=([^;]*)/);
+    return m ? decodeURIComponent(m[1]) : "";
+  }
+
+  async function api(method, path, body) {
+    const headers = { "Content-Type": "application/json" };
+    if (method !== "GET") headers["X-CSRF-Token"] = csrf();
+    const res = await fetch(path, {
+      method, headers, credentials: "same-origin",
+      body: body === undefined ? undefined : JSON.stringify(body),
+    });
+    if (res.status === 401) {
+      location.href = "/login?next=" + encodeURIComponent(location.pathname + location.search);
+      throw new Error("not logged in");
+    }
+    const text = await res.text();
+    const data = text ? JSON.parse(text) : null;
+    if (!res.ok) {
+      const detail = data && data.detail;
+      const msg = Array.isArray(detail) ? detail.map((d) => d.msg).join("; ") : detail;
+      throw new Error(msg || res.statusText);
+    }
+    return data;
+  }
+
+  const sessionPath = (suffix = "") => `/api/studio/sessions/${state.session.id}${suffix}`;
+
+  function log(text, kind = "info") {
+    const li = document.createElement("li");
+    li.className = kind;
+    li.textContent = `${new Date().toLocaleTimeString()} ${text}`;
+    const list = $("log");
+    list.prepend(li);
+    while (list.children.length > 40) list.lastChild.remove();
+  }
+
+  async function command(fn) {
+    try {
+      return await fn();
+    } catch (err) {
+      log(err.message, "error");
+      return null;
+    }
+  }
+
+  // ------------------------------------------------------------------ session
+  async function createSession() {
+    const body = {
+      task: params.get("task") || "relocate",
+      demonstrator: params.get("demonstrator") || localStorage.getItem("dex.demonstrator") || "anonymous",
+      input_source: params.get("source") || "webcam",
+    };
+    state.session = await api("POST", "/api/studio/sessions", body);
+    $("session-id").textContent = `session ${state.session.id}`;
+    $("dot-session").classList.add("on");
+    // A few of viser's own client options pass through (e.g. ?fixedDpr=0.5 on slow GPUs).
+    let viserUrl = state.session.viser_url;
+    for (const key of ["fixedDpr", "showStats"]) {
+      if (params.has(key)) viserUrl += `&${key}=${encodeURIComponent(params.get(key))}`;
+    }
+    $("viser").src = viserUrl;
+    $("scene-placeholder").hidden = true;
+    syncControls(state.session);
+    openSocket();
+  }
+
+  function syncControls(s) {
+    const st = s.settings;
+    $("task").value = st.task;
+    $("source").value = st.input_source;
+    $("control").value = st.control_mode;
+    $("pso").checked = st.pso_enabled;
+    $("seed").value = st.seed;
+    if (document.activeElement !== $("demonstrator")) $("demonstrator").value = st.demonstrator;
+    $("teleop-controls").hidden = st.input_source !== "teleop";
+  }
+
+  function renderStatus(s) {
+    const rec = s.recording;
+    const rows = [
+      ["mode", s.mode],
+      ["steps", s.step],
+      ["goal steps", `${s.goal_steps}${s.success ? " ✔ success" : ""}`],
+      ["hand–object", `${s.palm_object_m.toFixed(3)} m`],
+      ["PSO", s.settings.pso_enabled ? (s.pso_active ? "active" : "idle") : "off"],
+      ["recording", `${rec.state} ${rec.steps}/${rec.max_steps}`],
+      ["frames", `${s.frames_accepted} used · ${s.frames_superseded} superseded · ${s.frames_rejected} rejected`],
+    ];
+    if (s.playback) rows.push(["replay", `demo ${s.playback.demo_id} · ${s.playback.step + 1}/${s.playback.length}`]);
+    if (s.watch) rows.push(["watch", `run ${s.watch.run_id} · episode ${s.watch.episode} · ${s.watch.successes} successes`]);
+    const dl = $("status");
+    dl.replaceChildren();
+    for (const [k, v] of rows) {
+      const dt = document.createElement("dt"); dt.textContent = k;
+      const dd = document.createElement("dd"); dd.textContent = v;
+      dl.append(dt, dd);
+    }
+    $("record").classList.toggle("active", rec.state === "recording");
+    $("rate-control").textContent = `${s.control_rate_hz.toFixed(0)} Hz`;
+    $("dot-scene").classList.toggle("on", s.viewers > 0);
+    const scrub = $("scrub");
+    if (s.playback) {
+      scrub.disabled = false;
+      scrub.max = String(Math.max(0, s.playback.length - 1));
+      if (document.activeElement !== scrub) scrub.value = String(s.playback.step);
+    } else {
+      scrub.disabled = true;
+    }
+  }
+
+  async function pollStatus() {
+    if (!state.session) return;
+    try {
+      const s = await api("GET", sessionPath());
+      state.session = s;
+      renderStatus(s);
+      if (document.activeElement?.tagName !== "SELECT") syncControls(s);
+      $("dot-session").classList.add("on");
+    } catch (err) {
+      $("dot-session").classList.remove("on");
+      log(`status: ${err.message}`, "error");
+    }
+  }
+
+  // ------------------------------------------------------------------ keypoint socket
+  function openSocket() {
+    const scheme = location.protocol === "https:" ? "wss" : "ws";
+    const ws = new WebSocket(`${scheme}://${location.host}${state.session.keypoint_ws}`);
+    state.ws = ws;
+    ws.onopen = () => {
+      state.wsOpen = true;
+      $("dot-keypoints").classList.add("on");
+    };
+    ws.onclose = (event) => {
+      state.wsOpen = false;
+      $("dot-keypoints").classList.remove("on");
+      if (event.code === 4404) {
+        // The session is gone (server restarted, or it expired): start a new one.
+        log("session closed by the server; starting a new one", "error");
+        state.session = null;
+        setTimeout(() => createSession().catch((err) => log(err.message, "error")), 1000);
+        return;
+      }
+      // Reconnect while the session lives (flaky networks, a busy server).
+      setTimeout(() => { if (state.session && state.ws === ws) openSocket(); }, 2000);
+    };
+    ws.onmessage = (event) => {
+      const msg = JSON.parse(event.data);
+      if (msg.type === "state") {
+        state.lastState = msg;
+        state.acks.push(performance.now());
+      } else if (msg.type === "error") {
+        state.errors += 1;
+        log(`${msg.code}: ${msg.message}`, "error");
+      } else if (msg.type === "recording") {
+        log(`recording stopped after ${msg.steps} steps (${msg.reason})`);
+      }
+    };
+  }
+
+  function sendFrame(keypoints, confidence, handedness) {
+    if (!state.wsOpen) return;
+    state.seq += 1;
+    state.ws.send(JSON.stringify({
+      type: "keypoints", seq: state.seq, t: performance.now() / 1000,
+      keypoints, confidence, handedness,
+    }));
+    state.sent.push(performance.now());
+  }
+
+  function rate(times) {
+    const now = performance.now();
+    while (times.length && times[0] < now - 1000) times.shift();
+    return times.length;
+  }
+
+  setInterval(() => {
+    $("rate-sent").textContent = `${rate(state.sent)} Hz`;
+    $("rate-camera").textContent = `${rate(state.camera)} fps`;
+    $("rate-acks").textContent = `${rate(state.acks)} Hz`;
+  }, 500);
+
+  // ------------------------------------------------------------------ MediaPipe Hands
+  const HFOV_DEG = 60; // assumed horizontal field of view of a typical webcam
+
+  function toMetricCamera(image, world, width, height) {
+    // World landmarks are metric but centred on the hand; image landmarks give where the
+    // hand is. Depth from apparent size (wrist → middle knuckle), then back-project the
+    // wrist with a pinhole camera: OpenCV axes (x right, y down, z away), metres.
+    const f = (width / 2) / Math.tan((HFOV_DEG * Math.PI / 180) / 2);
+    const du = (image[9].x - image[0].x) * width, dv = (image[9].y - image[0].y) * height;
+    const sizePx = Math.max(Math.hypot(du, dv), 1);
+    const w0 = world[0], w9 = world[9];
+    const sizeM = Math.hypot(w9.x - w0.x, w9.y - w0.y, w9.z - w0.z);
+    const z = f * sizeM / sizePx;
+    const wrist = [(image[0].x * width - width / 2) * z / f, (image[0].y * height - height / 2) * z / f, z];
+    return world.map((p) => [wrist[0] + p.x - w0.x, wrist[1] + p.y - w0.y, wrist[2] + p.z - w0.z]);
+  }
+
+  const BONES = [[0, 1], [1, 2], [2, 3], [3, 4], [0, 5], [5, 6], [6, 7], [7, 8], [0, 9], [9, 10],
+    [10, 11], [11, 12], [0, 13], [13, 14], [14, 15], [15, 16], [0, 17], [17, 18], [18, 19], [19, 20],
+    [5, 9], [9, 13], [13, 17]];
+
+  function drawLandmarks(image) {
+    const canvas = $("overlay");
+    const ctx = canvas.getContext("2d");
+    ctx.clearRect(0, 0, canvas.width, canvas.height);
+    if (!image) return;
+    ctx.strokeStyle = "#ff5ac8";
+    ctx.lineWidth = 2;
+    for (const [a, b] of BONES) {
+      ctx.beginPath();
+      ctx.moveTo(image[a].x * canvas.width, image[a].y * canvas.height);
+      ctx.lineTo(image[b].x * canvas.width, image[b].y * canvas.height);
+      ctx.stroke();
+    }
+    ctx.fillStyle = "#ffffff";
+    for (const p of image) {
+      ctx.beginPath();
+      ctx.arc(p.x * canvas.width, p.y * canvas.height, 3, 0, 2 * Math.PI);
+      ctx.fill();
+    }
+  }
+
+  function onResults(results) {
+    state.camera.push(performance.now());
+    const image = results.multiHandLandmarks && results.multiHandLandmarks[0];
+    const world = results.multiHandWorldLandmarks && results.multiHandWorldLandmarks[0];
+    drawLandmarks(image);
+    if (!image || !world || !state.running) return;
+    const video = $("video");
+    const handed = results.multiHandedness && results.multiHandedness[0];
+    // MediaPipe labels hands as if the image were mirrored; our camera image is not.
+    const handedness = handed && handed.label === "Left" ? "right" : "left";
+    const score = handed ? Math.min(1, Math.max(0, handed.score)) : 1;
+    const keypoints = toMetricCamera(image, world, video.videoWidth || 640, video.videoHeight || 480);
+    sendFrame(keypoints, new Array(21).fill(score), handedness);
+  }
+
+  async function initMediaPipe() {
+    if (typeof Hands === "undefined") {
+      $("mediapipe-status").textContent = "MediaPipe Hands not available (run npm ci in frontend/)";
+      return;
+    }
+    const hands = new Hands({ locateFile: (file) => `/static/mediapipe/${file}` });
+    hands.setOptions({
+      maxNumHands: 1, modelComplexity: 1, selfieMode: false,
+      minDetectionConfidence: 0.5, minTrackingConfidence: 0.5,
+    });
+    hands.onResults(onResults);
+    state.hands = hands;
+    try {
+      await hands.initialize();
+      // One blank frame loads the landmark model too, so the first camera frame is fast.
+      const blank = document.createElement("canvas");
+      blank.width = 64; blank.height = 64;
+      await hands.send({ image: blank });
+      state.handsReady = true;
+      $("mediapipe-status").textContent = "MediaPipe Hands: ready (served by this server)";
+    } catch (err) {
+      $("mediapipe-status").textContent = `MediaPipe Hands failed: ${err}`;
+      log(`MediaPipe: ${err}`, "error");
+    }
+  }
+
+  async function startCamera() {
+    if (!navigator.mediaDevices || !navigator.mediaDevices.getUserMedia) {
+      log("no camera API in this browser: use teleoperation or a keypoint stream", "error");
+      return;
+    }
+    try {
+      state.stream = await navigator.mediaDevices.getUserMedia({ video: { width: 640, height: 480 } });
+    } catch (err) {
+      log(`camera: ${err.message} — use teleoperation instead`, "error");
+      return;
+    }
+    const video = $("video");
+    video.srcObject = state.stream;
+    await video.play();
+    state.running = true;
+    $("camera-start").disabled = true;
+    $("camera-stop").disabled = false;
+    if (state.session && state.session.settings.input_source !== "webcam") {
+      await command(() => api("PATCH", sessionPath(), { input_source: "webcam" }));
+    }
+    const loop = async () => {
+      if (!state.running) return;
+      if (state.handsReady && video.readyState >= 2) {
+        await state.hands.send({ image: video });
+      }
+      if ("requestVideoFrameCallback" in video) video.requestVideoFrameCallback(loop);
+      else requestAnimationFrame(loop);
+    };
+    loop();
+  }
+
+  function stopCamera() {
+    state.running = false;
+    if (state.stream) state.stream.getTracks().forEach((t) => t.stop());
+    state.stream = null;
+    $("camera-start").disabled = false;
+    $("camera-stop").disabled = true;
+    drawLandmarks(null);
+  }
+
+  // ------------------------------------------------------------------ controls
+  function bind() {
+    $("camera-start").onclick = startCamera;
+    $("camera-stop").onclick = stopCamera;
+    const patch = (body) => command(async () => {
+      const s = await api("PATCH", sessionPath(), body);
+      state.session = s; syncControls(s); renderStatus(s);
+    });
+    $("task").onchange = () => patch({ task: $("task").value });
+    $("source").onchange = () => patch({ input_source: $("source").value });
+    $("control").onchange = () => patch({ control_mode: $("control").value });
+    $("pso").onchange = () => patch({
+      pso_enabled: $("pso").checked,
+      pso: { n_particles: Number($("pso-particles").value), iterations: Number($("pso-iterations").value) },
+    });
+    $("demonstrator").onchange = () => {
+      const name = $("demonstrator").value.trim();
+      if (!name) return;
+      localStorage.setItem("dex.demonstrator", name);
+      patch({ demonstrator: name });
+    };
+    $("reset").onclick = () => command(async () => {
+      const r = await api("POST", sessionPath("/reset"), { seed: Number($("seed").value) });
+      log(`reset with seed ${r.seed}`);
+    });
+    $("record").onclick = () => command(async () => { await api("POST", sessionPath("/recording/start")); log("recording"); });
+    $("stop").onclick = () => command(async () => {
+      const r = await api("POST", sessionPath("/recording/stop")); log(`stopped: ${r.steps} steps`);
+    });
+    $("save").onclick = () => command(async () => {
+      const r = await api("POST", sessionPath("/recording/save"), {});
+      log(`saved demo ${r.demo_id} (${r.steps} steps)`);
+    });
+    $("discard").onclick = () => command(async () => {
+      const r = await api("POST", sessionPath("/recording/discard")); log(`discarded ${r.dropped_steps} steps`);
+    });
+    let graspTimer = null;
+    $("grasp").oninput = () => {
+      clearTimeout(graspTimer);
+      graspTimer = setTimeout(() => command(() => api("POST", sessionPath("/teleop"), { grasp: Number($("grasp").value) })), 30);
+    };
+    $("replay").onclick = () => command(() => api("POST", sessionPath("/playback"), { demo_id: Number($("demo-id").value) }));
+    $("scrub").oninput = () => command(() => api("POST", sessionPath("/playback/seek"), { step: Number($("scrub").value) }));
+    $("play").onclick = () => command(() => api("POST", sessionPath("/playback/play"), {
+      playing: !(state.session.playback?.playing || state.session.watch?.playing),
+    }));
+    $("live").onclick = () => command(() => api("POST", sessionPath("/live")));
+    $("watch").onclick = () => command(() => api("POST", sessionPath("/watch"), { run_id: Number($("run-id").value) }));
+    $("reward-field").onclick = () => command(async () => {
+      const r = await api("POST", sessionPath("/reward-field"), { run_id: Number($("run-id").value) });
+      log(`reward field: ${r.points} points (${r.source}), ${r.min.toFixed(2)} … ${r.max.toFixed(2)}`);
+    });
+  }
+
+  async function main() {
+    bind();
+    try {
+      await createSession();
+    } catch (err) {
+      $("scene-placeholder").textContent = `Could not start a session: ${err.message}`;
+      log(err.message, "error");
+      return;
+    }
+    setInterval(pollStatus, 500);
+    if (params.get("mediapipe") !== "0") initMediaPipe();
+    else $("mediapipe-status").textContent = "MediaPipe Hands: not loaded (?mediapipe=0)";
+  }
+
+  main();
+})();

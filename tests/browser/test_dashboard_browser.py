@@ -1,0 +1,370 @@
+"""The experiment dashboard in real headless Chromium against a real `dexstudio serve`.
+
+One server (one local worker) on a temporary database with the DAPG door demos and three
+relocate demos rolled out from the released DAPG policy. The fixture queues, through the
+REST API, two groups of two tiny BC runs (the compare page) and a tiny AIRL run on relocate
+with a checkpoint every iteration (the reward maps); the first test launches a DAPG run
+from the generated form and watches it live. Figures are read through the pages' test hook
+(`window.__dexPlots[name].traces`, plain arrays), never from pixels. Every request that does
+not go to 127.0.0.1 is aborted and fails the test; screenshots go to test-artifacts/.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import math
+import os
+import signal
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import DOOR_DEMOS, POLICIES, require_shared
+from tests.helpers.server import REPO, Server, dexstudio, make_token, wait_for
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--no-first-run"]
+ARTIFACTS = REPO / "test-artifacts"
+BC = {"epochs": 3, "eval_episodes": 2}
+AIRL = {"iterations": 2, "trajectories": 4, "eval_episodes": 2, "checkpoint_every": 1}
+LIVE_ITERATIONS = 8
+
+
+def stop_server(server: Server) -> None:
+    """Stop `serve` by its PID, then what is left of its process group: its local workers
+    (uvicorn re-raises SIGTERM after its shutdown, so `serve` can exit before stopping them)."""
+    server.stop()
+    with contextlib.suppress(ProcessLookupError):  # no process of the group is left
+        os.killpg(server.proc.pid, signal.SIGTERM)
+
+
+@pytest.fixture(scope="module")
+def dash(tmp_path_factory):
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"Chromium not found at {CHROMIUM} (make test installs it)")
+    db = tmp_path_factory.mktemp("dashboard") / "dashboard.sqlite"
+    dexstudio("demos", "import", str(require_shared(DOOR_DEMOS)), "--task", "door", db=db)
+    dexstudio("demos", "generate", "--task", "relocate", "--episodes", "3", "--envs", "3",
+              "--policy", str(require_shared(POLICIES / "relocate-v0.pickle")), db=db)
+    token = make_token(db, role="researcher", name="browser-researcher")
+    server = Server(db, workers=1).wait_ready()
+    try:
+        with server.client(token) as client:
+            def launch(**body):
+                response = client.post("/api/runs", json=body)
+                assert response.status_code == 201, response.text
+                return response.json()
+
+            server.groups = [launch(preset="BC", task="door", seeds=[0, 1], config=BC, name="bc-a"),
+                             launch(preset="BC", task="door", seeds=[0, 1], name="bc-b",
+                                    config={**BC, "lr": 0.01})]
+            server.airl = launch(algo="airl", task="relocate", config=AIRL,
+                                 task_overrides={"horizon": 30})["runs"][0]["id"]
+        server.researcher_token = token
+        yield server
+    finally:
+        stop_server(server)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser, dash, request):
+    context = browser.new_context(viewport={"width": 1400, "height": 1000}, accept_downloads=True)
+    blocked: list[str] = []
+    errors: list[str] = []
+
+    def route(r):
+        if r.request.url.startswith("http://127.0.0.1:"):
+            r.continue_()
+        else:
+            blocked.append(r.request.url)
+            r.abort()
+
+    context.route("**/*", route)
+    tab = context.new_page()
+    tab.on("pageerror", lambda exc: errors.append(str(exc)))
+    # URLs whose error status a test expects: a reward map asked for before the run's
+    # first checkpoint is a normal 404; tests add what they provoke.
+    tab.expected_failures = ["/reward-map"]
+
+    def console(msg):
+        url = (msg.location or {}).get("url", "")
+        if msg.type == "error" and not any(part in url for part in tab.expected_failures):
+            errors.append(f"{msg.text} ({url})")
+
+    tab.on("console", console)
+    tab.goto(f"{dash.url}/login?token={dash.researcher_token}&next=/api/me")
+    yield tab
+    ARTIFACTS.mkdir(exist_ok=True)
+    tab.screenshot(path=str(ARTIFACTS / f"dashboard-{request.node.name}.png"), full_page=True)
+    context.close()
+    assert not blocked, f"requests outside 127.0.0.1: {blocked}"
+    assert not errors, f"errors in the page: {errors}"
+
+
+def api(dash, path: str, **params):
+    with dash.client(dash.researcher_token) as client:
+        response = client.get(path, params=params)
+        assert response.status_code == 200, response.text
+        return response.json()
+
+
+def wait_run(dash, run_id: int, timeout: float = 180) -> dict:
+    return wait_for(lambda: (r := api(dash, f"/api/runs/{run_id}"))["status"] in
+                    ("succeeded", "failed", "cancelled") and r, timeout=timeout, what=f"run {run_id}")
+
+
+def traces(page, name: str) -> list[dict]:
+    return page.evaluate("(name) => (window.__dexPlots[name] || {traces: []}).traces", name)
+
+
+def ready(page, path: str, dash) -> None:
+    page.goto(dash.url + path)
+    page.wait_for_selector("body[data-ready='1']", timeout=30_000)
+
+
+# ====================================================================== launch and watch live
+def test_launch_from_form_and_watch_the_curve_grow_live(page, dash):
+    ready(page, "/runs", dash)
+    page.select_option("#launch-preset", "DAPG")
+    page.select_option("#launch-task", "door")
+    assert page.input_value("#launch-algo") == "dapg"
+    # The form is generated from the config schema: defaults, descriptions and ranges shown.
+    catalogue = api(dash, "/api/algorithms")
+    schema = next(a for a in catalogue["algorithms"] if a["algo"] == "dapg")["config_schema"]
+    fields = page.eval_on_selector_all("#config-fields [data-field]", "els => els.map(e => e.dataset.field)")
+    assert set(fields) == set(schema["properties"]) - {"seed"}
+    assert page.input_value("#cfg-trajectories") == str(schema["properties"]["trajectories"]["default"])
+    assert float(page.get_attribute("#cfg-step_size", "max")) == schema["properties"]["step_size"]["maximum"]
+    help_text = page.text_content("[data-field='lambda0'] .help")
+    assert help_text == schema["properties"]["lambda0"]["description"]
+
+    # A selector that selects nothing is refused by the server, naming the field.
+    page.expected_failures.append(f"{dash.url}/api/runs")
+    page.select_option("#demo-kind", "tag")
+    page.fill("#demo-value", "no-such-tag")
+    page.click("#launch-submit")
+    page.wait_for_selector(".flash-error", timeout=30_000)
+    assert "demos" in page.text_content(".flash-error")
+    assert "invalid" in page.get_attribute("[data-field='demos']", "class")
+    page.click(".flash-error .flash-close")
+    page.expected_failures.pop()
+    page.select_option("#demo-kind", "all")
+    page.wait_for_function("() => document.querySelector('#demo-count').dataset.count === '25'")
+
+    for name, value in (("iterations", LIVE_ITERATIONS), ("trajectories", 8), ("eval_episodes", 2)):
+        page.fill(f"#cfg-{name}", str(value))
+    page.fill("#task-horizon", "100")
+    page.fill("#launch-seeds", "7")
+    page.click("#launch-submit")
+    link = page.wait_for_selector("a.launched-run", timeout=30_000)
+    run_id = int(page.get_attribute("#launch-form", "data-last-runs"))
+    record = api(dash, f"/api/runs/{run_id}")
+    assert (record["algo"], record["preset"], record["task"], record["seed"]) == ("dapg", "DAPG", "door", 7)
+    assert record["config"]["iterations"] == LIVE_ITERATIONS and record["config"]["trajectories"] == 8
+    assert record["task_overrides"] == {"horizon": 100} and len(record["demo_ids"]) == 25
+
+    link.click()
+    page.wait_for_selector("body[data-ready='1']", timeout=30_000)
+    page.evaluate("window.__notReloaded = true")
+    first = wait_for(lambda: len((traces(page, "success") or [{"y": []}])[0]["y"]) or None,
+                     timeout=180, what="the first success point")
+    # Zoom in: live redraws must keep it.
+    page.evaluate("Plotly.relayout(document.querySelector('#plot-success'), {'xaxis.range': [2, 6]})")
+    page.wait_for_function("() => window.__dexLive.status === 'succeeded'", timeout=180_000)
+    page.wait_for_function(f"() => window.__dexPlots.success.traces[0].y.length === {LIVE_ITERATIONS}", timeout=30_000)
+    live = page.evaluate("window.__dexLive")
+    assert first < LIVE_ITERATIONS, "the run finished before the page saw it grow"
+    assert live["metricEvents"] >= LIVE_ITERATIONS - first
+    assert page.evaluate("window.__notReloaded") is True
+    assert page.evaluate("document.querySelector('#plot-success').layout.xaxis.range") == [2, 6]
+    success = traces(page, "success")[0]
+    metrics = api(dash, f"/api/runs/{run_id}/metrics")["metrics"]
+    assert success["x"] == [m["iteration"] for m in metrics]
+    assert success["y"] == [m["success_rate"] for m in metrics]
+    assert page.query_selector_all("a.policy-download")  # final/best/latest downloads offered
+    assert page.get_attribute("a[href^='/studio?run=']", "href") == f"/studio?run={run_id}"
+
+
+# ====================================================================== compare
+def test_compare_two_groups_mean_band_and_csv(page, dash):
+    group_ids = [g["group_id"] for g in dash.groups]
+    for group in dash.groups:
+        for run in group["runs"]:
+            assert wait_run(dash, run["id"])["status"] == "succeeded"
+    ready(page, f"/compare?groups={','.join(group_ids)}", dash)
+    page.select_option("#compare-metric", "eval_return_mean")
+    page.select_option("select[name=mode]", "band+runs")
+    page.wait_for_function("() => window.__dexPlots.compare.traces.filter(t => t.meta.role === 'run').length === 4")
+    plotted = traces(page, "compare")
+    metrics = {run["id"]: api(dash, f"/api/runs/{run['id']}/metrics")["metrics"]
+               for group in dash.groups for run in group["runs"]}
+    for group in dash.groups:
+        mine = [t for t in plotted if t["meta"]["group"] == group["group_id"]]
+        (mean,) = [t for t in mine if t["meta"]["role"] == "mean"]
+        (band,) = [t for t in mine if t["meta"]["role"] == "band"]
+        runs = [t for t in mine if t["meta"]["role"] == "run"]
+        assert "(N=2)" in mean["name"] and band["fill"] == "toself" and len(runs) == 2
+        values = [[m["eval_return_mean"] for m in metrics[r["id"]]] for r in group["runs"]]
+        expected = [sum(v) / 2 for v in zip(*values, strict=True)]
+        stds = [abs(a - b) / 2 for a, b in zip(*values, strict=True)]
+        assert mean["x"] == [1, 2, 3]
+        assert mean["y"] == pytest.approx(expected, rel=1e-12)
+        n = len(mean["x"])
+        assert band["y"][:n] == pytest.approx([m + s for m, s in zip(expected, stds, strict=True)], rel=1e-9)
+        assert band["y"][n:] == pytest.approx([m - s for m, s in zip(expected, stds, strict=True)][::-1], rel=1e-9)
+    # The configuration difference (lr) and the seeds are in the table.
+    keys = page.eval_on_selector_all("#compare-diff tbody tr[data-key]", "rows => rows.map(r => r.dataset.key)")
+    assert {"lr", "seed"} <= set(keys)
+
+    with page.expect_download() as download_info:
+        page.click("#export-csv")
+    rows = list(csv.DictReader(io.StringIO(Path(download_info.value.path()).read_text())))
+    for run_id, run_metrics in metrics.items():
+        exported = [(int(r["iteration"]), float(r["y"])) for r in rows if r["role"] == "run" and r["run_id"] == str(run_id)]
+        api_csv = list(csv.DictReader(io.StringIO(_metrics_csv(dash, run_id))))
+        assert exported == [(int(r["iteration"]), float(r["eval_return_mean"])) for r in api_csv]
+        assert exported == [(m["iteration"], m["eval_return_mean"]) for m in run_metrics]
+    means = [r for r in rows if r["role"] == "mean"]
+    assert len(means) == 6 and {r["n"] for r in means} == {"2"}
+
+    # Smoothing and another x-axis redraw the same runs.
+    page.eval_on_selector("input[name=smooth]", "el => { el.value = '0.5'; el.dispatchEvent(new Event('input')); }")
+    page.select_option("select[name=x]", "wall_time_s")
+    page.wait_for_function("() => window.__dexPlots.compare.xaxis === 'Wall time (s)'")
+    run_id = dash.groups[0]["runs"][0]["id"]
+    (smoothed,) = [t for t in traces(page, "compare") if t["meta"].get("run") == run_id]
+    raw = [m["eval_return_mean"] for m in metrics[run_id]]
+    ema = [raw[0]]
+    for value in raw[1:]:
+        ema.append(0.5 * ema[-1] + 0.5 * value)
+    assert smoothed["y"] == pytest.approx(ema, rel=1e-12)
+    assert smoothed["x"] == [m["wall_time_s"] for m in metrics[run_id]]
+
+
+def _metrics_csv(dash, run_id: int) -> str:
+    with dash.client(dash.researcher_token) as client:
+        response = client.get(f"/api/runs/{run_id}/metrics", params={"format": "csv"})
+        assert response.status_code == 200
+        return response.text
+
+
+# ====================================================================== reward maps
+def test_reward_heatmap_and_distance_curve(page, dash):
+    assert wait_run(dash, dash.airl)["status"] == "succeeded"
+    ready(page, f"/runs/{dash.airl}", dash)
+    page.wait_for_function("() => (window.__dexPlots['reward-heatmap'] || {traces: []}).traces.length > 0", timeout=30_000)
+    body = api(dash, f"/api/runs/{dash.airl}/reward-map")
+    heatmap = next(t for t in traces(page, "reward-heatmap") if t["type"] == "heatmap")
+    assert heatmap["z"] == body["heatmap"]["values"] and heatmap["x"] == body["heatmap"]["x"]
+    assert all(math.isfinite(v) for row in heatmap["z"] for v in row)
+    curve = next(t for t in traces(page, "reward-distance") if t["meta"] and t["meta"]["role"] == "mean")
+    assert curve["x"] == body["distance_curve"]["distance"] and curve["y"] == body["distance_curve"]["mean"]
+    assert f"iteration {body['iteration']}" in page.evaluate("window.__dexPlots['reward-heatmap'].title")
+    options = page.eval_on_selector_all("#reward-map-iteration option", "os => os.map(o => o.value)")
+    assert options == ["latest", *[str(i) for i in sorted(body["iterations"], reverse=True)]]
+    earliest = min(body["iterations"])
+    page.select_option("#reward-map-iteration", str(earliest))
+    page.wait_for_function(f"() => window.__dexPlots['reward-heatmap'].title.includes('(iteration {earliest})')")
+    old = api(dash, f"/api/runs/{dash.airl}/reward-map", iteration=earliest)
+    assert next(t for t in traces(page, "reward-heatmap") if t["type"] == "heatmap")["z"] == old["heatmap"]["values"]
+    # The AIRL curves: learned reward, discriminator and normaliser panels have data.
+    for name in ("learned-reward", "discriminator", "normaliser"):
+        assert any(len(t["y"]) == AIRL["iterations"] for t in traces(page, name)), name
+
+
+# ====================================================================== demos table
+def test_filter_and_sort_the_demos_table(page, dash):
+    ready(page, "/demos", dash)
+    assert page.get_attribute("#demos-table", "data-total") == "28"
+    expected = api(dash, "/api/demos", task="door", success="true")["total"]
+    page.select_option("#demo-filters select[name=task]", "door")
+    page.select_option("#demo-filters select[name=success]", "true")
+    page.wait_for_function(f"() => document.querySelector('#demos-table').dataset.total === '{expected}'")
+    tasks = page.eval_on_selector_all("#demos-table tbody tr", "rows => rows.map(r => r.dataset.task)")
+    assert tasks == ["door"] * expected
+    assert "task=door" in page.url and "success=true" in page.url
+
+    page.click("#demos-table th[data-column=length]")
+    page.wait_for_function("() => document.querySelector('#demos-table th[data-column=length]').getAttribute('aria-sort') === 'ascending'")
+    lengths = page.eval_on_selector_all("#demos-table tbody td[data-column=length]", "cells => cells.map(c => Number(c.textContent))")
+    assert lengths == sorted(lengths) and len(lengths) == expected
+
+    page.reload()  # filters and sorting live in the URL
+    page.wait_for_selector("body[data-ready='1']")
+    assert page.input_value("#demo-filters select[name=task]") == "door"
+    assert page.get_attribute("#demos-table", "data-total") == str(expected)
+
+    page.select_option("#demo-filters select[name=task]", "relocate")
+    page.select_option("#demo-filters select[name=success]", "")
+    page.wait_for_function("() => document.querySelector('#demos-table').dataset.total === '3'")
+    first = page.get_attribute("#demos-table tbody tr", "data-demo-id")
+    ready(page, f"/demos/{first}", dash)
+    names = [t["name"] for t in traces(page, "distances")]
+    assert names == ["object–target distance", "palm–object distance"]
+    series = api(dash, f"/api/demos/{first}/series")["series"]
+    assert traces(page, "distances")[0]["y"] == series["object_target_distance"]
+    assert page.get_attribute("a[href^='/studio?demo=']", "href") == f"/studio?demo={first}"
+
+
+def test_overview_counts(page, dash):
+    ready(page, "/", dash)
+    bars = {t["name"]: dict(zip(t["x"], t["y"], strict=True)) for t in traces(page, "demos-per-task")}
+    assert bars == {"import": {"door": 25, "relocate": 0}, "policy": {"door": 0, "relocate": 3}}
+    assert page.text_content("#cards .card .value") == "28"
+
+
+def test_upload_select_tag_download_and_delete(page, dash, tmp_path):
+    """The cookie session's changes (POST multipart, PATCH, DELETE) carry the CSRF header."""
+    with dash.client(dash.researcher_token) as client:
+        exported = client.get("/api/demos/export", params={"task": "door", "ids": "1,2", "format": "json"})
+        assert exported.status_code == 200
+    upload = tmp_path / "two-door-demos.json"
+    upload.write_bytes(exported.content)
+    ready(page, "/demos", dash)
+    page.set_input_files("#upload-form input[name=file]", str(upload))
+    page.select_option("#upload-form select[name=task]", "door")
+    page.fill("#upload-form input[name=demonstrator]", "browser-upload")
+    page.fill("#upload-form input[name=tags]", "uploaded")
+    page.click("#upload-form button[type=submit]")
+    page.wait_for_selector(".flash-ok", timeout=30_000)
+    assert "Imported 2 door demo(s)" in page.text_content(".flash-ok")
+    uploaded = api(dash, "/api/demos", tag="uploaded")
+    assert uploaded["total"] == 2 and {d["demonstrator"] for d in uploaded["demos"]} == {"browser-upload"}
+
+    page.fill("#demo-filters input[name=tag]", "uploaded")
+    page.wait_for_function("() => document.querySelector('#demos-table').dataset.total === '2'")
+    page.check("#demos-table thead input[type=checkbox]")
+    assert page.text_content("#selection-count") == "2 selected"
+    page.fill("#tag-input", "checked")
+    page.click("#tag-add")
+    page.wait_for_selector("text=Tagged 2 demo(s)", timeout=60_000)
+    assert api(dash, "/api/demos", tag="checked")["total"] == 2
+
+    page.select_option("#download-format", "npz")
+    with page.expect_download() as download_info:
+        page.click("#download-selected")
+    data = Path(download_info.value.path()).read_bytes()
+    from backend.store.formats import read_demos
+
+    parsed = read_demos(data, "npz", "door")
+    assert [p.meta["id"] for p in parsed] == sorted(d["id"] for d in uploaded["demos"])
+
+    page.on("dialog", lambda dialog: dialog.accept())
+    page.click("#delete-selected")
+    page.wait_for_function("() => document.querySelector('#demos-table').dataset.total === '0'")
+    assert api(dash, "/api/demos")["total"] == 28

@@ -1,0 +1,260 @@
+"""The studio in real headless Chromium against a real `dexstudio serve` process.
+
+Every request that does not go to 127.0.0.1 is aborted and recorded: the page must load
+viser's client and MediaPipe Hands from our server alone. The scene is checked through
+`window.__viserSceneTree` inside the viser iframe (polled with generous timeouts; software
+WebGL is slow, frames are never counted). The hand is driven by the synthetic demonstrator's
+keypoints over the session's WebSocket, like an external tracker.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.helpers.server import REPO, Server, make_token
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--no-first-run"]
+ARTIFACTS = REPO / "test-artifacts"
+# Node names from the scene tree; poses from viser's mutable pose map (updated per message
+# without a React render; the tree only holds the creation messages).
+BODIES_JS = """() => {
+  const tree = window.__viserSceneTree;
+  if (!tree) return null;
+  const poses = (window.__viserMutable && window.__viserMutable.nodePoseData) || {};
+  const out = {};
+  for (const name of Object.keys(tree.getState())) {
+    if (name.startsWith('/studio/bodies/')) {
+      const pose = poses[name];
+      out[name] = pose ? Array.from(pose.position) : null;
+    }
+  }
+  return out;
+}"""
+MEDIAPIPE_FILES = ("hands.js", "hands_solution_packed_assets_loader.js", "hands.binarypb",
+                   "hands_solution_packed_assets.data", "hand_landmark_full.tflite")
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"Chromium not found at {CHROMIUM} (make test installs it)")
+    db = tmp_path_factory.mktemp("studio") / "studio.sqlite"
+    token = make_token(db, role="demonstrator", name="browser-demonstrator")
+    srv = Server(db, workers=0).wait_ready()
+    srv.demonstrator_token = token
+    yield srv
+    srv.stop()  # by its own PID (SIGTERM, then SIGKILL of its process group)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+class Network:
+    """Records every request of a browser context and aborts those not to 127.0.0.1."""
+
+    def __init__(self, context) -> None:
+        self.requests: list[str] = []
+        self.blocked: list[str] = []
+        context.route("**/*", self._route)
+        context.on("request", lambda request: self.requests.append(request.url))
+
+    def _route(self, route) -> None:
+        url = route.request.url
+        if url.startswith(("http://127.0.0.1:", "ws://127.0.0.1:")):
+            route.continue_()
+        else:
+            self.blocked.append(url)
+            route.abort()
+
+
+def _wait_js(page, expression: str, timeout_s: float, what: str) -> None:
+    """Poll a JS function until it returns truthy (page.wait_for_function would eval a
+    string in the page, which the studio's Content-Security-Policy rightly forbids)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if page.evaluate(expression):
+            return
+        page.wait_for_timeout(250)
+    raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+
+
+def _viser_frame(page):
+    for frame in page.frames:
+        if "/viser/" in frame.url:
+            return frame
+    return None
+
+
+def _wait_for_bodies(page, count: int, timeout_s: float = 60.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    bodies: dict = {}
+    while time.monotonic() < deadline:
+        frame = _viser_frame(page)
+        if frame is not None:
+            try:
+                bodies = frame.evaluate(BODIES_JS) or {}
+            except Exception as exc:  # the frame may be navigating; poll again
+                bodies = {"error": str(exc)}
+            if len([k for k in bodies if k.startswith("/studio/")]) >= count:
+                return bodies
+        page.wait_for_timeout(500)  # lets Playwright dispatch events while we wait
+    raise AssertionError(f"the scene never held {count} bodies; last seen: {list(bodies)[:5]}")
+
+
+def _open_studio(browser, server, query: str = "?fixedDpr=0.4"):
+    # A low render resolution: SwiftShader draws every frame on the CPU the server shares.
+    context = browser.new_context(viewport={"width": 1100, "height": 700})
+    network = Network(context)
+    page = context.new_page()
+    page.goto(f"{server.url}/login?token={server.demonstrator_token}&next=/studio{query}")
+    _wait_js(page, "() => Boolean(window.dexStudio && window.dexStudio.session)", 30,
+             "the page's studio session")
+    session_id = page.evaluate("window.dexStudio.session.id")
+    return context, network, page, session_id
+
+
+def _stream(server, session_id: str, frames: list[dict]) -> list[dict]:
+    """Send frames at ~100 Hz over the keypoint socket; returns the state replies."""
+    from websockets.sync.client import connect
+
+    url = server.url.replace("http://", "ws://") + f"/ws/studio/{session_id}"
+    headers = {"Authorization": f"Bearer {server.demonstrator_token}"}
+    states = []
+    with connect(url, additional_headers=headers) as ws:
+        assert json.loads(ws.recv(timeout=10))["type"] == "welcome"
+        ws.send(json.dumps({"type": "hello", "source": "stream"}))
+        for i, frame in enumerate(frames):
+            ws.send(json.dumps({"type": "keypoints", "seq": i, **frame}))
+            time.sleep(0.01)
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline:
+            message = json.loads(ws.recv(timeout=15))
+            if message["type"] == "state":
+                states.append(message)
+                if message["seq"] == len(frames) - 1:
+                    break
+            elif message["type"] == "error":
+                raise AssertionError(f"error reply: {message}")
+    return states
+
+
+def test_studio_records_a_demo_driven_over_the_websocket(browser, server):
+    from backend.retarget.synthetic import SyntheticDemonstrator
+    from backend.sim import tasks
+
+    started = time.monotonic()
+
+    def phase(name: str) -> None:  # shown with -s or on failure: where a slow run spent time
+        print(f"[{time.monotonic() - started:6.1f} s] {name}")
+
+    api = server.client(server.demonstrator_token)
+    context, network, page, session_id = _open_studio(browser, server)
+    phase("page has a session")
+    try:
+        bodies = _wait_for_bodies(page, 28)
+        phase("scene holds the hand")
+        palm_before = bodies["/studio/bodies/palm"]
+
+        # MediaPipe Hands came from this server, and nothing else was even attempted.
+        _wait_js(page, "() => window.dexStudio.handsReady === true", 90, "MediaPipe Hands")
+        phase("MediaPipe ready")
+        fetched = {url.rsplit("/", 1)[-1] for url in network.requests if "/static/mediapipe/" in url}
+        assert set(MEDIAPIPE_FILES) <= fetched, fetched
+        assert any(f.endswith(".wasm") for f in fetched)
+        assert all(url.startswith(("http://127.0.0.1:", "ws://127.0.0.1:"))
+                   for url in network.requests), network.requests
+        assert network.blocked == []
+
+        # Drive the hand: the synthetic demonstrator's keypoints from this layout.
+        patched = api.patch(f"/api/studio/sessions/{session_id}",
+                            json={"input_source": "stream", "max_record_steps": 2000})
+        assert patched.status_code == 200, patched.text
+        reset = api.post(f"/api/studio/sessions/{session_id}/reset", json={"seed": 7}).json()
+        init = {k: np.asarray(v) for k, v in reset["init_state"].items()}
+        phase("session reset")
+        demo = SyntheticDemonstrator(tasks.load("relocate"), seed=5)
+        frames = [f.to_json() for f in demo.episode(init, steps=120, seed=5)]
+        phase("synthetic frames")
+        # Record with the page's own buttons (cookie auth + CSRF header), stream meanwhile.
+        def recording_state() -> str:
+            return api.get(f"/api/studio/sessions/{session_id}").json()["recording"]["state"]
+
+        page.click("#record")
+        _wait_js(page, "() => document.querySelector('#record').classList.contains('active')",
+                 15, "the page to show the recording")
+        assert recording_state() == "recording"
+        phase("recording")
+        states = _stream(server, session_id, frames)
+        phase("streamed")
+        assert states and states[-1]["recording"]
+        page.click("#stop")
+        deadline = time.monotonic() + 15
+        while recording_state() != "stopped" and time.monotonic() < deadline:
+            page.wait_for_timeout(200)
+        steps = api.get(f"/api/studio/sessions/{session_id}").json()["recording"]["steps"]
+        assert steps > 100
+        page.click("#save")
+        _wait_js(page, "() => /saved demo \\d+/.test(document.querySelector('#log').textContent)",
+                 15, "the page to report the saved demo")
+
+        listed = api.get("/api/demos", params={"source": "stream"}).json()["demos"]
+        assert [(d["task"], d["source"], d["length"]) for d in listed] == [
+            ("relocate", "stream", steps)]
+        assert listed[0]["has_keypoints"] and listed[0]["demonstrator"] == "anonymous"
+        log_text = page.evaluate("() => document.querySelector('#log').textContent")
+        assert f"saved demo {listed[0]['id']} ({steps} steps)" in log_text
+
+        # The browser's scene followed the hand.
+        deadline = time.monotonic() + 30
+        moved = 0.0
+        while time.monotonic() < deadline and moved < 0.02:
+            palm_now = _wait_for_bodies(page, 28)["/studio/bodies/palm"]
+            moved = float(np.linalg.norm(np.subtract(palm_now, palm_before)))
+            page.wait_for_timeout(500)
+        assert moved >= 0.02, f"palm moved only {moved:.3f} m in the browser's scene"
+
+        phase("the browser's palm moved")
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "studio-scene.png"))
+
+        # A second page gets a session of its own.
+        context2, network2, page2, session2 = _open_studio(browser, server, "?mediapipe=0&fixedDpr=0.4")
+        try:
+            assert session2 != session_id
+            _wait_for_bodies(page2, 28)
+            phase("second page's scene")
+            first = api.get(f"/api/studio/sessions/{session_id}").json()
+            second = api.get(f"/api/studio/sessions/{session2}").json()
+            assert first["viewers"] == 1 and second["viewers"] == 1
+            assert second["frames_accepted"] == 0 and second["recording"]["state"] == "idle"
+            assert first["frames_accepted"] > 0
+            # Without a camera: teleoperation from the page's input selector puts the wrist
+            # gizmo into this page's scene only.
+            page2.select_option("#source", "teleop")
+            _wait_js(_viser_frame(page2), "() => Boolean(window.__viserSceneTree && "
+                     "window.__viserSceneTree.getState()['/studio/teleop/wrist'])", 30,
+                     "the teleop gizmo")
+            assert not _viser_frame(page).evaluate(
+                "() => Boolean(window.__viserSceneTree.getState()['/studio/teleop/wrist'])")
+            assert network2.blocked == []
+            phase("teleop gizmo")
+        finally:
+            context2.close()
+    finally:
+        context.close()

@@ -1,0 +1,148 @@
+"""The README's "Download demos and policies" examples, run as written against a real server.
+
+The curl lines of the section's `sh` blocks run in bash, in order, in one folder, with `$DEX`,
+`$TOKEN` and `$RUN` pointing at a `dexstudio serve` on 127.0.0.1 (door demos, relocate demos
+from the DAPG policy, one finished tiny BC run on relocate). Each must return 2xx; every file
+it writes must load (demos with our readers and plain numpy, policies with plain torch). The
+section's `python` blocks then run in a fresh interpreter in that folder and must not import
+DexStudio.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from tests.conftest import DOOR_DEMOS, POLICIES, require_shared
+from tests.helpers.server import REPO, Server, dexstudio, make_token, wait_for
+
+SECTION = "## Download demos and policies"
+NO_DEXSTUDIO = ("\nimport sys as _sys\n"
+                "_ours = sorted(m for m in _sys.modules if m.split('.')[0] in ('backend', 'workers'))\n"
+                "assert not _ours, f'imported DexStudio modules: {_ours}'\n")
+
+
+def section() -> str:
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    start = text.index(SECTION)
+    end = text.find("\n## ", start + len(SECTION))
+    return text[start:end if end > 0 else None]
+
+
+def blocks(language: str) -> list[str]:
+    return re.findall(rf"```{language}\n(.*?)```", section(), flags=re.S)
+
+
+def curl_lines() -> list[str]:
+    lines = []
+    for block in blocks("sh"):
+        for line in block.replace("\\\n", " ").splitlines():
+            if line.strip().startswith("curl "):
+                lines.append(line.strip())
+    return lines
+
+
+def stop_server(server: Server) -> None:
+    """Stop `serve` by its PID, then what is left of its process group: its local workers
+    (uvicorn re-raises SIGTERM after its shutdown, so `serve` can exit before stopping them)."""
+    server.stop()
+    with contextlib.suppress(ProcessLookupError):  # no process of the group is left
+        os.killpg(server.proc.pid, signal.SIGTERM)
+
+
+def test_section_covers_every_download():
+    commands = "\n".join(curl_lines())
+    for needle in ("/api/demos?", "/api/demos/1\"", "format=dapg", "format=npz", "format=json",
+                   "/api/demos/export?", "/api/demos/import", "/api/policies?",
+                   "format=torchscript", "format=state_dict"):
+        assert needle in commands, needle
+    code = "\n".join(blocks("python"))
+    assert "torch.jit.load" in code and "torch.zeros(1, 39)" in code and "weights_only=True" in code
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    db = tmp_path_factory.mktemp("readme") / "readme.sqlite"
+    dexstudio("demos", "import", str(require_shared(DOOR_DEMOS)), "--task", "door", db=db)
+    dexstudio("demos", "generate", "--task", "relocate", "--episodes", "2", "--envs", "2",
+              "--policy", str(require_shared(POLICIES / "relocate-v0.pickle")), db=db)
+    token = make_token(db, role="researcher", name="readme")
+    srv = Server(db, workers=1).wait_ready()
+    try:
+        with srv.client(token) as client:
+            response = client.post("/api/runs", json={"preset": "BC", "task": "relocate",
+                                                      "config": {"epochs": 1, "eval_episodes": 1}})
+            assert response.status_code == 201, response.text
+            run_id = response.json()["runs"][0]["id"]
+            status = wait_for(lambda: (s := client.get(f"/api/runs/{run_id}").json()["status"])
+                              in ("succeeded", "failed", "cancelled") and s, timeout=180,
+                              what="the BC run")
+            assert status == "succeeded"
+        srv.env = {"DEX": srv.url, "TOKEN": token, "RUN": str(run_id)}
+        yield srv
+    finally:
+        stop_server(srv)
+
+
+def check_file(path) -> None:
+    from backend.store.formats import read_demos
+
+    data = path.read_bytes()
+    name = path.name
+    if name.endswith(".ts.pt"):
+        module = torch.jit.load(str(path))
+        assert module(torch.zeros(1, 39)).shape == (1, 30)
+    elif name.endswith(".pt"):
+        policy = torch.load(io.BytesIO(data), weights_only=True)
+        assert policy["architecture"]["obs_dim"] == 39 and policy["task"] == "relocate"
+    elif name.endswith(".npz"):
+        archive = np.load(io.BytesIO(data), allow_pickle=False)
+        assert "meta" in archive.files and archive["demo0/observations"].shape[1] == 39
+        assert read_demos(data, "npz", "door")
+    elif name.endswith(".pickle"):
+        assert read_demos(data, "dapg", "door")
+    elif name.endswith(".json"):
+        assert json.loads(data)["format"] == "dexstudio-demos" and read_demos(data, "json", "door")
+    else:
+        raise AssertionError(f"unexpected download {name}")
+
+
+def test_readme_curl_and_python_examples_work(server, tmp_path):
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), **server.env}
+    lines = curl_lines()
+    assert len(lines) >= 11
+    for line in lines:
+        # -w adds the status code as a last line; the command is otherwise run as written.
+        proc = subprocess.run(["bash", "-c", line + " -w '\\n%{http_code}'"], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, f"{line}\n{proc.stderr}"
+        *body, status = proc.stdout.rstrip("\n").split("\n")
+        assert status in ("200", "201"), f"{line}: HTTP {status}"
+        output = re.search(r"-o (\S+)", line)
+        if output:
+            check_file(tmp_path / output.group(1))
+        else:
+            assert json.loads("\n".join(body)) is not None, line
+    with server.client(server.env["TOKEN"]) as client:
+        imported = client.get("/api/demos", params={"tag": "reimported"}).json()
+    assert imported["total"] == 3 and {d["demonstrator"] for d in imported["demos"]} == {"alice"}
+
+    outputs = []
+    for code in blocks("python"):
+        proc = subprocess.run([sys.executable, "-I", "-c", code + NO_DEXSTUDIO], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=120,
+                              env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
+        assert proc.returncode == 0, f"{code}\n{proc.stderr}"
+        outputs.append(proc.stdout)
+    assert "torch.Size([1, 30])" in outputs[1] and "relocate torch.Size([1, 30])" in outputs[2]
+    assert outputs[0].split()[0] == "3"

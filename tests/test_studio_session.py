@@ -1,0 +1,201 @@
+"""Studio session and recorder: save and discard, bad frames, teleop, registry, playback.
+
+The control loop is driven by calling `tick()` directly (no thread), so the tests are exact.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from backend.retarget import keypoints as K
+from backend.retarget.synthetic import SyntheticDemonstrator
+from backend.sim import tasks
+from backend.studio.recorder import Recorder, RecorderError, RecordingMeta
+from backend.studio.server import SessionLimitError, SessionNotFound, SessionRegistry
+from backend.studio.session import SessionError, SessionSettings, StudioSession
+
+
+def _frames(session: StudioSession, steps: int, seed: int = 1) -> list[K.KeypointFrame]:
+    demo = SyntheticDemonstrator(tasks.load("relocate"), seed=seed)
+    return demo.episode(session.sim.get_state(), steps=steps, seed=seed)
+
+
+@pytest.fixture
+def session(store):
+    s = StudioSession("test", SessionSettings(input_source="stream", demonstrator="tester",
+                                              seed=3), store=store)
+    yield s
+    s.close()
+
+
+def _drive(session: StudioSession, frames: list[K.KeypointFrame], start_seq: int = 0) -> None:
+    for i, frame in enumerate(frames):
+        session.submit_frame(frame, start_seq + i)
+        session.tick()
+
+
+def test_record_and_save_stores_everything(session, store):
+    init = session.sim.get_state()
+    frames = _frames(session, 40)
+    session.record_start()
+    _drive(session, frames)
+    result = session.record_save(tags=["unit"], notes="from a test")
+    assert result["steps"] == 40
+    record = store.demos.get(result["demo_id"])
+    assert (record.task, record.source, record.demonstrator) == ("relocate", "stream", "tester")
+    assert record.length == 40 and record.control_mode == "position"
+    assert record.pso_enabled is False and record.has_keypoints and record.tags == ["unit"]
+    assert record.extra["studio_session"] == "test" and record.extra["seed"] == 3
+    assert record.extra["input_source"] == "stream" and record.extra["keypoint_steps"] == 40
+    traj = store.demos.load(result["demo_id"])
+    assert traj.observations.shape == (40, 39) and traj.actions.shape == (40, 30)
+    assert traj.qpos.shape == (40, session.sim.model.nq)
+    assert traj.qvel.shape == (40, session.sim.model.nv)
+    assert traj.pso_active.shape == (40,) and traj.goal_achieved.shape == (40,)
+    assert np.allclose(traj.keypoints[-1], frames[-1].keypoints)  # raw tracker keypoints
+    for key, value in init.items():
+        assert np.allclose(traj.init_state[key], value), key
+    assert np.allclose(traj.qpos[0], init["qpos"])  # first step starts at the init state
+    assert session.recorder.state == "idle"
+
+
+def test_discard_and_close_store_nothing(session, store):
+    frames = _frames(session, 20)
+    session.record_start()
+    _drive(session, frames[:10])
+    assert session.record_discard()["dropped_steps"] == 10
+    assert store.demos.count() == 0
+    session.record_start()
+    _drive(session, frames[10:], start_seq=10)
+    assert session.recorder.length == 10
+    session.close()  # a client going away mid-recording: only the unsaved episode is lost
+    assert store.demos.count() == 0
+
+
+def test_bad_frames_are_reported_and_the_session_goes_on(session):
+    replies = []
+    session.add_listener(replies.append)
+    frames = _frames(session, 12)
+    session.record_start()
+    _drive(session, frames[:6])
+    # A frame that passes the socket's checks but goes back in time: the retargeter rejects
+    # it, the session answers with an error and holds the last targets.
+    stale = K.KeypointFrame(keypoints=frames[2].keypoints, t=frames[2].t)
+    session.submit_frame(stale, 99)
+    session.tick()
+    _drive(session, frames[6:], start_seq=6)
+    errors = [r for r in replies if r["type"] == "error"]
+    assert len(errors) == 1 and errors[0]["code"] == "bad_keypoints" and errors[0]["seq"] == 99
+    states = [r for r in replies if r["type"] == "state"]
+    assert [s["seq"] for s in states] == [*range(6), *range(6, 12)]
+    assert session.recorder.length == 13  # the rejected frame's tick was still recorded
+    assert session.frames_rejected == 1 and session.frames_accepted == 12
+
+
+def test_superseded_frames_are_counted_not_queued(session):
+    frames = _frames(session, 6)
+    for i, frame in enumerate(frames):
+        session.submit_frame(frame, i)
+    session.tick()
+    assert session.frames_superseded == 5 and session.frames_accepted == 1
+
+
+def test_settings_changes_refused_while_recording(session):
+    session.record_start()
+    with pytest.raises(SessionError, match="stop the recording"):
+        session.configure(task="door")
+    with pytest.raises(SessionError, match="stop the recording"):
+        session.reset(5)
+    session.record_stop()
+    session.tick()
+    with pytest.raises(SessionError, match="save or discard"):
+        session.configure(pso_enabled=True)
+    session.record_discard()
+    session.configure(task="door")
+    assert session.task.name == "door" and session.sim.model.nu == 28
+
+
+def test_teleop_moves_the_hand_towards_the_gizmo(store):
+    session = StudioSession("teleop", SessionSettings(input_source="teleop"), store=store)
+    try:
+        session.tick()
+        palm0 = session.task.palm_position(session.sim.data).copy()
+        session.set_teleop(position=session.teleop.wrist_rest + np.array([0.0, 0.08, 0.06]),
+                           grasp=0.5)
+        for _ in range(120):
+            session.tick()
+        moved = session.task.palm_position(session.sim.data) - palm0
+        assert moved[1] > 0.05 and moved[2] > 0.03, moved  # base z cannot go below 0
+        with pytest.raises(SessionError):
+            session.set_teleop(grasp=1.5)
+    finally:
+        session.close()
+
+
+def test_playback_shows_the_recorded_steps(session, store):
+    frames = _frames(session, 15)
+    session.record_start()
+    _drive(session, frames)
+    demo_id = session.record_save()["demo_id"]
+    traj = store.demos.load(demo_id)
+    status = session.play_demo(demo_id)
+    assert status["length"] == 15 and session.mode == "playback"
+    session.seek(7)
+    assert np.allclose(session.sim.data.qpos, traj.qpos[7])
+    with pytest.raises(SessionError, match="live mode"):
+        session.record_start()
+    session.go_live()
+    assert session.mode == "live"
+
+
+def test_recorder_limits():
+    recorder = Recorder(max_steps=3)
+    with pytest.raises(RecorderError, match="nothing recorded"):
+        recorder.trajectory()
+    recorder.start({"qpos": np.zeros(2)}, RecordingMeta("relocate", "a", "teleop", "position", False))
+    step = (np.zeros(39), np.zeros(30), 0.0, False, np.zeros(36), np.zeros(36), None, False,
+            np.zeros(39))
+    assert [recorder.record_step(*step) for _ in range(4)] == [False, False, True, False]
+    assert recorder.state == "stopped" and recorder.length == 3
+    assert recorder.trajectory().keypoints is None  # teleop: no tracker keypoints
+
+
+def test_registry_cap_and_reaping(store):
+    created = []
+
+    def factory(session_id, settings, *, store, owner):
+        s = StudioSession(session_id, settings, store=store, owner=owner)
+        created.append(s)
+        return s
+
+    registry = SessionRegistry(store, max_sessions=2, idle_timeout_s=0.0, session_factory=factory)
+    try:
+        a = registry.create(SessionSettings())
+        b = registry.create(SessionSettings(), owner="bob")
+        assert a.id != b.id and b.owner == "bob"
+        with pytest.raises(SessionLimitError):
+            registry.create(SessionSettings())
+        b.socket_opened()  # b has a client; a has none
+        assert registry.reap() == [a.id]
+        with pytest.raises(SessionNotFound):
+            registry.get(a.id)
+        assert registry.get(b.id) is b
+        registry.create(SessionSettings())  # a's slot is free again
+    finally:
+        registry.close_all()
+    assert all(s.closed for s in created)
+
+
+def test_settings_are_range_checked(session):
+    from backend.studio.session import SettingsError
+
+    for bad in ({"pso": {"n_particles": 10**9}}, {"pso": {"iterations": 0}},
+                {"pso": {"c1": float("nan")}}, {"pso": {"n_particles": "16"}},
+                {"pso": {"swarm": 3}}, {"control_rate_hz": 0.0}, {"task": "juggle"},
+                {"input_source": "telepathy"}, {"demonstrator": ""}, {"colour": "red"}):
+        with pytest.raises(SettingsError):
+            session.configure(**bad)
+    assert session.settings.pso == {} and session.settings.task == "relocate"
+    with pytest.raises(SettingsError):
+        session.reset(-1)
