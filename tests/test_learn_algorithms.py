@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import io
 from functools import cache
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -31,9 +30,8 @@ from backend.learn.training import (
 from backend.sim import tasks
 from backend.sim.env import Simulation
 from backend.sim.sampler import SerialSampler
+from tests.conftest import DOOR_DEMOS
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-DOOR_DEMOS = SHARED / "data" / "dapg" / "door-v0_demos.pickle"
 TASKS = ("relocate", "door", "hammer", "pen")
 HORIZON = 10
 
@@ -45,7 +43,7 @@ def tiny_task(name: str):
 
 @cache
 def tiny_demos(name: str):
-    if name == "door" and DOOR_DEMOS.is_file():
+    if name == "door":  # the real human demos (conftest: missing shared data is a failure)
         return tuple(t.slice(0, 40) for t in load_dapg_demos(DOOR_DEMOS, "door")[:2])
     task = tiny_task(name)
     policy = GaussianMLPPolicy(task.obs_dim, task.act_dim, seed=5)

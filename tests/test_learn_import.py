@@ -3,7 +3,6 @@ else, the imported relocate expert's success rate, and the train/eval/policies C
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import pickle
@@ -26,11 +25,16 @@ from backend.learn.mjrl_import import (
 )
 from backend.sim import tasks
 from backend.sim.sampler import ThreadedSampler
+from tests.conftest import DOOR_DEMOS, POLICIES, require_shared
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-POLICIES = SHARED / "data" / "dapg" / "policies"
-DOOR_DEMOS = SHARED / "data" / "dapg" / "door-v0_demos.pickle"
-needs_data = pytest.mark.skipif(not POLICIES.is_dir(), reason="shared DAPG data not present")
+# CI has ../shared beside the checkout: missing data fails (in conftest), it is not skipped.
+needs_data = pytest.mark.usefixtures("_shared_data")
+
+
+@pytest.fixture
+def _shared_data() -> None:
+    require_shared(POLICIES)
+    require_shared(DOOR_DEMOS)
 
 
 class _Evil:
@@ -146,9 +150,6 @@ def test_cli_train_writes_run_folder_and_resumes(tmp_path, capsys) -> None:
 
 
 @needs_data
-@pytest.mark.skipif(importlib.util.find_spec("backend.store") is None
-                    or importlib.util.find_spec("backend.commands.demos") is None,
-                    reason="the demo store / demos command is not built yet")
 def test_cli_demos_generate_stores_expert_demos(tmp_path, capsys) -> None:
     from backend.store import Store
 
