@@ -14,6 +14,7 @@ routes appear in the OpenAPI schema. Must not import the store or the learning c
 from __future__ import annotations
 
 import functools
+import html
 import re
 from pathlib import Path
 from urllib.parse import quote
@@ -58,9 +59,21 @@ def plotly_js_path() -> Path:
     return path
 
 
+_FRONT_MATTER = re.compile(r"^<!-- title: (?P<title>[^|]+) \| script: (?P<script>\w+) \| "
+                          r"page: (?P<page>\w+) \| nav: (?P<nav>\w+) -->\n")
+
+
 @functools.cache
 def _page_html(name: str) -> str:
-    return (DASHBOARD / f"{name}.html").read_text(encoding="utf-8")
+    """A page = the shared shell `_layout.html` (head, nav) around the page's own main
+    content; the page file's first line names its title, script and nav entry."""
+    text = (DASHBOARD / f"{name}.html").read_text(encoding="utf-8")
+    match = _FRONT_MATTER.match(text)
+    if match is None:
+        raise ValueError(f"{name}.html does not start with its front-matter comment")
+    layout = (DASHBOARD / "_layout.html").read_text(encoding="utf-8")
+    return layout.format(content=text[match.end():].rstrip("\n"),
+                         **{k: html.escape(v.strip()) for k, v in match.groupdict().items()})
 
 
 def _page(request: Request, name: str) -> Response:
