@@ -38,6 +38,12 @@ class AlignmentError(ValueError):
     """Point sets that do not define a transform (too few, degenerate, mismatched shapes)."""
 
 
+def _det3(m: np.ndarray) -> float:
+    """Determinant of a 3×3 matrix (np.linalg.det's overhead dominates at this size)."""
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
 def umeyama(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = True
             ) -> tuple[float, np.ndarray, np.ndarray]:
     """Least-squares similarity transform dst ≈ s · R @ src + t (Umeyama 1991).
@@ -52,9 +58,9 @@ def umeyama(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = True
     n = src.shape[0]
     if n < 3:
         raise AlignmentError(f"umeyama needs at least 3 points, got {n}")
-    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
+    mu_s, mu_d = src.sum(axis=0) / n, dst.sum(axis=0) / n
     xs, xd = src - mu_s, dst - mu_d
-    var_s = float(np.sum(xs * xs)) / n
+    var_s = float(np.einsum("ij,ij->", xs, xs)) / n
     if var_s < 1e-18:
         raise AlignmentError("umeyama: source points coincide")
     cov = xd.T @ xs / n
@@ -62,7 +68,7 @@ def umeyama(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = True
     if sigma[1] < 1e-12 * max(sigma[0], 1e-300):
         raise AlignmentError("umeyama: points are collinear; rotation is undefined")
     d = np.ones(3)
-    if np.linalg.det(u) * np.linalg.det(vt) < 0:  # reflection → flip the weakest axis
+    if _det3(u) * _det3(vt) < 0:  # reflection → flip the weakest axis
         d[2] = -1.0
     rot = (u * d) @ vt
     scale = float(np.sum(sigma * d) / var_s) if with_scale else 1.0
@@ -228,9 +234,9 @@ def fit_palm(human_palm: np.ndarray, robot_palm: np.ndarray) -> PalmFit:
     already sized the human hand to the robot's; the fitted scale is kept for diagnostics.
     """
     scale, rot, _ = umeyama(robot_palm, human_palm, with_scale=True)
-    centroid = human_palm.mean(axis=0)
-    residual = (robot_palm - robot_palm.mean(axis=0)) @ rot.T + centroid - human_palm
-    rms = float(np.sqrt(np.mean(np.sum(residual * residual, axis=1))))
+    centroid = human_palm.sum(axis=0) / len(human_palm)
+    residual = (robot_palm - robot_palm.sum(axis=0) / len(robot_palm)) @ rot.T + centroid - human_palm
+    rms = float(np.sqrt(np.einsum("ij,ij->", residual, residual) / len(residual)))
     return PalmFit(rotation=rot, centroid=centroid, scale=scale, rms_m=rms)
 
 

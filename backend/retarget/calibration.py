@@ -70,16 +70,28 @@ class HandCalibration:
             if not 0.5 <= value <= 2.0:
                 raise ValueError(f"finger_scale[{finger!r}] = {value} is implausible (0.5–2)")
         self.finger_scale = {f: float(self.finger_scale.get(f, 1.0)) for f in K.FINGERS}
+        self._factors_for: tuple[float, ...] | None = None
+
+    def _factors(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per landmark: the finger base it scales from and by how much (for `apply`)."""
+        key = tuple(self.finger_scale[f] for f in K.FINGERS)
+        if key != self._factors_for:
+            self._base = np.arange(K.NUM_LANDMARKS)
+            self._factor = np.ones(K.NUM_LANDMARKS)
+            for finger, chain in K.FINGERS.items():
+                self._base[list(chain[1:])] = chain[0]
+                self._factor[list(chain[1:])] = self.finger_scale[finger]
+            self._factors_for = key
+        return self._base, self._factor
 
     def apply(self, keypoints: np.ndarray) -> np.ndarray:
         """Human keypoints (21, 3) → robot-sized keypoints (21, 3), same frame and wrist."""
         wrist = keypoints[K.WRIST]
         out = wrist + self.scale * (keypoints - wrist)
-        for finger, chain in K.FINGERS.items():
-            base = out[chain[0]]
-            rest = list(chain[1:])
-            out[rest] = base + self.finger_scale[finger] * (out[rest] - base)
-        return out
+        # Finger bases are never scaled themselves, so one vectorised pass is exact.
+        index, factor = self._factors()
+        base = out[index]
+        return base + factor[:, None] * (out - base)
 
     def to_dict(self) -> dict[str, Any]:
         return {"version": CALIBRATION_VERSION, "scale": self.scale,

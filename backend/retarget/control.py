@@ -6,15 +6,18 @@ their rate q̇* from the retargeter, and turn them into an action in [−1, 1] a
 
 **Position** (default; the Adroit MDP as DAPG uses it). The Adroit position servos do not land
 where they are told: the base actuators have gain 500 and bias −200, so a command c settles at
-2.5·c before gravity pulls it down, and the finger servos (gain 1) sag under gravity. The
-command therefore inverts the servo model, with gravity and damping feed-forward::
+2.5·c before gravity pulls it down (measured: the vertical slide sagged 9 cm), and the finger
+servos (gain 1) sag under gravity. The command therefore inverts the servo model, with
+feed-forward and, on the arm, closed-loop correction::
 
-    ctrl = (kp·q* + g(q) + d·q̇* + I) / gain        (per joint; kp = −biasprm₁, gain = gainprm₀)
+    ctrl = (kp·q* + g(q) + d·q̇* + K·(q* − q) + D·(q̇* − q̇) + I) / gain
 
-where g is MuJoCo's bias force at the current state (gravity, Coriolis), d the joint damping
-and I an integral of the tracking error on the base and wrist only, which absorbs loads the
-model does not know (the held ball). The fingers get no integral term: a finger blocked by the
-object should press as hard as the demonstrator's target says, not wind up.
+per joint (kp = −biasprm₁, gain = gainprm₀), where g is MuJoCo's bias force at the current
+state (gravity, Coriolis), d the joint damping, K and D extra stiffness and damping on the
+base and wrist (the servos alone lag a moving hand by centimetres) and I an integral of their
+tracking error, which absorbs loads the model does not know (the held ball). The fingers get
+neither: a finger blocked by the object should press as hard as the demonstrator's target
+says (the servo's own compliance), not wind up.
 
 **Velocity** (thesis 5.1: the demonstrator's motion applied as joint-velocity targets). The
 simulation's actuators are switched to velocity servos, force = kv·(ctrl − q̇), and the
@@ -70,7 +73,7 @@ class ControlMode(ABC):
     def observe(self, sim: Simulation) -> np.ndarray:
         return sim.observe()
 
-    def reset(self) -> None:
+    def reset(self) -> None:  # noqa: B027 - a mode without episode state keeps this no-op
         """Forget per-episode state (integrators)."""
 
     def apply(self, sim: Simulation, action: np.ndarray) -> None:
@@ -151,7 +154,8 @@ class PositionControl(ControlMode):
             self._integral[:] = 0.0
         self._prev_qd = None
 
-    def command(self, sim, q_target, qd_target):
+    def command(self, sim: Simulation, q_target: np.ndarray, qd_target: np.ndarray
+                ) -> np.ndarray:
         data = sim.data
         force = self.kp * q_target
         if self.config.gravity_feedforward:
@@ -172,13 +176,13 @@ class PositionControl(ControlMode):
         ctrl = np.clip(force / self.gain, self.low, self.high)
         return np.clip((ctrl - self.act_mean) / self.act_rng, -1.0, 1.0)
 
-    def action_to_ctrl(self, action):
+    def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
         return self.act_mean + np.clip(action, -1.0, 1.0) * self.act_rng
 
-    def target_gain(self):
+    def target_gain(self) -> np.ndarray:
         return (self.kp + self.k_fb) / self.gain / self.act_rng
 
-    def to_dict(self):
+    def to_dict(self) -> dict[str, Any]:
         return {"mode": self.name, **asdict(self.config)}
 
 
@@ -238,7 +242,8 @@ class VelocityControl(ControlMode):
         self.kv, self.v_max = kv, v_max
         self._hand_dofs = np.arange(6, m.nu)
 
-    def command(self, sim, q_target, qd_target):
+    def command(self, sim: Simulation, q_target: np.ndarray, qd_target: np.ndarray
+                ) -> np.ndarray:
         data = sim.data
         # Steady state of kv·(ctrl − v) = damping·v: scale the wanted velocity up accordingly.
         wanted = qd_target + self.config.position_gain * (q_target - data.qpos[self._qpos])
@@ -247,16 +252,16 @@ class VelocityControl(ControlMode):
             ctrl = ctrl + data.qfrc_bias[self._dof] / self.kv
         return np.clip(ctrl / self.v_max, -1.0, 1.0)
 
-    def action_to_ctrl(self, action):
+    def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
         return np.clip(action, -1.0, 1.0) * self.v_max
 
-    def target_gain(self):
+    def target_gain(self) -> np.ndarray:
         return self.config.position_gain * self._damping_factor / self.v_max
 
-    def observe(self, sim):
+    def observe(self, sim: Simulation) -> np.ndarray:
         return np.concatenate([sim.observe(), sim.data.qvel[self._hand_dofs]])
 
-    def to_dict(self):
+    def to_dict(self) -> dict[str, Any]:
         return {"mode": self.name, **asdict(self.config)}
 
 

@@ -7,10 +7,11 @@ palm pattern for the base alignment and forward kinematics for the synthetic dem
 
 `FingerIK` solves 16 position targets (each finger's middle joints and tip, the little finger's
 knuckle) with `mink` (a maintained differential-IK library on MuJoCo, QP solver `daqp`) under
-the joint limits, warm-started from the previous frame's solution so that one or two QP
-iterations per frame track a moving hand. A hand-rolled damped least-squares step is faster
-(DESIGN: ~0.09 ms vs ~0.45 ms) but clipping at the limits costs accuracy; mink keeps the limits
-inside the QP, and one iteration fits the 1 ms frame budget, so it is the solver here.
+the joint limits, warm-started from the previous frame's solution so that one QP iteration
+per frame tracks a moving hand. The 16 targets are one vectorised mink task (`LandmarkTask`)
+instead of 16 `FrameTask`s, whose SE(3) bookkeeping cost ~0.3 ms per iteration. A hand-rolled
+damped least-squares step would be about as fast but clips at the limits (DESIGN: accuracy
+lost); mink keeps the limits inside the QP.
 
 Must not import torch, FastAPI or the store.
 """
@@ -56,6 +57,10 @@ TIP_LANDMARKS = (K.THUMB_TIP, K.INDEX_TIP, K.MIDDLE_TIP, K.RING_TIP, K.PINKY_TIP
 FINGER_JOINTS = tuple(a[2:] for a in C.FINGER_ACTUATORS[2:])
 
 
+class IKError(ValueError):
+    """The IK solver found no step for these targets (the solver state is unchanged)."""
+
+
 @dataclass(frozen=True)
 class IKConfig:
     """Settings of the finger IK."""
@@ -64,9 +69,9 @@ class IKConfig:
     """Weight of fingertip position targets."""
     joint_cost: float = 0.4
     """Weight of intermediate-joint (PIP, DIP, thumb MCP/IP, little knuckle) targets."""
-    posture_cost: float = 1e-3
+    posture_cost: float = 2e-5
     """Pull towards the previous solution's neighbourhood (regularises redundant fingers)."""
-    damping: float = 1e-3
+    damping: float = 1e-5
     """Levenberg-Marquardt damping of the QP."""
     iterations: int = 1
     """QP iterations per frame (warm start makes one enough at 100 Hz)."""
@@ -159,6 +164,44 @@ class HandKinematics:
         return out
 
 
+class LandmarkTask(mink.Task):
+    """All 16 finger position targets as one mink task (k = 48).
+
+    Equivalent to 16 position-only `mink.FrameTask`s but computed in one vectorised pass:
+    the per-task SE(3) bookkeeping of FrameTask was most of the IK's time.
+    """
+
+    def __init__(self, hand: HandKinematics, costs: np.ndarray) -> None:
+        super().__init__(cost=np.repeat(np.asarray(costs, dtype=np.float64), 3))
+        model = hand.model
+        frames = [LANDMARK_FRAMES[i] for i in IK_TARGETS]
+        self._is_site = np.array([kind == "site" for _, kind in frames])
+        self._ids = np.array([
+            mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE if kind == "site"
+                              else mujoco.mjtObj.mjOBJ_BODY, name) for name, kind in frames])
+        self._bodies = np.where(self._is_site, model.site_bodyid[np.maximum(self._ids, 0)],
+                                self._ids)
+        self.targets = np.zeros((len(frames), 3))
+        self._jacp = np.zeros((3, model.nv))
+
+    def positions(self, data: mujoco.MjData) -> np.ndarray:
+        out = data.xpos[self._ids].copy()
+        out[self._is_site] = data.site_xpos[self._ids[self._is_site]]
+        return out
+
+    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
+        return (self.positions(configuration.data) - self.targets).reshape(-1)
+
+    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
+        model, data = configuration.model, configuration.data
+        points = self.positions(data)
+        jac = np.empty((3 * len(self._ids), model.nv))
+        for i, (point, body) in enumerate(zip(points, self._bodies, strict=True)):
+            mujoco.mj_jac(model, data, self._jacp, None, point, int(body))
+            jac[3 * i:3 * i + 3] = self._jacp
+        return jac
+
+
 def finger_qpos_index(model: mujoco.MjModel) -> np.ndarray:
     """qpos addresses of the 22 IK finger joints in a full task model."""
     ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n) for n in FINGER_JOINTS]
@@ -175,11 +218,8 @@ class FingerIK:
         self.config = config or IKConfig()
         self.configuration = mink.Configuration(hand.model)
         cfg = self.config
-        self.tasks = []
-        for index in IK_TARGETS:
-            name, kind = LANDMARK_FRAMES[index]
-            cost = cfg.tip_cost if index in TIP_LANDMARKS else cfg.joint_cost
-            self.tasks.append(mink.FrameTask(name, kind, position_cost=cost, orientation_cost=0.0))
+        costs = [cfg.tip_cost if i in TIP_LANDMARKS else cfg.joint_cost for i in IK_TARGETS]
+        self.landmarks = LandmarkTask(hand, np.array(costs))
         self.posture = mink.PostureTask(hand.model, cost=cfg.posture_cost)
         self.limits = [mink.ConfigurationLimit(hand.model)]
         self.reset()
@@ -198,16 +238,22 @@ class FingerIK:
         """
         if targets.shape != (len(IK_TARGETS), 3):
             raise ValueError(f"IK targets must have shape ({len(IK_TARGETS)}, 3), got {targets.shape}")
-        for task, target in zip(self.tasks, targets, strict=True):
-            task.set_target(mink.SE3.from_translation(target))
+        self.landmarks.targets[:] = targets
         self.posture.set_target(self.q)
-        tasks = [*self.tasks, self.posture]
-        for _ in range(iterations or self.config.iterations):
-            velocity = mink.solve_ik(self.configuration, tasks, 1.0, self.config.solver,
-                                     damping=self.config.damping, limits=self.limits)
-            self.configuration.integrate_inplace(velocity, 1.0)
-        # integrate_inplace can leave q a hair outside a limit; keep the contract exact.
+        tasks = [self.landmarks, self.posture]
+        try:
+            for _ in range(iterations or self.config.iterations):
+                velocity = mink.solve_ik(self.configuration, tasks, 1.0, self.config.solver,
+                                         damping=self.config.damping, limits=self.limits)
+                self.configuration.integrate_inplace(velocity, 1.0)
+        except mink.MinkError as exc:
+            self.configuration.update(self.q)  # back to the last accepted solution
+            raise IKError(f"finger IK failed: {exc}") from exc
+        # integrate_inplace can leave q a hair outside a limit; keep the contract exact (and
+        # the next solve's start inside the limits, where mink has nothing to warn about).
         self.q = np.clip(self.configuration.q, self.hand.lower, self.hand.upper)
+        if not np.array_equal(self.q, self.configuration.q):
+            self.configuration.update(self.q)
         return self.q.copy()
 
     def target_errors(self, targets: np.ndarray) -> np.ndarray:

@@ -1,25 +1,31 @@
 """Particle swarm grasp refinement (thesis 3.3, appendix A.3) with pyswarms.
 
-While the palm is within `activation_distance` of the object, each control step's 30 joint
-targets y (from base alignment + IK) are refined: a particle x is an offset of those targets,
-normalised by a per-joint search radius, and its energy is
+While the palm is within `activation_distance` of the object, each control step's joint
+targets y (from base alignment + IK) are refined. A particle x is an offset of the targets
+of the searched joints (those with a positive search radius: by default the 22 finger joints;
+moving the arm to chase a one-step energy displaced the hand and lost more grasps than it
+saved), normalised by the radius to [-1, 1]. Its energy is
 
     E(x) = w_pose · E_pose(x, y) + w_task · E_task(x, object)
 
-where E_pose is the mean squared normalised deviation from the IK targets and E_task is
-measured by *simulating* the particle's action for one control step from the current state
-(a fork of the session's simulation, so gravity, contacts and the servos' sag are in it):
-
-* fingertips far from the object surface (thumb weighted double),
-* missing contacts (thumb–object, finger–object, palm–object; opposition is what holds),
-* too little grip force (hand–object normal force, up to a cap),
-* the object moving relative to the palm (pushing it away, slipping, dropping).
+E_pose: mean squared normalised deviation from the IK targets, plus (w_smooth) from the
+previous step's refinement so that a correction persists rather than flickers.
+E_task: measured by *simulating* the particle's action for one control step from the current
+state (a fork of the session's simulation: gravity, contacts and the servos' sag included) —
+fingers far from the object surface (thumb double), missing contacts (thumb, fingers, palm:
+opposition is what holds), grip force short of a firm grip, and the object moving relative
+to the palm (pushed away, slipping, dropping); the grasp terms fade in as the palm arrives,
+so the swarm does not close the hand on a ball it has not reached. See
+`GraspEnergy.components`.
 
 The swarm is `pyswarms.single.GlobalBestPSO` in inertia form; the thesis's constriction-form
-coefficients (c1 2.8, c2 1.3, χ from φ = 4.1) are w 0.7298, c1 2.044, c2 0.949. Particle 0 is the
-IK solution itself and particle 1 the previous step's best offset, so the result is never
-worse than the seed: `refine` returns the best evaluated particle. Initial velocities are
-drawn symmetric (pyswarms' default is 0…1, i.e. always positive); boundaries clip.
+coefficients (c1 2.8, c2 1.3, χ from φ = 4.1) are w 0.7298, c1 2.044, c2 0.949; 16 particles,
+5 iterations, ftol 5e-5 (pyswarms stops once an iteration improves the best energy by less,
+relatively). Initial particles: the IK solution itself (particle 0), the previous step's
+refinement (particle 1), the rest around the IK solution with a random amount of the hand's
+closing synergy. `refine` returns the best particle ever evaluated, so it is never worse than
+the seed. Initial velocities are drawn symmetric in ±velocity_clamp (pyswarms' default is
+0…1, i.e. always positive); boundaries clip.
 
 Particles are simulated on a small thread pool (MuJoCo releases the GIL in mj_step), each
 thread with its own simulation. pyswarms is configured not to write `report.log` and not to
@@ -40,6 +46,7 @@ import threading
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -105,14 +112,20 @@ class PSOConfig:
     """E_task: missing-contact term."""
     w_force: float = 1.0
     """E_task: grip-force term."""
-    w_slip: float = 0.5
+    w_slip: float = 0.25
     """E_task: object motion relative to the palm (push-away, slip)."""
+    slip_speed_weight: float = 1.0
+    """Within the slip term, weight of the relative speed itself against its change."""
+    gap_of: str = "state"
+    """Finger gaps of E_task measured on the simulated hand after the step ("state") or on
+    forward kinematics of the particle's joint targets ("targets"; fewer successes when
+    measured: 15 vs 20 of 30 episodes)."""
     squeeze_depth_m: float = 0.01
     """How far inside the object surface a finger target may lie before it counts as
     over-squeezing (the position servos press with ≈ kp × the depth's joint angle)."""
-    grip_force_n: float = 8.0
+    grip_force_n: float = 12.0
     """Total hand–object normal force that counts as a firm grip, newtons (the ball weighs
-    1.8 N; friction 1 between two opposing sides then holds it with margin)."""
+    1.8 N; with friction 1 this holds it through the carry's accelerations with margin)."""
     threads: int = 2
     """Threads simulating particles (one simulation each)."""
     seed: int | None = None
@@ -127,6 +140,11 @@ class PSOConfig:
             raise ValueError(f"PSO threads must be ≥ 1, got {self.threads}")
         if self.activation_distance <= 0:
             raise ValueError("activation_distance must be positive")
+        if self.gap_of not in ("state", "targets"):
+            raise ValueError(f"gap_of must be 'state' or 'targets', got {self.gap_of!r}")
+        if min(self.radius_base_m, self.radius_base_rad, self.radius_wrist_rad,
+               self.radius_finger_rad) < 0:
+            raise ValueError("PSO search radii must be non-negative")
 
 
 @dataclass(frozen=True)
@@ -198,9 +216,10 @@ def _pyswarms_env() -> Iterator[None]:
                 os.environ["LOG_CFG"] = previous
 
 
-def make_optimizer(dimensions: int, config: PSOConfig):
+def make_optimizer(dimensions: int, config: PSOConfig) -> Any:
     """A GlobalBestPSO over [-1, 1]^dimensions, quiet, with symmetric velocity clamp."""
     with _pyswarms_env():
+        # Imported here, under the quiet config: pyswarms builds Reporters at import time.
         from pyswarms.single import GlobalBestPSO
 
         # pyswarms logs an info/debug line per optimize(): keep its loggers at WARNING.
@@ -340,7 +359,7 @@ class GraspEnergy:
         start, full = cfg.grasp_ramp_m
         readiness = float(np.clip((start - distance) / max(start - full, 1e-6), 0.0, 1.0))
         relative = self.relative_velocity(model, data)
-        slip = (readiness * float(np.linalg.norm(relative))
+        slip = (cfg.slip_speed_weight * readiness * float(np.linalg.norm(relative))
                 + float(np.linalg.norm(relative - relative0))) / 0.1
         return {"gap": gap, "contact": contact,
                 "force": max(0.0, cfg.grip_force_n - force) / cfg.grip_force_n,
@@ -442,12 +461,16 @@ class GraspPSO:
         def run(worker: _Worker, rows: np.ndarray) -> None:
             kin = worker.kinematics
             for row in rows:
-                kin.qpos[:] = sim.data.qpos
-                kin.qpos[self._target_qpos] = targets[row]
-                mujoco.mj_kinematics(worker.sim.model, kin)
-                gaps = self.energy.finger_gaps(kin, obj)
+                if self.config.gap_of == "targets":
+                    kin.qpos[:] = sim.data.qpos
+                    kin.qpos[self._target_qpos] = targets[row]
+                    mujoco.mj_kinematics(worker.sim.model, kin)
+                    gaps = self.energy.finger_gaps(kin, obj)
                 worker.sim.copy_from(sim)
                 self.control.apply(worker.sim, actions[row])
+                if self.config.gap_of != "targets":
+                    gaps = self.energy.finger_gaps(worker.sim.data,
+                                                   worker.sim.data.xpos[self.energy.obj_body])
                 task_energy[row] = self.energy.task_energy(worker.sim.model, worker.sim.data,
                                                            gaps, before)
 

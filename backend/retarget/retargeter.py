@@ -8,9 +8,12 @@ Per frame (`OnlineRetargeter.step`, thesis 2.3 / DESIGN "Demonstration acquisiti
    last value (occlusion);
 3. one-euro filter the landmarks (tracking jitter; it lags little when the hand moves fast);
 4. size the hand to the robot's (`HandCalibration`) and map it to the table (`WorkspaceMapping`);
-5. base: Umeyama fit of the wrist + knuckle pattern → six base joint targets, clamped;
-6. fingers: mink IK of the 16 finger targets in the hand frame, warm-started; the DIP joints
-   are then kept inside the band the Adroit coupling tendons allow;
+5. base: Umeyama fit of the wrist + knuckle pattern, one-euro filtered as a pose (its
+   orientation more strongly: the base pivots half a metre behind the palm) → six base
+   joint targets, clamped to the base ranges;
+6. fingers: mink IK of the 16 finger targets in the frame of this frame's own palm fit,
+   warm-started; the DIP joints are kept inside the band the Adroit coupling tendons allow,
+   and the joint targets are one-euro smoothed;
 7. control: the control mode turns the 30 joint targets (and their rates) into an action,
    compensating the Adroit servos (position) or as velocity targets (velocity);
 8. PSO (optional): while the palm is within `activation_distance` of the object, the swarm
@@ -28,7 +31,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -47,7 +50,7 @@ from backend.retarget.alignment import (
 )
 from backend.retarget.calibration import HandCalibration
 from backend.retarget.control import ControlMode, make_control
-from backend.retarget.ik import IK_TARGETS, FingerIK, HandKinematics, IKConfig
+from backend.retarget.ik import IK_TARGETS, FingerIK, HandKinematics, IKConfig, IKError
 from backend.retarget.pso import GraspPSO, PSOConfig
 from backend.sim.env import Simulation
 from backend.sim.tasks import Task
@@ -108,6 +111,10 @@ class RetargetConfig:
     """Landmark smoothing."""
     pose_filter: PoseFilterConfig = field(default_factory=PoseFilterConfig)
     """Palm pose smoothing (drives the base)."""
+    joint_filter: FilterConfig = field(default_factory=lambda: FilterConfig(
+        min_cutoff_hz=2.0, beta=0.5, d_cutoff_hz=5.0))
+    """One-euro smoothing of the finger joint targets after IK (rad, rad/s): the IK follows
+    its targets exactly, so tracker jitter would otherwise shake the fingers."""
     min_confidence: float = 0.3
     """Landmarks below this confidence keep their last value."""
     max_joint_rate: float = 20.0
@@ -136,7 +143,8 @@ class StepTimings:
 
 
 class OneEuroFilter:
-    """Vectorised one-euro filter over an array of any shape; `peek` is pure, `commit` keeps."""
+    """Vectorised one-euro filter of points (N, 3) or a flat vector; `peek` is pure,
+    `commit` keeps."""
 
     def __init__(self, config: FilterConfig) -> None:
         self.config = config
@@ -155,7 +163,9 @@ class OneEuroFilter:
         dx = (x - self.x) / dt
         a_d = self._alpha(cfg.d_cutoff_hz, dt)
         dx_hat = a_d * dx + (1.0 - a_d) * self.dx
-        speed = np.linalg.norm(dx_hat, axis=-1, keepdims=True)
+        # Speed per point for (N, 3) positions, per coordinate for a flat vector (joints).
+        speed = (np.abs(dx_hat) if x.ndim == 1
+                 else np.linalg.norm(dx_hat, axis=-1, keepdims=True))
         a = self._alpha(cfg.min_cutoff_hz + cfg.beta * speed, dt)
         return a * x + (1.0 - a) * self.x, dx_hat
 
@@ -221,6 +231,7 @@ class OnlineRetargeter:
         self.base = BaseKinematics(sim.model)
         self.ik = FingerIK(self.hand, self.config.ik)
         self._robot_palm = self.hand.palm_points
+        self._robot_palm_centroid = self._robot_palm.mean(axis=0)
         self._ik_targets = list(IK_TARGETS)
         self._palm_rows = list(K.PALM_POINTS)
         self.dt = sim.model.opt.timestep * sim.frame_skip
@@ -230,6 +241,7 @@ class OnlineRetargeter:
             self.pso = GraspPSO(task, sim, self.control, self.config.pso)
         self._filter = OneEuroFilter(self.config.filter)
         self._pose_filter = PalmPoseFilter(self.config.pose_filter)
+        self._joint_filter = OneEuroFilter(self.config.joint_filter)
         self._clock = K.TimeChecker()
         self.reset()
 
@@ -238,6 +250,7 @@ class OnlineRetargeter:
         """Start a new episode (after `sim.reset`): forget filter, clock, warm starts."""
         self._filter.reset()
         self._pose_filter.reset()
+        self._joint_filter.reset()
         self._clock.reset()
         self.ik.reset()
         self.control.reset()
@@ -282,7 +295,12 @@ class OnlineRetargeter:
         rot, centroid, pose_state = self._pose_filter.peek(fit.rotation, fit.centroid, dt)
         alignment = base_target(rot, centroid, self._robot_palm, self.base, scale=fit.scale,
                                 rms_m=fit.rms_m)
-        return raw, dt, np.stack([filtered, speed]), (alignment, world, pose_state)
+        # The finger targets are taken relative to this frame's own palm fit, not the
+        # smoothed one that drives the base: a lagging palm frame would rotate every
+        # finger target and the IK would bend the fingers to follow.
+        translation = fit.centroid - fit.rotation @ self._robot_palm_centroid
+        targets = (world[self._ik_targets] - translation) @ fit.rotation
+        return raw, dt, np.stack([filtered, speed]), (alignment, targets, pose_state)
 
     def _couple_distal(self, q_fingers: np.ndarray) -> np.ndarray:
         a, b, tol = _COUPLING
@@ -306,13 +324,16 @@ class OnlineRetargeter:
             q_target = self._q_target
             qd_target = np.zeros_like(q_target)
         else:
-            raw, dt, (filtered, speed), (alignment, world, pose_state) = self._prepare(frame)
+            raw, dt, (filtered, speed), (alignment, targets, pose_state) = self._prepare(frame)
             t_align = time.perf_counter()
             timings.prepare_ms = (t_align - t0) * 1e3
-            targets = alignment.to_reference(world[self._ik_targets])
             first = self._q_target is None
             iterations = self.config.first_frame_ik_iterations if first else None
-            q_fingers = self._couple_distal(self.ik.solve(targets, iterations=iterations))
+            try:
+                q_fingers = self._couple_distal(self.ik.solve(targets, iterations=iterations))
+            except IKError as exc:
+                raise K.KeypointError(f"no finger pose fits this frame: {exc}") from exc
+            q_fingers, q_fingers_rate = self._joint_filter.peek(q_fingers, dt)
             timings.ik_ms = (time.perf_counter() - t_align) * 1e3
             q_target = np.zeros(self.sim.model.nu)
             q_target[:6] = alignment.base.q
@@ -326,6 +347,7 @@ class OnlineRetargeter:
             self._clock.accept(frame.t)
             self._filter.commit(filtered, speed)
             self._pose_filter.commit(pose_state)
+            self._joint_filter.commit(q_fingers, q_fingers_rate)
             self._raw_last = raw
             self._q_target = q_target
             self.last_alignment = alignment
@@ -369,7 +391,7 @@ def frames_to_ticks(frames: Sequence[K.KeypointFrame], dt: float,
     if not frames:
         return []
     t0 = frames[0].t
-    n = steps if steps is not None else int(math.floor((frames[-1].t - t0) / dt + 1e-9)) + 1
+    n = steps if steps is not None else math.ceil((frames[-1].t - t0) / dt - 1e-9) + 1
     ticks: list[K.KeypointFrame | None] = []
     index = 0
     for k in range(n):
@@ -383,13 +405,15 @@ def frames_to_ticks(frames: Sequence[K.KeypointFrame], dt: float,
 
 
 def run_episode(retargeter: OnlineRetargeter, frames: Iterable[K.KeypointFrame | None],
-                init_state: dict[str, np.ndarray], *, keep_going_on_error: bool = True
+                init_state: dict[str, np.ndarray], *, keep_going_on_error: bool = True,
+                on_step: Callable[[StepTimings, float], None] | None = None
                 ) -> tuple[Trajectory, EpisodeStats]:
     """Retarget a sequence of control-tick frames from `init_state` into a Trajectory.
 
     Invalid frames are logged and held over (a tracker glitch must not end a demonstration)
     unless `keep_going_on_error` is False; the keypoints stored for a held step are the last
-    accepted ones.
+    accepted ones. `on_step(timings, step_ms)` is called after every simulated step
+    (step_ms: retargeting + simulation), with the simulation in its new state.
     """
     sim, task, control = retargeter.sim, retargeter.task, retargeter.control
     sim.reset(init_state)
@@ -428,6 +452,8 @@ def run_episode(retargeter: OnlineRetargeter, frames: Iterable[K.KeypointFrame |
         step_ms.append(timings.total_ms + sim_ms)
         if timings.pso_active:
             pso_ms.append(timings.total_ms + sim_ms)
+        if on_step is not None:
+            on_step(timings, timings.total_ms + sim_ms)
     if not actions:
         raise K.KeypointError("the recording has no valid frame")
     traj = Trajectory(task=task.name, observations=np.array(obs), actions=np.array(actions),

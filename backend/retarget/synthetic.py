@@ -1,21 +1,26 @@
 """A synthetic human demonstrator for relocate: keypoint streams for tests and benchmarks.
 
-It plays the part of a person in front of a hand tracker. Per demonstrator: a hand of its own
-size (0.9–1.15 × the Adroit hand) and proportions (each bone ±4 %). Per episode it looks at the
-scene (the initial state: where the ball and the target are, misjudged by a few millimetres
-as anyone judging depth on a screen would) and performs reach → pre-shape → close → lift and
-carry to the target → hold, with minimum-jerk motions whose durations and closing moment
-jitter from episode to episode.
+It plays the part of a person in front of a single hand tracker (thesis 2.3). Per
+demonstrator: a hand of its own size (0.9–1.15 × the Adroit hand) and proportions (each bone
+±4 %). Per episode it looks at the scene (the initial state: where the ball and the target
+are, misjudged by `perception_error_m` as anyone judging depth on a screen would) and
+performs reach → pre-shape → close → lift → carry to the target → hold, with minimum-jerk
+motions whose durations and closing moment jitter from episode to episode. It has learnt how
+the studio maps its hand (it places the hand where the robot holds a ball, as the DAPG
+expert does, and plans poses the base can reach).
 
-Like a human without haptic feedback it closes the hand until the fingers *look* like they
-touch the ball — its closure is the visual contact closure plus a personal, noisy margin — so
-whether the grasp actually holds under the Adroit's weak finger servos is left to physics.
-The tracker adds white noise (`noise_mm` per coordinate) and a latency (frames show the hand
-as it was `latency_s` ago).
+Like a person without haptic feedback it closes the hand until the fingers *look* like they
+touch the ball: its grasp is the visual-contact posture (`TOUCH_POSTURE`) with each
+fingertip closed a noisy margin further or short of it (millimetres; on average slightly
+short: fingers look in contact a little before they are). Whether that grasp holds under the
+Adroit's weak finger servos is left to physics. The tracker adds white noise (`noise_mm`),
+slowly varying finger errors under self-occlusion that grow as the hand closes
+(`occlusion_error_mm`, an Ornstein-Uhlenbeck bias per landmark) and a latency (`latency_s`).
+The defaults stand for a webcam/depth-camera pose estimator of the thesis's kind; none of
+them is set to make grasps fail, and the benchmark reports them with its numbers.
 
-Its keypoints are produced by forward kinematics of its own hand and mapped into the
-tracker's frame with the inverse of the studio's workspace mapping (the demonstrator has
-learnt how the studio maps its hand), then they go through exactly the same path as a real
+Its keypoints are forward kinematics of its own hand, mapped into the tracker's frame with
+the inverse of the workspace mapping; they then go through exactly the same path as a real
 tracker's frames: validation, calibration, alignment, IK, control, PSO.
 
 Must not import torch, FastAPI or the store.
@@ -23,6 +28,7 @@ Must not import torch, FastAPI or the store.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -90,24 +96,24 @@ def open_posture() -> np.ndarray:
 class SyntheticConfig:
     """How imperfect the synthetic demonstrator is."""
 
-    noise_mm: float = 3.0
-    """Tracking noise, std per coordinate per frame, millimetres."""
-    occlusion_error_mm: float = 0.0
+    noise_mm: float = 6.0
+    """Tracking noise, std per coordinate per frame, millimetres (white)."""
+    occlusion_error_mm: float = 8.0
     """Std of the pose estimator's slowly varying finger errors with the hand closed
-    (self-occlusion), mm; it grows from a fifth of this for the open hand."""
+    (self-occlusion, thesis 2.3), mm; it grows from a fifth of this for the open hand."""
     occlusion_time_s: float = 0.3
     """Correlation time of those errors, seconds."""
-    latency_s: float = 0.04
+    latency_s: float = 0.08
     """Tracker + display latency: a frame shows the hand as it was this long ago."""
     hand_size_range: tuple[float, float] = (0.9, 1.15)
     """Demonstrator hand size relative to the Adroit hand (uniform)."""
     bone_jitter: float = 0.04
     """Std of each bone's length factor (hand proportions)."""
-    perception_error_m: float = 0.006
+    perception_error_m: float = 0.01
     """Std of the misjudged ball and target positions, per axis, metres."""
     duration_jitter: float = 0.1
     """Relative std of each phase's duration."""
-    closure_timing_jitter_s: float = 0.05
+    closure_timing_jitter_s: float = 0.08
     """Std of the moment the hand starts to close, seconds."""
     closure_margin_mean_mm: float = -2.0
     """Mean fingertip closure past visual contact, mm (negative: stops short; on a screen
@@ -264,11 +270,11 @@ class SyntheticDemonstrator:
                            preshape=self.posture(0.5), grasp=self.posture(1.0, margins),
                            margins_mm=margins, duration=t_target)
 
-    def intent(self, plan: EpisodePlan, t: float) -> tuple[np.ndarray, float]:
+    def intent(self, plan: EpisodePlan, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(base joints placing the hand, finger joints) the demonstrator means at time t."""
         points = plan.waypoints
         pose = points[-1][1]
-        for (t0, p0), (t1, p1) in zip(points[:-1], points[1:], strict=True):
+        for (t0, p0), (t1, p1) in itertools.pairwise(points):
             if t < t1:
                 s = 0.0 if t1 <= t0 else (t - t0) / (t1 - t0)
                 pose = p0 + _min_jerk(s) * (p1 - p0)

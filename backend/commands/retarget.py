@@ -1,0 +1,226 @@
+"""`dexstudio demonstrate` and `dexstudio retarget`: keypoints → retargeter → stored demos.
+
+* `demonstrate` records episodes of the synthetic demonstrator (backend.retarget.synthetic)
+  through the full retargeting path (validation, calibration, base alignment, IK, control
+  mode, optional PSO) into the store, as the studio would for a person.
+* `retarget FILE` retargets a keypoint recording (JSON lines or NPZ, see
+  backend.retarget.sources) offline, with or without PSO, into one stored demo.
+
+The last stdout line of each is one JSON object. This is the only retargeting module that
+touches the store.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from backend.cli import CommandError
+from backend.commands import settings_from
+
+log = logging.getLogger(__name__)
+
+
+def _on_off(value: str) -> bool:
+    if value.lower() in ("on", "true", "yes", "1"):
+        return True
+    if value.lower() in ("off", "false", "no", "0"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected on or off, got {value!r}")
+
+
+def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
+    p = subparsers.add_parser(
+        "demonstrate", parents=[common],
+        help="record synthetic-demonstrator episodes through the retargeter into the store")
+    p.add_argument("--task", default="relocate", help="task (the synthetic demonstrator "
+                   "knows relocate)")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--pso", type=_on_off, default=True, metavar="on|off")
+    p.add_argument("--control", choices=("position", "velocity"), default="position")
+    p.add_argument("--noise-mm", type=float, default=None,
+                   help="tracking noise std per coordinate, mm (default: SyntheticConfig's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--demonstrator", default=None,
+                   help="name stored with the demos and its calibration (default synthetic-SEED)")
+    p.add_argument("--steps", type=int, default=None, help="steps per episode (default: horizon)")
+    p.add_argument("--tag", action="append", default=[], help="tag to add (repeatable)")
+    p.set_defaults(func=cmd_demonstrate)
+
+    p = subparsers.add_parser("retarget", parents=[common],
+                              help="retarget a keypoint recording (.jsonl/.npz) into a demo")
+    p.add_argument("file", type=Path)
+    p.add_argument("--task", default="relocate")
+    p.add_argument("--pso", type=_on_off, default=False, metavar="on|off")
+    p.add_argument("--control", choices=("position", "velocity"), default="position")
+    p.add_argument("--demonstrator", default="unknown",
+                   help="whose recording (uses that demonstrator's stored calibration)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="scene layout seed, when the recording does not carry its init_state")
+    p.add_argument("--rate-hz", type=float, default=100.0,
+                   help="frame rate of an NPZ recording without timestamps")
+    p.add_argument("--tag", action="append", default=[], help="tag to add (repeatable)")
+    p.set_defaults(func=cmd_retarget)
+
+
+def _jsonable(value: Any) -> Any:
+    """Dataclass dicts with numpy scalars/arrays and tuples → plain JSON values."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _open_store(args: argparse.Namespace):
+    from backend.store import Store
+
+    settings = settings_from(args)
+    settings.db.parent.mkdir(parents=True, exist_ok=True)
+    return Store.open(settings.db)
+
+
+def _load_task(name: str):
+    from backend.sim.tasks import load
+
+    try:
+        return load(name)
+    except KeyError as exc:
+        raise CommandError(str(exc.args[0])) from exc
+
+
+def cmd_demonstrate(args: argparse.Namespace) -> int:
+    from backend.retarget.calibration import HandCalibration, calibrate
+    from backend.retarget.pso import PSOConfig
+    from backend.retarget.retargeter import OnlineRetargeter, RetargetConfig, run_episode
+    from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator
+    from backend.sim.env import Simulation
+    from backend.sim.sampler import episode_streams
+    from backend.store import DemoMeta
+
+    if args.episodes < 1:
+        raise CommandError(f"--episodes must be at least 1, got {args.episodes}")
+    task = _load_task(args.task)
+    if task.name != "relocate":
+        raise CommandError(f"the synthetic demonstrator knows relocate only, not {task.name!r}")
+    overrides = {} if args.noise_mm is None else {"noise_mm": args.noise_mm}
+    try:
+        synthetic = SyntheticConfig(**overrides)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from exc
+    name = args.demonstrator or f"synthetic-{args.seed}"
+    steps = args.steps or task.config.horizon
+    demonstrator = SyntheticDemonstrator(task, config=synthetic, seed=args.seed)
+    store = _open_store(args)
+    stored = store.demonstrators.get_calibration(name)
+    if stored is not None:
+        calibration = HandCalibration.from_dict(stored)
+    else:
+        from backend.retarget.ik import HandKinematics
+
+        calibration = calibrate(demonstrator.neutral_capture(seed=args.seed),
+                                HandKinematics(task).rest)
+        store.demonstrators.set_calibration(name, calibration.to_dict())
+        print(f"calibrated {name}: scale {calibration.scale:.3f}")
+    pso = PSOConfig(seed=args.seed)
+    config = RetargetConfig(control=args.control, pso_enabled=args.pso, pso=pso)
+    sim = Simulation(task)
+    retargeter = OnlineRetargeter(task, sim, config=config, calibration=calibration,
+                                  workspace=demonstrator.workspace)
+    successes, ids, step_ms, pso_ms = 0, [], [], []
+    started = time.perf_counter()
+    try:
+        for episode in range(args.episodes):
+            layout_rng, _ = episode_streams(args.seed, episode)
+            state = task.sample_initial_state(layout_rng)
+            frames = demonstrator.episode(state, steps=steps, seed=args.seed * 100_003 + episode)
+            traj, stats = run_episode(retargeter, frames, state)
+            successes += int(stats.success)
+            step_ms.append(stats.mean_step_ms)
+            if stats.pso_steps:
+                pso_ms.append(stats.mean_pso_step_ms)
+            meta = DemoMeta(
+                task=task.name, demonstrator=name, source="synthetic",
+                control_mode=args.control, pso_enabled=args.pso,
+                pso_settings=_jsonable(asdict(pso)) if args.pso else {},
+                tags=["synthetic", *args.tag], success=stats.success,
+                extra=_jsonable({"synthetic": asdict(synthetic), "stats": asdict(stats),
+                                 "retarget": {"control": retargeter.control.to_dict(),
+                                              "calibration": calibration.to_dict(),
+                                              "workspace": retargeter.workspace.to_dict()},
+                                 "seed": args.seed, "episode": episode}))
+            demo_id = store.demos.add(traj, meta)
+            ids.append(demo_id)
+            print(f"episode {episode}: demo {demo_id} {'success' if stats.success else 'failure'}"
+                  f" ({traj.success_steps} goal steps, {stats.pso_steps} PSO steps, "
+                  f"{stats.control_hz:.0f} Hz)", flush=True)
+    finally:
+        retargeter.close()
+    control_hz = 1e3 / float(np.mean(step_ms))
+    summary = {"episodes": args.episodes, "successes": successes, "pso": args.pso,
+               "control": args.control, "control_hz": round(control_hz, 1),
+               "pso_hz": round(1e3 / float(np.mean(pso_ms)), 1) if pso_ms else None,
+               "demonstrator": name, "ids": ids,
+               "wall_s": round(time.perf_counter() - started, 1)}
+    print(json.dumps(summary))
+    return 0
+
+
+def cmd_retarget(args: argparse.Namespace) -> int:
+    from backend.retarget.calibration import HandCalibration
+    from backend.retarget.keypoints import KeypointError
+    from backend.retarget.pso import PSOConfig
+    from backend.retarget.retargeter import RetargetConfig, retarget_frames
+    from backend.retarget.sources import RecordingSource
+    from backend.sim.sampler import episode_streams
+    from backend.sim.tasks import StateError
+    from backend.store import DemoMeta
+
+    if not args.file.is_file():
+        raise CommandError(f"no such file: {args.file}")
+    task = _load_task(args.task)
+    try:
+        recording = RecordingSource(args.file, rate_hz=args.rate_hz)
+    except (KeypointError, OSError, ValueError) as exc:
+        raise CommandError(f"cannot read the recording: {exc}") from exc
+    if recording.init_state is not None:
+        state = recording.init_state
+    else:
+        layout_rng, _ = episode_streams(args.seed, 0)
+        state = task.sample_initial_state(layout_rng)
+        log.info("%s carries no init_state; scene sampled with seed %d", args.file, args.seed)
+    store = _open_store(args)
+    stored = store.demonstrators.get_calibration(args.demonstrator)
+    calibration = HandCalibration.from_dict(stored) if stored else HandCalibration()
+    config = RetargetConfig(control=args.control, pso_enabled=args.pso,
+                            pso=PSOConfig(seed=args.seed))
+    try:
+        traj, stats = retarget_frames(task, recording.frames, state, config=config,
+                                      calibration=calibration)
+    except (KeypointError, StateError) as exc:
+        raise CommandError(f"{args.file}: {exc}") from exc
+    meta = DemoMeta(task=task.name, demonstrator=args.demonstrator, source="retarget",
+                    control_mode=args.control, pso_enabled=args.pso,
+                    pso_settings=_jsonable(asdict(config.pso)) if args.pso else {},
+                    tags=list(args.tag), success=stats.success,
+                    extra=_jsonable({"file": str(args.file), "stats": asdict(stats),
+                                     "calibration": calibration.to_dict()}))
+    demo_id = store.demos.add(traj, meta)
+    print(f"retargeted {len(recording.frames)} frames of {args.file} into demo {demo_id} "
+          f"({traj.length} steps, {'success' if stats.success else 'failure'}, "
+          f"{stats.rejected_frames} frames rejected)")
+    print(json.dumps({"id": demo_id, "steps": traj.length, "success": stats.success,
+                      "pso": args.pso, "pso_steps": stats.pso_steps,
+                      "control_hz": round(stats.control_hz, 1)}))
+    return 0

@@ -1,0 +1,172 @@
+"""Retargeting speed and the success uplift PSO gives the synthetic demonstrator (relocate).
+
+Every episode is one demonstration of the synthetic demonstrator (backend.retarget.synthetic)
+with its default imperfections (tracking noise, slowly varying finger errors under
+self-occlusion, latency, misjudged positions, closure timing and force without haptic
+feedback), retargeted online through the full path into the simulation. The same
+demonstrators, scenes and keypoint streams are replayed in three modes:
+
+  no_pso     position control, PSO off
+  pso        position control, PSO on (16 particles × 5 iterations, thesis settings)
+  velocity   velocity control, PSO off (thesis 5.1)
+
+Rates are control steps per second including the simulation step: `hz_no_pso` over every
+step of the no-PSO runs, `hz_pso` over the PSO runs' steps where PSO was active and the hand
+touched the object. `uplift` = successes_pso / successes_no_pso (null when no-PSO had none).
+
+    python benchmarks/retarget.py [--episodes 50] [--noise-mm 6] [--seed 0] [--demonstrators 10]
+
+Last line JSON: {"hz_no_pso", "hz_pso", "episodes", "successes_no_pso", "successes_pso",
+"uplift", "successes_velocity", ...}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from backend.retarget.calibration import calibrate  # noqa: E402
+from backend.retarget.ik import HandKinematics  # noqa: E402
+from backend.retarget.pso import PSOConfig  # noqa: E402
+from backend.retarget.retargeter import (  # noqa: E402
+    OnlineRetargeter,
+    RetargetConfig,
+    run_episode,
+)
+from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator  # noqa: E402
+from backend.sim.env import Simulation  # noqa: E402
+from backend.sim.sampler import episode_streams  # noqa: E402
+from backend.sim.tasks import load  # noqa: E402
+
+
+def touching(model: mujoco.MjModel, data: mujoco.MjData, obj_body: int) -> bool:
+    """Whether a hand geom touches the object."""
+    if not data.ncon:
+        return False
+    bodies = model.geom_bodyid[data.contact.geom[:data.ncon]]
+    with_obj = (bodies == obj_body).any(axis=1)
+    other = np.where(bodies[:, 0] == obj_body, bodies[:, 1], bodies[:, 0])
+    return bool(np.any(with_obj & (other >= 3)))  # bodies 3… are the arm and hand
+
+
+def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_enabled):
+    """Success flags and timing of one mode over all episodes."""
+    obj_body = mujoco.mj_name2id(task.model, mujoco.mjtObj.mjOBJ_BODY, "Object")
+    hand_rest = HandKinematics(task).rest
+    successes, step_ms, pso_ms, pso_iterations = [], [], [], []
+    sim = Simulation(task)
+    for d in range(demonstrators):
+        demo = SyntheticDemonstrator(task, config=synthetic, seed=seed * 1000 + d)
+        calibration = calibrate(demo.neutral_capture(seed=d), hand_rest)
+        config = RetargetConfig(control=control, pso_enabled=pso_enabled,
+                                pso=PSOConfig(seed=seed * 1000 + d))
+        rt = OnlineRetargeter(task, sim, config=config, calibration=calibration,
+                              workspace=demo.workspace)
+
+        def on_step(timings, ms, rt=rt):
+            step_ms.append(ms)
+            if timings.pso_active and touching(rt.sim.model, rt.sim.data, obj_body):
+                pso_ms.append(ms)
+
+        if rt.pso is not None:
+            refine = rt.pso.refine
+
+            def counted(*a, refine=refine):
+                result = refine(*a)
+                pso_iterations.append(result.iterations)
+                return result
+
+            rt.pso.refine = counted
+        try:
+            for episode in range(d, episodes, demonstrators):
+                layout, _ = episode_streams(seed, episode)
+                state = task.sample_initial_state(layout)
+                frames = demo.episode(state, steps=task.config.horizon,
+                                      seed=seed * 100_003 + episode)
+                _, stats = run_episode(rt, frames, state, on_step=on_step)
+                successes.append((episode, stats.success))
+        finally:
+            rt.close()
+    flags = [ok for _, ok in sorted(successes)]
+    result = {"successes": int(sum(flags)), "per_episode": [int(f) for f in flags],
+              "hz": 1e3 / float(np.mean(step_ms)),
+              "step_ms_p50": float(np.percentile(step_ms, 50)),
+              "step_ms_p95": float(np.percentile(step_ms, 95))}
+    if pso_ms:
+        result.update({"hz_pso_contact": 1e3 / float(np.mean(pso_ms)),
+                       "pso_step_ms_p50": float(np.percentile(pso_ms, 50)),
+                       "pso_step_ms_p95": float(np.percentile(pso_ms, 95)),
+                       "pso_steps_under_contact": len(pso_ms),
+                       "pso_mean_iterations": float(np.mean(pso_iterations))})
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--demonstrators", type=int, default=10,
+                        help="distinct synthetic demonstrators (hand sizes) the episodes cycle")
+    parser.add_argument("--noise-mm", type=float, default=None,
+                        help="tracking noise (default: SyntheticConfig's)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--skip-velocity", action="store_true")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.ERROR)
+    task = load("relocate")
+    synthetic = (SyntheticConfig() if args.noise_mm is None
+                 else SyntheticConfig(noise_mm=args.noise_mm))
+    demonstrators = max(1, min(args.demonstrators, args.episodes))
+    started = time.perf_counter()
+    modes = {"no_pso": ("position", False), "pso": ("position", True)}
+    if not args.skip_velocity:
+        modes["velocity"] = ("velocity", False)
+    results = {}
+    for name, (control, pso) in modes.items():
+        t0 = time.perf_counter()
+        results[name] = run_mode(task, args.episodes, demonstrators, synthetic, args.seed,
+                                 control=control, pso_enabled=pso)
+        results[name]["wall_s"] = round(time.perf_counter() - t0, 1)
+        r = results[name]
+        print(f"{name:9s} successes {r['successes']:3d}/{args.episodes}  {r['hz']:7.0f} Hz "
+              f"(p50 {r['step_ms_p50']:.2f} ms, p95 {r['step_ms_p95']:.2f} ms)"
+              + (f"  PSO under contact {r['hz_pso_contact']:.1f} Hz "
+                 f"(p50 {r['pso_step_ms_p50']:.1f} ms, {r['pso_mean_iterations']:.1f} it)"
+                 if "hz_pso_contact" in r else "") + f"  [{r['wall_s']} s]", flush=True)
+    no_pso, pso = results["no_pso"]["successes"], results["pso"]["successes"]
+    out = {
+        "hz_no_pso": round(results["no_pso"]["hz"], 1),
+        "hz_pso": round(results["pso"].get("hz_pso_contact", float("nan")), 1),
+        "episodes": args.episodes,
+        "successes_no_pso": no_pso,
+        "successes_pso": pso,
+        "uplift": round(pso / no_pso, 2) if no_pso else None,
+        "successes_velocity": results.get("velocity", {}).get("successes"),
+        "velocity_uplift": (round(results["velocity"]["successes"] / no_pso, 2)
+                            if "velocity" in results and no_pso else None),
+        "hz_pso_all_steps": round(results["pso"]["hz"], 1),
+        "pso_step_ms_p50": round(results["pso"].get("pso_step_ms_p50", float("nan")), 2),
+        "pso_step_ms_p95": round(results["pso"].get("pso_step_ms_p95", float("nan")), 2),
+        "pso_mean_iterations": round(results["pso"].get("pso_mean_iterations", 0.0), 2),
+        "no_pso_step_ms_p95": round(results["no_pso"]["step_ms_p95"], 3),
+        "per_episode": {k: v["per_episode"] for k, v in results.items()},
+        "synthetic": asdict(synthetic), "pso_config": asdict(PSOConfig()),
+        "demonstrators": demonstrators, "seed": args.seed, "cores": os.cpu_count(),
+        "wall_s": round(time.perf_counter() - started, 1),
+    }
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,95 @@
+"""Synthetic episodes end to end (position with PSO, velocity) and the two CLI commands."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from backend.cli import main
+from backend.retarget.calibration import calibrate
+from backend.retarget.ik import HandKinematics
+from backend.retarget.pso import PSOConfig
+from backend.retarget.retargeter import (
+    OnlineRetargeter,
+    RetargetConfig,
+    frames_to_ticks,
+    retarget_frames,
+    run_episode,
+)
+from backend.retarget.sources import write_jsonl
+from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator
+from backend.sim.env import Simulation
+from backend.sim.tasks import load
+
+
+@pytest.fixture(scope="module")
+def task():
+    return load("relocate")
+
+
+def test_a_short_synthetic_episode_with_pso_runs_end_to_end(task):
+    demo = SyntheticDemonstrator(task, seed=2)
+    calibration = calibrate(demo.neutral_capture(), HandKinematics(task).rest)
+    state = task.sample_initial_state(np.random.default_rng(5))
+    sim = Simulation(task)
+    rt = OnlineRetargeter(task, sim, calibration=calibration,
+                          config=RetargetConfig(pso=PSOConfig(seed=1)))
+    try:
+        traj, stats = run_episode(rt, demo.episode(state, steps=110, seed=2), state)
+    finally:
+        rt.close()
+    assert traj.length == 110 and traj.obs_dim == 39 and traj.act_dim == 30
+    assert traj.keypoints.shape == (110, 21, 3)
+    assert traj.pso_active.dtype == bool and 0 < stats.pso_steps == int(traj.pso_active.sum())
+    assert np.all(np.abs(traj.actions) <= 1.0)
+    assert traj.init_state["obj_pos"].shape == (3,)
+    # The hand got to the ball: PSO only runs within 7.5 cm of it.
+    palm_to_object = np.linalg.norm(traj.observations[:, 30:33], axis=1)
+    assert palm_to_object.min() < 0.05
+    assert stats.mean_step_ms > 0 and stats.control_hz > 0
+
+
+def test_velocity_control_records_joint_velocities(task):
+    demo = SyntheticDemonstrator(task, config=SyntheticConfig(noise_mm=1.0), seed=4)
+    state = task.sample_initial_state(np.random.default_rng(6))
+    traj, _ = retarget_frames(task, demo.episode(state, steps=40, seed=4), state,
+                                  config=RetargetConfig(control="velocity", pso_enabled=False))
+    assert traj.obs_dim == 63  # 39 task observations + 24 hand joint velocities
+    np.testing.assert_allclose(traj.observations[1:, 39:], traj.qvel[1:, 6:30])
+    assert not traj.pso_active.any()
+
+
+def test_frames_are_held_onto_control_ticks(task):
+    demo = SyntheticDemonstrator(task, config=SyntheticConfig(rate_hz=30.0), seed=0)
+    frames = demo.episode(task.sample_initial_state(np.random.default_rng(0)), steps=9)
+    ticks = frames_to_ticks(frames, 0.01)
+    assert len(ticks) == 28 and sum(t is not None for t in ticks) == 9
+    assert ticks[0] is frames[0] and ticks[1] is None
+
+
+def test_cli_demonstrate_and_retarget(tmp_path, capsys, task):
+    db = tmp_path / "demos.sqlite"
+    assert main(["demonstrate", "--db", str(db), "--episodes", "2", "--pso", "off",
+                 "--steps", "40", "--noise-mm", "2", "--seed", "3"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["episodes"] == 2 and summary["pso"] is False
+    assert summary["control_hz"] > 0 and len(summary["ids"]) == 2
+    from backend.store import Store
+
+    store = Store.open(db)
+    record = store.demos.get(summary["ids"][0])
+    assert record.source == "synthetic" and record.demonstrator == "synthetic-3"
+    assert store.demonstrators.get_calibration("synthetic-3")["scale"] > 0
+    store.close()
+
+    demo = SyntheticDemonstrator(task, seed=3)
+    state = task.sample_initial_state(np.random.default_rng(9))
+    path = tmp_path / "recording.jsonl"
+    write_jsonl(path, demo.episode(state, steps=30, seed=1), init_state=state)
+    assert main(["retarget", str(path), "--db", str(db), "--task", "relocate",
+                 "--pso", "off"]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["steps"] == 30 and result["pso"] is False
+    assert main(["retarget", str(tmp_path / "missing.jsonl"), "--db", str(db)]) == 2

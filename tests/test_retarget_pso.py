@@ -1,0 +1,93 @@
+"""PSO grasp refinement: never worse than its seed, quiet pyswarms, symmetric velocities."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+from backend.retarget.pso import GraspPSO, PSOConfig, make_optimizer
+from backend.retarget.retargeter import OnlineRetargeter, RetargetConfig
+from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator
+from backend.sim.env import Simulation
+from backend.sim.tasks import load
+
+
+@pytest.fixture
+def at_the_ball():
+    """A retargeter whose hand has just closed on the ball (PSO off while getting there)."""
+    task = load("relocate")
+    demo = SyntheticDemonstrator(task, config=SyntheticConfig(noise_mm=0.0, latency_s=0.0),
+                                 seed=0)
+    state = task.sample_initial_state(np.random.default_rng(1000))
+    sim = Simulation(task)
+    sim.reset(state)
+    rt = OnlineRetargeter(task, sim, config=RetargetConfig(pso_enabled=False))
+    frames = demo.episode(state, steps=200, seed=0)
+    probe = GraspPSO(task, sim, rt.control, PSOConfig(threads=1))
+    index = 0
+    for index, frame in enumerate(frames):
+        action, _ = rt.step(frame)
+        rt.control.apply(sim, action)
+        palm = sim.data.site_xpos[probe.energy.palm_site]
+        if np.linalg.norm(palm - sim.data.xpos[probe.energy.obj_body]) < 0.045 and index > 70:
+            break
+    probe.close()
+    yield task, sim, rt, frames[index + 1:]
+    rt.close()
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_pso_never_returns_a_worse_energy_than_its_seed(at_the_ball, threads):
+    task, sim, rt, frames = at_the_ball
+    pso = GraspPSO(task, sim, rt.control, PSOConfig(seed=3, threads=threads))
+    assert pso.active(sim)
+    for frame in frames[:4]:
+        action, _ = rt.step(frame)
+        previous = None if pso._previous is None else pso._previous.copy()
+        result = pso.refine(sim, rt.q_target, action)
+        assert result.energy <= result.seed_energy
+        assert result.evaluations >= pso.config.n_particles
+        assert 1 <= result.iterations <= pso.config.iterations
+        # Re-simulating seed and result from the same state reproduces both energies.
+        pso._previous = previous
+        offsets = np.stack([np.zeros(len(pso.searched)),
+                            result.offset[pso.searched] / pso.radius])
+        again = pso.evaluate(sim, rt.q_target, action, offsets)
+        assert again[0] == pytest.approx(result.seed_energy, abs=1e-9)
+        assert again[1] == pytest.approx(result.energy, abs=1e-9)
+        pso._previous = result.offset[pso.searched] / pso.radius
+        rt.control.apply(sim, result.action)
+    pso.close()
+
+
+def test_pyswarms_is_quiet_and_its_initial_velocities_are_symmetric(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    config = PSOConfig(n_particles=64, velocity_clamp=0.3)
+    opt = make_optimizer(22, config)
+    opt.reset()
+    assert not (tmp_path / "report.log").exists()
+    assert root.handlers == handlers and root.level == level
+    velocity = opt.swarm.velocity
+    assert velocity.min() < 0 < velocity.max()
+    assert np.abs(velocity).max() <= 0.3
+    cost, _ = opt.optimize(lambda x: np.sum(x * x, axis=1), iters=3, verbose=False)
+    assert np.isfinite(cost)
+    assert not (tmp_path / "report.log").exists()
+
+
+def test_pso_config_validates():
+    with pytest.raises(ValueError):
+        PSOConfig(n_particles=1)
+    with pytest.raises(ValueError):
+        PSOConfig(iterations=0)
+    # The thesis's constriction-factor c1 2.8 / c2 1.3 in inertia form.
+    phi = 2.8 + 1.3
+    chi = 2.0 / abs(2.0 - phi - np.sqrt(phi * phi - 4.0 * phi))
+    config = PSOConfig()
+    assert config.w == pytest.approx(chi, abs=1e-4)
+    assert config.c1 == pytest.approx(chi * 2.8, abs=1e-3)
+    assert config.c2 == pytest.approx(chi * 1.3, abs=1e-3)
