@@ -62,6 +62,7 @@ bench: install-dev
 	$(PY) benchmarks/jobs.py
 	$(PY) benchmarks/studio.py
 	$(PY) benchmarks/load.py
+	$(PY) benchmarks/crash.py
 
 clean-venv:
 	rm -rf $(VENV) $(STAMPS)

@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "backend.commands.worker",
     "backend.commands.retarget",
     "backend.commands.tokens",
+    "backend.commands.db",
 )
 
 

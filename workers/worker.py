@@ -62,7 +62,7 @@ class Worker:
         self.backend = backend or LocalBackend()
         self.worker_id = worker_id or make_worker_id()
         self.stop_event = threading.Event()
-        self.store = Store.open(settings.db)
+        self.store = Store.open(settings.db, busy_timeout_s=settings.busy_timeout_s)
         # A run may ask for a backend ("local", "ray") or take any worker ("any", the default).
         self.queue_backends = ("any", self.backend.name)
 

@@ -12,6 +12,7 @@ from typing import Any
 from fastapi import FastAPI
 
 from backend.api import errors
+from backend.api.limits import MULTIPART_SLACK_BYTES, BodyLimitMiddleware
 from backend.api.routes import access, demos, docs, health, pages, policies, runs
 from backend.api.routes import studio as studio_routes
 from backend.core.config import Settings
@@ -34,7 +35,7 @@ def create_app(settings: Settings | None = None, *, worker_pool: Any | None = No
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        app.state.store = Store.open(settings.db)
+        app.state.store = Store.open(settings.db, busy_timeout_s=settings.busy_timeout_s)
         log.info("DexStudio API on %s (database %s)", f"http://{settings.host}:{settings.port}",
                  settings.db)
         studio_routes.start_studio(app)
@@ -53,6 +54,9 @@ def create_app(settings: Settings | None = None, *, worker_pool: Any | None = No
                   lifespan=lifespan, docs_url=None, redoc_url=None, openapi_url=None)
     app.state.settings = settings
     errors.install(app)
+    # Oversize and unauthenticated uploads are refused before their body is read.
+    app.add_middleware(BodyLimitMiddleware, max_bytes=int(settings.max_upload_mb * 1024 * 1024)
+                       + MULTIPART_SLACK_BYTES)
     app.include_router(health.router)
     app.include_router(docs.router)
     app.include_router(access.router)

@@ -7,10 +7,14 @@ Validation errors use FastAPI's shape — `{"detail": [{"loc": [...], "msg": ...
 from __future__ import annotations
 
 import logging
+import math
 import re
 from collections.abc import Sequence
+from typing import Any
 
 from fastapi import FastAPI, HTTPException, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from backend.store import NotFound, RunStateError, StoreError
@@ -35,7 +39,52 @@ def config_error_loc(message: str, prefix: Sequence[str]) -> list[str]:
     return [*prefix, match.group(1)] if match else list(prefix)
 
 
+_MAX_ECHO_CHARS = 200
+
+
+def _echo(value: Any) -> Any:
+    """A rejected input as safe JSON: FastAPI's own handler answers 500 when the input is
+    non-UTF-8 bytes (a binary body on a JSON route) or a non-finite float (JSON cannot hold
+    NaN); long inputs are cut so that an error never mirrors a whole upload."""
+    if isinstance(value, bytes):
+        return f"<{len(value)} bytes>"
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, str):
+        return value if len(value) <= _MAX_ECHO_CHARS else value[:_MAX_ECHO_CHARS] + "…"
+    if isinstance(value, dict):
+        return {str(k): _echo(v) for k, v in list(value.items())[:50]}
+    if isinstance(value, list | tuple):
+        return [_echo(v) for v in list(value)[:50]]
+    if value is None or isinstance(value, bool | int | float):
+        return value
+    try:
+        return _echo(jsonable_encoder(value))
+    except (TypeError, ValueError):
+        return str(value)[:_MAX_ECHO_CHARS]
+
+
+def validation_errors(errors: Sequence[Any]) -> list[dict[str, Any]]:
+    """pydantic/FastAPI validation errors as `{"loc", "msg", "type"[, "input", "ctx"]}`."""
+    out = []
+    for error in errors:
+        item: dict[str, Any] = {"loc": [str(p) if not isinstance(p, int) else p
+                                        for p in error.get("loc", ())],
+                                "msg": str(error.get("msg", "invalid value")),
+                                "type": str(error.get("type", "value_error"))}
+        if "input" in error:
+            item["input"] = _echo(error["input"])
+        if error.get("ctx"):
+            item["ctx"] = _echo(error["ctx"])
+        out.append(item)
+    return out
+
+
 def install(app: FastAPI) -> None:
+    @app.exception_handler(RequestValidationError)
+    async def request_invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse(status_code=422, content={"detail": validation_errors(exc.errors())})
+
     @app.exception_handler(NotFound)
     async def not_found(request: Request, exc: NotFound) -> JSONResponse:
         return JSONResponse(status_code=404, content={"detail": str(exc)})

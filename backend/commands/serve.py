@@ -21,12 +21,18 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
 
 def print_login_link(settings) -> None:
     """A fresh admin token in a login URL, as Jupyter does (earlier links are revoked)."""
-    from backend.store import Store
+    from backend.store import Store, StoreError
 
-    store = Store.open(settings.db)
-    store.tokens.revoke_auto()
-    token, _ = store.tokens.create("login-link", "admin", auto=True)
-    store.close()
+    store = Store.open(settings.db, busy_timeout_s=settings.busy_timeout_s)
+    try:
+        store.tokens.revoke_auto()
+        token, _ = store.tokens.create("login-link", "admin", auto=True)
+    except StoreError as exc:  # e.g. a read-only database: serve it, log in with a token
+        log.error("no login link: %s. Log in with an existing token (dexstudio tokens list).",
+                  exc)
+        return
+    finally:
+        store.close()
     host = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
     print(f"\n    DexStudio is starting. Open this link to log in (admin):\n"
           f"    http://{host}:{settings.port}/login?token={token}\n", flush=True)

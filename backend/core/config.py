@@ -48,6 +48,10 @@ class Settings(BaseSettings):
                                            description="Queued runs one token may have at once.")
     keypoint_rate_limit_hz: float = Field(default=240.0, gt=0, le=10_000,
                                           description="Keypoint messages per second per session.")
+    busy_timeout_s: float = Field(
+        default=30.0, gt=0, le=3600,
+        description="How long a database write waits for another process's write lock (it is "
+                    "tried 4 times); then the API answers 503 naming the locked database.")
 
     @property
     def artifacts_dir(self) -> Path:

@@ -8,6 +8,7 @@ Must not import FastAPI or the store.
 from __future__ import annotations
 
 import os
+import pickle
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -71,6 +72,12 @@ def load_policy(path: str | Path) -> tuple[GaussianMLPPolicy, dict[str, Any]]:
     """(policy, info) from a `.pt` written by save_policy; info has task and metadata."""
     try:
         data = torch.load(Path(path), weights_only=True)
+    except pickle.UnpicklingError as exc:  # weights_only refused a global: nothing ran
+        # torch's message suggests weights_only=False; we never do that. Keep what it refused.
+        refused = next((line.strip() for line in str(exc).splitlines() if "GLOBAL" in line),
+                       "it holds objects other than tensors and plain data")
+        raise PolicyFileError(f"{path}: refused to load: {refused} (nothing from the file was "
+                              "executed)") from exc
     except (RuntimeError, EOFError, OSError) as exc:
         raise PolicyFileError(f"{path}: not a readable policy file ({exc})") from exc
     policy = policy_from_dict(data)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from backend.store.db import Database, NotFound, StoreError
+from backend.store.db import BUSY_TIMEOUT_S, Database, NotFound, StoreError
 from backend.store.demos import (
     DemoMeta,
     DemonstratorRepository,
@@ -36,8 +36,10 @@ class Store:
         self.tokens = TokenRepository(database)
 
     @classmethod
-    def open(cls, path: str | Path) -> Store:
-        return cls(Database(path, MIGRATIONS))
+    def open(cls, path: str | Path, *, busy_timeout_s: float = BUSY_TIMEOUT_S) -> Store:
+        """The store of the database file at `path` (created or migrated); `busy_timeout_s`:
+        how long a write waits for another process's write lock."""
+        return cls(Database(path, MIGRATIONS, busy_timeout_s=busy_timeout_s))
 
     @property
     def path(self) -> Path:

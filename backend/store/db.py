@@ -26,6 +26,9 @@ import sqlite_utils
 log = logging.getLogger(__name__)
 
 BUSY_TIMEOUT_S = 30.0
+#: SQLite's INTEGER is 64-bit signed: larger Python ints cannot be bound (OverflowError), so
+#: ids and offsets from outside are checked against this bound before they reach a query.
+SQLITE_INT_MAX = 2**63 - 1
 
 
 class StoreError(Exception):
@@ -42,8 +45,10 @@ Migration = Callable[[sqlite_utils.Database], None]
 class Database:
     """A SQLite database file shared by threads and processes."""
 
-    def __init__(self, path: str | Path, migrations: list[Migration]) -> None:
+    def __init__(self, path: str | Path, migrations: list[Migration], *,
+                 busy_timeout_s: float = BUSY_TIMEOUT_S) -> None:
         self.path = Path(path)
+        self.busy_timeout_s = float(busy_timeout_s)
         self._local = threading.local()
         self._migrations = migrations
         if str(self.path) != ":memory:":
@@ -53,9 +58,9 @@ class Database:
     # ---------------------------------------------------------------- connections
     def _connect(self) -> sqlite_utils.Database:
         try:
-            conn = sqlite3.connect(str(self.path), timeout=BUSY_TIMEOUT_S, isolation_level=None,
-                                   check_same_thread=False)
-            conn.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
+            conn = sqlite3.connect(str(self.path), timeout=self.busy_timeout_s,
+                                   isolation_level=None, check_same_thread=False)
+            conn.execute(f"PRAGMA busy_timeout = {int(self.busy_timeout_s * 1000)}")
             conn.execute("PRAGMA foreign_keys = ON")
             mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
             if mode.lower() != "wal" and str(self.path) != ":memory:":
@@ -83,32 +88,34 @@ class Database:
 
     # ---------------------------------------------------------------- transactions
     @contextlib.contextmanager
-    def write(self, retries: int = 3) -> Iterator[sqlite_utils.Database]:
+    def write(self, retries: int = 3, *, busy_timeout_s: float | None = None
+              ) -> Iterator[sqlite_utils.Database]:
         """A write transaction started with BEGIN IMMEDIATE; commits on success, rolls back on
-        any exception. Acquiring the lock is retried (it is safe: nothing has been done yet)."""
+        any exception. Acquiring the lock is retried (it is safe: nothing has been done yet).
+        `busy_timeout_s` overrides the connection's wait for this transaction (best-effort
+        bookkeeping writes use a short one so that they never stall a request)."""
         db = self.db
         if db.conn.in_transaction:  # nested use: join the outer transaction
             yield db
             return
-        for attempt in range(retries + 1):
-            try:
-                db.conn.execute("BEGIN IMMEDIATE")
-                break
-            except sqlite3.OperationalError as exc:
-                message = str(exc).lower()
-                if "readonly" in message or "read-only" in message:
-                    raise StoreError(f"database {self.path} is read-only: {exc}") from exc
-                if "locked" in message or "busy" in message:
-                    if attempt == retries:
-                        raise StoreError(
-                            f"database {self.path} stayed locked for "
-                            f"{BUSY_TIMEOUT_S * (retries + 1):.0f} s; another process holds "
-                            "a long write transaction") from exc
-                    time.sleep(0.05 * (attempt + 1))
-                    continue
-                raise StoreError(f"cannot start a write on {self.path}: {exc}") from exc
+        wait_s = self.busy_timeout_s if busy_timeout_s is None else busy_timeout_s
+        if busy_timeout_s is not None:
+            db.conn.execute(f"PRAGMA busy_timeout = {int(wait_s * 1000)}")
+        try:
+            self._begin_immediate(db, retries, wait_s)
+        finally:
+            if busy_timeout_s is not None:
+                db.conn.execute(f"PRAGMA busy_timeout = {int(self.busy_timeout_s * 1000)}")
         try:
             yield db
+        except sqlite3.OperationalError as exc:
+            if db.conn.in_transaction:
+                db.conn.execute("ROLLBACK")
+            # The database's state (read-only file, lock, full disk) is a StoreError the API
+            # answers with 503; anything else (a bug in a query) stays what it is.
+            if _environmental(exc):
+                raise _translate(exc, self.path) from exc
+            raise
         except BaseException:
             if db.conn.in_transaction:
                 db.conn.execute("ROLLBACK")
@@ -120,10 +127,33 @@ class Database:
                 db.conn.execute("ROLLBACK")
             raise _translate(exc, self.path) from exc
 
+    def _begin_immediate(self, db: sqlite_utils.Database, retries: int, wait_s: float) -> None:
+        for attempt in range(retries + 1):
+            try:
+                db.conn.execute("BEGIN IMMEDIATE")
+                return
+            except sqlite3.OperationalError as exc:
+                message = str(exc).lower()
+                if "readonly" in message or "read-only" in message:
+                    raise StoreError(f"database {self.path} is read-only: {exc}") from exc
+                if "locked" in message or "busy" in message:
+                    if attempt == retries:
+                        raise StoreError(
+                            f"database {self.path} stayed locked for "
+                            f"{wait_s * (retries + 1):.0f} s; another process holds "
+                            "a long write transaction") from exc
+                    time.sleep(0.05 * (attempt + 1))
+                    continue
+                raise StoreError(f"cannot start a write on {self.path}: {exc}") from exc
+
     # ---------------------------------------------------------------- migrations
     def _migrate(self) -> None:
         db = self.db
         try:
+            # Only an out-of-date schema needs a write: an up-to-date database opens even when
+            # its file is read-only (reads work; writes then fail with a clear StoreError).
+            if db.conn.execute("PRAGMA user_version").fetchone()[0] >= len(self._migrations):
+                return
             with self.write():
                 version = db.conn.execute("PRAGMA user_version").fetchone()[0]
                 for number, migration in enumerate(self._migrations[version:], start=version + 1):
@@ -150,12 +180,23 @@ class Database:
             target.close()
 
 
+_ENVIRONMENTAL = ("readonly", "read-only", "locked", "busy", "disk is full", "disk i/o error",
+                  "malformed", "not a database")
+
+
+def _environmental(exc: sqlite3.DatabaseError) -> bool:
+    message = str(exc).lower()
+    return any(part in message for part in _ENVIRONMENTAL)
+
+
 def _translate(exc: sqlite3.DatabaseError, path: Path) -> StoreError:
     message = str(exc).lower()
     if "readonly" in message or "read-only" in message:
         return StoreError(f"database {path} is read-only: {exc}")
     if "locked" in message or "busy" in message:
         return StoreError(f"database {path} is locked by another process: {exc}")
+    if "disk is full" in message or "disk i/o error" in message:
+        return StoreError(f"cannot write database {path}: {exc}")
     if "malformed" in message or "not a database" in message:
         return StoreError(f"database {path} is corrupt or not a DexStudio database: {exc}")
     return StoreError(f"database error on {path}: {exc}")

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from backend.core.trajectory import Trajectory
-from backend.store.db import Database, NotFound, StoreError
+from backend.store.db import SQLITE_INT_MAX, Database, NotFound, StoreError
 from backend.store.formats import decode_arrays, encode_arrays
 
 SOURCES = ("import", "studio", "stream", "webcam", "teleop", "synthetic", "retarget", "policy")
@@ -241,8 +241,10 @@ class DemoRepository:
             clauses.append("created_at <= ?")
             params.append(created_before)
         if ids is not None:
+            # An id SQLite cannot hold matches nothing (binding it would raise OverflowError).
+            ids = [int(i) for i in ids if 0 <= int(i) <= SQLITE_INT_MAX]
             clauses.append(f"id IN ({', '.join('?' * len(ids)) or 'NULL'})")
-            params.extend(int(i) for i in ids)
+            params.extend(ids)
         return (" WHERE " + " AND ".join(clauses)) if clauses else "", params
 
     def list(self, *, limit: int | None = None, offset: int = 0, order_by: str = "id",

@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from typing import Any
 
-from backend.store.db import Database, NotFound, StoreError
+from backend.store.db import SQLITE_INT_MAX, Database, NotFound, StoreError
 
 STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
 TERMINAL = frozenset({"succeeded", "failed", "cancelled"})
@@ -154,8 +154,10 @@ class RunRepository:
                 clauses.append(f"{column} = ?")
                 params.append(value)
         if ids is not None:
+            # An id SQLite cannot hold matches nothing (binding it would raise OverflowError).
+            ids = [int(i) for i in ids if 0 <= int(i) <= SQLITE_INT_MAX]
             clauses.append(f"id IN ({', '.join('?' * len(ids)) or 'NULL'})")
-            params.extend(int(i) for i in ids)
+            params.extend(ids)
         sql = "SELECT * FROM runs" + (" WHERE " + " AND ".join(clauses) if clauses else "")
         sql += f" ORDER BY id {'DESC' if descending else 'ASC'}"
         if limit is not None:

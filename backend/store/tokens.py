@@ -116,6 +116,8 @@ class TokenRepository:
         return TokenRecord(**{**row, "auto": bool(row["auto"])})
 
     def touch(self, token_id: int) -> None:
-        """Record use (at most a write per minute per token: see the auth layer)."""
-        with self.database.write() as db:
+        """Record use (at most a write per minute per token: see the auth layer). Best effort:
+        it waits at most 50 ms for the write lock, so a long writer elsewhere never stalls
+        the request that carries the token (StoreError if the lock is not free)."""
+        with self.database.write(retries=0, busy_timeout_s=0.05) as db:
             db.conn.execute("UPDATE tokens SET last_used_at = ? WHERE id = ?", [_now(), token_id])

@@ -11,7 +11,7 @@ from fastapi.responses import HTMLResponse, RedirectResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from backend.api.auth import CSRF_COOKIE, SESSION_COOKIE, Principal, require, resolve
-from backend.api.deps import StoreDep
+from backend.api.deps import RowId, StoreDep
 
 router = APIRouter(tags=["access"])
 
@@ -112,7 +112,7 @@ def create_token(body: TokenCreate, store: StoreDep) -> TokenCreated:
 
 @router.delete("/api/tokens/{token_id}", response_model=TokenPublic, operation_id="revoke_token",
                summary="Revoke a token", dependencies=admin_only)
-def revoke_token(token_id: int, store: StoreDep) -> TokenPublic:
+def revoke_token(token_id: RowId, store: StoreDep) -> TokenPublic:
     return TokenPublic(**store.tokens.revoke(token_id).to_dict())
 
 

@@ -10,7 +10,7 @@ from fastapi import APIRouter, Depends, File, Form, Query, Request, Response, Up
 from pydantic import BaseModel, ConfigDict, Field
 
 from backend.api.auth import require
-from backend.api.deps import StoreDep
+from backend.api.deps import QueryCount, RowId, StoreDep
 from backend.api.errors import invalid
 from backend.store import DemoRecord
 from backend.store.demos import ORDER_COLUMNS
@@ -100,7 +100,7 @@ def list_demos(store: StoreDep, task: str | None = None, demonstrator: str | Non
                created_before: Annotated[str | None, Query(description="ISO date/time")] = None,
                order_by: Annotated[str, Query(description=f"one of {', '.join(ORDER_COLUMNS)}")] = "id",
                descending: bool = False, limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-               offset: Annotated[int, Query(ge=0)] = 0) -> DemoPage:
+               offset: QueryCount = 0) -> DemoPage:
     """Filter by task, demonstrator, source, PSO, success, tag and creation date; sort and page."""
     if order_by not in ORDER_COLUMNS:
         raise invalid(["query", "order_by"], f"cannot order by {order_by!r}; expected one of "
@@ -183,14 +183,14 @@ async def import_demos_route(request: Request, store: StoreDep,
 
 @router.get("/api/demos/{demo_id}", response_model=DemoPublic, operation_id="get_demo", dependencies=READ,
             summary="A demo's metadata")
-def get_demo(demo_id: int, store: StoreDep) -> DemoPublic:
+def get_demo(demo_id: RowId, store: StoreDep) -> DemoPublic:
     return public(store.demos.get(demo_id))
 
 
 @router.get("/api/demos/{demo_id}/download", operation_id="download_demo", dependencies=FULL,
             summary="Download one demo",
             responses={200: {"content": {"application/octet-stream": {}}}})
-def download_demo(demo_id: int, store: StoreDep, format: Format = "dapg") -> Response:
+def download_demo(demo_id: RowId, store: StoreDep, format: Format = "dapg") -> Response:
     from backend.store.transfer import export_demos
 
     record = store.demos.get(demo_id)
@@ -199,7 +199,7 @@ def download_demo(demo_id: int, store: StoreDep, format: Format = "dapg") -> Res
 
 @router.get("/api/demos/{demo_id}/series", operation_id="demo_series", dependencies=READ,
             summary="Per-step series of a demo for plotting")
-def demo_series(demo_id: int, store: StoreDep) -> dict[str, Any]:
+def demo_series(demo_id: RowId, store: StoreDep) -> dict[str, Any]:
     """Time series derived from the stored arrays: reward, goal achieved, PSO activity and, for
     relocate, object–target and palm–object distances (from the observation's relative
     vectors); for door the hinge angle."""
@@ -224,12 +224,12 @@ def demo_series(demo_id: int, store: StoreDep) -> dict[str, Any]:
 
 @router.patch("/api/demos/{demo_id}", response_model=DemoPublic, operation_id="update_demo", dependencies=FULL,
               summary="Set tags and/or notes")
-def update_demo(demo_id: int, body: DemoUpdate, store: StoreDep) -> DemoPublic:
+def update_demo(demo_id: RowId, body: DemoUpdate, store: StoreDep) -> DemoPublic:
     return public(store.demos.update(demo_id, tags=body.tags, notes=body.notes))
 
 
 @router.delete("/api/demos/{demo_id}", status_code=status.HTTP_204_NO_CONTENT,
                operation_id="delete_demo", dependencies=FULL, summary="Delete a demo")
-def delete_demo(demo_id: int, store: StoreDep) -> Response:
+def delete_demo(demo_id: RowId, store: StoreDep) -> Response:
     store.demos.delete(demo_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)

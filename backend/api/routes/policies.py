@@ -9,7 +9,7 @@ from fastapi import APIRouter, Depends, Response
 from pydantic import BaseModel, Field
 
 from backend.api.auth import require
-from backend.api.deps import StoreDep
+from backend.api.deps import RowId, StoreDep
 from backend.api.routes.runs import policy_download
 from backend.store import NotFound
 
@@ -51,7 +51,7 @@ def list_policies(store: StoreDep, task: str | None = None) -> list[PolicyPublic
 @router.get("/api/policies/{run_id}/download", operation_id="download_policy",
             summary="Download a run's policy",
             responses={200: {"content": {"application/octet-stream": {}}}})
-def download(run_id: int, store: StoreDep,
+def download(run_id: RowId, store: StoreDep,
              format: Literal["state_dict", "torchscript"] = "state_dict",
              which: Literal["final", "best", "latest"] = "final") -> Response:
     """Same files as GET /api/runs/{run_id}/policy."""

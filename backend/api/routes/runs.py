@@ -15,7 +15,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 
 from backend.api.auth import require
-from backend.api.deps import StoreDep
+from backend.api.deps import QueryCount, RowId, StoreDep
 from backend.api.errors import config_error_loc, invalid
 from backend.api.schemas import (
     AlgorithmCatalogue,
@@ -29,6 +29,7 @@ from backend.api.schemas import (
     RunStatus,
 )
 from backend.store import RunRecord, RunSpec
+from backend.store.db import SQLITE_INT_MAX
 from backend.store.demos import DemoValidationError
 from backend.store.runs import TERMINAL
 
@@ -136,7 +137,7 @@ def list_runs(store: StoreDep, status_: Annotated[RunStatus | None, Query(alias=
               algo: str | None = None, task: str | None = None, group: str | None = None,
               ids: Annotated[str | None, Query(description="comma-separated run ids")] = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 200,
-              offset: Annotated[int, Query(ge=0)] = 0) -> RunList:
+              offset: QueryCount = 0) -> RunList:
     """Newest first; filter by status, algorithm, task, group or ids."""
     id_list = None
     if ids:
@@ -151,13 +152,13 @@ def list_runs(store: StoreDep, status_: Annotated[RunStatus | None, Query(alias=
 
 @router.get("/api/runs/{run_id}", response_model=RunPublic, operation_id="get_run",
             summary="One run")
-def get_run(run_id: int, store: StoreDep) -> RunPublic:
+def get_run(run_id: RowId, store: StoreDep) -> RunPublic:
     return public(store.runs.get(run_id))
 
 
 @router.post("/api/runs/{run_id}/cancel", response_model=RunPublic, operation_id="cancel_run",
              summary="Cancel a run")
-def cancel_run(run_id: int, store: StoreDep) -> RunPublic:
+def cancel_run(run_id: RowId, store: StoreDep) -> RunPublic:
     """A queued run is cancelled at once; a running one stops within one iteration and keeps
     its metrics. 409 if the run already finished."""
     return public(store.runs.request_cancel(run_id))
@@ -165,7 +166,7 @@ def cancel_run(run_id: int, store: StoreDep) -> RunPublic:
 
 @router.delete("/api/runs/{run_id}", status_code=status.HTTP_204_NO_CONTENT,
                operation_id="delete_run", summary="Delete a run and its data")
-def delete_run(run_id: int, store: StoreDep) -> Response:
+def delete_run(run_id: RowId, store: StoreDep) -> Response:
     """409 while it is running (cancel it first)."""
     store.runs.delete(run_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
@@ -186,9 +187,10 @@ def metrics_csv(rows: list[dict[str, Any]]) -> str:
 @router.get("/api/runs/{run_id}/metrics", operation_id="get_run_metrics",
             summary="Per-iteration metrics (JSON or CSV)",
             responses={200: {"content": {"application/json": {}, "text/csv": {}}}})
-def get_metrics(run_id: int, store: StoreDep,
+def get_metrics(run_id: RowId, store: StoreDep,
                 format: Literal["json", "csv"] = "json",
-                after: Annotated[int, Query(ge=-1, description="only iterations after this")] = -1
+                after: Annotated[int, Query(ge=-1, le=SQLITE_INT_MAX,
+                                             description="only iterations after this")] = -1
                 ) -> Response:
     """One row per iteration: success_rate, return_mean/min/max, learned_reward_mean/std,
     disc_loss, disc_accuracy, norm_mu, norm_sigma, entropy, kl, samples, wall_time_s, ..."""
@@ -203,8 +205,9 @@ def get_metrics(run_id: int, store: StoreDep,
 @router.get("/api/runs/{run_id}/events", operation_id="run_events",
             summary="Server-sent events: new metric rows and status changes",
             responses={200: {"content": {"text/event-stream": {}}}})
-async def run_events(run_id: int, store: StoreDep, request: Request,
-                     after: Annotated[int, Query(ge=-1)] = -1) -> StreamingResponse:
+async def run_events(run_id: RowId, store: StoreDep, request: Request,
+                     after: Annotated[int, Query(ge=-1, le=SQLITE_INT_MAX)] = -1
+                     ) -> StreamingResponse:
     """`event: metric` with one metric row (JSON) per new iteration, `event: status` with the
     run (JSON) whenever it changes; the stream ends after the run reaches a final status.
     `after` skips iterations already shown (reconnecting clients)."""
@@ -242,7 +245,7 @@ async def run_events(run_id: int, store: StoreDep, request: Request,
 
 @router.get("/api/runs/{run_id}/logs", response_model=list[LogLine], operation_id="get_run_logs",
             summary="Log lines of a run")
-def get_logs(run_id: int, store: StoreDep, after: Annotated[int, Query(ge=0)] = 0) -> list[LogLine]:
+def get_logs(run_id: RowId, store: StoreDep, after: QueryCount = 0) -> list[LogLine]:
     store.runs.get(run_id)
     return [LogLine(**row) for row in store.runs.logs(run_id, after)]
 
@@ -268,7 +271,7 @@ def policy_download(store: Any, run_id: int, fmt: str, which: str) -> Response:
 @router.get("/api/runs/{run_id}/policy", operation_id="download_run_policy",
             summary="Download the run's policy",
             responses={200: {"content": {"application/octet-stream": {}}}})
-def download_policy(run_id: int, store: StoreDep,
+def download_policy(run_id: RowId, store: StoreDep,
                     format: Literal["state_dict", "torchscript"] = "state_dict",
                     which: Literal["final", "best", "latest"] = "final") -> Response:
     """`state_dict`: a `torch.save`d dict (`state_dict`, `architecture`, `normalisation`,
@@ -281,8 +284,9 @@ def download_policy(run_id: int, store: StoreDep,
 
 @router.get("/api/runs/{run_id}/reward-map", operation_id="get_run_reward_map",
             summary="Learned reward over object positions (AIRL/GAIL)")
-def get_reward_map(run_id: int, store: StoreDep,
-                   iteration: Annotated[int | None, Query(ge=0)] = None) -> dict[str, Any]:
+def get_reward_map(run_id: RowId, store: StoreDep,
+                   iteration: Annotated[int | None, Query(ge=0, le=SQLITE_INT_MAX)] = None
+                   ) -> dict[str, Any]:
     """The learned reward on an xy grid around the target at the target's height, and versus
     object–target distance (thesis fig. 6.1), for the latest or the given checkpoint
     iteration. `iterations` lists every iteration with a map."""

@@ -46,6 +46,7 @@ from starlette.websockets import WebSocketDisconnect
 from backend.api.auth import Principal, require, websocket_principal
 from backend.core.config import REPO_ROOT, Settings
 from backend.retarget import keypoints as K
+from backend.store.db import SQLITE_INT_MAX
 
 log = logging.getLogger(__name__)
 
@@ -212,12 +213,12 @@ class TeleopRequest(BaseModel):
 
 class PlaybackRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    demo_id: int = Field(..., ge=1)
+    demo_id: int = Field(..., ge=1, le=SQLITE_INT_MAX)
 
 
 class SeekRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    step: int = Field(..., ge=0)
+    step: int = Field(..., ge=0, le=SQLITE_INT_MAX)
 
 
 class PlayRequest(BaseModel):
@@ -227,14 +228,15 @@ class PlayRequest(BaseModel):
 
 class WatchRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    run_id: int = Field(..., ge=1)
+    run_id: int = Field(..., ge=1, le=SQLITE_INT_MAX)
     which: Literal["final", "best", "latest"] = "final"
     seed: int | None = Field(None, ge=0, le=2**63 - 1)
 
 
 class RewardFieldRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    run_id: int | None = Field(None, ge=1, description="null hides the field")
+    run_id: int | None = Field(None, ge=1, le=SQLITE_INT_MAX,
+                               description="null hides the field")
 
 
 # ====================================================================== helpers
