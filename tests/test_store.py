@@ -179,3 +179,16 @@ def test_concurrent_writer_processes_lose_nothing(tmp_path):
     assert s.demos.count() == 120
     assert s.database.integrity_check() == "ok"
     assert sqlite3.connect(path).execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+
+
+def test_export_cache_never_serves_stale_files(store):
+    (first,) = store.demos.add_many([(make_traj(seed=1), DemoMeta(task="relocate", tags=["a"]))])
+    before = export_demos(store, [first], "json")
+    assert export_demos(store, [first], "json") == before  # cached, same bytes
+    store.demos.update(first, tags=["b"])
+    assert b'"b"' in export_demos(store, [first], "json")
+    store.demos.delete(first)
+    # SQLite may hand the freed id to the next demo: different arrays must not hit the cache.
+    (second,) = store.demos.add_many([(make_traj(seed=2), DemoMeta(task="relocate", tags=["b"]))])
+    again = read_demos(export_demos(store, [second], "npz"), "npz", "relocate")[0].trajectory
+    np.testing.assert_array_equal(again.observations, store.demos.load(second).observations)

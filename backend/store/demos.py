@@ -212,6 +212,15 @@ class DemoRepository:
             raise NotFound(f"demo {demo_id} has no stored arrays")
         return decode_arrays(rows[0]["arrays"], record.task)
 
+    def digests(self, ids: Sequence[int]) -> dict[int, str]:
+        """SHA-256 of each demo's stored arrays (content identity, e.g. for caches)."""
+        if not ids:
+            return {}
+        rows = self.database.db.execute(
+            f"SELECT demo_id, sha256 FROM demo_data WHERE demo_id IN ({', '.join('?' * len(ids))})",
+            [int(i) for i in ids]).fetchall()
+        return {int(demo_id): digest for demo_id, digest in rows}
+
     def load_many(self, ids: Sequence[int]) -> list[Trajectory]:
         return [self.load(i) for i in ids]
 

@@ -6,6 +6,9 @@ a bad demo anywhere in a file means nothing from that file is stored.
 
 from __future__ import annotations
 
+import json
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from typing import Any
 
@@ -58,17 +61,64 @@ def import_demos(store: Store, data: bytes, fmt: str, task: str, *,
     return store.demos.add_many(batch)
 
 
+class _ExportCache:
+    """Recently exported files, keyed by what they contain. A demo's arrays never change
+    after it is saved, so a key of (database, format, every demo's id + sha256 + metadata)
+    cannot serve stale content; deleting or editing a demo changes the key. Compressing
+    NPZ/JSON costs 6–13 ms a demo, which dominated the API's CPU under download load."""
+
+    def __init__(self, max_bytes: int = 64 * 1024 * 1024) -> None:
+        self.max_bytes = max_bytes
+        self._items: OrderedDict[tuple, bytes] = OrderedDict()
+        self._size = 0
+        self._lock = threading.Lock()
+
+    def get(self, key: tuple) -> bytes | None:
+        with self._lock:
+            data = self._items.get(key)
+            if data is not None:
+                self._items.move_to_end(key)
+            return data
+
+    def put(self, key: tuple, data: bytes) -> None:
+        if len(data) > self.max_bytes // 4:
+            return
+        with self._lock:
+            if key in self._items:
+                return
+            self._items[key] = data
+            self._size += len(data)
+            while self._size > self.max_bytes:
+                _, old = self._items.popitem(last=False)
+                self._size -= len(old)
+
+
+_cache = _ExportCache()
+
+
 def export_demos(store: Store, ids: Sequence[int], fmt: str) -> bytes:
     """One file (dapg | npz | json) holding the given demos, in the given order."""
     if not ids:
         raise DemoValidationError("no demos selected for export")
     records = [store.demos.get(i) for i in ids]
+    digests = store.demos.digests([r.id for r in records])
+    key = (str(store.path), fmt, tuple(
+        (r.id, digests.get(r.id), r.created_at, json.dumps(_meta(r), sort_keys=True))
+        for r in records))
+    cached = _cache.get(key)
+    if cached is not None:
+        return cached
+    data = _export(store, records, fmt)
+    _cache.put(key, data)
+    return data
+
+
+def _export(store: Store, records: list[Any], fmt: str) -> bytes:
     tasks = {r.task for r in records}
     if len(tasks) > 1 and fmt == "dapg":
         raise DemoValidationError(f"a DAPG file holds one task; selection spans {sorted(tasks)}")
-    demos = []
-    for record in records:
-        meta = {k: getattr(record, k) for k in _META_FIELDS}
-        meta["id"] = record.id
-        demos.append((store.demos.load(record.id), meta))
-    return write_demos(demos, fmt)
+    return write_demos([(store.demos.load(r.id), _meta(r)) for r in records], fmt)
+
+
+def _meta(record: Any) -> dict[str, Any]:
+    return {**{k: getattr(record, k) for k in _META_FIELDS}, "id": record.id}
