@@ -195,7 +195,7 @@ class DemoRepository:
 
     # ---------------------------------------------------------------- reads
     def _require(self, demo_id: int) -> dict[str, Any]:
-        rows = list(self.database.db.query("SELECT * FROM demos WHERE id = ?", [demo_id]))
+        rows = self.database.rows("SELECT * FROM demos WHERE id = ?", [demo_id])
         if not rows:
             raise NotFound(f"demo {demo_id} does not exist")
         return rows[0]
@@ -206,8 +206,8 @@ class DemoRepository:
     def load(self, demo_id: int) -> Trajectory:
         """The demo's arrays as a Trajectory."""
         record = self.get(demo_id)
-        rows = list(self.database.db.query("SELECT arrays FROM demo_data WHERE demo_id = ?",
-                                           [demo_id]))
+        rows = self.database.rows("SELECT arrays FROM demo_data WHERE demo_id = ?",
+                                           [demo_id])
         if not rows:
             raise NotFound(f"demo {demo_id} has no stored arrays")
         return decode_arrays(rows[0]["arrays"], record.task)
@@ -268,7 +268,7 @@ class DemoRepository:
         if limit is not None:
             sql += " LIMIT ? OFFSET ?"
             params += [int(limit), int(offset)]
-        return [DemoRecord.from_row(r) for r in self.database.db.query(sql, params)]
+        return [DemoRecord.from_row(r) for r in self.database.rows(sql, params)]
 
     def count(self, **filters: Any) -> int:
         where, params = self._where(**filters)
@@ -276,9 +276,9 @@ class DemoRepository:
 
     def summary(self) -> list[dict[str, Any]]:
         """Counts per task and source with success counts (for the overview page)."""
-        return list(self.database.db.query(
+        return self.database.rows(
             "SELECT task, source, COUNT(*) AS demos, SUM(success = 1) AS successes, "
-            "SUM(success IS NULL) AS unknown FROM demos GROUP BY task, source ORDER BY task, source"))
+            "SUM(success IS NULL) AS unknown FROM demos GROUP BY task, source ORDER BY task, source")
 
     def select(self, task: str, selector: str | None = None) -> list[int]:
         """Resolve a demo selector to ids (in id order) for `task`.
@@ -329,9 +329,9 @@ class DemonstratorRepository:
                 (name, json.dumps(calibration), now, now))
 
     def get_calibration(self, name: str) -> dict[str, Any] | None:
-        rows = list(self.database.db.query(
-            "SELECT calibration FROM demonstrators WHERE name = ?", [name]))
+        rows = self.database.rows(
+            "SELECT calibration FROM demonstrators WHERE name = ?", [name])
         return json.loads(rows[0]["calibration"]) if rows and rows[0]["calibration"] else None
 
     def names(self) -> list[str]:
-        return [r["name"] for r in self.database.db.query("SELECT name FROM demonstrators ORDER BY name")]
+        return [r["name"] for r in self.database.rows("SELECT name FROM demonstrators ORDER BY name")]

@@ -139,7 +139,7 @@ class RunRepository:
 
     # ---------------------------------------------------------------- reads
     def get(self, run_id: int) -> RunRecord:
-        rows = list(self.database.db.query("SELECT * FROM runs WHERE id = ?", [run_id]))
+        rows = self.database.rows("SELECT * FROM runs WHERE id = ?", [run_id])
         if not rows:
             raise NotFound(f"run {run_id} does not exist")
         return RunRecord.from_row(rows[0])
@@ -163,7 +163,7 @@ class RunRepository:
         if limit is not None:
             sql += " LIMIT ? OFFSET ?"
             params += [int(limit), int(offset)]
-        return [RunRecord.from_row(r) for r in self.database.db.query(sql, params)]
+        return [RunRecord.from_row(r) for r in self.database.rows(sql, params)]
 
     def count_active(self, owner: str) -> int:
         """Queued or running runs launched by `owner` (for the per-token cap)."""
@@ -179,9 +179,9 @@ class RunRepository:
         return [{**json.loads(data), "iteration": iteration} for iteration, data in rows]
 
     def logs(self, run_id: int, after_id: int = 0, limit: int = 10_000) -> list[dict[str, Any]]:
-        return list(self.database.db.query(
+        return self.database.rows(
             "SELECT id, ts, level, message FROM run_logs WHERE run_id = ? AND id > ? "
-            "ORDER BY id LIMIT ?", [run_id, after_id, limit]))
+            "ORDER BY id LIMIT ?", [run_id, after_id, limit])
 
     def get_artifact(self, run_id: int, kind: str, iteration: int | None = None
                      ) -> tuple[bytes, dict[str, Any], int]:

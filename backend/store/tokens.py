@@ -71,9 +71,9 @@ class TokenRepository:
         return token, self.get(token_id)
 
     def get(self, token_id: int) -> TokenRecord:
-        rows = list(self.database.db.query(
+        rows = self.database.rows(
             "SELECT id, name, role, prefix, created_at, last_used_at, revoked_at, auto "
-            "FROM tokens WHERE id = ?", [token_id]))
+            "FROM tokens WHERE id = ?", [token_id])
         if not rows:
             raise NotFound(f"token {token_id} does not exist")
         row = rows[0]
@@ -85,7 +85,7 @@ class TokenRepository:
         if not include_revoked:
             sql += " WHERE revoked_at IS NULL"
         return [TokenRecord(**{**r, "auto": bool(r["auto"])})
-                for r in self.database.db.query(sql + " ORDER BY id")]
+                for r in self.database.rows(sql + " ORDER BY id")]
 
     def revoke(self, token_id: int) -> TokenRecord:
         with self.database.write() as db:
@@ -105,9 +105,9 @@ class TokenRepository:
         if not token or not token.startswith(TOKEN_PREFIX) or len(token) > 200:
             return None
         digest = hash_token(token)
-        rows = list(self.database.db.query(
+        rows = self.database.rows(
             "SELECT id, name, role, prefix, created_at, last_used_at, revoked_at, auto, "
-            "token_hash FROM tokens WHERE token_hash = ?", [digest]))
+            "token_hash FROM tokens WHERE token_hash = ?", [digest])
         if not rows or rows[0]["revoked_at"] is not None:
             return None
         row = rows[0]
