@@ -6,7 +6,8 @@
    one-episode evaluation). Median over `--launches`.
 2. metric_writes_per_s: two writer processes record metric rows for their own running run
    with the same fenced `add_metrics` a worker uses (one BEGIN IMMEDIATE transaction each),
-   while the API serves `GET /api/runs/{id}/metrics` to `--readers` concurrent clients.
+   as fast as they can, while `--readers` concurrent clients follow one run as the dashboard
+   does (`GET /api/runs/{id}`, then `GET /api/runs/{id}/metrics?after=<last seen>`).
 
 Last line JSON: {"first_metric_latency_s", "metric_writes_per_s", "read_requests_per_s",
 "read_p99_ms", "write_errors"}.
@@ -83,13 +84,20 @@ def write_throughput(db: Path, seconds: float, readers: int) -> dict[str, float]
     read_errors = [0]
 
     def reader() -> None:
+        # As the dashboard does: the run's record, then only the metric rows not seen yet.
+        last = -1
         with server.client() as client:
             while not stop.is_set():
                 start = time.perf_counter()
-                response = client.get(f"/api/runs/{ids[0]}/metrics", params={"after": -1})
+                record = client.get(f"/api/runs/{ids[0]}")
+                response = client.get(f"/api/runs/{ids[0]}/metrics", params={"after": last})
                 latencies.append(time.perf_counter() - start)
-                if response.status_code != 200:
+                if response.status_code != 200 or record.status_code != 200:
                     read_errors[0] += 1
+                    continue
+                rows = response.json()["metrics"]
+                if rows:
+                    last = rows[-1]["iteration"]
 
     threads = [threading.Thread(target=reader, daemon=True) for _ in range(readers)]
     for t in threads:

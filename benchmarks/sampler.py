@@ -2,14 +2,15 @@
 
 All contenders run the released DAPG relocate policy (2×32 tanh MLP, imported with the
 restricted unpickler) with the same number of control steps:
-  ours             ThreadedSampler (batched policy call per control step, `--threads` steppers)
+  ours             the faster of ThreadedSampler (`--threads` stepper threads) and ProcessSampler
+                   (as many worker processes), both one batched policy call per control step
   gymnasium_loop   AdroitHandRelocate-v1, one env, one process, policy per step
   gymnasium_async  gymnasium.vector.AsyncVectorEnv with 2 worker processes
   ceiling          raw mujoco.mj_step on exactly our run's controls in one thread, × cores
 Last line JSON: {"ours", "gymnasium_loop", "gymnasium_async", "ceiling", "vs_ceiling",
 "vs_loop", "vs_async", ...} in control steps per second.
 
-    python benchmarks/sampler.py [--episodes 64] [--threads 2] [--cores 2]
+    python benchmarks/sampler.py [--episodes 64] [--threads 2] [--cores 2] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -30,14 +31,18 @@ sys.path.insert(0, str(REPO))
 warnings.filterwarnings("ignore")
 
 from backend.learn.mjrl_import import import_mjrl_policy  # noqa: E402
-from backend.sim.sampler import ThreadedSampler  # noqa: E402
+from backend.sim.sampler import ProcessSampler, ThreadedSampler  # noqa: E402
 from backend.sim.tasks import load  # noqa: E402
 
 POLICY = REPO.parent / "shared" / "data" / "dapg" / "policies" / "relocate-v0.pickle"
 
 
-def bench_ours(task, policy, episodes, threads, envs, seed):
-    with ThreadedSampler(task, n_envs=envs, n_threads=threads) as sampler:
+def bench_ours(task, policy, episodes, threads, envs, seed, kind="threaded"):
+    if kind == "process":
+        sampler = ProcessSampler(task, n_procs=threads, envs_per_proc=envs // threads)
+    else:
+        sampler = ThreadedSampler(task, n_envs=envs, n_threads=threads)
+    with sampler:
         sampler.sample(policy, min(envs, 4), seed=seed + 1)  # warm-up (thread start, caches)
         start = time.perf_counter()
         trajs = sampler.sample(policy, episodes, seed=seed)
@@ -108,35 +113,51 @@ def main() -> None:
     parser.add_argument("--envs", type=int, default=32)
     parser.add_argument("--cores", type=int, default=os.cpu_count() or 2)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
 
     task = load("relocate")
     policy = import_mjrl_policy(POLICY, obs_dim=task.obs_dim, act_dim=task.act_dim).snapshot()
-    ours, trajs = bench_ours(task, policy, args.episodes, args.threads, args.envs, args.seed)
+    # The VM's speed drifts by tens of percent between minutes, so the contenders run in
+    # interleaved rounds and every ratio is taken within a round (median over rounds).
+    rounds = []
+    for r in range(args.rounds):
+        threaded, trajs = bench_ours(task, policy, args.episodes, args.threads, args.envs, args.seed)
+        process, trajs_p = bench_ours(task, policy, args.episodes, args.threads, args.envs,
+                                      args.seed, kind="process")
+        same = all(np.array_equal(a.observations, b.observations)
+                   for a, b in zip(trajs, trajs_p, strict=True))
+        single = bench_ceiling(task, trajs)
+        single_sensors = bench_ceiling(task, trajs, sensors=True)
+        loop = bench_gym_loop(policy, trajs)
+        vec = bench_gym_async(policy, sum(t.length for t in trajs))
+        row = {"threaded": threaded, "process": process, "single": single,
+               "single_sensors": single_sensors, "loop": loop, "async": vec,
+               "ceiling": single * args.cores, "ours": max(threaded, process)}
+        rounds.append(row)
+        print(f"round {r + 1}: threaded {threaded:.0f}, process {process:.0f} (identical "
+              f"trajectories: {same}), physics {single:.0f}/thread (sensors on {single_sensors:.0f}) "
+              f"× {args.cores} = {row['ceiling']:.0f}, gymnasium loop {loop:.0f}, "
+              f"AsyncVectorEnv(2) {vec:.0f} steps/s", flush=True)
     total = sum(t.length for t in trajs)
     lifted = float(np.mean([np.mean(t.qpos[:, 32] > 0.005) for t in trajs]))  # OBJTz > 5 mm
     success = float(np.mean([task.episode_success(t.goal_achieved) for t in trajs]))
-    print(f"ours: {ours:.0f} steps/s over {total} steps ({args.threads} threads, {args.envs} envs); "
-          f"object lifted on {lifted:.0%} of steps, {success:.0%} episodes succeed", flush=True)
-    single = bench_ceiling(task, trajs)
-    ceiling = single * args.cores
-    print(f"physics ceiling: {single:.0f} steps/s on one thread × {args.cores} = {ceiling:.0f}",
-          flush=True)
-    single_sensors = bench_ceiling(task, trajs, sensors=True)
-    print(f"  (with MuJoCo's sensor stage on, as gymnasium steps it: {single_sensors:.0f} on one "
-          "thread)", flush=True)
-    loop = bench_gym_loop(policy, trajs)
-    print(f"gymnasium loop: {loop:.0f} steps/s", flush=True)
-    vec = bench_gym_async(policy, total)
-    print(f"gymnasium AsyncVectorEnv(2): {vec:.0f} steps/s", flush=True)
+    print(f"{total} steps per contender per round; object lifted on {lifted:.0%} of steps, "
+          f"{success:.0%} of episodes succeed (contact-heavy)", flush=True)
+    med = lambda key: float(np.median([row[key] for row in rounds]))  # noqa: E731
+    ratio = lambda a, b: float(np.median([row[a] / row[b] for row in rounds]))  # noqa: E731
     print(json.dumps({
-        "ours": round(ours, 1), "gymnasium_loop": round(loop, 1), "gymnasium_async": round(vec, 1),
-        "ceiling": round(ceiling, 1), "vs_ceiling": round(ours / ceiling, 3),
-        "vs_loop": round(ours / loop, 3), "vs_async": round(ours / vec, 3),
-        "steps": total, "threads": args.threads, "cores": args.cores,
-        "single_thread_physics": round(single, 1),
-        "single_thread_physics_with_sensors": round(single_sensors, 1), "lifted_fraction": round(lifted, 3),
-        "episode_success": round(success, 3)}))
+        "ours": round(med("ours"), 1), "gymnasium_loop": round(med("loop"), 1),
+        "gymnasium_async": round(med("async"), 1), "ceiling": round(med("ceiling"), 1),
+        "vs_ceiling": round(ratio("ours", "ceiling"), 3), "vs_loop": round(ratio("ours", "loop"), 3),
+        "vs_async": round(ratio("ours", "async"), 3),
+        "ours_threaded": round(med("threaded"), 1), "ours_process": round(med("process"), 1),
+        "threaded_vs_ceiling": round(ratio("threaded", "ceiling"), 3),
+        "process_vs_ceiling": round(ratio("process", "ceiling"), 3),
+        "rounds": args.rounds, "steps": total, "threads": args.threads, "cores": args.cores,
+        "single_thread_physics": round(med("single"), 1),
+        "single_thread_physics_with_sensors": round(med("single_sensors"), 1),
+        "lifted_fraction": round(lifted, 3), "episode_success": round(success, 3)}))
 
 
 if __name__ == "__main__":

@@ -284,14 +284,120 @@ class ThreadedSampler(Sampler):
             thread.join(timeout=5)
 
 
+def _process_main(conn: Any, config: Any, n_envs: int) -> None:
+    """Body of a ProcessSampler worker: a one-thread batched sampler serving requests."""
+    import dataclasses
+    import traceback
+
+    from backend.sim.tasks import load
+
+    values = dataclasses.asdict(config)
+    sampler = ThreadedSampler(load(values.pop("name"), **values), n_envs=n_envs, n_threads=1)
+    while True:
+        try:
+            request = conn.recv()
+        except EOFError:
+            break
+        if request is None:
+            break
+        policy, kwargs = request
+        try:
+            conn.send(("ok", sampler.sample(policy, **kwargs)))
+        except Exception:  # reported to the caller, who raises it
+            conn.send(("error", traceback.format_exc(limit=6)))
+    sampler.close()
+
+
+class ProcessSampler(Sampler):
+    """Batched sampling in `n_procs` worker processes, each stepping `envs_per_proc`
+    simulations in lockstep with one policy call per control step (a one-thread
+    ThreadedSampler). Episodes are split in contiguous ranges with their global indices, so
+    the result equals every other sampler's for the same seed.
+
+    Why processes as well as threads: MuJoCo releases the GIL in mj_step, but each step
+    still hands the GIL over twice; on the 2-core machine contact-heavy relocate scales
+    1.68× with threads and 1.76× with processes. The policy (a picklable numpy snapshot)
+    is sent once per call and the trajectories come back pickled (~15 MB for 64 episodes,
+    tens of ms against seconds of physics).
+    """
+
+    def __init__(self, task: Task, *, n_procs: int = 2, envs_per_proc: int = 16) -> None:
+        import multiprocessing as mp
+
+        super().__init__(task)
+        if n_procs < 1 or envs_per_proc < 1:
+            raise ValueError(f"n_procs and envs_per_proc must be >= 1, got {n_procs}, {envs_per_proc}")
+        ctx = mp.get_context("spawn")  # no fork of a process that may hold threads and locks
+        self._conns, self._procs = [], []
+        for k in range(n_procs):
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_process_main, args=(child, task.config, envs_per_proc),
+                               name=f"sampler-proc-{k}", daemon=True)
+            proc.start()
+            child.close()
+            self._conns.append(parent)
+            self._procs.append(proc)
+
+    def sample(self, policy, n_episodes, *, seed, deterministic=False, initial_states=None,
+               horizon=None, record_state=True, first_episode=0):
+        if not self._procs:
+            raise RuntimeError("sampler is closed")
+        self._check(n_episodes, initial_states)
+        bounds = np.linspace(0, n_episodes, len(self._procs) + 1).astype(int)
+        busy = []
+        for conn, lo, hi in zip(self._conns, bounds[:-1], bounds[1:], strict=True):
+            if hi > lo:
+                conn.send((policy, {
+                    "n_episodes": int(hi - lo), "seed": seed, "deterministic": deterministic,
+                    "initial_states": None if initial_states is None else list(initial_states[lo:hi]),
+                    "horizon": horizon, "record_state": record_state,
+                    "first_episode": first_episode + int(lo)}))
+                busy.append(conn)
+        results: list[Trajectory] = []
+        errors = []
+        for conn in busy:  # collect every answer, so no reply is left in a pipe
+            try:
+                status, payload = conn.recv()
+            except EOFError:
+                status, payload = "error", "sampler process died"
+            if status == "ok":
+                results.extend(payload)
+            else:
+                errors.append(payload)
+        if errors:
+            raise RuntimeError(f"sampling failed in a worker process:\n{errors[0]}")
+        return results
+
+    def close(self) -> None:
+        for conn in self._conns:
+            try:
+                conn.send(None)
+                conn.close()
+            except (OSError, BrokenPipeError):
+                pass
+        for proc in self._procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.kill()
+        self._conns, self._procs = [], []
+
+    def __del__(self) -> None:
+        if getattr(self, "_procs", None):
+            self.close()
+
+
+
 def make_sampler(task: Task, kind: str = "threaded", **kwargs: Any) -> Sampler:
-    """Sampler by name: `serial`, `threaded` (default) or `ray` (needs the ray extra)."""
+    """Sampler by name: `serial`, `threaded` (default), `process` or `ray` (needs the ray
+    extra)."""
     if kind == "serial":
         return SerialSampler(task)
     if kind == "threaded":
         return ThreadedSampler(task, **kwargs)
+    if kind == "process":
+        return ProcessSampler(task, **kwargs)
     if kind == "ray":
         from workers.ray_backend import RaySampler  # optional dependency
 
         return RaySampler(task, **kwargs)
-    raise ValueError(f"unknown sampler {kind!r}; expected serial, threaded or ray")
+    raise ValueError(f"unknown sampler {kind!r}; expected serial, threaded, process or ray")
