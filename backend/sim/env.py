@@ -19,7 +19,9 @@ from backend.sim.tasks import Task, load
 class Simulation:
     """One MuJoCo model/data pair running a task's MDP (private model copy: see tasks.py)."""
 
-    def __init__(self, task: Task, *, sensors: bool | None = True) -> None:
+    def __init__(self, task: Task, *, sensors: bool | None = None) -> None:
+        # sensors=None: MuJoCo's sensor stage runs only if the task observes sensors (hammer);
+        # the touch sensors never change the dynamics and cost ~20% of a free-hand step.
         self.task = task
         self.model = task.new_model(sensors=sensors)
         self.data = mujoco.MjData(self.model)
