@@ -213,3 +213,24 @@ def test_airl_schedule_and_exploration_temperature() -> None:
     np.testing.assert_allclose(policy.snapshot(reward.log_std_scale(0)).std, np.exp(-1.5))
     assert AIRLReward(make_config("airl", tiny_overrides("airl")), task,
                       list(tiny_demos("relocate"))).log_std_scale(3) == 1.0
+
+
+def test_dapg_bc_pretraining_sets_transforms_and_log_std_like_the_released_job_script() -> None:
+    # hand_dapg job_script.py: BC(set_transforms=False), then compute/set_transformations and
+    # set_variance_with_data(out_scale), i.e. log σ = log(std of the demo actions) (set, not
+    # added to a non-zero initial log σ), then MSE epochs that leave log σ alone.
+    from backend.learn import base, bc
+    from backend.learn.base import DemoArrays
+
+    task = tiny_task("door")
+    data = DemoArrays.from_trajectories(tiny_demos("door"), task.obs_dim, task.act_dim)
+    policy = GaussianMLPPolicy(task.obs_dim, task.act_dim, init_log_std=-0.7, seed=1)
+    bc.pretrain(policy, data, epochs=1, lr=1e-3, batch_size=16, rng=base.make_rng(0))
+    expected = np.maximum(np.log(data.actions.std(0) + 1e-12), policy.min_log_std)
+    np.testing.assert_allclose(policy.log_std.detach().numpy(), expected)
+    np.testing.assert_allclose(policy.out_shift.numpy(), data.actions.mean(0))
+    plain = GaussianMLPPolicy(task.obs_dim, task.act_dim, init_log_std=-0.7, seed=1)
+    bc.pretrain(plain, data, epochs=1, lr=1e-3, batch_size=16, rng=base.make_rng(0),
+                transforms=False)
+    np.testing.assert_allclose(plain.log_std.detach().numpy(), -0.7)
+    np.testing.assert_allclose(plain.in_scale.numpy(), 1.0)

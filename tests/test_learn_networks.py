@@ -140,7 +140,9 @@ def test_every_field_has_a_docstring_and_schema_entry(cls) -> None:
 
 def test_schema_carries_ranges_and_choices() -> None:
     props = DAPGConfig.json_schema()["properties"]
-    assert props["step_size"]["minimum"] == 1e-6 and props["step_size"]["default"] == 0.1
+    assert props["step_size"]["minimum"] == 1e-6 and props["step_size"]["default"] == 0.05
+    assert NPGConfig.json_schema()["properties"]["step_size"]["default"] == 0.1
+    assert AIRLConfig().step_size == 0.1 and DAPGConfig().demo_weight_form == "constant"
     assert props["demo_weight_form"]["enum"] == ["max_advantage", "constant"]
     assert props["policy_hidden"]["type"] == "array"
     assert AIRLConfig.json_schema()["properties"]["mask_start"]["type"] == ["integer", "null"]

@@ -73,25 +73,26 @@ def behaviour_clone(policy: GaussianMLPPolicy, observations: np.ndarray, actions
     return losses
 
 
-def add_log_std_from_data(policy: GaussianMLPPolicy, actions: np.ndarray) -> None:
-    """mjrl's `set_variance_with_data`: log σ += log(std of the demonstrated actions)."""
+def set_log_std_from_data(policy: GaussianMLPPolicy, actions: np.ndarray) -> None:
+    """mjrl's `set_variance_with_data`: log σ = log(std of the demonstrated actions) (set, not
+    added: the same as adding only when init_log_std is 0), then the log-std floor."""
     with torch.no_grad():
-        policy.log_std.add_(torch.as_tensor(np.log(actions.std(0) + 1e-12)))
+        policy.log_std.copy_(torch.as_tensor(np.log(actions.std(0) + 1e-12)))
     policy.clamp_log_std_()
 
 
 def pretrain(policy: GaussianMLPPolicy, demos: DemoArrays, *, epochs: int, lr: float,
              batch_size: int, rng: np.random.Generator, transforms: bool = True) -> list[float]:
-    """DAPG's BC initialisation: MSE epochs; with `transforms` (mjrl's set_transforms) the
-    input/output normalisation comes from the demos and log σ from the demo actions' spread,
-    without it the policy sees raw observations and keeps its initial log σ."""
+    """DAPG's BC initialisation as in the released job script: with `transforms` the
+    input/output normalisation comes from the demos and log σ = log(std of the demo actions)
+    (compute/set_transformations and set_variance_with_data, all before training), then
+    `epochs` MSE epochs (which leave log σ alone); without it the policy sees raw
+    observations and keeps its initial log σ."""
     if transforms:
         policy.set_normalisation(*normalisation_from_demos(demos.observations, demos.actions))
-    losses = behaviour_clone(policy, demos.observations, demos.actions, epochs=epochs, lr=lr,
-                             batch_size=batch_size, loss="mse", rng=rng)
-    if epochs > 0 and transforms:
-        add_log_std_from_data(policy, demos.actions)
-    return losses
+        set_log_std_from_data(policy, demos.actions)
+    return behaviour_clone(policy, demos.observations, demos.actions, epochs=epochs, lr=lr,
+                           batch_size=batch_size, loss="mse", rng=rng)
 
 
 def train(cfg: BCConfig, task: Task, demos: Sequence[Trajectory], sampler: Sampler, *,
@@ -137,7 +138,7 @@ def train(cfg: BCConfig, task: Task, demos: Sequence[Trajectory], sampler: Sampl
                                   optimiser=optimiser)
         last = epoch + 1 == cfg.epochs
         if last and cfg.loss == "mse" and cfg.log_std_from_data:
-            add_log_std_from_data(policy, data.actions)
+            set_log_std_from_data(policy, data.actions)
         record = base.empty_metrics(epoch + 1)
         record.update(bc_loss=loss, samples=0, entropy=float(policy.entropy().detach()),
                       log_std_mean=float(policy.log_std.detach().mean()))

@@ -151,7 +151,7 @@ class BCConfig(_Config):
     loss: Annotated[str, Choice("mse", "nll")] = "mse"
     """`mse` on the mean action (mjrl) or `nll`, the Gaussian negative log-likelihood (also fits log-std)."""
     log_std_from_data: bool = True
-    """With `mse`: add log(std of the demonstrated actions) to the log-std after training (mjrl)."""
+    """With `mse`: set log σ = log(std of the demonstrated actions) after training (mjrl's set_variance_with_data)."""
 
 
 @dataclass(frozen=True)
@@ -165,7 +165,7 @@ class NPGConfig(_Config):
     trajectories: Annotated[int, Range(1, 100_000)] = 200
     """Trajectories sampled per iteration (thesis: 200)."""
     step_size: Annotated[float, Range(1e-6, 10.0)] = 0.1
-    """Normalised NPG step δ: α = sqrt(δ / gᵀF⁻¹g) (thesis: 0.1; mjrl examples 0.05)."""
+    """Normalised NPG step δ: α = sqrt(δ / gᵀF⁻¹g), a quadratic KL estimate of δ/2 per step; δ is mjrl's `normalized_step_size` as its NPG/DAPG use it (thesis: 0.1)."""
     cg_iters: Annotated[int, Range(1, 1000)] = 10
     """Conjugate-gradient iterations for F⁻¹g."""
     damping: Annotated[float, Range(0.0, 10.0)] = 1e-4
@@ -182,6 +182,8 @@ class NPGConfig(_Config):
     """Value-function minibatch size (thesis: 64)."""
     vf_lr: Annotated[float, Range(1e-7, 1.0)] = 1e-3
     """Value-function Adam learning rate (thesis: 1e-3)."""
+    vf_weight_decay: Annotated[float, Range(0.0, 1.0)] = 1e-3
+    """Value-function Adam weight decay (L2): mjrl's MLPBaseline reg_coef=1e-3 in the DAPG job script and the thesis code."""
 
 
 @dataclass(frozen=True)
@@ -190,6 +192,9 @@ class DAPGConfig(NPGConfig):
 
     ALGO: ClassVar[str] = "dapg"
 
+    step_size: Annotated[float, Range(1e-6, 10.0)] = 0.05
+    """Normalised NPG step δ: α = sqrt(δ / gᵀF⁻¹g). DAPG's released config (hand_dapg dapg.txt rl_step_size 0.05; mjrl's DAPG takes 2·kl_dist = normalized_step_size as δ), half the thesis's 0.1 (on the door human demos, seed 0, δ 0.1 settled on hovering at the handle with the latch shut; δ 0.05 learned to open the door)."""
+
     bc_epochs: Annotated[int, Range(0, 10_000)] = 5
     """Behaviour-cloning epochs before the first policy-gradient step (0: none)."""
     bc_lr: Annotated[float, Range(1e-7, 1.0)] = 1e-3
@@ -197,13 +202,13 @@ class DAPGConfig(NPGConfig):
     bc_batch_size: Annotated[int, Range(1, 1_000_000)] = 32
     """Behaviour-cloning minibatch size."""
     bc_transforms: bool = True
-    """Normalise policy inputs/outputs with the demos' mean/std and set log σ from the demo actions' spread (mjrl BC set_transforms); off: raw inputs, log σ stays at init_log_std (the released DAPG job script)."""
-    lambda0: Annotated[float, Range(0.0, 1e6)] = 0.1
-    """λ0 of the demo weight w = λ0·λ1^k (DAPG paper: 0.1); 0 turns the demo term off."""
+    """Normalise policy inputs/outputs with the demos' mean/std and set log σ = log(std of the demo actions) before BC, as the released DAPG job script does (BC(set_transforms=False) then compute/set_transformations and set_variance_with_data explicitly); off: raw inputs, log σ stays at init_log_std."""
+    lambda0: Annotated[float, Range(0.0, 1e6)] = 0.01
+    """λ0 of the demo weight w = λ0·λ1^k (released DAPG config and thesis code: 1e-2 with the `constant` form; the paper's `max_advantage` form is quoted with 0.1); 0 turns the demo term off."""
     lambda1: Annotated[float, Range(0.0, 1.0)] = 0.95
-    """λ1, the per-iteration decay of the demo weight (DAPG paper: 0.95)."""
-    demo_weight_form: Annotated[str, Choice(*DEMO_WEIGHT_FORMS)] = "max_advantage"
-    """`max_advantage`: w = λ0·λ1^k·max A (paper); `constant`: w = λ0·λ1^k against unit-std advantages (mjrl code)."""
+    """λ1, the per-iteration decay of the demo weight (DAPG paper and released config: 0.95; thesis code 0.99)."""
+    demo_weight_form: Annotated[str, Choice(*DEMO_WEIGHT_FORMS)] = "constant"
+    """`constant`: w = λ0·λ1^k against unit-std advantages (mjrl's DAPG: all_adv = 1e-2·[A/std(A), w]; the released code the door policy came from); `max_advantage`: w = λ0·λ1^k·max A (paper eq. 6; with λ0 0.1 its demo term is 40-200× stronger, shrinks log σ and keeps the policy on the slow BC solution)."""
 
 
 _REWARD_SOURCES = ("g", "f", "logit")
@@ -215,6 +220,9 @@ class AIRLConfig(DAPGConfig):
     with the thesis's extensions as switches."""
 
     ALGO: ClassVar[str] = "airl"
+
+    step_size: Annotated[float, Range(1e-6, 10.0)] = 0.1
+    """Normalised NPG step δ of the generator: α = sqrt(δ / gᵀF⁻¹g) (thesis A.2 and its code: 0.1)."""
 
     disc_hidden: Annotated[tuple[int, ...], Range(1, 4096)] = (64, 64)
     """Hidden layer sizes of g(s) and h(s) (ReLU; thesis: 2×64)."""
@@ -264,6 +272,9 @@ class GAILConfig(DAPGConfig):
     reward −log(1 − D), generator NPG (no BC, no demo term by default)."""
 
     ALGO: ClassVar[str] = "gail"
+
+    step_size: Annotated[float, Range(1e-6, 10.0)] = 0.1
+    """Normalised NPG step δ of the generator: α = sqrt(δ / gᵀF⁻¹g) (thesis A.2: 0.1)."""
 
     bc_epochs: Annotated[int, Range(0, 10_000)] = 0
     """Behaviour-cloning epochs before the first policy-gradient step (0: none, plain GAIL)."""

@@ -132,7 +132,8 @@ class PolicyGradientUpdater:
         self.cfg = cfg
         self.policy = policy
         self.value = value
-        self.value_optimiser = torch.optim.Adam(value.parameters(), lr=cfg.vf_lr)
+        self.value_optimiser = torch.optim.Adam(value.parameters(), lr=cfg.vf_lr,
+                                                weight_decay=cfg.vf_weight_decay)
 
     def policy_step(self, observations: np.ndarray, actions: np.ndarray,
                     advantages: np.ndarray, demo_observations: np.ndarray | None = None,
