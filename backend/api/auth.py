@@ -21,6 +21,7 @@ from typing import Annotated
 from urllib.parse import urlsplit
 
 from fastapi import Depends, HTTPException, Request, WebSocket, status
+from fastapi.concurrency import run_in_threadpool
 
 from backend.store.tokens import ROLES, role_rank
 
@@ -57,25 +58,47 @@ def _token_from(headers, cookies) -> tuple[str | None, str]:
     return None, "none"
 
 
-def resolve(app, headers, cookies) -> Principal | None:
-    """The principal of a request/websocket, or None if it presents no valid token."""
+def _authenticate(app, headers, cookies) -> tuple[Principal | None, int | None]:
+    """The principal of a request (None without a valid token) and the id of a token whose
+    use is due to be recorded (None if not due). A read only: cheap enough for the event loop."""
     settings = app.state.settings
     if not settings.auth:
-        return Principal(name="local", role="admin", token_id=None, via="disabled")
+        return Principal(name="local", role="admin", token_id=None, via="disabled"), None
     token, via = _token_from(headers, cookies)
     if token is None:
-        return None
-    store = app.state.store
-    record = store.tokens.authenticate(token)
+        return None, None
+    record = app.state.store.tokens.authenticate(token)
     if record is None:
-        return None
+        return None, None
+    due = None
     now = time.monotonic()
     if now - _last_touch.get(record.id, -1e9) > _TOUCH_INTERVAL_S:
         _last_touch[record.id] = now
-        # Bookkeeping must never fail a request (e.g. a briefly locked database).
-        with contextlib.suppress(Exception):
-            store.tokens.touch(record.id)
-    return Principal(name=record.name, role=record.role, token_id=record.id, via=via)
+        due = record.id
+    return Principal(name=record.name, role=record.role, token_id=record.id, via=via), due
+
+
+def _touch(store, token_id: int) -> None:
+    # Bookkeeping must never fail a request (e.g. a briefly locked database).
+    with contextlib.suppress(Exception):
+        store.tokens.touch(token_id)
+
+
+def resolve(app, headers, cookies) -> Principal | None:
+    """The principal of a request/websocket, or None if it presents no valid token."""
+    principal, due = _authenticate(app, headers, cookies)
+    if due is not None:
+        _touch(app.state.store, due)
+    return principal
+
+
+async def resolve_async(app, headers, cookies) -> Principal | None:
+    """`resolve` for coroutines: the token read runs on the event loop (a ~10 µs indexed
+    SELECT; a thread hop costs more), the occasional last-used write in a worker thread."""
+    principal, due = _authenticate(app, headers, cookies)
+    if due is not None:
+        await run_in_threadpool(_touch, app.state.store, due)
+    return principal
 
 
 def _same_origin(request: Request) -> bool:
@@ -104,8 +127,10 @@ def require(role: str):
     if role not in ROLES:
         raise ValueError(f"unknown role {role!r}")
 
-    def dependency(request: Request) -> Principal:
-        principal = resolve(request.app, request.headers, request.cookies)
+    # A coroutine, so FastAPI does not send every request through the thread pool once more
+    # just to check its token (under load each hop costs GIL hand-offs and queueing).
+    async def dependency(request: Request) -> Principal:
+        principal = await resolve_async(request.app, request.headers, request.cookies)
         if principal is None:
             raise HTTPException(status.HTTP_401_UNAUTHORIZED, "a valid API token is required",
                                 headers={"WWW-Authenticate": "Bearer"})
@@ -130,7 +155,7 @@ async def websocket_principal(websocket: WebSocket, role: str) -> Principal | No
     token = websocket.query_params.get("token")
     if token and "authorization" not in headers:
         headers["authorization"] = f"Bearer {token}"
-    principal = resolve(websocket.app, headers, websocket.cookies)
+    principal = await resolve_async(websocket.app, headers, websocket.cookies)
     origin = websocket.headers.get("origin")
     if principal is not None and principal.via == "cookie" and origin and \
             urlsplit(origin).netloc != websocket.headers.get("host", ""):

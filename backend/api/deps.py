@@ -11,11 +11,13 @@ from backend.store import Store
 from backend.store.db import SQLITE_INT_MAX
 
 
-def get_store(request: Request) -> Store:
+# Coroutines on purpose: FastAPI runs a plain `def` dependency in the thread pool, one more
+# thread hop per request for what is an attribute read.
+async def get_store(request: Request) -> Store:
     return request.app.state.store
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 

@@ -17,7 +17,6 @@ Errors are JSON (`{"detail": …}`) like every other error of the API.
 
 from __future__ import annotations
 
-from anyio import to_thread
 from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException
 from starlette.requests import HTTPConnection
@@ -82,14 +81,13 @@ class BodyLimitMiddleware:
         await self.app(scope, limited_receive, send)
 
     async def _authenticated(self, scope: Scope) -> bool:
-        from backend.api.auth import resolve
+        from backend.api.auth import resolve_async
 
         connection = HTTPConnection(scope)
         app = scope.get("app")
         if app is None:
             return True  # not mounted in our app (tests of the middleware alone)
-        principal = await to_thread.run_sync(resolve, app, connection.headers,
-                                             connection.cookies)
+        principal = await resolve_async(app, connection.headers, connection.cookies)
         return principal is not None
 
     @staticmethod
