@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import json
 import multiprocessing as mp
 import random
@@ -149,6 +150,10 @@ def main() -> None:
             for process in writers:
                 process.start()
             time.sleep(2.0)  # writers claimed their runs and are writing
+            # The clients' own heap, frozen: a full collection here would stall all 50 clients
+            # at once and count as server latency.
+            gc.collect()
+            gc.freeze()
             latencies, errors, elapsed = asyncio.run(run_clients(
                 server.url, token, demo_ids, run_ids, args.clients, args.seconds,
                 args.think_ms / 1000))

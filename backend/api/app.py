@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import gc
 import logging
 from contextlib import asynccontextmanager
 from typing import Any
@@ -41,6 +42,12 @@ def create_app(settings: Settings | None = None, *, worker_pool: Any | None = No
         studio_routes.start_studio(app)
         if worker_pool is not None:
             worker_pool.start()
+        # Everything imported and built so far (torch, MuJoCo, viser, the app: ~230k
+        # objects) lives as long as the process. Frozen, the cyclic collector stops
+        # re-scanning it: a full collection took ~60 ms of held GIL, a stall for every
+        # request in flight (load benchmark p99 ~300 → ~240 ms).
+        gc.collect()
+        gc.freeze()
         try:
             yield
         finally:
