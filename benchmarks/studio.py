@@ -32,10 +32,6 @@ import asyncio
 import itertools
 import json
 import os
-import re
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -50,60 +46,12 @@ sys.path.insert(0, str(REPO))
 from backend.retarget.synthetic import SyntheticDemonstrator  # noqa: E402
 from backend.sim import tasks  # noqa: E402
 from backend.studio import headless  # noqa: E402
+from tests.helpers.server import Server  # noqa: E402
 
 PALM = "/studio/bodies/palm"
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class ServerProcess:
-    """`dexstudio serve` in a subprocess, stopped by its own PID."""
-
-    def __init__(self, db: Path) -> None:
-        import httpx
-
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.log_path = db.with_suffix(".serve.log")
-        self._log = self.log_path.open("w")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "backend.cli", "serve", "--db", str(db), "--host",
-             "127.0.0.1", "--port", str(self.port), "--workers", "0"],
-            cwd=REPO, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited:\n{self.log_path.read_text()[-3000:]}")
-            try:
-                if httpx.get(self.url + "/api/health", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)
-        else:
-            raise TimeoutError("server did not start")
-        match = re.search(r"login\?token=(\S+)", self.log_path.read_text())
-        if match is None:
-            raise RuntimeError("no login token in the server output")
-        self.token = match.group(1)
-        self.headers = {"Authorization": f"Bearer {self.token}"}
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait()
-        self._log.close()
-
-
-async def drive_session(server: ServerProcess, session_id: str,
+async def drive_session(server: Server, session_id: str,
                         frames: list[dict[str, Any]], rate_hz: float) -> dict[str, Any]:
     """Stream `frames` into one session with a headless viewer attached; raw measurements."""
     import httpx
@@ -219,7 +167,7 @@ def pso_control_hz(run: dict[str, Any]) -> tuple[float, int]:
     return (steps / seconds if seconds > 0 else 0.0), active
 
 
-def scenario(server: ServerProcess, sessions: int, pso: bool, seconds: float, rate_hz: float,
+def scenario(server: Server, sessions: int, pso: bool, seconds: float, rate_hz: float,
              pso_settings: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     import httpx
 
@@ -263,7 +211,7 @@ def main() -> int:
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory(prefix="dexstudio-bench-") as tmp:
-        server = ServerProcess(Path(tmp) / "bench.sqlite")
+        server = Server(Path(tmp) / "bench.sqlite", workers=0).wait_ready(timeout=90)
         try:
             one = scenario(server, 1, False, args.seconds, args.rate)
             four = scenario(server, 4, False, args.seconds, args.rate)

@@ -76,6 +76,11 @@ class Server:
             time.sleep(0.2)
         raise TimeoutError(f"server not ready: {self.log_path.read_text()[-3000:]}")
 
+    @property
+    def headers(self) -> dict[str, str]:
+        """Bearer header of the login token the server printed."""
+        return {"Authorization": f"Bearer {self.token}"} if self.token else {}
+
     def client(self, token: str | None = None) -> httpx.Client:
         token = token or self.token
         headers = {"Authorization": f"Bearer {token}"} if token else {}
