@@ -26,6 +26,7 @@ Must not import torch, FastAPI or the store.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import mujoco
@@ -129,9 +130,10 @@ class WorkspaceMapping:
 
 def euler_xyz(rot: np.ndarray) -> np.ndarray:
     """Intrinsic x-y-z angles (a, b, c) with rot = Rx(a) @ Ry(b) @ Rz(c); |b| < π/2 assumed."""
-    b = np.arcsin(np.clip(rot[0, 2], -1.0, 1.0))
-    a = np.arctan2(-rot[1, 2], rot[2, 2])
-    c = np.arctan2(-rot[0, 1], rot[0, 0])
+    # math on scalars: numpy's per-call overhead was a visible share of a ~1 ms control step.
+    b = math.asin(min(max(float(rot[0, 2]), -1.0), 1.0))
+    a = math.atan2(-float(rot[1, 2]), float(rot[2, 2]))
+    c = math.atan2(-float(rot[0, 1]), float(rot[0, 0]))
     return np.array([a, b, c])
 
 
@@ -192,7 +194,7 @@ class BaseKinematics:
         return np.concatenate([self.R0.T @ (pos - self.p0), euler_xyz(self.R0.T @ rot)])
 
     def clamp(self, q: np.ndarray) -> BasePose:
-        clamped = np.clip(q, self.lower, self.upper)
+        clamped = np.minimum(np.maximum(q, self.lower), self.upper)  # np.clip, cheaper
         return BasePose(q=clamped, clamped=bool(np.any(clamped != q)), unclamped=q.copy())
 
     def transform_points(self, q: np.ndarray, ref_points: np.ndarray) -> np.ndarray:
@@ -260,8 +262,8 @@ def align_base(human_palm: np.ndarray, robot_palm: np.ndarray, base: BaseKinemat
 
 def rotation_log(rot: np.ndarray) -> np.ndarray:
     """Rotation matrix → rotation vector (3,) (axis × angle, angle in [0, π])."""
-    cos = np.clip((np.trace(rot) - 1.0) / 2.0, -1.0, 1.0)
-    angle = float(np.arccos(cos))
+    cos = min(max((float(rot[0, 0] + rot[1, 1] + rot[2, 2]) - 1.0) / 2.0, -1.0), 1.0)
+    angle = math.acos(cos)
     vec = np.array([rot[2, 1] - rot[1, 2], rot[0, 2] - rot[2, 0], rot[1, 0] - rot[0, 1]])
     if angle < 1e-8:
         return 0.5 * vec

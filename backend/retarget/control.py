@@ -173,11 +173,12 @@ class PositionControl(ControlMode):
                                        self.config.integral_gain * self.kp * error * self.dt, 0.0)
             np.clip(self._integral, -self._integral_max, self._integral_max, out=self._integral)
             force = force + self._integral
-        ctrl = np.clip(force / self.gain, self.low, self.high)
-        return np.clip((ctrl - self.act_mean) / self.act_rng, -1.0, 1.0)
+        # np.minimum/np.maximum: np.clip's dispatch costs more than the arithmetic here.
+        ctrl = np.minimum(np.maximum(force / self.gain, self.low), self.high)
+        return np.minimum(np.maximum((ctrl - self.act_mean) / self.act_rng, -1.0), 1.0)
 
     def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
-        return self.act_mean + np.clip(action, -1.0, 1.0) * self.act_rng
+        return self.act_mean + np.minimum(np.maximum(action, -1.0), 1.0) * self.act_rng
 
     def target_gain(self) -> np.ndarray:
         return (self.kp + self.k_fb) / self.gain / self.act_rng

@@ -251,7 +251,7 @@ class FingerIK:
             raise IKError(f"finger IK failed: {exc}") from exc
         # integrate_inplace can leave q a hair outside a limit; keep the contract exact (and
         # the next solve's start inside the limits, where mink has nothing to warn about).
-        self.q = np.clip(self.configuration.q, self.hand.lower, self.hand.upper)
+        self.q = np.minimum(np.maximum(self.configuration.q, self.hand.lower), self.hand.upper)
         if not np.array_equal(self.q, self.configuration.q):
             self.configuration.update(self.q)
         return self.q.copy()

@@ -133,12 +133,15 @@ class KeypointFrame:
         return frame
 
 
+_BONE_PARENTS = np.array([b[0] for b in BONES])
+_BONE_CHILDREN = np.array([b[1] for b in BONES])
+
+
 def bone_lengths(keypoints: np.ndarray) -> np.ndarray:
     """Lengths of the 20 `BONES`, metres. keypoints: (21, 3) or (T, 21, 3) → (20,) or (T, 20)."""
     kp = np.asarray(keypoints)
-    parents = np.array([b[0] for b in BONES])
-    children = np.array([b[1] for b in BONES])
-    return np.linalg.norm(kp[..., children, :] - kp[..., parents, :], axis=-1)
+    diff = kp[..., _BONE_CHILDREN, :] - kp[..., _BONE_PARENTS, :]
+    return np.sqrt(np.einsum("...i,...i->...", diff, diff))
 
 
 def validate_frame(frame: KeypointFrame, limits: BoneLimits = DEFAULT_LIMITS) -> None:

@@ -342,7 +342,8 @@ class OnlineRetargeter:
                 qd_target = np.zeros_like(q_target)
             else:
                 rate = self.config.max_joint_rate
-                qd_target = np.clip((q_target - self._q_target) / max(dt, 1e-4), -rate, rate)
+                qd_target = np.minimum(np.maximum((q_target - self._q_target) / max(dt, 1e-4),
+                                                  -rate), rate)
             # Commit: from here on the frame is accepted.
             self._clock.accept(frame.t)
             self._filter.commit(filtered, speed)
