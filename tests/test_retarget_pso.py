@@ -91,3 +91,23 @@ def test_pso_config_validates():
     assert config.w == pytest.approx(chi, abs=1e-4)
     assert config.c1 == pytest.approx(chi * 2.8, abs=1e-3)
     assert config.c2 == pytest.approx(chi * 1.3, abs=1e-3)
+
+
+def test_threaded_particle_evaluation_matches_one_thread(at_the_ball):
+    # The particle threads share the energy object; any shared scratch buffer in it is a data
+    # race (a contact-force buffer was one: PSO results then differed between same-seed runs).
+    task, sim, rt, frames = at_the_ball
+    one = GraspPSO(task, sim, rt.control, PSOConfig(threads=1))
+    two = GraspPSO(task, sim, rt.control, PSOConfig(threads=2))
+    offsets = np.random.default_rng(5).uniform(-1.0, 1.0, (64, len(one.searched)))
+    try:
+        for frame in frames[:6]:
+            action, _ = rt.step(frame)
+            expected = one.evaluate(sim, rt.q_target, action, offsets)
+            for _ in range(5):
+                np.testing.assert_array_equal(two.evaluate(sim, rt.q_target, action, offsets),
+                                              expected)
+            rt.control.apply(sim, action)
+    finally:
+        one.close()
+        two.close()

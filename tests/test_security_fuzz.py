@@ -97,10 +97,13 @@ def test_schemathesis_finds_no_server_errors(tmp_path):
             '"path.session_id" = { dictionary = "sessions", probability = 0.9 }\n'
             '"path.demo_id" = { dictionary = "demos", probability = 0.6 }\n'
             '"path.run_id" = { dictionary = "runs", probability = 0.6 }\n')
+        # One worker: with two, hypothesis parses lambda sources in both threads at once and
+        # CPython 3.11's ast.parse is not thread-safe ("AST constructor recursion depth
+        # mismatch"), an occasional crash of the fuzzer itself, not of our server.
         command = [sys.executable, "-m", "schemathesis.cli", "--config-file", str(config), "run",
                    f"{server.url}/openapi.json", "-H", f"Authorization: Bearer {token}",
                    "--checks", "not_a_server_error", "--max-examples", "20", "--seed", seed,
-                   "--phases", "examples,coverage,fuzzing,stateful", "--workers", "2",
+                   "--phases", "examples,coverage,fuzzing,stateful", "--workers", "1",
                    "--request-timeout", "30", "--no-shrink"]
         for operation in EXCLUDED:
             command += ["--exclude-operation-id", operation]

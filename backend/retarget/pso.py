@@ -281,8 +281,6 @@ class GraspEnergy:
                 if name.startswith(prefix):
                     group = value
             self.group[g] = group
-        self._force = np.zeros(6)
-        self._velocity = np.zeros(6)
 
     # ------------------------------------------------------------------ pieces
     def finger_gaps(self, data: mujoco.MjData, obj: np.ndarray) -> np.ndarray:
@@ -296,12 +294,12 @@ class GraspEnergy:
 
     def relative_velocity(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
         """Linear velocity of the object relative to the palm's grasp site, world frame (3,)."""
-        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_BODY, self.obj_body,
-                                 self._velocity, 0)
-        obj = self._velocity[3:].copy()
-        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, self.palm_site,
-                                 self._velocity, 0)
-        return obj - self._velocity[3:]
+        # Local buffers: the particle threads share this object (a shared scratch array was
+        # a data race that made PSO results differ between runs with the same seed).
+        obj, palm = np.empty(6), np.empty(6)
+        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_BODY, self.obj_body, obj, 0)
+        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, self.palm_site, palm, 0)
+        return obj[3:] - palm[3:]
 
     def snapshot(self, model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, ...]:
         """What `components` compares against: (object, palm, relative velocity) now."""
@@ -341,6 +339,7 @@ class GraspEnergy:
             0.01 * float(self._FINGER_WEIGHTS.sum()))
         touching = np.zeros(6, dtype=bool)
         force = 0.0
+        wrench = np.empty(6)  # per call: particle threads share this object
         ncon = data.ncon
         if ncon:
             pairs = data.contact.geom[:ncon]
@@ -350,8 +349,8 @@ class GraspEnergy:
             groups = self.group[other]
             for i in np.flatnonzero((first_obj ^ second_obj) & (groups >= 0)):
                 touching[groups[i]] = True
-                mujoco.mj_contactForce(model, data, int(i), self._force)
-                force += abs(self._force[0])
+                mujoco.mj_contactForce(model, data, int(i), wrench)
+                force += abs(wrench[0])
         contact = -(0.4 * touching[1] + 0.15 * touching[2:].sum() + 0.1 * touching[0]) / 1.1
         obj0, palm0, relative0 = before
         distance = float(np.linalg.norm(palm - obj))
