@@ -34,3 +34,11 @@ def store(tmp_path):
     s = Store.open(tmp_path / "test.sqlite")
     yield s
     s.close()
+
+
+@pytest.fixture(scope="module")
+def task():
+    """The relocate task (tests of the retargeting path)."""
+    from backend.sim.tasks import load
+
+    return load("relocate")

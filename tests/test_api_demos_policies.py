@@ -32,9 +32,7 @@ ARRAYS = ("observations", "actions", "rewards", "goal_achieved")
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
     """(client, tokens, store, run_id) on a database with door demos and one finished BC run."""
-    from backend.api.routes.runs import build_specs
-    from backend.api.schemas import RunCreate
-    from workers.worker import Worker
+    from tests.helpers.runs import finished_bc_run
 
     db = tmp_path_factory.mktemp("api") / "api.sqlite"
     settings = Settings(db=db, auth=True, workers=0)
@@ -43,12 +41,7 @@ def env(tmp_path_factory):
                  demonstrator="dapg-human", tags=["dapg"])
     tokens = {role: store.tokens.create(f"t-{role}", role)[0]
               for role in ("demonstrator", "researcher", "admin")}
-    body = RunCreate(preset="BC", task="door", config={"epochs": 2, "eval_episodes": 1},
-                     demos="ids:1,2,3")
-    (run_id,) = store.runs.create_many(build_specs(body, store, owner="t-researcher"))
-    worker = Worker(settings)
-    assert worker.run_once() == "succeeded", store.runs.get(run_id).error
-    worker.store.close()
+    run_id = finished_bc_run(store, settings, demos="ids:1,2,3", epochs=2)
     with TestClient(create_app(settings)) as client:
         yield client, tokens, store, run_id
     store.close()

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pytest
 
 from backend.cli import main
 from backend.retarget.calibration import calibrate
@@ -21,12 +20,6 @@ from backend.retarget.retargeter import (
 from backend.retarget.sources import write_jsonl
 from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator
 from backend.sim.env import Simulation
-from backend.sim.tasks import load
-
-
-@pytest.fixture(scope="module")
-def task():
-    return load("relocate")
 
 
 def test_a_short_synthetic_episode_with_pso_runs_end_to_end(task):

@@ -21,12 +21,6 @@ from backend.retarget.sources import (
 )
 from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator
 from backend.sim.env import Simulation
-from backend.sim.tasks import load
-
-
-@pytest.fixture(scope="module")
-def task():
-    return load("relocate")
 
 
 @pytest.fixture(scope="module")

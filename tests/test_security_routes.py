@@ -157,9 +157,7 @@ def app_routes(app: Any) -> set[tuple[str, str]]:
 def env(tmp_path_factory):
     """A database with the door demos, one finished BC run, a token per role (and a revoked
     one), a studio session per role, and the app on it."""
-    from backend.api.routes.runs import build_specs
-    from backend.api.schemas import RunCreate
-    from workers.worker import Worker
+    from tests.helpers.runs import finished_bc_run
 
     db = tmp_path_factory.mktemp("roles") / "roles.sqlite"
     settings = Settings(db=db, auth=True, workers=0)
@@ -169,12 +167,7 @@ def env(tmp_path_factory):
     tokens = {role: store.tokens.create(f"t-{role}", role)[0] for role in ROLES}
     revoked, record = store.tokens.create("t-revoked", "admin")
     store.tokens.revoke(record.id)
-    body = RunCreate(preset="BC", task="door", config={"epochs": 1, "eval_episodes": 1},
-                     demos="ids:1,2")
-    (run_id,) = store.runs.create_many(build_specs(body, store, owner="t-researcher"))
-    worker = Worker(settings)
-    assert worker.run_once() == "succeeded", store.runs.get(run_id).error
-    worker.store.close()
+    run_id = finished_bc_run(store, settings, demos="ids:1,2", epochs=1)
     with TestClient(create_app(settings)) as client:
         upload = client.get("/api/demos/export", params={"task": "door", "ids": "3", "format": "json"},
                             headers=bearer(tokens["researcher"])).content
