@@ -22,7 +22,7 @@ Last line JSON: {"hz_1_session", "hz_4_sessions", "hz_pso_1_session", "latency_m
 "latency_ms_p99", ...} (hz_4_sessions is the slowest of the four sessions; latencies are
 from the 1-session run without PSO).
 
-    python benchmarks/studio.py [--seconds 6] [--rate 100]
+    python benchmarks/studio.py [--seconds 12] [--rate 100]
 """
 
 from __future__ import annotations
@@ -206,7 +206,9 @@ def _pct(values: list[float], q: float) -> float:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seconds", type=float, default=6.0, help="streaming time per scenario")
+    # 12 s: the synthetic demonstrator reaches the ball after a few seconds; the PSO rate is
+    # measured over the steps after that (a few hundred at 12 s, a few dozen at 6 s).
+    parser.add_argument("--seconds", type=float, default=12.0, help="streaming time per scenario")
     parser.add_argument("--rate", type=float, default=100.0, help="keypoint frames per second")
     args = parser.parse_args()
 

@@ -111,3 +111,31 @@ def test_threaded_particle_evaluation_matches_one_thread(at_the_ball):
     finally:
         one.close()
         two.close()
+
+
+def test_particle_evaluation_equals_simulating_a_full_copy(at_the_ball):
+    # Particles restore the session's state with mj_setState instead of copying the whole
+    # mjData; each energy must equal stepping an exact copy of the session's simulation.
+    task, sim, rt, frames = at_the_ball
+    pso = GraspPSO(task, sim, rt.control, PSOConfig(threads=2))
+    fork = Simulation(task)
+    rt.control.configure(fork)
+    offsets = np.random.default_rng(9).uniform(-1.0, 1.0, (8, len(pso.searched)))
+    try:
+        for frame in frames[:3]:
+            action, _ = rt.step(frame)
+            energies = pso.evaluate(sim, rt.q_target, action, offsets)
+            before = pso.energy.snapshot(sim.model, sim.data)
+            for offset, energy in zip(offsets, energies, strict=True):
+                fork.copy_from(sim)
+                rt.control.apply(fork, pso.actions_for(action, offset[None])[0])
+                obj = fork.data.xpos[pso.energy.obj_body]
+                expected = (pso.pose_energy(offset[None])[0] + pso.config.w_task
+                            * pso.energy.task_energy(fork.model, fork.data,
+                                                     pso.energy.finger_gaps(fork.data, obj),
+                                                     before))
+                assert energy == pytest.approx(expected, rel=1e-12, abs=1e-12)
+            assert np.ptp(energies) > 0  # the particles really differ
+            rt.control.apply(sim, action)
+    finally:
+        pso.close()

@@ -27,8 +27,11 @@ closing synergy. `refine` returns the best particle ever evaluated, so it is nev
 the seed. Initial velocities are drawn symmetric in ±velocity_clamp (pyswarms' default is
 0…1, i.e. always positive); boundaries clip.
 
-Particles are simulated on a small thread pool (MuJoCo releases the GIL in mj_step), each
-thread with its own simulation. pyswarms is configured not to write `report.log` and not to
+Particles are simulated on `threads` threads, the calling thread and a small pool (MuJoCo
+releases the GIL in mj_step), each with its own simulation; a particle starts from the
+session's state restored with mj_setState (taken once per swarm iteration), not from a copy
+of the whole mjData, and its energy is scalar Python: per-particle overhead under the GIL is
+what kept the second thread from paying off (evaluation 8.2 → 5.6 ms per 16 particles). pyswarms is configured not to write `report.log` and not to
 touch the root logger, and runs without its progress bar; its randomness comes from numpy's
 global generator, which is seeded per call from this object's own generator and restored.
 
@@ -40,6 +43,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import logging
+import math
 import os
 import tempfile
 import threading
@@ -127,7 +131,7 @@ class PSOConfig:
     """Total hand–object normal force that counts as a firm grip, newtons (the ball weighs
     1.8 N; with friction 1 this holds it through the carry's accelerations with margin)."""
     threads: int = 2
-    """Threads simulating particles (one simulation each)."""
+    """Threads simulating particles, the calling thread included (one simulation each)."""
     seed: int | None = None
     """Seed of the swarm's randomness (None: fresh entropy)."""
 
@@ -262,9 +266,15 @@ class GraspEnergy:
                     sites.append((finger, site))
                 else:
                     bodies.append((finger, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)))
-        self._point_bodies = np.array([b for _, b in bodies])
-        self._point_sites = np.array([s for _, s in sites])
-        self._point_finger = np.array([f for f, _ in bodies] + [f for f, _ in sites])
+        self._point_bodies = np.array([b for _, b in bodies], dtype=int)
+        self._point_sites = np.array([s for _, s in sites], dtype=int)
+        point_finger = np.array([f for f, _ in bodies] + [f for f, _ in sites], dtype=int)
+        # Points sorted by finger, so the nearest per finger is one minimum.reduceat.
+        self._point_order = np.argsort(point_finger, kind="stable")
+        fingers = point_finger[self._point_order]
+        if set(fingers.tolist()) != set(range(len(self._FINGER_POINTS))):
+            raise ValueError(f"task {task.name!r}: a finger of the hand has no points")
+        self._finger_starts = np.flatnonzero(np.r_[True, fingers[1:] != fingers[:-1]])
         obj_geoms = np.flatnonzero(model.geom_bodyid == self.obj_body)
         self.is_object = np.zeros(model.ngeom, dtype=bool)
         self.is_object[obj_geoms] = True
@@ -287,10 +297,10 @@ class GraspEnergy:
         """(5,) signed gap between each finger's nearest segment and the object surface, m
         (negative: the finger is inside the object, i.e. it would press on it)."""
         points = np.concatenate([data.xpos[self._point_bodies], data.site_xpos[self._point_sites]])
-        distance = np.linalg.norm(points - obj, axis=1)
-        nearest = np.full(len(self._FINGER_POINTS), np.inf)
-        np.minimum.at(nearest, self._point_finger, distance)
-        return nearest - self.radius - self._FINGER_RADIUS
+        delta = points[self._point_order] - obj
+        distance = np.sqrt(np.einsum("ij,ij->i", delta, delta))
+        nearest = np.minimum.reduceat(distance, self._finger_starts)
+        return nearest - (self.radius + self._FINGER_RADIUS)
 
     def relative_velocity(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
         """Linear velocity of the object relative to the palm's grasp site, world frame (3,)."""
@@ -337,7 +347,7 @@ class GraspEnergy:
         error = np.maximum(target_gaps, 0.0) + np.maximum(-target_gaps - cfg.squeeze_depth_m, 0.0)
         gap = float(np.minimum(error, 0.05) @ self._FINGER_WEIGHTS) / (
             0.01 * float(self._FINGER_WEIGHTS.sum()))
-        touching = np.zeros(6, dtype=bool)
+        touched: set[int] = set()
         force = 0.0
         wrench = np.empty(6)  # per call: particle threads share this object
         ncon = data.ncon
@@ -347,19 +357,21 @@ class GraspEnergy:
             second_obj = self.is_object[pairs[:, 1]]
             other = np.where(first_obj, pairs[:, 1], pairs[:, 0])
             groups = self.group[other]
-            for i in np.flatnonzero((first_obj ^ second_obj) & (groups >= 0)):
-                touching[groups[i]] = True
-                mujoco.mj_contactForce(model, data, int(i), wrench)
-                force += abs(wrench[0])
-        contact = -(0.4 * touching[1] + 0.15 * touching[2:].sum() + 0.1 * touching[0]) / 1.1
+            for i in np.flatnonzero((first_obj ^ second_obj) & (groups >= 0)).tolist():
+                touched.add(int(groups[i]))
+                mujoco.mj_contactForce(model, data, i, wrench)
+                force += abs(float(wrench[0]))
+        fingers_touching = sum(1 for g in touched if g >= 2)
+        contact = -(0.4 * (1 in touched) + 0.15 * fingers_touching + 0.1 * (0 in touched)) / 1.1
         obj0, palm0, relative0 = before
-        distance = float(np.linalg.norm(palm - obj))
-        recede = max(0.0, distance - float(np.linalg.norm(palm0 - obj0)))
+        # math on 3-vectors: numpy's per-call overhead is most of the cost of this function.
+        distance = math.dist(palm.tolist(), obj.tolist())
+        recede = max(0.0, distance - math.dist(palm0.tolist(), obj0.tolist()))
         start, full = cfg.grasp_ramp_m
-        readiness = float(np.clip((start - distance) / max(start - full, 1e-6), 0.0, 1.0))
-        relative = self.relative_velocity(model, data)
-        slip = (cfg.slip_speed_weight * readiness * float(np.linalg.norm(relative))
-                + float(np.linalg.norm(relative - relative0))) / 0.1
+        readiness = min(max((start - distance) / max(start - full, 1e-6), 0.0), 1.0)
+        relative = self.relative_velocity(model, data).tolist()
+        slip = (cfg.slip_speed_weight * readiness * math.hypot(*relative)
+                + math.dist(relative, relative0.tolist())) / 0.1
         return {"gap": gap, "contact": contact,
                 "force": max(0.0, cfg.grip_force_n - force) / cfg.grip_force_n,
                 "slip": slip + recede / 0.005, "readiness": readiness}
@@ -374,6 +386,11 @@ class GraspEnergy:
 
 
 # ---------------------------------------------------------------------- the swarm
+# Everything mj_step's result depends on (physics state, controls, applied forces, mocap,
+# warm start): a particle restored from it steps exactly as a full mjData copy would.
+_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
 class _Worker:
     """One thread's simulation (a fork target) and kinematics scratch space."""
 
@@ -409,7 +426,7 @@ class GraspPSO:
         self.synergy = closing_synergy(sim.model)[self.searched]
         self._workers = [_Worker(task, control)
                          for _ in range(min(cfg.threads, cfg.n_particles))]
-        self._pool = (ThreadPoolExecutor(max_workers=len(self._workers),
+        self._pool = (ThreadPoolExecutor(max_workers=len(self._workers) - 1,
                                          thread_name_prefix="pso")
                       if len(self._workers) > 1 else None)
         self._optimizer = make_optimizer(len(self.searched), cfg)
@@ -453,31 +470,37 @@ class GraspPSO:
         actions = self.actions_for(action, offsets)
         targets = q_target[self.searched] + offsets * self.radius
         obj = sim.data.xpos[self.energy.obj_body].copy()
+        # The state every particle starts from, taken once: restoring it (mj_setState, all
+        # that mj_step depends on) costs a tenth of copying the whole mjData per particle.
+        state = np.empty(mujoco.mj_stateSize(sim.model, _STATE))
+        mujoco.mj_getState(sim.model, sim.data, state, _STATE)
         n = offsets.shape[0]
         task_energy = np.empty(n)
         chunks = np.array_split(np.arange(n), len(self._workers))
 
         def run(worker: _Worker, rows: np.ndarray) -> None:
-            kin = worker.kinematics
-            for row in rows:
+            kin, model, data = worker.kinematics, worker.sim.model, worker.sim.data
+            worker.sim.copy_layout_from(sim)
+            for row in rows.tolist():
                 if self.config.gap_of == "targets":
                     kin.qpos[:] = sim.data.qpos
                     kin.qpos[self._target_qpos] = targets[row]
-                    mujoco.mj_kinematics(worker.sim.model, kin)
+                    mujoco.mj_kinematics(model, kin)
                     gaps = self.energy.finger_gaps(kin, obj)
-                worker.sim.copy_from(sim)
+                mujoco.mj_setState(model, data, state, _STATE)
                 self.control.apply(worker.sim, actions[row])
                 if self.config.gap_of != "targets":
-                    gaps = self.energy.finger_gaps(worker.sim.data,
-                                                   worker.sim.data.xpos[self.energy.obj_body])
-                task_energy[row] = self.energy.task_energy(worker.sim.model, worker.sim.data,
-                                                           gaps, before)
+                    gaps = self.energy.finger_gaps(data, data.xpos[self.energy.obj_body])
+                task_energy[row] = self.energy.task_energy(model, data, gaps, before)
 
-        if self._pool is None:
+        # The calling thread simulates the first chunk itself (it would only wait), the
+        # pool the others.
+        futures = [] if self._pool is None else [
+            self._pool.submit(run, w, rows)
+            for w, rows in zip(self._workers[1:], chunks[1:], strict=True) if len(rows)]
+        try:
             run(self._workers[0], chunks[0])
-        else:
-            futures = [self._pool.submit(run, w, rows)
-                       for w, rows in zip(self._workers, chunks, strict=True) if len(rows)]
+        finally:
             for future in futures:
                 future.result()
         return self.pose_energy(offsets) + self.config.w_task * task_energy

@@ -57,10 +57,15 @@ class Simulation:
 
     def copy_from(self, other: Simulation) -> None:
         """Make this simulation an exact copy of another of the same task (layout and state)."""
+        self.copy_layout_from(other)
+        mujoco.mj_copyData(self.data, other.model, other.data)
+
+    def copy_layout_from(self, other: Simulation) -> None:
+        """Take another simulation's scene layout (object, target and tool placement), which
+        the tasks keep in the model."""
         self.model.body_pos[:] = other.model.body_pos
         self.model.body_quat[:] = other.model.body_quat
         self.model.site_pos[:] = other.model.site_pos
-        mujoco.mj_copyData(self.data, other.model, other.data)
 
 
 class AdroitEnv(gymnasium.Env):
