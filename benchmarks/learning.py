@@ -16,7 +16,10 @@ Examples (issue 3, each prints per-iteration lines, then one JSON line last):
 
 Demonstrations: door defaults to the DAPG human demos; the other tasks to `--n-demos` expert
 episodes (25, or 50 for hammer and pen) rolled out with the mean action of the released DAPG
-policy. Last line: {"algo", "task", "preset", "iterations_to_90", "minutes_to_90",
+policy, or with actions sampled from its Gaussian (`--expert-actions sampled`: demos with the
+spread of a stochastic expert; with mean-action demos the BC-initialised generator gives the
+expert's actions a far higher log π than its own samples — +25 against +11 nats on relocate —
+and AIRL's D = exp(f)/(exp(f)+π) then calls the expert the policy whatever f is). Last line: {"algo", "task", "preset", "iterations_to_90", "minutes_to_90",
 "final_success", "curve"}; the full history goes to `--out` (default
 benchmarks/results/learning-<algo>-<task>-seed<S>.json).
 """
@@ -58,6 +61,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--expert", default=None,
                    help="expert policy for generated demos (default: the released DAPG policy)")
     p.add_argument("--n-demos", type=int, default=None, help="generated expert demos (25; 50 for hammer/pen)")
+    p.add_argument("--expert-actions", choices=("mean", "sampled"), default="mean",
+                   help="generated expert demos act with the expert's mean action or sample "
+                        "from its Gaussian")
     p.add_argument("--only-successful", action="store_true",
                    help="keep only generated expert demos that meet the success rule")
     p.add_argument("--iterations", type=int, default=None, help="iterations (epochs for bc)")
@@ -99,7 +105,8 @@ def demonstrations(args: argparse.Namespace, task: Any, sampler: Any, algo: str)
     n = args.n_demos or (50 if args.task in ("hammer", "pen") else 25)
     # With --only-successful, roll out 3n episodes and keep the first n successful ones.
     rolled = sampler.sample(expert.snapshot(), 3 * n if args.only_successful else n,
-                            seed=EXPERT_DEMO_SEED, deterministic=True, record_state=False)
+                            seed=EXPERT_DEMO_SEED, deterministic=args.expert_actions == "mean",
+                            record_state=False)
     if args.only_successful:
         rolled = [d for d in rolled if task.episode_success(d.goal_achieved)]
     demos = rolled[:n]
@@ -108,7 +115,7 @@ def demonstrations(args: argparse.Namespace, task: Any, sampler: Any, algo: str)
     ok = sum(task.episode_success(d.goal_achieved) for d in demos)
     logging.info("generated %d expert demos from %s (%d successful)", len(demos),
                  expert_path.name, ok)
-    return demos, f"expert:{expert_path.name}:{len(demos)}:{ok}ok"
+    return demos, f"expert:{expert_path.name}:{args.expert_actions}:{len(demos)}:{ok}ok"
 
 
 def main(argv: list[str] | None = None) -> int:

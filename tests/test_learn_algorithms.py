@@ -234,3 +234,24 @@ def test_dapg_bc_pretraining_sets_transforms_and_log_std_like_the_released_job_s
                 transforms=False)
     np.testing.assert_allclose(plain.log_std.detach().numpy(), -0.7)
     np.testing.assert_allclose(plain.in_scale.numpy(), 1.0)
+
+
+def test_airl_discriminator_warmup_steps_only_in_the_first_update() -> None:
+    from backend.learn.base import EpisodeBatch
+
+    task = tiny_task("relocate")
+    demos = list(tiny_demos("relocate"))
+    cfg = make_config("airl", tiny_overrides("airl", disc_steps=2, disc_warmup_steps=5,
+                                             disc_min_loss=0.0))
+    reward = AIRLReward(cfg, task, demos)
+    policy = GaussianMLPPolicy(task.obs_dim, task.act_dim, seed=0)
+    batch = EpisodeBatch.from_trajectories(demos)
+
+    def adam_steps() -> int:
+        states = reward.optimiser.state.values()
+        return int(max(float(s["step"]) for s in states)) if states else 0
+
+    assert reward.update(batch, policy, 0)["disc_updated"]
+    assert adam_steps() == 7  # disc_steps + the warm-up
+    reward.update(batch, policy, 1)
+    assert adam_steps() == 9  # later updates: disc_steps only

@@ -167,7 +167,9 @@ class AdversarialReward:
         losses = [loss0]
         if due:
             losses = []
-            for _ in range(cfg.disc_steps):
+            # The first update may take extra steps (disc_warmup_steps): see AIRLConfig.
+            extra = getattr(cfg, "disc_warmup_steps", 0) if iteration == 0 else 0
+            for _ in range(cfg.disc_steps + extra):
                 logits, labels = self._minibatch(batch, policy)
                 loss = F.binary_cross_entropy_with_logits(logits, labels)
                 self.optimiser.zero_grad()
