@@ -235,7 +235,7 @@ class AIRLConfig(DAPGConfig):
     disc_min_loss: Annotated[float, Range(0.0, 10.0)] = 0.01
     """Skip a discriminator update while its loss on the new batch is below this (thesis: 0.01)."""
     disc_warmup_steps: Annotated[int, Range(0, 1_000_000)] = 300
-    """Extra discriminator steps in the first iteration's update (not in the thesis; 0 reproduces it). After BC the generator gives the demo actions a far higher log π than its own samples (+25 against +11 nats on relocate), so f must first grow by that much; at disc_steps per iteration that takes ~15 iterations, in which the normalised generator steps follow a reward that is still noise and walk the policy off its BC start. Measured (AIRL + masking, relocate, seed 0, 100 iterations): final success 73% with 300, 27% with 0."""
+    """Extra discriminator steps in the first iteration's update (not in the thesis; 0 reproduces it). After BC the generator gives the demo actions a far higher log π than its own samples (+25 against +11 nats on relocate), so f must first grow by that much; at disc_steps per iteration that takes ~15 iterations, in which the normalised generator steps follow a reward that is still noise and walk the policy off its BC start. Measured (relocate, 25 expert demos, seed 0, 100 iterations, final evaluation): AIRL + masking 73% with 300 against 27% with 0; AIRL vanilla 92% with 300 (90% first at iteration 96) against 0–8% through iteration 69 with 0."""
     generator_updates_max: Annotated[int, Range(1, 1000)] = 4
     """Generator updates per discriminator update, reached after the ramp (thesis: 4)."""
     generator_ramp_iterations: Annotated[int, Range(1, 1_000_000)] = 150
