@@ -17,10 +17,12 @@ Examples (issue 3, each prints per-iteration lines, then one JSON line last):
 Demonstrations: door defaults to the DAPG human demos; the other tasks to `--n-demos` expert
 episodes (25, or 50 for hammer and pen) rolled out with the mean action of the released DAPG
 policy, or with actions sampled from its Gaussian (`--expert-actions sampled`: demos with the
-spread of a stochastic expert; with mean-action demos the BC-initialised generator gives the
-expert's actions a far higher log π than its own samples — +25 against +11 nats on relocate —
-and AIRL's D = exp(f)/(exp(f)+π) then calls the expert the policy whatever f is). Last line: {"algo", "task", "preset", "iterations_to_90", "minutes_to_90",
-"final_success", "curve"}; the full history goes to `--out` (default
+spread of a stochastic expert, which narrows the log π gap between the demos and the
+BC-initialised generator's own samples from +25 vs +11 to +5.5 vs −0.5 nats on relocate; on
+its own it did not stop AIRL's early collapse, the discriminator warm-up of AIRLConfig did).
+
+Last line: {"algo", "task", "preset", "iterations_to_90", "minutes_to_90", "final_success",
+"curve"}; the full history goes to `--out` (default
 benchmarks/results/learning-<algo>-<task>-seed<S>.json).
 """
 

@@ -31,9 +31,11 @@ Particles are simulated on `threads` threads, the calling thread and a small poo
 releases the GIL in mj_step), each with its own simulation; a particle starts from the
 session's state restored with mj_setState (taken once per swarm iteration), not from a copy
 of the whole mjData, and its energy is scalar Python: per-particle overhead under the GIL is
-what kept the second thread from paying off (evaluation 8.2 → 5.6 ms per 16 particles). pyswarms is configured not to write `report.log` and not to
-touch the root logger, and runs without its progress bar; its randomness comes from numpy's
-global generator, which is seeded per call from this object's own generator and restored.
+what kept the second thread from paying off (evaluation 8.2 → 5.6 ms per 16 particles).
+
+pyswarms is configured not to write `report.log` and not to touch the root logger, and runs
+without its progress bar; its randomness comes from numpy's global generator, which is seeded
+per call from this object's own generator and restored.
 
 Must not import torch, FastAPI or the store.
 """
