@@ -255,3 +255,16 @@ def test_airl_discriminator_warmup_steps_only_in_the_first_update() -> None:
     assert adam_steps() == 7  # disc_steps + the warm-up
     reward.update(batch, policy, 1)
     assert adam_steps() == 9  # later updates: disc_steps only
+
+
+def test_airl_disc_input_norm_standardises_the_masked_expert_inputs() -> None:
+    task = tiny_task("relocate")
+    demos = list(tiny_demos("relocate"))
+    plain = AIRLReward(make_config("airl", tiny_overrides("airl", state_masking=True,
+                                                         disc_input_norm=False)), task, demos)
+    np.testing.assert_array_equal(plain.discriminator.in_scale.numpy(), 1.0)
+    cfg = make_config("airl", tiny_overrides("airl", state_masking=True, disc_input_norm=True))
+    reward = AIRLReward(cfg, task, demos)
+    expert = reward.expert.observations[:, task.reward_mask_start:]
+    np.testing.assert_allclose(reward.discriminator.in_shift.numpy(), expert.mean(0))
+    np.testing.assert_allclose(reward.discriminator.in_scale.numpy(), expert.std(0))

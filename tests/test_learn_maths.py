@@ -168,6 +168,32 @@ def test_masked_discriminator_ignores_hand_dimensions() -> None:
     assert not torch.allclose(disc.g_value(obs), disc.g_value(changed))
 
 
+def test_discriminator_input_normalisation_standardises_expert_inputs() -> None:
+    from backend.learn.airl import AIRLDiscriminator
+
+    rng = np.random.default_rng(0)
+    expert = rng.normal(0.0, 1.0, (500, 39)) * np.r_[np.ones(30), np.linspace(0.01, 0.08, 9)]
+    expert[:, 38] = 0.25  # a constant dimension keeps scale 1
+    disc = AIRLDiscriminator(39, (16, 16), mask_start=30, seed=0)
+    plain = disc.g_value(torch.as_tensor(expert))
+    disc.set_input_normalisation(expert)
+    inputs = disc._inputs(torch.as_tensor(expert)).numpy()
+    np.testing.assert_allclose(inputs[:, :8].mean(0), 0.0, atol=1e-12)
+    np.testing.assert_allclose(inputs[:, :8].std(0), 1.0, rtol=1e-12)
+    np.testing.assert_array_equal(inputs[:, 8], 0.0)
+    assert not torch.allclose(disc.g_value(torch.as_tensor(expert)), plain)
+
+    # Saved and restored with the networks; a state saved without the buffers loads as identity.
+    copy = AIRLDiscriminator(39, (16, 16), mask_start=30, seed=1)
+    copy.load_state_dict(disc.state_dict())
+    torch.testing.assert_close(copy.g_value(torch.as_tensor(expert)),
+                               disc.g_value(torch.as_tensor(expert)))
+    old = {k: v for k, v in AIRLDiscriminator(39, (16, 16), mask_start=30, seed=0).state_dict().items()
+           if not k.startswith("in_")}
+    copy.load_state_dict(old)
+    torch.testing.assert_close(copy.g_value(torch.as_tensor(expert)), plain)
+
+
 # ----------------------------------------------------------------------------- augmentation
 def _relocate_scene(task):
     rng = np.random.default_rng(3)

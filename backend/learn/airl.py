@@ -33,7 +33,9 @@ from backend.sim.tasks import Task
 
 
 class AIRLDiscriminator(nn.Module):
-    """g(s) and h(s) on obs[mask_start:] (mask_start 0: the whole observation)."""
+    """g(s) and h(s) on (obs[mask_start:] − in_shift) / in_scale (mask_start 0: the whole
+    observation). The input shift/scale buffers are the identity unless
+    `set_input_normalisation` sets them (AIRLConfig.disc_input_norm)."""
 
     def __init__(self, obs_dim: int, hidden: Sequence[int], mask_start: int = 0, *,
                  seed: int | None = None) -> None:
@@ -47,14 +49,34 @@ class AIRLDiscriminator(nn.Module):
                 torch.manual_seed(seed)
             self.g = mlp((width, *hidden, 1), nn.ReLU)
             self.h = mlp((width, *hidden, 1), nn.ReLU)
+        self.register_buffer("in_shift", torch.zeros(width, dtype=torch.float64))
+        self.register_buffer("in_scale", torch.ones(width, dtype=torch.float64))
+
+    def set_input_normalisation(self, observations: np.ndarray) -> None:
+        """Standardise the reward's inputs with the mean/std of `observations` (N, obs_dim),
+        the expert's; a dimension that is constant there keeps scale 1."""
+        x = np.asarray(observations, dtype=np.float64)[:, self.mask_start:]
+        std = x.std(0)
+        with torch.no_grad():
+            self.in_shift.copy_(torch.as_tensor(x.mean(0)))
+            self.in_scale.copy_(torch.as_tensor(np.where(std > 1e-6, std, 1.0)))
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # type: ignore[override]
+        # States saved before the input normalisation existed have no shift/scale: identity.
+        for name, fill in (("in_shift", 0.0), ("in_scale", 1.0)):
+            state_dict.setdefault(prefix + name, torch.full_like(getattr(self, name), fill))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def _inputs(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs[..., self.mask_start:] - self.in_shift) / self.in_scale
 
     def g_value(self, obs: torch.Tensor) -> torch.Tensor:
         """Learned reward g of observations (N, obs_dim) → (N,)."""
-        return self.g(obs[..., self.mask_start:]).squeeze(-1)
+        return self.g(self._inputs(obs)).squeeze(-1)
 
     def h_value(self, obs: torch.Tensor) -> torch.Tensor:
         """Shaping term h of observations (N, obs_dim) → (N,)."""
-        return self.h(obs[..., self.mask_start:]).squeeze(-1)
+        return self.h(self._inputs(obs)).squeeze(-1)
 
     def f_value(self, obs: torch.Tensor, next_obs: torch.Tensor, gamma: float) -> torch.Tensor:
         """f(s, s') = g(s) + γ h(s') − h(s), (N,)."""
@@ -214,6 +236,8 @@ class AIRLReward(AdversarialReward):
         if cfg.state_masking:
             start = cfg.mask_start if cfg.mask_start is not None else task.reward_mask_start
         self.network = AIRLDiscriminator(task.obs_dim, cfg.disc_hidden, start, seed=cfg.seed + 2)
+        if cfg.disc_input_norm:
+            self.discriminator.set_input_normalisation(self.expert.observations)
         self._make_optimiser()
 
     @property
