@@ -181,6 +181,7 @@ def test_discriminator_input_normalisation_standardises_expert_inputs() -> None:
     np.testing.assert_allclose(inputs[:, :8].mean(0), 0.0, atol=1e-12)
     np.testing.assert_allclose(inputs[:, :8].std(0), 1.0, rtol=1e-12)
     np.testing.assert_array_equal(inputs[:, 8], 0.0)
+    assert float(disc.in_scale[8]) == 1.0
     assert not torch.allclose(disc.g_value(torch.as_tensor(expert)), plain)
 
     # Saved and restored with the networks; a state saved without the buffers loads as identity.

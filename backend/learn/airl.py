@@ -5,7 +5,9 @@ reward) and h (the shaping term) are 2×64 ReLU MLPs of the state, or of its tas
 with state masking (thesis 4.4). The generator is DAPG (`npg.run_policy_gradient`) on the
 learned reward. The thesis's extensions, each a config switch: reward normalisation (4.1, eq.
 4.6), sample augmentation by z-rotation (4.2), noise samples (5.6, A.2), state masking (4.4),
-exploration temperature (4.3, eq. 4.8-4.9). `AdversarialReward` is the part shared with GAIL.
+exploration temperature (4.3, eq. 4.8-4.9); and one not in the thesis, standardising g's and
+h's inputs with the expert observations' mean/std (`disc_input_norm`). `AdversarialReward` is
+the part shared with GAIL.
 Must not import FastAPI or the store.
 """
 
