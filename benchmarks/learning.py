@@ -22,8 +22,10 @@ BC-initialised generator's own samples from +25 vs +11 to +5.5 vs −0.5 nats on
 its own it did not stop AIRL's early collapse, the discriminator warm-up of AIRLConfig did).
 
 Last line: {"algo", "task", "preset", "iterations_to_90", "minutes_to_90", "final_success",
-"curve"}; the full history goes to `--out` (default
-benchmarks/results/learning-<algo>-<task>-seed<S>.json).
+"curve", "iterations_to_90_sampled", "sampled_curve"}: `curve` and `iterations_to_90` are the
+deterministic (mean-action) evaluation on fixed initial states after each iteration, the
+`sampled` pair the success of that iteration's training batch (the stochastic policy); the full
+history goes to `--out` (default benchmarks/results/learning-<algo>-<task>-seed<S>.json).
 """
 
 from __future__ import annotations
@@ -146,6 +148,10 @@ def main(argv: list[str] | None = None) -> int:
         sampler.close()
     curve = [m["success_rate"] for m in history]
     hit = next((m for m in history if m["success_rate"] >= 0.9), None)
+    # The training batch's success (the sampling policy, `trajectories` episodes from fresh
+    # initial states): on door the mean policy often trails it by 0.3-0.5 mid-run.
+    sampled = [m.get("train_success_rate") for m in history]
+    hit_sampled = next((i + 1 for i, x in enumerate(sampled) if x is not None and x >= 0.9), None)
     summary = {
         "algo": algo, "task": args.task, "preset": args.preset, "seed": args.seed,
         "demos": demo_source,
@@ -156,6 +162,8 @@ def main(argv: list[str] | None = None) -> int:
         else result.initial_metrics["success_rate"],
         "total_minutes": round((time.perf_counter() - start) / 60.0, 2),
         "curve": curve,
+        "iterations_to_90_sampled": hit_sampled,
+        "sampled_curve": sampled,
     }
     out = Path(args.out) if args.out else (
         REPO / "benchmarks" / "results"
