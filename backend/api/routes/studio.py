@@ -279,7 +279,7 @@ def _command(fn: Any, *args: Any, **kwargs: Any) -> Any:
     try:
         return fn(*args, **kwargs)
     except (PlaybackError, SettingsError) as exc:  # a bad value: the caller must change it
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, str(exc)) from exc
+        raise HTTPException(422, str(exc)) from exc
     except SessionError as exc:  # the session's state does not allow it now
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
 
@@ -367,7 +367,7 @@ def create_session(body: SessionCreate, request: Request, principal: Demonstrato
     except SessionLimitError as exc:
         raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS, str(exc)) from exc
     except SessionError as exc:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, str(exc)) from exc
+        raise HTTPException(422, str(exc)) from exc
     return _public(session, request)
 
 
