@@ -149,9 +149,11 @@ def main(argv: list[str] | None = None) -> int:
     curve = [m["success_rate"] for m in history]
     hit = next((m for m in history if m["success_rate"] >= 0.9), None)
     # The training batch's success (the sampling policy, `trajectories` episodes from fresh
-    # initial states): on door the mean policy often trails it by 0.3-0.5 mid-run.
+    # initial states): on door the mean action trails it mid-run on most seeds, because the
+    # trained policy uses its exploration noise to push the door past the success angle.
     sampled = [m.get("train_success_rate") for m in history]
-    hit_sampled = next((i + 1 for i, x in enumerate(sampled) if x is not None and x >= 0.9), None)
+    hit_sampled = next((m["iteration"] for m in history
+                        if (m.get("train_success_rate") or 0.0) >= 0.9), None)
     summary = {
         "algo": algo, "task": args.task, "preset": args.preset, "seed": args.seed,
         "demos": demo_source,
