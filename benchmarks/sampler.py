@@ -7,6 +7,10 @@ restricted unpickler) with the same number of control steps:
   gymnasium_loop   AdroitHandRelocate-v1, one env, one process, policy per step
   gymnasium_async  gymnasium.vector.AsyncVectorEnv with 2 worker processes
   ceiling          raw mujoco.mj_step on exactly our run's controls in one thread, × cores
+Also reported (not a contender): `parallel_physics`, the same raw stepping in `--cores` threads
+at once (each its own MjData, an equal share of the episodes): what the cores deliver together
+when nothing but physics runs. On a VM whose cores do not scale linearly it is below `ceiling`,
+and `vs_parallel_physics` says how close the sampler gets to it.
 Last line JSON: {"ours", "gymnasium_loop", "gymnasium_async", "ceiling", "vs_ceiling",
 "vs_loop", "vs_async", ...} in control steps per second.
 
@@ -19,6 +23,7 @@ import argparse
 import json
 import os
 import sys
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -67,6 +72,24 @@ def bench_ceiling(task, trajs, sensors=None):
             mujoco.mj_step(model, data, nstep=task.config.frame_skip)
         steps += len(ctrl)
     return steps / (time.perf_counter() - start)
+
+
+def bench_parallel_physics(task, trajs, n_threads):
+    """Raw physics as in `bench_ceiling`, in `n_threads` threads at once (mj_step releases the
+    GIL); total control steps per second from the first start to the last finish."""
+    shares = [trajs[k::n_threads] for k in range(n_threads)]
+    rates = [0.0] * n_threads
+
+    def run(k):
+        rates[k] = bench_ceiling(task, shares[k])
+
+    threads = [threading.Thread(target=run, args=(k,)) for k in range(n_threads)]
+    start = time.perf_counter()
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    return sum(t.length for t in trajs) / (time.perf_counter() - start)
 
 
 def make_gym_env():
@@ -129,15 +152,18 @@ def main() -> None:
                    for a, b in zip(trajs, trajs_p, strict=True))
         single = bench_ceiling(task, trajs)
         single_sensors = bench_ceiling(task, trajs, sensors=True)
+        parallel = bench_parallel_physics(task, trajs, args.cores)
         loop = bench_gym_loop(policy, trajs)
         vec = bench_gym_async(policy, sum(t.length for t in trajs))
         row = {"threaded": threaded, "process": process, "single": single,
                "single_sensors": single_sensors, "loop": loop, "async": vec,
-               "ceiling": single * args.cores, "ours": max(threaded, process)}
+               "ceiling": single * args.cores, "parallel": parallel,
+               "ours": max(threaded, process)}
         rounds.append(row)
         print(f"round {r + 1}: threaded {threaded:.0f}, process {process:.0f} (identical "
               f"trajectories: {same}), physics {single:.0f}/thread (sensors on {single_sensors:.0f}) "
-              f"× {args.cores} = {row['ceiling']:.0f}, gymnasium loop {loop:.0f}, "
+              f"× {args.cores} = {row['ceiling']:.0f} ({args.cores} threads at once {parallel:.0f}), "
+              f"gymnasium loop {loop:.0f}, "
               f"AsyncVectorEnv(2) {vec:.0f} steps/s", flush=True)
     total = sum(t.length for t in trajs)
     lifted = float(np.mean([np.mean(t.qpos[:, 32] > 0.005) for t in trajs]))  # OBJTz > 5 mm
@@ -157,6 +183,9 @@ def main() -> None:
         "rounds": args.rounds, "steps": total, "threads": args.threads, "cores": args.cores,
         "single_thread_physics": round(med("single"), 1),
         "single_thread_physics_with_sensors": round(med("single_sensors"), 1),
+        "parallel_physics": round(med("parallel"), 1),
+        "vs_parallel_physics": round(ratio("ours", "parallel"), 3),
+        "physics_scaling": round(ratio("parallel", "single"), 3),
         "lifted_fraction": round(lifted, 3), "episode_success": round(success, 3)}))
 
 
