@@ -69,7 +69,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="generated expert demos act with the expert's mean action or sample "
                         "from its Gaussian")
     p.add_argument("--only-successful", action="store_true",
-                   help="keep only generated expert demos that meet the success rule")
+                   help="keep only the demos that meet the success rule (generated expert "
+                        "demos: as rolled out; a demo file: as recorded)")
     p.add_argument("--iterations", type=int, default=None, help="iterations (epochs for bc)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
@@ -103,7 +104,20 @@ def demonstrations(args: argparse.Namespace, task: Any, sampler: Any, algo: str)
         return [], "none"
     if args.demos_file or (args.task == "door" and not args.expert):
         path = Path(args.demos_file) if args.demos_file else DAPG_DATA / "door-v0_demos.pickle"
-        return load_dapg_demos(path, args.task), f"file:{path.name}"
+        demos = load_dapg_demos(path, args.task)
+        if not args.only_successful:
+            return demos, f"file:{path.name}"
+        # The recorded success, as the store judges an import (its `success` demo selector):
+        # the task's per-step goal recomputed from the file's own observations.
+        kept = [d for d in demos
+                if (goals := task.goals_from_observations(d.observations)) is not None
+                and task.episode_success(goals)]
+        if not kept:
+            raise SystemExit(f"--only-successful: none of the {len(demos)} demos in {path} "
+                             "meets the success rule (or the task cannot tell from observations)")
+        logging.info("kept the %d of %d demos in %s that succeed as recorded", len(kept),
+                     len(demos), path.name)
+        return kept, f"file:{path.name}:{len(kept)}of{len(demos)}successful"
     expert_path = Path(args.expert) if args.expert else DAPG_DATA / "policies" / f"{args.task}-v0.pickle"
     expert = load_any_policy(expert_path, obs_dim=task.obs_dim, act_dim=task.act_dim)
     n = args.n_demos or (50 if args.task in ("hammer", "pen") else 25)
