@@ -56,13 +56,16 @@ def bench_ours(task, policy, episodes, threads, envs, seed, kind="threaded"):
     return steps / elapsed, trajs
 
 
-def bench_ceiling(task, trajs, sensors=None):
+def bench_ceiling(task, trajs, sensors=None, ready=None):
     """Raw physics on the same controls, one thread (no observation, reward or policy).
     `sensors=None` is the model our sampler steps (MuJoCo's sensor stage off for tasks that
-    do not observe sensors); `sensors=True` is the model as gymnasium steps it."""
+    do not observe sensors); `sensors=True` is the model as gymnasium steps it. `ready`, a
+    barrier, is waited on after the set-up and before the clock starts."""
     model = task.new_model(sensors=sensors)
     data = mujoco.MjData(model)
     controls = [task.act_mean + np.clip(t.actions, -1, 1) * task.act_rng for t in trajs]
+    if ready is not None:
+        ready.wait()
     start = time.perf_counter()
     steps = 0
     for traj, ctrl in zip(trajs, controls, strict=True):
@@ -76,20 +79,22 @@ def bench_ceiling(task, trajs, sensors=None):
 
 def bench_parallel_physics(task, trajs, n_threads):
     """Raw physics as in `bench_ceiling`, in `n_threads` threads at once (mj_step releases the
-    GIL); total control steps per second from the first start to the last finish."""
+    GIL); total control steps per second from the common start (after every thread's set-up)
+    to the last finish."""
     shares = [trajs[k::n_threads] for k in range(n_threads)]
-    rates = [0.0] * n_threads
+    elapsed = [0.0] * n_threads
+    ready = threading.Barrier(n_threads)
 
     def run(k):
-        rates[k] = bench_ceiling(task, shares[k])
+        steps = sum(t.length for t in shares[k])
+        elapsed[k] = steps / bench_ceiling(task, shares[k], ready=ready)
 
     threads = [threading.Thread(target=run, args=(k,)) for k in range(n_threads)]
-    start = time.perf_counter()
     for thread in threads:
         thread.start()
     for thread in threads:
         thread.join()
-    return sum(t.length for t in trajs) / (time.perf_counter() - start)
+    return sum(t.length for t in trajs) / max(elapsed)
 
 
 def make_gym_env():
