@@ -206,7 +206,7 @@ class DAPGConfig(NPGConfig):
     lambda0: Annotated[float, Range(0.0, 1e6)] = 0.01
     """λ0 of the demo weight w = λ0·λ1^k (released DAPG config and thesis code: 1e-2 with the `constant` form; the paper's `max_advantage` form is quoted with 0.1); 0 turns the demo term off."""
     lambda1: Annotated[float, Range(0.0, 1.0)] = 0.95
-    """λ1, the per-iteration decay of the demo weight (DAPG paper and released config: 0.95; thesis code 0.99). 1 keeps the weight at λ0, as an earlier mjrl DAPG ran (its iteration counter never advanced); on the door human demos that was not faster: seed 2 rose sooner, seeds 0, 1 and 5 later."""
+    """λ1, the per-iteration decay of the demo weight (DAPG paper and released config: 0.95; thesis code 0.99). 1 keeps the weight at λ0, as an earlier mjrl DAPG ran (its iteration counter never advanced); on the door human demos that was not faster: seed 2 rose sooner, seeds 1 and 5 later, seed 0 alike over 30 iterations."""
     demo_weight_form: Annotated[str, Choice(*DEMO_WEIGHT_FORMS)] = "constant"
     """`constant`: w = λ0·λ1^k against unit-std advantages (mjrl's DAPG: all_adv = 1e-2·[A/std(A), w]; the released code the door policy came from); `max_advantage`: w = λ0·λ1^k·max A (paper eq. 6; with λ0 0.1 its demo term is 40-200× stronger, shrinks log σ and keeps the policy on the slow BC solution)."""
 
