@@ -56,11 +56,11 @@ def bench_ours(task, policy, episodes, threads, envs, seed, kind="threaded"):
     return steps / elapsed, trajs
 
 
-def bench_ceiling(task, trajs, sensors=None, ready=None):
-    """Raw physics on the same controls, one thread (no observation, reward or policy).
-    `sensors=None` is the model our sampler steps (MuJoCo's sensor stage off for tasks that
-    do not observe sensors); `sensors=True` is the model as gymnasium steps it. `ready`, a
-    barrier, is waited on after the set-up and before the clock starts."""
+def raw_physics(task, trajs, sensors=None, ready=None):
+    """Raw physics on the same controls, one thread (no observation, reward or policy):
+    (control steps, seconds). `sensors=None` is the model our sampler steps (MuJoCo's sensor
+    stage off for tasks that do not observe sensors); `sensors=True` is the model as gymnasium
+    steps it. `ready`, a barrier, is waited on after the set-up and before the clock starts."""
     model = task.new_model(sensors=sensors)
     data = mujoco.MjData(model)
     controls = [task.act_mean + np.clip(t.actions, -1, 1) * task.act_rng for t in trajs]
@@ -74,27 +74,31 @@ def bench_ceiling(task, trajs, sensors=None, ready=None):
             data.ctrl[:] = row
             mujoco.mj_step(model, data, nstep=task.config.frame_skip)
         steps += len(ctrl)
-    return steps / (time.perf_counter() - start)
+    return steps, time.perf_counter() - start
+
+
+def bench_ceiling(task, trajs, sensors=None):
+    """Raw physics in one thread, control steps per second."""
+    steps, seconds = raw_physics(task, trajs, sensors)
+    return steps / seconds
 
 
 def bench_parallel_physics(task, trajs, n_threads):
-    """Raw physics as in `bench_ceiling`, in `n_threads` threads at once (mj_step releases the
-    GIL); total control steps per second from the common start (after every thread's set-up)
-    to the last finish."""
-    shares = [trajs[k::n_threads] for k in range(n_threads)]
-    elapsed = [0.0] * n_threads
+    """Raw physics in `n_threads` threads at once (mj_step releases the GIL), each on its own
+    MjData and an equal share of the episodes: total control steps per second from the common
+    start (after every thread's set-up) to the last finish."""
+    seconds = [0.0] * n_threads
     ready = threading.Barrier(n_threads)
 
     def run(k):
-        steps = sum(t.length for t in shares[k])
-        elapsed[k] = steps / bench_ceiling(task, shares[k], ready=ready)
+        _, seconds[k] = raw_physics(task, trajs[k::n_threads], ready=ready)
 
     threads = [threading.Thread(target=run, args=(k,)) for k in range(n_threads)]
     for thread in threads:
         thread.start()
     for thread in threads:
         thread.join()
-    return sum(t.length for t in trajs) / max(elapsed)
+    return sum(t.length for t in trajs) / max(seconds)
 
 
 def make_gym_env():
