@@ -20,10 +20,14 @@ from tests.conftest import DOOR_DEMOS, require_shared
 from tests.helpers.server import REPO, WorkerProcess, dexstudio, free_port, wait_for
 from tests.test_sampler import LinearPolicy
 
+RAY_ENV = {"RAY_AUTH_MODE": "disabled", "RAY_USAGE_STATS_ENABLED": "0"}
+# Ray reads its auth mode into a cached config when it is imported, so the mode is set here,
+# before the import: an inherited RAY_AUTH_MODE=token would otherwise leave this process in
+# token mode while the clusters these tests start (with RAY_ENV) run without tokens, and the
+# driver's first RPC to its own head fails with AuthenticationError.
+os.environ.update(RAY_ENV)
 ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.ray
-
-RAY_ENV = {"RAY_AUTH_MODE": "disabled", "RAY_USAGE_STATS_ENABLED": "0"}
 
 
 @pytest.fixture
