@@ -6,10 +6,10 @@ RUN apt-get update && apt-get install -y --no-install-recommends nodejs npm libg
 WORKDIR /app
 # The CPU build of the pinned torch (the default index would pull a CUDA build).
 RUN pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md constraints.txt ./
 COPY backend backend
 COPY workers workers
-RUN pip install ".[ray]"
+RUN pip install -c constraints.txt ".[ray]"
 COPY frontend frontend
 RUN cd frontend && npm ci --no-audit --no-fund
 COPY assets assets

@@ -9,27 +9,30 @@ PIP := $(VENV)/bin/pip
 STAMPS := .stamps
 # torch is pinned exactly: a CPU build of 2.13.0 is on the machine's disk; others are CUDA builds.
 TORCH := torch==2.13.0
+# Every other package at the exact version the suite last passed with (see constraints.txt).
+PIN := -c constraints.txt
 
-.PHONY: run test lint bench install install-dev clean-venv help
+.PHONY: run test lint bench install install-dev clean-venv help constraints
 
 help:
 	@echo "make run    - install what is missing, then serve http://127.0.0.1:8000 with local workers"
 	@echo "make test   - install what is missing (incl. dev tools, Ray, Chromium), then run all tests"
 	@echo "make lint   - ruff"
 	@echo "make bench  - run the benchmarks (slow; prints one JSON line each)"
+	@echo "make constraints - rewrite constraints.txt from the venv (after make test passes)"
 
 $(STAMPS):
 	mkdir -p $(STAMPS)
 
-$(STAMPS)/venv: pyproject.toml | $(STAMPS)
+$(STAMPS)/venv: pyproject.toml constraints.txt | $(STAMPS)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
 	$(PIP) install --quiet $(TORCH)
-	$(PIP) install --quiet -e .
+	$(PIP) install --quiet $(PIN) -e .
 	touch $@
 
-$(STAMPS)/venv-dev: $(STAMPS)/venv pyproject.toml
-	$(PIP) install --quiet -e ".[dev,ray]"
+$(STAMPS)/venv-dev: $(STAMPS)/venv pyproject.toml constraints.txt
+	$(PIP) install --quiet $(PIN) -e ".[dev,ray]"
 	touch $@
 
 $(STAMPS)/npm: frontend/package.json frontend/package-lock.json | $(STAMPS)
@@ -52,6 +55,12 @@ run: install
 
 test: install-dev
 	$(VENV)/bin/pytest -q
+
+# Rewrites the pins from the venv as it is: run after upgrading packages and passing make test.
+constraints: $(STAMPS)/venv-dev
+	{ sed -n '/^#/p' constraints.txt; $(PIP) freeze --exclude-editable | grep -v '^dexstudio' \
+	  | sed 's/^torch==\(.*\)+cpu$$/torch==\1/'; } > constraints.txt.new
+	mv constraints.txt.new constraints.txt
 
 lint: $(STAMPS)/venv-dev
 	$(VENV)/bin/ruff check backend workers tests benchmarks
