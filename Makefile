@@ -26,7 +26,7 @@ $(STAMPS):
 
 $(STAMPS)/venv: pyproject.toml constraints.txt | $(STAMPS)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PIP) install --quiet --upgrade pip
+	$(PIP) install --quiet "pip==26.3"  # pip too: its resolver and build isolation change between releases
 	$(PIP) install --quiet $(TORCH)
 	$(PIP) install --quiet $(PIN) -e .
 	touch $@
