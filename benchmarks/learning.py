@@ -50,7 +50,7 @@ from backend.learn.mjrl_import import load_dapg_demos  # noqa: E402
 from backend.learn.training import run_training  # noqa: E402
 from backend.sim import tasks  # noqa: E402
 from backend.sim.constants import TASK_NAMES  # noqa: E402
-from backend.sim.sampler import make_sampler  # noqa: E402
+from backend.sim.sampler import batch_envs, make_sampler  # noqa: E402
 
 EXPERT_DEMO_SEED = 424_242  # initial states of generated expert demos (not the eval states)
 FINAL_EVAL_SEED = 7_777_777
@@ -76,7 +76,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--final-episodes", type=int, default=100,
                    help="episodes of the final deterministic evaluation")
-    p.add_argument("--envs", type=int, default=50)
+    p.add_argument("--envs", type=int, default=None, help="default: 8 per sampler thread")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", default=None, help="JSON file for the curve and history")
     args = p.parse_args(argv)
@@ -142,8 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     algo, cfg = build_config(args)
     task = tasks.load(args.task)
-    n_envs = max(1, min(args.envs, getattr(cfg, "trajectories", args.envs)))
-    sampler = make_sampler(task, "threaded", n_envs=n_envs, n_threads=args.threads)
+    sampler = make_sampler(task, "threaded", n_envs=batch_envs(
+        args.threads, args.envs, getattr(cfg, "trajectories", None)), n_threads=args.threads)
     start = time.perf_counter()
     history: list[dict[str, Any]] = []
 

@@ -36,7 +36,7 @@ sys.path.insert(0, str(REPO))
 warnings.filterwarnings("ignore")
 
 from backend.learn.mjrl_import import import_mjrl_policy  # noqa: E402
-from backend.sim.sampler import ProcessSampler, ThreadedSampler  # noqa: E402
+from backend.sim.sampler import ProcessSampler, ThreadedSampler, batch_envs  # noqa: E402
 from backend.sim.tasks import load  # noqa: E402
 
 POLICY = REPO.parent / "shared" / "data" / "dapg" / "policies" / "relocate-v0.pickle"
@@ -142,11 +142,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=64)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--envs", type=int, default=32)
+    parser.add_argument("--envs", type=int, default=None,
+                        help="simulations stepped together (default: the samplers' own, "
+                             "ENVS_PER_THREAD per thread)")
     parser.add_argument("--cores", type=int, default=os.cpu_count() or 2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
+    args.envs = batch_envs(args.threads, args.envs)
 
     task = load("relocate")
     policy = import_mjrl_policy(POLICY, obs_dim=task.obs_dim, act_dim=task.act_dim).snapshot()

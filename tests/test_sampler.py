@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.sim.sampler import SerialSampler, ThreadedSampler, episode_streams
+from backend.sim.sampler import (
+    ENVS_PER_THREAD,
+    SerialSampler,
+    ThreadedSampler,
+    batch_envs,
+    episode_streams,
+)
 from backend.sim.tasks import load
 
 
@@ -70,3 +76,22 @@ def test_initial_states_and_errors():
             sampler.sample(broken, 2, seed=0)
         # The pool still works after a failed call.
         assert len(sampler.sample(policy, 1, seed=0)) == 1
+
+
+def test_default_batch_is_per_thread_and_capped_by_the_work():
+    assert batch_envs(2) == 2 * ENVS_PER_THREAD
+    assert batch_envs(3, work=5) == 5  # no simulations that a call would never use
+    assert batch_envs(2, requested=50, work=200) == 50
+    assert batch_envs(2, requested=50, work=7) == 7
+    task = load("pen", horizon=3)
+    with ThreadedSampler(task, n_threads=2) as sampler:
+        assert sampler.n_envs == 2 * ENVS_PER_THREAD
+        assert [len(sims) for sims in sampler.sims] == [ENVS_PER_THREAD] * 2
+
+
+def test_cli_rejects_a_batch_below_one(tmp_path):
+    from tests.helpers.server import dexstudio
+
+    proc = dexstudio("eval", "missing.pt", "--task", "door", "--envs", "0",
+                     db=tmp_path / "x.sqlite", check=False)
+    assert proc.returncode == 2 and "argument --envs: must be >= 1, got 0" in proc.stderr

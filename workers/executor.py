@@ -158,7 +158,7 @@ def execute_local(ctx: RunContext) -> str:
                 hooks.log("info", f"starting {run.algo} on {run.task} with {len(demos)} demos, "
                                   f"seed {run.seed}")
             publisher = ArtifactPublisher(ctx, task, demos)
-            with ThreadedSampler(task, n_envs=32, n_threads=ctx.sampler_threads) as sampler:
+            with ThreadedSampler(task, n_threads=ctx.sampler_threads) as sampler:
                 def on_checkpoint(state: dict[str, Any]) -> None:
                     hooks.checkpoint(state)
                     publisher.on_checkpoint(state)

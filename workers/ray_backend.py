@@ -84,9 +84,12 @@ class RaySampler(Sampler):
     """Episodes sharded over Ray actors by contiguous index ranges. Each actor seeds episode i
     exactly as every other sampler does, so the result equals a serial run of the same seed."""
 
-    def __init__(self, task: Task, *, n_actors: int = 2, envs_per_actor: int = 16,
+    def __init__(self, task: Task, *, n_actors: int = 2, envs_per_actor: int | None = None,
                  threads_per_actor: int = 1, address: str | None = None) -> None:
+        from backend.sim.sampler import batch_envs
+
         super().__init__(task)
+        envs_per_actor = batch_envs(threads_per_actor, envs_per_actor)
         ray = ensure_ray(address)
         actor_cls = ray.remote(num_cpus=threads_per_actor)(_RolloutActor)
         self.actors = [actor_cls.remote(task.config, envs_per_actor, threads_per_actor)
@@ -155,7 +158,7 @@ def _train_remote(run: dict[str, Any], task_config: TaskConfig, demos: list[Traj
         if ray.get(channel.put.remote(kind, payload)) is not None:
             raise _StopRequested()
 
-    with ThreadedSampler(task, n_envs=32, n_threads=sampler_threads) as sampler:
+    with ThreadedSampler(task, n_threads=sampler_threads) as sampler:
         try:
             result = run_training(
                 run["algo"], cfg, task, demos, sampler,

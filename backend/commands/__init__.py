@@ -13,3 +13,14 @@ def settings_from(args: argparse.Namespace, **extra: object) -> Settings:
     if getattr(args, "db", None):
         values["db"] = args.db
     return Settings(**values)
+
+
+def positive_int(text: str) -> int:
+    """argparse type for counts: an integer >= 1 (argparse names the flag in its error)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from backend.cli import CommandError
-from backend.commands import settings_from
+from backend.commands import positive_int, settings_from
 
 
 def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
@@ -55,7 +55,8 @@ def register_generate(demos_subparsers: argparse._SubParsersAction,
     g.add_argument("--successful-only", action="store_true",
                    help="store only the episodes that meet the task's success rule")
     g.add_argument("--demonstrator", default=None, help="demonstrator name (default: policy file)")
-    g.add_argument("--envs", type=int, default=50)
+    g.add_argument("--envs", type=positive_int, default=None,
+                   help="simulations stepped together (default: 8 per sampler thread)")
     g.set_defaults(func=cmd_generate)
 
 
@@ -104,15 +105,16 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 def cmd_generate(args: argparse.Namespace) -> int:
     from backend.sim import tasks
-    from backend.sim.sampler import make_sampler
+    from backend.sim.sampler import batch_envs, make_sampler
     from backend.store import DemoMeta, Store
 
     if args.episodes < 1:
         raise CommandError(f"--episodes must be >= 1, got {args.episodes}")
     task = tasks.load(args.task)
     policy = _load(args.policy, task)
-    sampler = make_sampler(task, "threaded", n_envs=max(1, min(args.envs, args.episodes)),
-                           n_threads=settings_from(args).sampler_threads)
+    threads = settings_from(args).sampler_threads
+    sampler = make_sampler(task, "threaded", n_envs=batch_envs(threads, args.envs, args.episodes),
+                           n_threads=threads)
     try:
         trajs = sampler.sample(policy.snapshot(), args.episodes, seed=args.seed,
                                deterministic=not args.sampled)

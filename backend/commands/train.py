@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from backend.cli import CommandError
-from backend.commands import settings_from
+from backend.commands import positive_int, settings_from
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +50,8 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                    help="run folder (default: <artifacts>/runs/<algo>-<task>-seed<S>-<time>)")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR")
     p.add_argument("--sampler", choices=("threaded", "serial"), default="threaded")
-    p.add_argument("--envs", type=int, default=50, help="simulations stepped together")
+    p.add_argument("--envs", type=positive_int, default=None,
+                   help="simulations stepped together (default: 8 per sampler thread)")
     p.set_defaults(func=cmd_train)
 
     e = subparsers.add_parser("eval", parents=[common], help="success rate of a policy",
@@ -62,7 +63,8 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     e.add_argument("--seed", type=int, default=0, help="seed of the initial states")
     e.add_argument("--sampled", action="store_true",
                    help="also evaluate with sampled actions (default: mean action only)")
-    e.add_argument("--envs", type=int, default=50)
+    e.add_argument("--envs", type=positive_int, default=None,
+                   help="simulations stepped together (default: 8 per sampler thread)")
     e.set_defaults(func=cmd_eval)
 
 
@@ -151,7 +153,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from backend.learn.export import export_torchscript, save_policy
     from backend.learn.training import config_from_state, run_training
     from backend.sim import tasks
-    from backend.sim.sampler import make_sampler
+    from backend.sim.sampler import batch_envs, make_sampler
 
     resume_state = None
     if args.resume:
@@ -219,10 +221,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     def checkpoint(state: dict[str, Any]) -> None:
         _atomic_torch_save(state, run_dir / "checkpoint.pt")
 
-    n_envs = max(1, min(args.envs, getattr(cfg, "trajectories", args.envs)))
+    threads = settings_from(args).sampler_threads
     sampler = (make_sampler(task, "serial") if args.sampler == "serial" else
-               make_sampler(task, "threaded", n_envs=n_envs,
-                            n_threads=settings_from(args).sampler_threads))
+               make_sampler(task, "threaded", n_envs=batch_envs(
+                   threads, args.envs, getattr(cfg, "trajectories", None)), n_threads=threads))
     try:
         result = run_training(algo, cfg, task, demos, sampler, progress=progress,
                               checkpoint=checkpoint, resume_from=resume_state)
@@ -247,7 +249,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from backend.learn.export import PolicyFileError, load_any_policy
     from backend.learn.mjrl_import import MjrlImportError, UnsafePickleError
     from backend.sim import tasks
-    from backend.sim.sampler import make_sampler
+    from backend.sim.sampler import batch_envs, make_sampler
 
     if args.episodes < 1:
         raise CommandError(f"--episodes must be >= 1, got {args.episodes}")
@@ -256,8 +258,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
         policy = load_any_policy(args.policy, obs_dim=task.obs_dim, act_dim=task.act_dim)
     except (PolicyFileError, MjrlImportError, UnsafePickleError, OSError) as exc:
         raise CommandError(f"cannot load policy {args.policy}: {exc}") from exc
-    sampler = make_sampler(task, "threaded", n_envs=max(1, min(args.envs, args.episodes)),
-                           n_threads=settings_from(args).sampler_threads)
+    threads = settings_from(args).sampler_threads
+    sampler = make_sampler(task, "threaded", n_envs=batch_envs(threads, args.envs, args.episodes),
+                           n_threads=threads)
     try:
         det = evaluate(policy, task, sampler, args.episodes, seed=args.seed)
         out: dict[str, Any] = {"success_rate": det.success_rate, "return_mean": det.return_mean,

@@ -30,6 +30,22 @@ from backend.core.trajectory import Trajectory
 from backend.sim.env import Simulation
 from backend.sim.tasks import Task
 
+#: Simulations each stepper thread (or sampler process) steps in lockstep by default. Fewer
+#: means more policy calls per control step; more means the thread cycles through more
+#: MjData/MjModel pairs each step (a few hundred kB touched per contact-heavy step each),
+#: which stops fitting in a core's 2 MB L2. Measured on the 2-core machine (2 threads,
+#: interleaved rounds, released DAPG policies, 100 sampled episodes): door 4,539 / 5,013 /
+#: 4,764 / 4,263 control steps/s with 4 / 8 / 16 / 25 per thread (8 fastest in 4 of 6
+#: rounds, faster than 25 in 5 of 6); relocate 2,761 / 2,783 / 2,753 with 4 / 8 / 16.
+ENVS_PER_THREAD = 8
+
+
+def batch_envs(n_threads: int, requested: int | None = None, work: int | None = None) -> int:
+    """Simulations to step together: `requested`, or ENVS_PER_THREAD per stepper thread, and
+    no more than the `work` episodes a call will sample (unused simulations cost memory)."""
+    n = requested if requested is not None else ENVS_PER_THREAD * max(1, n_threads)
+    return max(1, min(n, work)) if work is not None else n
+
 
 class BatchPolicy(Protocol):
     """actions = policy(observations (B, obs_dim), noise (B, act_dim) or None)."""
@@ -159,9 +175,11 @@ class ThreadedSampler(Sampler):
     evenly so that the threads finish together. The calling thread is stepper 0.
     """
 
-    def __init__(self, task: Task, *, n_envs: int = 32, n_threads: int = 2,
+    def __init__(self, task: Task, *, n_envs: int | None = None, n_threads: int = 2,
                  sensors: bool | None = None) -> None:
         super().__init__(task)
+        if n_envs is None:
+            n_envs = batch_envs(n_threads)
         if n_envs < 1 or n_threads < 1:
             raise ValueError(f"n_envs and n_threads must be >= 1, got {n_envs}, {n_threads}")
         self.n_threads = min(n_threads, n_envs)
@@ -321,7 +339,8 @@ class ProcessSampler(Sampler):
     tens of ms against seconds of physics).
     """
 
-    def __init__(self, task: Task, *, n_procs: int = 2, envs_per_proc: int = 16) -> None:
+    def __init__(self, task: Task, *, n_procs: int = 2,
+                 envs_per_proc: int = ENVS_PER_THREAD) -> None:
         import multiprocessing as mp
 
         super().__init__(task)
