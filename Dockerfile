@@ -4,12 +4,14 @@ ENV PIP_NO_CACHE_DIR=1 PYTHONUNBUFFERED=1 MUJOCO_GL=egl
 RUN apt-get update && apt-get install -y --no-install-recommends nodejs npm libgl1 libegl1 \
     && rm -rf /var/lib/apt/lists/*
 WORKDIR /app
-# The CPU build of the pinned torch (the default index would pull a CUDA build).
-RUN pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
+# The CPU build of the pinned torch (the default index would pull a CUDA build); its own
+# dependencies come with the rest, at their pinned versions.
+RUN pip install pip==26.3 \
+    && pip install --no-deps torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
 COPY pyproject.toml README.md constraints.txt ./
 COPY backend backend
 COPY workers workers
-RUN pip install -c constraints.txt ".[ray]"
+RUN pip install -c constraints.txt --build-constraint constraints.txt ".[ray]"
 COPY frontend frontend
 RUN cd frontend && npm ci --no-audit --no-fund
 COPY assets assets

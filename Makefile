@@ -9,8 +9,9 @@ PIP := $(VENV)/bin/pip
 STAMPS := .stamps
 # torch is pinned exactly: a CPU build of 2.13.0 is on the machine's disk; others are CUDA builds.
 TORCH := torch==2.13.0
-# Every other package at the exact version the suite last passed with (see constraints.txt).
-PIN := -c constraints.txt
+# Every other package at the exact version the suite last passed with (see constraints.txt),
+# build-time packages (setuptools, wheel in pip's isolated build) included.
+PIN := -c constraints.txt --build-constraint constraints.txt
 
 .PHONY: run test lint bench install install-dev clean-venv help constraints
 
@@ -27,7 +28,7 @@ $(STAMPS):
 $(STAMPS)/venv: pyproject.toml constraints.txt | $(STAMPS)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet "pip==26.3"  # pip too: its resolver and build isolation change between releases
-	$(PIP) install --quiet $(TORCH)
+	$(PIP) install --quiet $(PIN) $(TORCH)
 	$(PIP) install --quiet $(PIN) -e .
 	touch $@
 
@@ -56,11 +57,16 @@ run: install
 test: install-dev
 	$(VENV)/bin/pytest -q
 
-# Rewrites the pins from the venv as it is: run after upgrading packages and passing make test.
-constraints: $(STAMPS)/venv-dev
-	{ sed -n '/^#/p' constraints.txt; $(PIP) freeze --exclude-editable | grep -v '^dexstudio' \
-	  | sed 's/^torch==\(.*\)+cpu$$/torch==\1/'; } > constraints.txt.new
+# Rewrites the pins from the venv as it is (no install first: that would put the old pins
+# back). Upgrade in the venv, `make constraints`, then `make test`, then commit both.
+# pip is pinned in the venv recipe; torch's +cpu build label is not part of its pin.
+constraints:
+	test -x $(PIP) || { echo "no venv: run make test first"; exit 1; }
+	set -o pipefail; { sed -n '/^#/p' constraints.txt; $(PIP) freeze --all --exclude-editable \
+	  | grep -v -e '^dexstudio' -e '^pip==' | sed 's/^torch==\(.*\)+cpu$$/torch==\1/'; } \
+	  > constraints.txt.new
 	mv constraints.txt.new constraints.txt
+	touch $(STAMPS)/venv $(STAMPS)/venv-dev  # the venv already has these versions
 
 lint: $(STAMPS)/venv-dev
 	$(VENV)/bin/ruff check backend workers tests benchmarks

@@ -43,6 +43,7 @@ SHARED = REPO.parent / "shared"
 DAPG_DATA = SHARED / "data" / "dapg"
 sys.path.insert(0, str(REPO))
 
+from backend.commands import ENVS_HELP, positive_int  # noqa: E402
 from backend.learn.configs import ALGORITHMS, PRESETS, config_class, make_config, preset  # noqa: E402
 from backend.learn.evaluation import evaluate  # noqa: E402
 from backend.learn.export import load_any_policy  # noqa: E402
@@ -76,7 +77,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--final-episodes", type=int, default=100,
                    help="episodes of the final deterministic evaluation")
-    p.add_argument("--envs", type=int, default=None, help="default: 8 per sampler thread")
+    p.add_argument("--envs", type=positive_int, default=None, help=ENVS_HELP)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", default=None, help="JSON file for the curve and history")
     args = p.parse_args(argv)

@@ -35,6 +35,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 warnings.filterwarnings("ignore")
 
+from backend.commands import positive_int  # noqa: E402
 from backend.learn.mjrl_import import import_mjrl_policy  # noqa: E402
 from backend.sim.sampler import ProcessSampler, ThreadedSampler, batch_envs  # noqa: E402
 from backend.sim.tasks import load  # noqa: E402
@@ -142,14 +143,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=64)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--envs", type=int, default=None,
-                        help="simulations stepped together (default: the samplers' own, "
-                             "ENVS_PER_THREAD per thread)")
+    parser.add_argument("--envs", type=positive_int, default=None,
+                        help="simulations stepped together, split over --threads (default: "
+                             "the samplers' own, ENVS_PER_THREAD per thread)")
     parser.add_argument("--cores", type=int, default=os.cpu_count() or 2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
     args.envs = batch_envs(args.threads, args.envs)
+    if args.envs < args.threads:
+        parser.error(f"--envs {args.envs} is fewer than --threads {args.threads}")
 
     task = load("relocate")
     policy = import_mjrl_policy(POLICY, obs_dim=task.obs_dim, act_dim=task.act_dim).snapshot()

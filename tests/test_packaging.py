@@ -1,6 +1,6 @@
 """The dependency pins: every package pyproject.toml asks for (extras included) has an exact
-pin in constraints.txt inside the range pyproject allows, and the venv the suite runs in has
-exactly that version, so what passed here is what a fresh clone installs."""
+pin in constraints.txt inside the range pyproject allows, and every pinned package the venv
+has is at its pin, so what passed here is what a fresh clone installs."""
 
 from __future__ import annotations
 
@@ -28,8 +28,9 @@ def _pins() -> dict[str, Version]:
 
 
 def _requirements() -> list[Requirement]:
-    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
-    lines = list(project["dependencies"])
+    pyproject = tomllib.loads((REPO / "pyproject.toml").read_text())
+    project = pyproject["project"]
+    lines = list(project["dependencies"]) + list(pyproject["build-system"]["requires"])
     for extra in project["optional-dependencies"].values():
         lines.extend(extra)
     return [Requirement(line) for line in lines]
@@ -37,19 +38,29 @@ def _requirements() -> list[Requirement]:
 
 def test_every_dependency_is_pinned_inside_its_range():
     pins = _pins()
+    problems = []
     for req in _requirements():
         name = canonicalize_name(req.name)
-        assert name in pins, f"{req.name} (pyproject.toml) has no pin in constraints.txt"
-        assert req.specifier.contains(pins[name], prereleases=True), (
-            f"constraints.txt pins {req.name}=={pins[name]}, outside pyproject's {req.specifier}")
+        if name not in pins:
+            problems.append(f"{req.name} (pyproject.toml) has no pin in constraints.txt")
+        elif not req.specifier.contains(pins[name], prereleases=True):
+            problems.append(f"constraints.txt pins {req.name}=={pins[name]}, outside "
+                            f"pyproject's {req.specifier}")
+    assert not problems, "\n".join(problems)
 
 
 def test_the_venv_has_the_pinned_versions():
     pins = _pins()
-    for req in _requirements():
-        name = canonicalize_name(req.name)
-        installed = Version(metadata.version(req.name))
+    installed = {canonicalize_name(d.metadata["Name"]): Version(d.version)
+                 for d in metadata.distributions()}
+    problems = []
+    for name in (canonicalize_name(r.name) for r in _requirements()):
+        if name not in installed:
+            problems.append(f"{name} is not installed (make test installs every extra)")
+    for name, pin in pins.items():
         # the local label (+cpu on the torch build on disk) is not part of the pin
-        assert Version(installed.public) == pins[name], (
-            f"{req.name} {installed} is installed but constraints.txt pins {pins[name]}: "
-            "reinstall with `make test`, or refresh the pins with `make constraints`")
+        if name in installed and Version(installed[name].public) != pin:
+            problems.append(f"{name} {installed[name]} is installed, constraints.txt pins {pin}")
+    assert not problems, "\n".join(problems) + (
+        "\nafter an intended upgrade: `make constraints`; to go back to the pins: "
+        "`make clean-venv test`")

@@ -24,7 +24,8 @@ RAY_ENV = {"RAY_AUTH_MODE": "disabled", "RAY_USAGE_STATS_ENABLED": "0"}
 # Ray reads its auth mode into a cached config when it is imported, so the mode is set here,
 # before the import: an inherited RAY_AUTH_MODE=token would otherwise leave this process in
 # token mode while the clusters these tests start (with RAY_ENV) run without tokens, and the
-# driver's first RPC to its own head fails with AuthenticationError.
+# driver's first RPC to its own head fails with AuthenticationError. (It applies to the whole
+# pytest session; nothing else in it uses Ray.)
 os.environ.update(RAY_ENV)
 ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.ray
@@ -56,11 +57,9 @@ def ray_head():
         shutil.rmtree(temp, ignore_errors=True)
 
 
-def test_ray_sampler_matches_serial(monkeypatch):
+def test_ray_sampler_matches_serial():
     from workers.ray_backend import RaySampler
 
-    for key, value in RAY_ENV.items():
-        monkeypatch.setenv(key, value)
     temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")
     ray.init(address="local", num_cpus=2, include_dashboard=False, _temp_dir=temp,
              log_to_driver=False)

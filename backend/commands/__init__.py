@@ -5,6 +5,11 @@ from __future__ import annotations
 import argparse
 
 from backend.core.config import Settings
+from backend.sim.constants import ENVS_PER_THREAD
+
+#: `--envs` help of every command that samples.
+ENVS_HELP = (f"simulations stepped together (default: {ENVS_PER_THREAD} per sampler thread, "
+             "DEXSTUDIO_SAMPLER_THREADS, and no more than the episodes sampled at once)")
 
 
 def settings_from(args: argparse.Namespace, **extra: object) -> Settings:

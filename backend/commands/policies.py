@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from backend.cli import CommandError
-from backend.commands import positive_int, settings_from
+from backend.commands import ENVS_HELP, positive_int, settings_from
 
 
 def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
@@ -56,7 +56,7 @@ def register_generate(demos_subparsers: argparse._SubParsersAction,
                    help="store only the episodes that meet the task's success rule")
     g.add_argument("--demonstrator", default=None, help="demonstrator name (default: policy file)")
     g.add_argument("--envs", type=positive_int, default=None,
-                   help="simulations stepped together (default: 8 per sampler thread)")
+                   help=ENVS_HELP)
     g.set_defaults(func=cmd_generate)
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from backend.cli import CommandError
-from backend.commands import positive_int, settings_from
+from backend.commands import ENVS_HELP, positive_int, settings_from
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +51,7 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR")
     p.add_argument("--sampler", choices=("threaded", "serial"), default="threaded")
     p.add_argument("--envs", type=positive_int, default=None,
-                   help="simulations stepped together (default: 8 per sampler thread)")
+                   help=ENVS_HELP)
     p.set_defaults(func=cmd_train)
 
     e = subparsers.add_parser("eval", parents=[common], help="success rate of a policy",
@@ -64,7 +64,7 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     e.add_argument("--sampled", action="store_true",
                    help="also evaluate with sampled actions (default: mean action only)")
     e.add_argument("--envs", type=positive_int, default=None,
-                   help="simulations stepped together (default: 8 per sampler thread)")
+                   help=ENVS_HELP)
     e.set_defaults(func=cmd_eval)
 
 

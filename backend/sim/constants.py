@@ -16,6 +16,9 @@ TASK_NAMES = ("relocate", "door", "hammer", "pen")
 TIMESTEP = 0.002
 FRAME_SKIP = 5
 
+# Simulations a sampler thread steps in lockstep by default (why 8: backend/sim/sampler.py).
+ENVS_PER_THREAD = 8
+
 # Finger actuators (24) in model order; the base/arm actuators precede them and differ per task.
 FINGER_ACTUATORS = (
     "A_WRJ1", "A_WRJ0",

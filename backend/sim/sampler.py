@@ -27,17 +27,18 @@ import mujoco
 import numpy as np
 
 from backend.core.trajectory import Trajectory
+from backend.sim.constants import ENVS_PER_THREAD
 from backend.sim.env import Simulation
 from backend.sim.tasks import Task
 
-#: Simulations each stepper thread (or sampler process) steps in lockstep by default. Fewer
-#: means more policy calls per control step; more means the thread cycles through more
-#: MjData/MjModel pairs each step (a few hundred kB touched per contact-heavy step each),
-#: which stops fitting in a core's 2 MB L2. Measured on the 2-core machine (2 threads,
-#: interleaved rounds, released DAPG policies, 100 sampled episodes): door 4,539 / 5,013 /
-#: 4,764 / 4,263 control steps/s with 4 / 8 / 16 / 25 per thread (8 fastest in 4 of 6
-#: rounds, faster than 25 in 5 of 6); relocate 2,761 / 2,783 / 2,753 with 4 / 8 / 16.
-ENVS_PER_THREAD = 8
+# ENVS_PER_THREAD (backend.sim.constants, so the CLI can name it without importing MuJoCo):
+# simulations each stepper thread (or sampler process) steps in lockstep by default. Fewer
+# means more policy calls per control step; more means the thread cycles through more
+# MjData/MjModel pairs each step, whose working sets (our reading of the timings, not
+# measured directly) stop fitting in a core's 2 MB L2. Measured on the 2-core machine (2 threads,
+# interleaved rounds, released DAPG policies, 100 sampled episodes): door 4,539 / 5,013 /
+# 4,764 / 4,263 control steps/s with 4 / 8 / 16 / 25 per thread (8 fastest in 4 of 6
+# rounds, faster than 25 in 5 of 6); relocate 2,761 / 2,783 / 2,753 with 4 / 8 / 16.
 
 
 def batch_envs(n_threads: int, requested: int | None = None, work: int | None = None) -> int:
