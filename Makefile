@@ -10,7 +10,7 @@ STAMPS := .stamps
 # torch is pinned exactly: a CPU build of 2.13.0 is on the machine's disk; others are CUDA builds.
 TORCH := torch==2.13.0
 # Every other package at the exact version the suite last passed with (see constraints.txt),
-# build-time packages (setuptools, wheel in pip's isolated build) included.
+# build-time ones (setuptools in pip's isolated build) included.
 PIN := -c constraints.txt --build-constraint constraints.txt
 
 .PHONY: run test lint bench install install-dev clean-venv help constraints
@@ -20,7 +20,7 @@ help:
 	@echo "make test   - install what is missing (incl. dev tools, Ray, Chromium), then run all tests"
 	@echo "make lint   - ruff"
 	@echo "make bench  - run the benchmarks (slow; prints one JSON line each)"
-	@echo "make constraints - rewrite constraints.txt from the venv (after make test passes)"
+	@echo "make constraints - rewrite constraints.txt from the venv (after upgrading packages in it)"
 
 $(STAMPS):
 	mkdir -p $(STAMPS)

@@ -55,8 +55,7 @@ def register_generate(demos_subparsers: argparse._SubParsersAction,
     g.add_argument("--successful-only", action="store_true",
                    help="store only the episodes that meet the task's success rule")
     g.add_argument("--demonstrator", default=None, help="demonstrator name (default: policy file)")
-    g.add_argument("--envs", type=positive_int, default=None,
-                   help=ENVS_HELP)
+    g.add_argument("--envs", type=positive_int, default=None, help=ENVS_HELP)
     g.set_defaults(func=cmd_generate)
 
 

@@ -50,8 +50,7 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                    help="run folder (default: <artifacts>/runs/<algo>-<task>-seed<S>-<time>)")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR")
     p.add_argument("--sampler", choices=("threaded", "serial"), default="threaded")
-    p.add_argument("--envs", type=positive_int, default=None,
-                   help=ENVS_HELP)
+    p.add_argument("--envs", type=positive_int, default=None, help=ENVS_HELP)
     p.set_defaults(func=cmd_train)
 
     e = subparsers.add_parser("eval", parents=[common], help="success rate of a policy",
@@ -63,8 +62,7 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     e.add_argument("--seed", type=int, default=0, help="seed of the initial states")
     e.add_argument("--sampled", action="store_true",
                    help="also evaluate with sampled actions (default: mean action only)")
-    e.add_argument("--envs", type=positive_int, default=None,
-                   help=ENVS_HELP)
+    e.add_argument("--envs", type=positive_int, default=None, help=ENVS_HELP)
     e.set_defaults(func=cmd_eval)
 
 

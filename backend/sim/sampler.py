@@ -35,10 +35,10 @@ from backend.sim.tasks import Task
 # simulations each stepper thread (or sampler process) steps in lockstep by default. Fewer
 # means more policy calls per control step; more means the thread cycles through more
 # MjData/MjModel pairs each step, whose working sets (our reading of the timings, not
-# measured directly) stop fitting in a core's 2 MB L2. Measured on the 2-core machine (2 threads,
-# interleaved rounds, released DAPG policies, 100 sampled episodes): door 4,539 / 5,013 /
-# 4,764 / 4,263 control steps/s with 4 / 8 / 16 / 25 per thread (8 fastest in 4 of 6
-# rounds, faster than 25 in 5 of 6); relocate 2,761 / 2,783 / 2,753 with 4 / 8 / 16.
+# measured directly) stop fitting in a core's 2 MB L2. Measured on the 2-core machine
+# (2 threads, interleaved rounds, released DAPG policies, 100 sampled episodes): door
+# 4,539 / 5,013 / 4,764 / 4,263 control steps/s with 4 / 8 / 16 / 25 per thread (8 fastest
+# in 4 of 6 rounds, faster than 25 in 5 of 6); relocate 2,761 / 2,783 / 2,753 with 4 / 8 / 16.
 
 
 def batch_envs(n_threads: int, requested: int | None = None, work: int | None = None) -> int:
