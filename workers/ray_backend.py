@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from backend.core.trajectory import Trajectory
-from backend.sim.sampler import BatchPolicy, Sampler
+from backend.sim.sampler import BatchPolicy, Sampler, batch_envs
 from backend.sim.tasks import Task, TaskConfig
 from backend.store import LeaseLost
 from workers.executor import (
@@ -86,8 +86,6 @@ class RaySampler(Sampler):
 
     def __init__(self, task: Task, *, n_actors: int = 2, envs_per_actor: int | None = None,
                  threads_per_actor: int = 1, address: str | None = None) -> None:
-        from backend.sim.sampler import batch_envs
-
         super().__init__(task)
         envs_per_actor = batch_envs(threads_per_actor, envs_per_actor)
         ray = ensure_ray(address)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 from backend.core.config import Settings
 from backend.sim.constants import ENVS_PER_THREAD
@@ -18,6 +19,16 @@ def settings_from(args: argparse.Namespace, **extra: object) -> Settings:
     if getattr(args, "db", None):
         values["db"] = args.db
     return Settings(**values)
+
+
+def threaded_sampler(task: Any, args: argparse.Namespace, work: int | None) -> Any:
+    """The batched sampler a command samples `work` episodes per call with: the settings'
+    sampler threads, `--envs` simulations (default: ENVS_PER_THREAD per thread)."""
+    from backend.sim.sampler import batch_envs, make_sampler  # MuJoCo: only when sampling
+
+    threads = settings_from(args).sampler_threads
+    return make_sampler(task, "threaded", n_envs=batch_envs(threads, args.envs, work),
+                        n_threads=threads)
 
 
 def positive_int(text: str) -> int:

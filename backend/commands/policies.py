@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from backend.cli import CommandError
-from backend.commands import ENVS_HELP, positive_int, settings_from
+from backend.commands import ENVS_HELP, positive_int, settings_from, threaded_sampler
 
 
 def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
@@ -104,16 +104,13 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 def cmd_generate(args: argparse.Namespace) -> int:
     from backend.sim import tasks
-    from backend.sim.sampler import batch_envs, make_sampler
     from backend.store import DemoMeta, Store
 
     if args.episodes < 1:
         raise CommandError(f"--episodes must be >= 1, got {args.episodes}")
     task = tasks.load(args.task)
     policy = _load(args.policy, task)
-    threads = settings_from(args).sampler_threads
-    sampler = make_sampler(task, "threaded", n_envs=batch_envs(threads, args.envs, args.episodes),
-                           n_threads=threads)
+    sampler = threaded_sampler(task, args, args.episodes)
     try:
         trajs = sampler.sample(policy.snapshot(), args.episodes, seed=args.seed,
                                deterministic=not args.sampled)

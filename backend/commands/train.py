@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from backend.cli import CommandError
-from backend.commands import ENVS_HELP, positive_int, settings_from
+from backend.commands import ENVS_HELP, positive_int, settings_from, threaded_sampler
 
 log = logging.getLogger(__name__)
 
@@ -151,7 +151,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from backend.learn.export import export_torchscript, save_policy
     from backend.learn.training import config_from_state, run_training
     from backend.sim import tasks
-    from backend.sim.sampler import batch_envs, make_sampler
+    from backend.sim.sampler import make_sampler
 
     resume_state = None
     if args.resume:
@@ -219,10 +219,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     def checkpoint(state: dict[str, Any]) -> None:
         _atomic_torch_save(state, run_dir / "checkpoint.pt")
 
-    threads = settings_from(args).sampler_threads
     sampler = (make_sampler(task, "serial") if args.sampler == "serial" else
-               make_sampler(task, "threaded", n_envs=batch_envs(
-                   threads, args.envs, getattr(cfg, "trajectories", None)), n_threads=threads))
+               threaded_sampler(task, args, getattr(cfg, "trajectories", None)))
     try:
         result = run_training(algo, cfg, task, demos, sampler, progress=progress,
                               checkpoint=checkpoint, resume_from=resume_state)
@@ -247,7 +245,6 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from backend.learn.export import PolicyFileError, load_any_policy
     from backend.learn.mjrl_import import MjrlImportError, UnsafePickleError
     from backend.sim import tasks
-    from backend.sim.sampler import batch_envs, make_sampler
 
     if args.episodes < 1:
         raise CommandError(f"--episodes must be >= 1, got {args.episodes}")
@@ -256,9 +253,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         policy = load_any_policy(args.policy, obs_dim=task.obs_dim, act_dim=task.act_dim)
     except (PolicyFileError, MjrlImportError, UnsafePickleError, OSError) as exc:
         raise CommandError(f"cannot load policy {args.policy}: {exc}") from exc
-    threads = settings_from(args).sampler_threads
-    sampler = make_sampler(task, "threaded", n_envs=batch_envs(threads, args.envs, args.episodes),
-                           n_threads=threads)
+    sampler = threaded_sampler(task, args, args.episodes)
     try:
         det = evaluate(policy, task, sampler, args.episodes, seed=args.seed)
         out: dict[str, Any] = {"success_rate": det.success_rate, "return_mean": det.return_mean,
