@@ -53,7 +53,9 @@ def test_snapshot_is_batch_invariant_and_matches_torch() -> None:
     noise = np.random.default_rng(2).normal(size=(37, 30))
     full = snap(obs, noise)
     for b in (1, 5, 16):
-        np.testing.assert_array_equal(snap(obs[:b], noise[:b]), full[:b])  # bitwise
+        for start in (0, 3, 20):  # rows at other offsets (and so other memory alignments) too
+            rows = slice(start, start + b)
+            np.testing.assert_array_equal(snap(obs[rows], noise[rows]), full[rows])  # bitwise
     np.testing.assert_allclose(snap(obs, None), policy.mean_action(obs), rtol=1e-12, atol=1e-12)
     std = np.exp(policy.log_std.detach().numpy())
     np.testing.assert_allclose(full, snap(obs, None) + std * noise, rtol=1e-12)

@@ -80,6 +80,31 @@ def test_observations_and_rewards_match_reference(task):
     assert truncated  # 200 steps reach every horizon (pen: 100)
 
 
+@pytest.mark.parametrize("task", task_names())
+def test_batched_rows_equal_single_simulation_values(task):
+    """The batched samplers compute observations and rewards from MDP rows of many
+    simulations at once; each row gives bitwise what observe()/reward() give for its own
+    simulation, whatever the batch (the same-seed guarantee of the samplers rests on it)."""
+    envs = [AdroitEnv(task) for _ in range(5)]
+    rng = np.random.default_rng(4)
+    for k, env in enumerate(envs):
+        env.reset(seed=k)
+        for _ in range(10 + 7 * k):  # different states, some in contact
+            env.step(rng.uniform(-1.0, 1.0, env.task.act_dim))
+    t = envs[0].task
+    rows = np.stack([t.mdp_row(env.sim.model, env.sim.data) for env in envs])
+    for env in envs:
+        assert env.task.mdp_size == rows.shape[1]
+    obs, rewards, goals = t.observe_rows(rows), *t.reward_rows(rows)
+    for j, env in enumerate(envs):
+        np.testing.assert_array_equal(obs[j], env.task.observe(env.sim.model, env.sim.data))
+        reward, goal = env.task.reward(env.sim.model, env.sim.data)
+        assert (rewards[j], goals[j]) == (reward, goal)
+    for start, stop in ((1, 4), (3, 5)):  # sub-batches at other offsets
+        np.testing.assert_array_equal(t.observe_rows(rows[start:stop]), obs[start:stop])
+        np.testing.assert_array_equal(t.reward_rows(rows[start:stop])[0], rewards[start:stop])
+
+
 def test_relocate_reward_sign_differs_from_gymnasium_bug():
     """gymnasium-robotics 1.4.2 adds +0.1·‖palm−obj‖; DAPG subtracts it."""
     ref = gym.make("AdroitHandRelocate-v1").unwrapped

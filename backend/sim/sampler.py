@@ -170,7 +170,8 @@ class ThreadedSampler(Sampler):
 
     Each stepper thread owns `n_envs / n_threads` simulations and runs a batch of episodes on
     them in lockstep: one policy call for its whole batch per control step, then `mj_step` on
-    each simulation (the GIL is released inside). Threads never wait for each other during a
+    each simulation (the GIL is released inside), then the observations and rewards of the
+    whole batch from the simulations' MDP rows (`Task.mdp_views`). Threads never wait for each other during a
     batch — a global barrier per control step would make both cores wait for the slower half
     — and take the next batch of episodes from a shared queue; the last episodes are split
     evenly so that the threads finish together. The calling thread is stepper 0.
@@ -265,32 +266,50 @@ class ThreadedSampler(Sampler):
 
     def _run_batch(self, policy: BatchPolicy, sims: list[Simulation], episodes: list[_Episode],
                    horizon: int, record_state: bool) -> list[Trajectory]:
+        # Per control step and simulation only the unavoidable work runs in Python: copy the
+        # state (if recorded), set the controls, step, copy the MDP views into the batch's
+        # rows. The policy, observations, rewards and the recording run once per step on the
+        # whole batch; each Python segment holds the GIL the other stepper threads wait for.
         task = self.task
         count = len(episodes)
-        obs = np.empty((count, task.obs_dim))
-        for j in range(count):
-            obs[j] = sims[j].reset(episodes[j].init_state)
-        noise = None if episodes[0].noise is None else np.empty((count, task.act_dim))
+        nq = task.model.nq
+        rows = np.empty((count, task.mdp_size))
+        envs = []
+        for j, (sim, ep) in enumerate(zip(sims, episodes, strict=True)):
+            task.set_state(sim.model, sim.data, ep.init_state)
+            views = task.mdp_views(sim.model, sim.data)
+            np.concatenate(views, out=rows[j])
+            envs.append((sim.model, sim.data, sim.data.ctrl, (sim.data.qpos, sim.data.qvel), views))
+        obs = task.observe_rows(rows)
+        noise = None if episodes[0].noise is None else np.stack([ep.noise for ep in episodes], axis=1)
+        observations = np.empty((horizon, count, task.obs_dim))
+        actions = np.empty((horizon, count, task.act_dim))
+        rewards = np.empty((horizon, count))
+        goals = np.empty((horizon, count), dtype=bool)
+        states = np.empty((horizon, count, nq + task.model.nv)) if record_state else None
         act_mean, act_rng = task.act_mean, task.act_rng
-        reward, observe = task.reward, task.observe
-        pairs = [(sim.model, sim.data, ep) for sim, ep in zip(sims, episodes, strict=True)]
         frame_skip = task.config.frame_skip
+        concatenate, step = np.concatenate, mujoco.mj_step
         for t in range(horizon):
-            if noise is not None:
-                for j, ep in enumerate(episodes):
-                    noise[j] = ep.noise[t]
-            actions = policy(obs, noise)
-            ctrl = act_mean + np.clip(actions, -1.0, 1.0) * act_rng
-            for j, (model, data, ep) in enumerate(pairs):
-                ep.observations[t] = obs[j]
-                ep.actions[t] = actions[j]
-                if record_state:
-                    ep.qpos[t] = data.qpos
-                    ep.qvel[t] = data.qvel
-                data.ctrl[:] = ctrl[j]
-                mujoco.mj_step(model, data, nstep=frame_skip)  # releases the GIL
-                ep.rewards[t], ep.goals[t] = reward(model, data)
-                obs[j] = observe(model, data)
+            observations[t] = obs
+            actions[t] = policy(obs, None if noise is None else noise[t])
+            ctrl = act_mean + np.clip(actions[t], -1.0, 1.0) * act_rng
+            for j, (model, data, data_ctrl, state_views, views) in enumerate(envs):
+                if states is not None:
+                    concatenate(state_views, out=states[t, j])
+                data_ctrl[:] = ctrl[j]
+                step(model, data, nstep=frame_skip)  # releases the GIL
+                concatenate(views, out=rows[j])
+            rewards[t], goals[t] = task.reward_rows(rows)
+            obs = task.observe_rows(rows)
+        for j, ep in enumerate(episodes):
+            ep.observations[:] = observations[:, j]
+            ep.actions[:] = actions[:, j]
+            ep.rewards[:] = rewards[:, j]
+            ep.goals[:] = goals[:, j]
+            if states is not None:
+                ep.qpos[:] = states[:, j, :nq]
+                ep.qvel[:] = states[:, j, nq:]
         return [self._finish(ep, obs[j].copy()) for j, ep in enumerate(episodes)]
 
     def close(self) -> None:
@@ -334,10 +353,11 @@ class ProcessSampler(Sampler):
     the result equals every other sampler's for the same seed.
 
     Why processes as well as threads: MuJoCo releases the GIL in mj_step, but each step
-    still hands the GIL over twice; on the 2-core machine contact-heavy relocate scales
-    1.68× with threads and 1.76× with processes. The policy (a picklable numpy snapshot)
-    is sent once per call and the trajectories come back pickled (~15 MB for 64 episodes,
-    tens of ms against seconds of physics).
+    still hands the GIL over twice, and a thread waits while another holds it; processes
+    never wait. On the 2-core machine the two are within a few percent of each other on
+    contact-heavy relocate (benchmarks/sampler.py reports both). The policy (a picklable
+    numpy snapshot) is sent once per call and the trajectories come back pickled (~15 MB
+    for 64 episodes, tens of ms against seconds of physics).
     """
 
     def __init__(self, task: Task, *, n_procs: int = 2,

@@ -10,6 +10,13 @@ A task object is stateless apart from cached ids: the per-episode randomisation 
 MjModel (body/site positions, as in mj_envs), so every simulation owns its own model copy
 (`Task.new_model()`). Registry: `default_config(name)`, `load(name, **overrides)`.
 
+Observations and rewards are computed from MDP rows: one row per simulation holding the MjData
+quantities they read (`Task.mdp_views`). A batched sampler copies those views into a (B, k)
+array and evaluates the formulas once per control step for its whole batch; `observe()` and
+`reward()` on one simulation use the same functions on a batch of one. Every formula works
+row by row (explicit 3-vector sums, per-row reductions), so a simulation's values do not
+depend on the batch it is in — the samplers' same-seed-same-trajectory guarantee needs that.
+
 Must not import torch, FastAPI or the store.
 """
 
@@ -70,13 +77,31 @@ def _euler2quat(euler: np.ndarray) -> np.ndarray:
     return np.array([cj * cc + sj * ss, cj * cs - sj * sc, -(cj * ss + sj * cc), cj * sc - sj * cs])
 
 
-def _mat2euler(mat: np.ndarray) -> np.ndarray:
-    """gymnasium-robotics' rotation matrix → euler convention (used by hammer's observation)."""
-    cy = np.sqrt(mat[2, 2] * mat[2, 2] + mat[1, 2] * mat[1, 2])
-    if cy > 4 * np.finfo(np.float64).eps:
-        return np.array([-np.arctan2(mat[1, 2], mat[2, 2]), -np.arctan2(-mat[0, 2], cy),
-                         -np.arctan2(mat[0, 1], mat[0, 0])])
-    return np.array([0.0, -np.arctan2(-mat[0, 2], cy), -np.arctan2(-mat[1, 0], mat[1, 1])])
+def _mat2euler_rows(mats: np.ndarray) -> np.ndarray:
+    """gymnasium-robotics' rotation matrix → euler convention (hammer's observation), for
+    (B, 9) row-major matrices → (B, 3)."""
+    m = mats.reshape(-1, 3, 3)
+    cy = np.sqrt(m[:, 2, 2] * m[:, 2, 2] + m[:, 1, 2] * m[:, 1, 2])
+    regular = cy > 4 * np.finfo(np.float64).eps
+    return np.stack([np.where(regular, -np.arctan2(m[:, 1, 2], m[:, 2, 2]), 0.0),
+                     -np.arctan2(-m[:, 0, 2], cy),
+                     np.where(regular, -np.arctan2(m[:, 0, 1], m[:, 0, 0]),
+                              -np.arctan2(-m[:, 1, 0], m[:, 1, 1]))], axis=1)
+
+
+def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of (B, 3) arrays, summed in a fixed order."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
+def _norm3(v: np.ndarray) -> np.ndarray:
+    """Row-wise Euclidean norms of a (B, 3) array."""
+    return np.sqrt(_dot3(v, v))
+
+
+def _where(condition: np.ndarray, value: float) -> np.ndarray:
+    """`value` where the condition holds, else 0 (a reward bonus per row)."""
+    return np.where(condition, value, 0.0)
 
 
 @dataclass(frozen=True)
@@ -119,6 +144,14 @@ class Task(ABC):
         self.init_qpos = self._base_model.qpos0.copy()
         self.init_qvel = np.zeros(self._base_model.nv)
         self._cache_ids(self._base_model)
+        # Where each MDP field lives in a row (`mdp_views` order), and the row length.
+        fields = self._mdp_fields(self._base_model, mujoco.MjData(self._base_model))
+        self._mdp_layout: dict[str, slice] = {}
+        start = 0
+        for name, view in fields.items():
+            self._mdp_layout[name] = slice(start, start + view.size)
+            start += view.size
+        self.mdp_size = start
 
     # ----------------------------------------------------------------- model
     def _load_model(self) -> mujoco.MjModel:
@@ -226,19 +259,51 @@ class Task(ABC):
 
     # ----------------------------------------------------------------- MDP
     @abstractmethod
-    def observe(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
-        """Observation, identical to gymnasium-robotics v1."""
+    def _mdp_fields(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        """The MjData quantities the observation and reward read, as named 1-D views."""
+
+    def mdp_views(self, model: mujoco.MjModel, data: mujoco.MjData) -> list[np.ndarray]:
+        """Views into `data` whose concatenation is the simulation's MDP row. They stay valid
+        as long as `data` lives (MuJoCo never reallocates its arrays), so a sampler takes
+        them once and copies them after every step."""
+        return list(self._mdp_fields(model, data).values())
+
+    def mdp_row(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+        """The simulation's current MDP row, shape (mdp_size,)."""
+        return np.concatenate(self.mdp_views(model, data))
+
+    def _columns(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        """The named fields of (B, mdp_size) rows, each (B, size)."""
+        return {name: rows[:, where] for name, where in self._mdp_layout.items()}
 
     @abstractmethod
+    def observe_rows(self, rows: np.ndarray) -> np.ndarray:
+        """Observations (B, obs_dim) of MDP rows (B, mdp_size), identical to gymnasium-robotics v1."""
+
+    @abstractmethod
+    def dense_reward_rows(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(DAPG dense rewards (B,), goal achieved on this step (B,) bool) of MDP rows."""
+
+    def reward_rows(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(rewards of the configured type (B,), goals (B,)) of MDP rows."""
+        dense, goal = self.dense_reward_rows(rows)
+        if self.config.reward_type == "sparse":
+            return np.where(goal, 10.0, -0.1), goal
+        return dense, goal
+
+    def observe(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+        """Observation of one simulation, identical to gymnasium-robotics v1."""
+        return self.observe_rows(self.mdp_row(model, data)[None])[0]
+
     def dense_reward(self, model: mujoco.MjModel, data: mujoco.MjData) -> tuple[float, bool]:
-        """(DAPG dense reward, goal achieved on this step)."""
+        """(DAPG dense reward, goal achieved on this step) of one simulation."""
+        reward, goal = self.dense_reward_rows(self.mdp_row(model, data)[None])
+        return float(reward[0]), bool(goal[0])
 
     def reward(self, model: mujoco.MjModel, data: mujoco.MjData) -> tuple[float, bool]:
-        """(reward of the configured type, goal achieved on this step)."""
-        dense, goal = self.dense_reward(model, data)
-        if self.config.reward_type == "sparse":
-            return (10.0 if goal else -0.1), goal
-        return dense, goal
+        """(reward of the configured type, goal achieved on this step) of one simulation."""
+        reward, goal = self.reward_rows(self.mdp_row(model, data)[None])
+        return float(reward[0]), bool(goal[0])
 
     def goals_from_observations(self, observations: np.ndarray) -> np.ndarray | None:
         """Per-step goal recomputed from recorded observations (T, obs_dim), or None where the
@@ -299,27 +364,26 @@ class Relocate(Task):
                 "obj_pos": model.body_pos[self.obj_body].copy(),
                 "target_pos": model.site_pos[self.target_site].copy()}
 
-    def observe(self, model, data):
-        qpos = data.qpos
-        obj = data.xpos[self.obj_body]
-        palm = data.site_xpos[self.grasp_site]
-        target = data.site_xpos[self.target_site]
-        return np.concatenate([qpos[:-6], palm - obj, palm - target, obj - target])
+    def _mdp_fields(self, model, data):
+        return {"qpos": data.qpos, "obj": data.xpos[self.obj_body],
+                "palm": data.site_xpos[self.grasp_site], "target": data.site_xpos[self.target_site]}
 
-    def dense_reward(self, model, data):
-        obj = data.xpos[self.obj_body]
-        palm = data.site_xpos[self.grasp_site]
-        target = data.site_xpos[self.target_site]
-        goal_distance = float(np.linalg.norm(obj - target))
-        reward = -0.1 * float(np.linalg.norm(palm - obj))  # take hand to object
-        if obj[2] > 0.04:  # object lifted off the table
-            reward += 1.0
-            reward += -0.5 * float(np.linalg.norm(palm - target))
-            reward += -0.5 * goal_distance
-        if goal_distance < 0.1:
-            reward += 10.0
-        if goal_distance < 0.05:
-            reward += 20.0
+    def observe_rows(self, rows):
+        c = self._columns(rows)
+        obj, palm, target = c["obj"], c["palm"], c["target"]
+        return np.concatenate([c["qpos"][:, :-6], palm - obj, palm - target, obj - target], axis=1)
+
+    def dense_reward_rows(self, rows):
+        c = self._columns(rows)
+        obj, palm, target = c["obj"], c["palm"], c["target"]
+        goal_distance = _norm3(obj - target)
+        reward = -0.1 * _norm3(palm - obj)  # take hand to object
+        lifted = obj[:, 2] > 0.04  # object lifted off the table
+        reward = reward + _where(lifted, 1.0)
+        reward = reward + np.where(lifted, -0.5 * _norm3(palm - target), 0.0)
+        reward = reward + np.where(lifted, -0.5 * goal_distance, 0.0)
+        reward = reward + _where(goal_distance < 0.1, 10.0)
+        reward = reward + _where(goal_distance < 0.05, 20.0)
         return reward, goal_distance < 0.1
 
     def target_position(self, model, data) -> np.ndarray:
@@ -361,28 +425,27 @@ class Door(Task):
         return {"qpos": data.qpos.copy(), "qvel": data.qvel.copy(),
                 "door_body_pos": model.body_pos[self.door_body].copy()}
 
-    def observe(self, model, data):
-        qpos = data.qpos
-        handle = data.site_xpos[self.handle_site]
-        palm = data.site_xpos[self.grasp_site]
-        door = qpos[self.hinge_qpos]
-        door_open = 1.0 if door > 1.0 else -1.0
-        return np.concatenate([qpos[1:-2], [qpos[-1]], [door], palm, handle, palm - handle,
-                               [door_open]])
+    def _mdp_fields(self, model, data):
+        return {"qpos": data.qpos, "qvel": data.qvel, "handle": data.site_xpos[self.handle_site],
+                "palm": data.site_xpos[self.grasp_site]}
 
-    def dense_reward(self, model, data):
-        handle = data.site_xpos[self.handle_site]
-        palm = data.site_xpos[self.grasp_site]
-        door = float(data.qpos[self.hinge_qpos])
-        reward = -0.1 * float(np.linalg.norm(palm - handle))
-        reward += -0.1 * (door - 1.57) * (door - 1.57)
-        reward += -1e-5 * float(np.sum(data.qvel * data.qvel))
-        if door > 0.2:
-            reward += 2
-        if door > 1.0:
-            reward += 8
-        if door > 1.35:
-            reward += 10
+    def observe_rows(self, rows):
+        c = self._columns(rows)
+        qpos, handle, palm = c["qpos"], c["handle"], c["palm"]
+        door = qpos[:, self.hinge_qpos:self.hinge_qpos + 1]
+        door_open = np.where(door > 1.0, 1.0, -1.0)
+        return np.concatenate([qpos[:, 1:-2], qpos[:, -1:], door, palm, handle, palm - handle,
+                               door_open], axis=1)
+
+    def dense_reward_rows(self, rows):
+        c = self._columns(rows)
+        door = c["qpos"][:, self.hinge_qpos]
+        reward = -0.1 * _norm3(c["palm"] - c["handle"])
+        reward = reward + -0.1 * (door - 1.57) * (door - 1.57)
+        reward = reward + -1e-5 * np.square(c["qvel"]).sum(axis=1)
+        reward = reward + _where(door > 0.2, 2.0)
+        reward = reward + _where(door > 1.0, 8.0)
+        reward = reward + _where(door > 1.35, 10.0)
         return reward, door >= 1.35
 
     def object_position(self, model, data):
@@ -426,32 +489,30 @@ class Hammer(Task):
         return {"qpos": data.qpos.copy(), "qvel": data.qvel.copy(),
                 "board_pos": model.body_pos[self.board_body].copy()}
 
-    def observe(self, model, data):
-        qp = data.qpos
-        qv = np.clip(data.qvel[-6:], -1.0, 1.0)
-        obj_rot = _mat2euler(data.xmat[self.obj_body].reshape(3, 3))
-        nail_impact = np.clip(data.sensordata[self.nail_sensor_adr], -1.0, 1.0)
-        return np.concatenate([qp[:-6], qv, data.site_xpos[self.grasp_site],
-                               data.xpos[self.obj_body], obj_rot,
-                               data.site_xpos[self.target_site], [nail_impact]])
+    def _mdp_fields(self, model, data):
+        adr = self.nail_sensor_adr
+        return {"qpos": data.qpos, "qvel": data.qvel, "palm": data.site_xpos[self.grasp_site],
+                "hammer": data.xpos[self.obj_body], "hammer_mat": data.xmat[self.obj_body],
+                "nail": data.site_xpos[self.target_site], "head": data.site_xpos[self.tool_site],
+                "goal": data.site_xpos[self.goal_site], "impact": data.sensordata[adr:adr + 1]}
 
-    def dense_reward(self, model, data):
-        hammer = data.xpos[self.obj_body]
-        palm = data.site_xpos[self.grasp_site]
-        head = data.site_xpos[self.tool_site]
-        nail = data.site_xpos[self.target_site]
-        goal = data.site_xpos[self.goal_site]
-        goal_distance = float(np.linalg.norm(nail - goal))
-        reward = -0.1 * float(np.linalg.norm(palm - hammer))  # take hand to hammer
-        reward -= float(np.linalg.norm(head - nail))  # take hammer head to nail
-        reward -= 10 * goal_distance  # make nail go inside
-        reward -= 1e-2 * float(np.linalg.norm(data.qvel))  # velocity penalty
-        if hammer[2] > 0.04 and head[2] > 0.04:
-            reward += 2
-        if goal_distance < 0.020:
-            reward += 25
-        if goal_distance < 0.010:
-            reward += 75
+    def observe_rows(self, rows):
+        c = self._columns(rows)
+        return np.concatenate([c["qpos"][:, :-6], np.clip(c["qvel"][:, -6:], -1.0, 1.0),
+                               c["palm"], c["hammer"], _mat2euler_rows(c["hammer_mat"]),
+                               c["nail"], np.clip(c["impact"], -1.0, 1.0)], axis=1)
+
+    def dense_reward_rows(self, rows):
+        c = self._columns(rows)
+        hammer, head, nail = c["hammer"], c["head"], c["nail"]
+        goal_distance = _norm3(nail - c["goal"])
+        reward = -0.1 * _norm3(c["palm"] - hammer)  # take hand to hammer
+        reward = reward - _norm3(head - nail)  # take hammer head to nail
+        reward = reward - 10 * goal_distance  # make nail go inside
+        reward = reward - 1e-2 * np.sqrt(np.square(c["qvel"]).sum(axis=1))  # velocity penalty
+        reward = reward + _where((hammer[:, 2] > 0.04) & (head[:, 2] > 0.04), 2.0)
+        reward = reward + _where(goal_distance < 0.020, 25.0)
+        reward = reward + _where(goal_distance < 0.010, 75.0)
         return reward, goal_distance < 0.01
 
 
@@ -491,31 +552,35 @@ class Pen(Task):
         return {"qpos": data.qpos.copy(), "qvel": data.qvel.copy(),
                 "desired_orien": model.body_quat[self.target_body].copy()}
 
-    def _orientations(self, data):
-        obj_orien = (data.site_xpos[self.obj_top] - data.site_xpos[self.obj_bottom]) / self.pen_length
-        desired = (data.site_xpos[self.tar_top] - data.site_xpos[self.tar_bottom]) / self.tar_length
+    def _mdp_fields(self, model, data):
+        site = data.site_xpos
+        return {"qpos": data.qpos, "qvel": data.qvel, "obj": data.xpos[self.obj_body],
+                "ball": site[self.eps_ball_site], "obj_top": site[self.obj_top],
+                "obj_bottom": site[self.obj_bottom], "tar_top": site[self.tar_top],
+                "tar_bottom": site[self.tar_bottom]}
+
+    def _orientations(self, c: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        obj_orien = (c["obj_top"] - c["obj_bottom"]) / self.pen_length
+        desired = (c["tar_top"] - c["tar_bottom"]) / self.tar_length
         return obj_orien, desired
 
-    def observe(self, model, data):
-        obj_pos = data.xpos[self.obj_body]
-        desired_pos = data.site_xpos[self.eps_ball_site]
-        obj_orien, desired = self._orientations(data)
-        return np.concatenate([data.qpos[:-6], obj_pos, data.qvel[-6:], obj_orien, desired,
-                               obj_pos - desired_pos, obj_orien - desired])
+    def observe_rows(self, rows):
+        c = self._columns(rows)
+        obj_orien, desired = self._orientations(c)
+        return np.concatenate([c["qpos"][:, :-6], c["obj"], c["qvel"][:, -6:], obj_orien, desired,
+                               c["obj"] - c["ball"], obj_orien - desired], axis=1)
 
-    def dense_reward(self, model, data):
-        obj_pos = data.xpos[self.obj_body]
-        goal_distance = float(np.linalg.norm(obj_pos - data.site_xpos[self.eps_ball_site]))
-        obj_orien, desired = self._orientations(data)
-        similarity = float(np.dot(obj_orien, desired))
+    def dense_reward_rows(self, rows):
+        c = self._columns(rows)
+        obj = c["obj"]
+        goal_distance = _norm3(obj - c["ball"])
+        similarity = _dot3(*self._orientations(c))
+        near = goal_distance < 0.075
         reward = -goal_distance + similarity
-        if goal_distance < 0.075 and similarity > 0.9:
-            reward += 10
-        if goal_distance < 0.075 and similarity > 0.95:
-            reward += 50
-        if obj_pos[2] < 0.075:  # dropped the pen
-            reward -= 5
-        return reward, goal_distance < 0.075 and similarity > 0.95
+        reward = reward + _where(near & (similarity > 0.9), 10.0)
+        reward = reward + _where(near & (similarity > 0.95), 50.0)
+        reward = reward - _where(obj[:, 2] < 0.075, 5.0)  # dropped the pen
+        return reward, near & (similarity > 0.95)
 
     def goals_from_observations(self, observations):
         distance = np.linalg.norm(observations[:, 39:42], axis=1)
