@@ -72,10 +72,24 @@ def test_initial_states_and_errors():
         def broken(obs, noise):
             return np.full((obs.shape[0], task.act_dim + 1), 0.0)
 
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match=r"shape \(1, 29\) for 1 observations"):
             sampler.sample(broken, 2, seed=0)
         # The pool still works after a failed call.
         assert len(sampler.sample(policy, 1, seed=0)) == 1
+
+
+def test_policy_output_shape_is_checked():
+    task = load("door", horizon=3)
+
+    def one_row(obs, noise):  # would broadcast to every simulation of the batch
+        return np.zeros((1, task.act_dim))
+
+    expected = r"shape \(1, 28\) for 2 observations; expected \(2, 28\)"
+    with ThreadedSampler(task, n_envs=2, n_threads=1) as sampler, \
+            pytest.raises(ValueError, match=expected):
+        sampler.sample(one_row, 2, seed=0)
+    with pytest.raises(ValueError, match=r"shape \(28,\)"):
+        SerialSampler(task).sample(lambda obs, noise: np.zeros(task.act_dim), 1, seed=0)
 
 
 def test_default_batch_is_per_thread_and_capped_by_the_work():

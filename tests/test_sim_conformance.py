@@ -81,15 +81,16 @@ def test_observations_and_rewards_match_reference(task):
 
 
 @pytest.mark.parametrize("task", task_names())
-def test_batched_rows_equal_single_simulation_values(task):
+@pytest.mark.parametrize("reward_type", ["dense", "sparse"])
+def test_batched_rows_equal_single_simulation_values(task, reward_type):
     """The batched samplers compute observations and rewards from MDP rows of many
     simulations at once; each row gives bitwise what observe()/reward() give for its own
     simulation, whatever the batch (the same-seed guarantee of the samplers rests on it)."""
-    envs = [AdroitEnv(task) for _ in range(5)]
+    envs = [AdroitEnv(task, reward_type=reward_type) for _ in range(9)]  # > 8 per thread
     rng = np.random.default_rng(4)
     for k, env in enumerate(envs):
         env.reset(seed=k)
-        for _ in range(10 + 7 * k):  # different states, some in contact
+        for _ in range(10 + 5 * k):  # different states, some in contact
             env.step(rng.uniform(-1.0, 1.0, env.task.act_dim))
     t = envs[0].task
     rows = np.stack([t.mdp_row(env.sim.model, env.sim.data) for env in envs])
@@ -100,9 +101,11 @@ def test_batched_rows_equal_single_simulation_values(task):
         np.testing.assert_array_equal(obs[j], env.task.observe(env.sim.model, env.sim.data))
         reward, goal = env.task.reward(env.sim.model, env.sim.data)
         assert (rewards[j], goals[j]) == (reward, goal)
-    for start, stop in ((1, 4), (3, 5)):  # sub-batches at other offsets
+    for start, stop in ((1, 4), (3, 9), (8, 9)):  # sub-batches at other offsets
         np.testing.assert_array_equal(t.observe_rows(rows[start:stop]), obs[start:stop])
-        np.testing.assert_array_equal(t.reward_rows(rows[start:stop])[0], rewards[start:stop])
+        sub_rewards, sub_goals = t.reward_rows(rows[start:stop])
+        np.testing.assert_array_equal(sub_rewards, rewards[start:stop])
+        np.testing.assert_array_equal(sub_goals, goals[start:stop])
 
 
 def test_relocate_reward_sign_differs_from_gymnasium_bug():

@@ -28,9 +28,10 @@ def _rowwise_linear(x: np.ndarray, weight: np.ndarray, bias: np.ndarray) -> np.n
     # (B, in) × (out, in) → (B, out), each output a dot product of one row with one weight
     # row. Not BLAS (`x @ weight.T`), whose blocking depends on the batch size and changes the
     # last bits; einsum without `optimize` runs numpy's own sum-of-products loop, the same
-    # for every row whatever the batch (tests/test_networks.py checks it), and costs a
-    # quarter of a broadcast multiply-and-sum (5 against 19 µs for 8 rows of 39 → 32).
-    return np.einsum("bi,oi->bo", x, weight) + bias
+    # for every C-ordered row whatever the batch (tests/test_learn_networks.py checks it),
+    # and costs a quarter of a broadcast multiply-and-sum (5 against 19 µs for 8 rows of
+    # 39 → 32). A Fortran-ordered input takes another loop, hence ascontiguousarray.
+    return np.einsum("bi,oi->bo", np.ascontiguousarray(x), weight) + bias
 
 
 class PolicySnapshot:

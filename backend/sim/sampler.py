@@ -54,6 +54,18 @@ class BatchPolicy(Protocol):
     def __call__(self, observations: np.ndarray, noise: np.ndarray | None) -> np.ndarray: ...
 
 
+def _actions(policy: BatchPolicy, observations: np.ndarray, noise: np.ndarray | None,
+             act_dim: int) -> np.ndarray:
+    """The policy's actions for a batch, refused by shape unless (B, act_dim): numpy would
+    otherwise broadcast one row to the whole batch."""
+    actions = np.asarray(policy(observations, noise))
+    if actions.shape != (observations.shape[0], act_dim):
+        raise ValueError(f"policy returned actions of shape {actions.shape} for "
+                         f"{observations.shape[0]} observations; expected "
+                         f"{(observations.shape[0], act_dim)}")
+    return actions
+
+
 def episode_streams(seed: int, episode: int) -> tuple[np.random.Generator, np.random.Generator]:
     """The (layout, noise) generators of episode `episode` of a call seeded `seed`."""
     layout, noise = np.random.SeedSequence([int(seed), int(episode)]).spawn(2)
@@ -152,7 +164,7 @@ class SerialSampler(Sampler):
             obs = sim.reset(ep.init_state)
             for t in range(horizon):
                 noise = None if ep.noise is None else ep.noise[t:t + 1]
-                action = policy(obs[None], noise)[0]
+                action = _actions(policy, obs[None], noise, task.act_dim)[0]
                 ep.observations[t] = obs
                 ep.actions[t] = action
                 if record_state:
@@ -171,10 +183,11 @@ class ThreadedSampler(Sampler):
     Each stepper thread owns `n_envs / n_threads` simulations and runs a batch of episodes on
     them in lockstep: one policy call for its whole batch per control step, then `mj_step` on
     each simulation (the GIL is released inside), then the observations and rewards of the
-    whole batch from the simulations' MDP rows (`Task.mdp_views`). Threads never wait for each other during a
-    batch — a global barrier per control step would make both cores wait for the slower half
-    — and take the next batch of episodes from a shared queue; the last episodes are split
-    evenly so that the threads finish together. The calling thread is stepper 0.
+    whole batch from the simulations' MDP rows (`Task.mdp_views`). Threads never wait for
+    each other during a batch — a global barrier per control step would make both cores
+    wait for the slower half — and take the next batch of episodes from a shared queue; the
+    last episodes are split evenly so that the threads finish together. The calling thread
+    is stepper 0.
     """
 
     def __init__(self, task: Task, *, n_envs: int | None = None, n_threads: int = 2,
@@ -292,7 +305,7 @@ class ThreadedSampler(Sampler):
         concatenate, step = np.concatenate, mujoco.mj_step
         for t in range(horizon):
             observations[t] = obs
-            actions[t] = policy(obs, None if noise is None else noise[t])
+            actions[t] = _actions(policy, obs, None if noise is None else noise[t], task.act_dim)
             ctrl = act_mean + np.clip(actions[t], -1.0, 1.0) * act_rng
             for j, (model, data, data_ctrl, state_views, views) in enumerate(envs):
                 if states is not None:
@@ -354,8 +367,9 @@ class ProcessSampler(Sampler):
 
     Why processes as well as threads: MuJoCo releases the GIL in mj_step, but each step
     still hands the GIL over twice, and a thread waits while another holds it; processes
-    never wait. On the 2-core machine the two are within a few percent of each other on
-    contact-heavy relocate (benchmarks/sampler.py reports both). The policy (a picklable
+    never wait. On the 2-core machine neither wins every time on contact-heavy relocate:
+    0.857 / 0.870 / 0.880 of the physics ceiling with threads and 0.892 / 0.882 / 0.822
+    with processes in three runs of benchmarks/sampler.py. The policy (a picklable
     numpy snapshot) is sent once per call and the trajectories come back pickled (~15 MB
     for 64 episodes, tens of ms against seconds of physics).
     """
