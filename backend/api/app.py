@@ -14,7 +14,7 @@ from fastapi import FastAPI
 
 from backend.api import errors
 from backend.api.limits import MULTIPART_SLACK_BYTES, BodyLimitMiddleware
-from backend.api.routes import access, demos, docs, health, pages, policies, runs
+from backend.api.routes import access, demos, docs, health, pages, policies, runs, workers
 from backend.api.routes import studio as studio_routes
 from backend.core.config import Settings
 from backend.store import Store
@@ -60,6 +60,7 @@ def create_app(settings: Settings | None = None, *, worker_pool: Any | None = No
     app = FastAPI(title="DexStudio", version="0.1.0", description=API_DESCRIPTION,
                   lifespan=lifespan, docs_url=None, redoc_url=None, openapi_url=None)
     app.state.settings = settings
+    app.state.worker_pool = worker_pool
     errors.install(app)
     # Oversize and unauthenticated uploads are refused before their body is read.
     app.add_middleware(BodyLimitMiddleware, max_bytes=int(settings.max_upload_mb * 1024 * 1024)
@@ -70,6 +71,7 @@ def create_app(settings: Settings | None = None, *, worker_pool: Any | None = No
     app.include_router(demos.router)
     app.include_router(runs.router)
     app.include_router(policies.router)
+    app.include_router(workers.router)
     app.include_router(pages.router)
     app.include_router(studio_routes.router)
     return app

@@ -107,10 +107,37 @@
     demoInfo = { total: summary.total, tasks: tasks.length, success: ratio(totalSuccess, summary.total, totalUnknown) };
   }
 
+  function workerState(w) {
+    if (w.state === "running") return "running";
+    const next = w.next_start_in_s === null ? "" : ` (next start in ${Math.ceil(w.next_start_in_s)} s)`;
+    return `${w.state}${next}`;
+  }
+
+  // The workers `dexstudio serve` supervises; one that keeps dying at start is called out,
+  // with what it last wrote to stderr, so nobody waits on a queue that nothing consumes.
+  function drawWorkers(pool) {
+    $("#workers-panel").hidden = !pool.supervised;
+    if (!pool.supervised) return;
+    const head = el("thead", {}, el("tr", {}, ["Worker", "PID", "State", "Restarts",
+      "Last exit", "Last error"].map((h) => el("th", {}, h))));
+    const rows = pool.workers.map((w) => el("tr", { dataset: { workerState: w.state } },
+      el("td", {}, `#${w.index}`), el("td", {}, w.pid === null ? "—" : String(w.pid)),
+      el("td", {}, el("span", { class: `badge status-${w.state === "running" ? "running" : "failed"}` }, workerState(w))),
+      el("td", { class: "num" }, num(w.restarts)),
+      el("td", {}, w.last_exit_code === null ? "—" : String(w.last_exit_code)),
+      el("td", {}, el("code", {}, w.last_error.length ? w.last_error[w.last_error.length - 1] : ""))));
+    clear($("#workers"), head, el("tbody", {}, rows));
+    const failing = pool.workers.filter((w) => w.state === "failing");
+    const alert = $("#workers-alert");
+    alert.hidden = failing.length === 0;
+    alert.textContent = failing.length ? `${failing.length} local worker(s) keep failing at start: queued runs will not start until this is fixed. Last error: ${failing[0].last_error.slice(-1)[0] || "(no output)"}` : "";
+  }
+
   async function loadRuns() {
-    const [running, queued, recent] = await Promise.all([
+    const [running, queued, recent, pool] = await Promise.all([
       api("/api/runs?status=running&limit=100"), api("/api/runs?status=queued&limit=100"),
-      api("/api/runs?limit=10")]);
+      api("/api/runs?limit=10"), api("/api/workers")]);
+    drawWorkers(pool);
     const active = [...running.runs, ...queued.runs];
     runTable($("#active-runs"), active, "No run is queued or running.");
     runTable($("#recent-runs"), recent.runs, "No runs yet.");
