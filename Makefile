@@ -13,11 +13,13 @@ TORCH := torch==2.13.0
 # build-time ones (setuptools in pip's isolated build) included.
 PIN := -c constraints.txt --build-constraint constraints.txt
 
-.PHONY: run test lint bench install install-dev clean-venv help constraints
+.PHONY: run test test-fast wheel lint bench install install-dev clean-venv help constraints
 
 help:
 	@echo "make run    - install what is missing, then serve http://127.0.0.1:8000 with local workers"
 	@echo "make test   - install what is missing (incl. dev tools, Ray, Chromium), then run all tests"
+	@echo "make test-fast - the tests without browser, Ray, server subprocesses or slow ones (edit loop)"
+	@echo "make wheel  - build dist/dexstudio-*.whl (pages, studio and npm assets inside)"
 	@echo "make lint   - ruff"
 	@echo "make bench  - run the benchmarks (slow; prints one JSON line each)"
 	@echo "make constraints - rewrite constraints.txt from the venv (after upgrading packages in it)"
@@ -56,6 +58,14 @@ run: install
 
 test: install-dev
 	$(VENV)/bin/pytest -q
+
+# The edit loop: everything in-process (no Chromium, Ray head, server/worker/CLI subprocesses).
+test-fast: $(STAMPS)/venv-dev $(STAMPS)/npm
+	$(VENV)/bin/pytest -q -m "not browser and not ray and not server and not slow"
+
+wheel: $(STAMPS)/venv $(STAMPS)/npm
+	rm -rf build  # setuptools' staging folder: stale files in it would go into the wheel
+	$(PIP) wheel --no-deps --no-build-isolation --quiet -w dist .
 
 # Rewrites the pins from the venv as it is (no install first: that would put the old pins
 # back). Upgrade in the venv, `make constraints`, then `make test`, then commit both.

@@ -28,7 +28,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from backend.api.app import create_app
-from backend.core.config import REPO_ROOT, Settings
+from backend.core.config import FRONTEND_DIR, Settings
 from backend.store import Store
 from backend.store.transfer import import_demos
 from tests.conftest import DOOR_DEMOS, require_shared
@@ -208,7 +208,7 @@ def test_path_traversal_is_refused_on_every_file_route(live):
     secret = folder / f"secret-{uuid.uuid4().hex}.txt"
     marker = secrets.token_hex(16)
     secret.write_text(marker)
-    static = REPO_ROOT / "frontend" / "static"
+    static = FRONTEND_DIR / "static"
     up = os.path.relpath(secret, static)  # ../../../…/secret-….txt
     pyproject = "..%2f..%2fpyproject.toml"
     bases = ["/static/", "/static/swagger/", "/static/mediapipe/", "/static/vendor/", "/studio/",

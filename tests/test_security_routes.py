@@ -95,6 +95,7 @@ ROUTES: dict[tuple[str, str], Rule] = {
     ("GET", "/api/runs/{run_id}/reward-map"): api("researcher", 404),  # BC has no reward map
     ("GET", "/api/policies"): api("researcher"),
     ("GET", "/api/policies/{run_id}/download"): api("researcher"),
+    ("GET", "/api/workers"): api("researcher"),
     ("GET", "/"): page("researcher"),
     ("GET", "/demos"): page("researcher"),
     ("GET", "/demos/{demo_id}"): page("researcher"),
@@ -160,7 +161,8 @@ def env(tmp_path_factory):
     from tests.helpers.runs import finished_bc_run
 
     db = tmp_path_factory.mktemp("roles") / "roles.sqlite"
-    settings = Settings(db=db, auth=True, workers=0)
+    # Sessions live until the module ends: no test may lose one to the idle reaper on a slow day.
+    settings = Settings(db=db, auth=True, workers=0, studio_idle_timeout_s=86_400)
     store = Store.open(db)
     import_demos(store, require_shared(DOOR_DEMOS).read_bytes(), "dapg", "door",
                  demonstrator="dapg-human")

@@ -7,12 +7,30 @@ unless absolute.
 
 from __future__ import annotations
 
+import importlib.util
+import os
 from pathlib import Path
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+
+def frontend_dir() -> Path:
+    """Where the browser assets are: `DEXSTUDIO_FRONTEND` if set, else the installed
+    `dexstudio_frontend` package (the repository's `frontend/` folder, shipped in the wheel
+    with its npm assets; an editable install maps it onto the checkout)."""
+    override = os.environ.get("DEXSTUDIO_FRONTEND")
+    if override:
+        return Path(override).resolve()
+    spec = importlib.util.find_spec("dexstudio_frontend")
+    if spec is None or not spec.submodule_search_locations:
+        raise RuntimeError("the dexstudio_frontend package is not installed; reinstall "
+                           "dexstudio or set DEXSTUDIO_FRONTEND to a frontend/ folder")
+    return Path(next(iter(spec.submodule_search_locations))).resolve()
+
+
+#: Resolved once per process: pages, the studio and the docs read their files from here.
+FRONTEND_DIR = frontend_dir()
 
 
 class Settings(BaseSettings):
@@ -46,6 +64,12 @@ class Settings(BaseSettings):
                                      description="Concurrent studio sessions allowed.")
     max_queued_runs_per_token: int = Field(default=32, ge=1, le=10_000,
                                            description="Queued runs one token may have at once.")
+    studio_idle_timeout_s: float = Field(
+        default=30.0, gt=0, le=86_400,
+        description="A studio session with no page or keypoint socket attached for this long "
+                    "is closed and its unsaved episode dropped.")
+    studio_reap_period_s: float = Field(default=2.0, gt=0, le=3600,
+                                        description="How often idle studio sessions are looked for.")
     keypoint_rate_limit_hz: float = Field(default=240.0, gt=0, le=10_000,
                                           description="Keypoint messages per second per session.")
     busy_timeout_s: float = Field(

@@ -148,7 +148,7 @@ class StudioServer:
         self.viser: viser.ViserServer | None = None
 
     # ------------------------------------------------------------ lifecycle
-    def start(self) -> None:
+    def start(self, *, reap_period_s: float = 2.0) -> None:
         # verbose=False: viser would print its banner and per-connection lines with rich.
         self.viser = viser.ViserServer(host="127.0.0.1", port=self.requested_port, verbose=False)
         # A view of the table from the demonstrator's side; no share button (it would call
@@ -159,7 +159,7 @@ class StudioServer:
                                        show_share_button=False)
         self.viser.on_client_connect(self._on_connect)
         self.viser.on_client_disconnect(self._on_disconnect)
-        self.sessions.start_reaper()
+        self.sessions.start_reaper(reap_period_s)
         log.info("viser studio scene server on 127.0.0.1:%d (relayed at /viser/)", self.port)
 
     def stop(self) -> None:

@@ -23,12 +23,11 @@ from fastapi import APIRouter, HTTPException, Request, Response, status
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
 
 from backend.api.auth import resolve
-from backend.core.config import REPO_ROOT
+from backend.core.config import FRONTEND_DIR
 from backend.store.tokens import role_rank
 
-FRONTEND = REPO_ROOT / "frontend"
-DASHBOARD = FRONTEND / "dashboard"
-STATIC = FRONTEND / "static"
+DASHBOARD = FRONTEND_DIR / "dashboard"
+STATIC = FRONTEND_DIR / "static"
 PAGE_ROLE = "researcher"
 
 #: Scripts and styles from this server only; plotly sets inline styles and renders

@@ -44,7 +44,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.websockets import WebSocketDisconnect
 
 from backend.api.auth import Principal, require, websocket_principal
-from backend.core.config import REPO_ROOT, Settings
+from backend.core.config import FRONTEND_DIR, Settings
 from backend.retarget import keypoints as K
 from backend.store.db import SQLITE_INT_MAX
 
@@ -52,8 +52,8 @@ log = logging.getLogger(__name__)
 
 router = APIRouter(tags=["studio"])
 
-FRONTEND = REPO_ROOT / "frontend" / "studio"
-MEDIAPIPE = REPO_ROOT / "frontend" / "node_modules" / "@mediapipe" / "hands"
+FRONTEND = FRONTEND_DIR / "studio"
+MEDIAPIPE = FRONTEND_DIR / "node_modules" / "@mediapipe" / "hands"
 STUDIO_ASSETS = {"studio.js": "application/javascript", "studio.css": "text/css"}
 MAX_MESSAGE_BYTES = 64 * 1024
 PROTOCOL_VERSION = 1
@@ -81,8 +81,9 @@ def start_studio(app: FastAPI) -> None:
 
     settings: Settings = app.state.settings
     studio = StudioServer(app.state.store, viser_port=settings.viser_port,
-                          max_sessions=settings.max_studio_sessions)
-    studio.start()
+                          max_sessions=settings.max_studio_sessions,
+                          idle_timeout_s=settings.studio_idle_timeout_s)
+    studio.start(reap_period_s=settings.studio_reap_period_s)
     app.state.studio = studio
 
 
@@ -357,7 +358,8 @@ def create_session(body: SessionCreate, request: Request, principal: Demonstrato
                    ) -> SessionPublic:
     """A new session with its own simulation, retargeter and recorder. Open
     `viser_url` (with `&websocket=` set to this server's `/viser/ws/{id}`) to see it and
-    stream keypoints to `keypoint_ws`. Sessions without any client for 30 s are closed."""
+    stream keypoints to `keypoint_ws`. Sessions without any client for
+    `DEXSTUDIO_STUDIO_IDLE_TIMEOUT_S` (default 30 s) are closed."""
     from backend.studio.server import SessionLimitError
     from backend.studio.session import SessionError, SessionSettings
 
