@@ -146,3 +146,43 @@ def test_readme_curl_and_python_examples_work(server, tmp_path):
         outputs.append(proc.stdout)
     assert "torch.Size([1, 30])" in outputs[1] and "relocate torch.Size([1, 30])" in outputs[2]
     assert outputs[0].split()[0] == "3"
+
+
+# ====================================================================== quickstart
+QUICKSTART = "## Quickstart: researchers"
+
+
+def quickstart_commands() -> list[str]:
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    start = text.index(QUICKSTART)
+    end = text.find("\n## ", start + len(QUICKSTART))
+    [block] = re.findall(r"```sh\n(.*?)```", text[start:end], flags=re.S)
+    return [line.split("  #")[0].strip() for line in block.splitlines()
+            if line.strip().startswith("dexstudio ")]
+
+
+@pytest.mark.server
+def test_the_researcher_quickstart_works_with_only_the_repository(tmp_path):
+    """The quickstart's commands, as written, in a folder holding nothing but the repository's
+    `assets/` (no ../shared data): demos through the retargeter, a recording retargeted, BC
+    trained and its policy evaluated."""
+    commands = quickstart_commands()
+    assert [c.split()[1] for c in commands] == ["demonstrate", "retarget", "demos", "train",
+                                                 "eval"]
+    (tmp_path / "assets").symlink_to(REPO / "assets")
+    env = {**os.environ, "DEXSTUDIO_DB": str(tmp_path / "db" / "dexstudio.sqlite"),
+           "PATH": f"{os.path.dirname(sys.executable)}:{os.environ.get('PATH', '')}",
+           "DEXSTUDIO_SHARED": "/nonexistent"}
+    outputs = []
+    for command in commands:
+        proc = subprocess.run(["bash", "-c", command], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, f"{command}\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}"
+        outputs.append(proc.stdout)
+    demonstrate, retarget = (json.loads(o.strip().splitlines()[-1]) for o in outputs[:2])
+    assert demonstrate["episodes"] == 3 and len(demonstrate["ids"]) == 3
+    assert retarget["steps"] == 200
+    assert outputs[2].count("relocate") >= 4  # demos list: the 3 synthetic demos and the retarget
+    assert (tmp_path / "runs" / "bc-relocate" / "policy.pt").is_file()
+    evaluation = json.loads(outputs[4].strip().splitlines()[-1])
+    assert 0.0 <= evaluation["success_rate"] <= 1.0 and evaluation["episodes"] == 10

@@ -52,6 +52,10 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                    help="name stored with the demos and its calibration (default synthetic-SEED)")
     p.add_argument("--steps", type=int, default=None, help="steps per episode (default: horizon)")
     p.add_argument("--tag", action="append", default=[], help="tag to add (repeatable)")
+    p.add_argument("--keypoints-out", type=Path, default=None, metavar="DIR",
+                   help="also write each episode's tracker frames (with its init_state) to "
+                        "DIR/<task>-<demonstrator>-<episode>.jsonl, a recording `dexstudio "
+                        "retarget` reads back")
     p.set_defaults(func=cmd_demonstrate)
 
     p = subparsers.add_parser("retarget", parents=[common],
@@ -104,6 +108,7 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
     from backend.retarget.calibration import HandCalibration, calibrate
     from backend.retarget.pso import PSOConfig
     from backend.retarget.retargeter import OnlineRetargeter, RetargetConfig, run_episode
+    from backend.retarget.sources import write_jsonl
     from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator
     from backend.sim.env import Simulation
     from backend.sim.sampler import episode_streams
@@ -121,6 +126,11 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
         raise CommandError(str(exc)) from exc
     name = args.demonstrator or f"synthetic-{args.seed}"
     steps = args.steps or task.config.horizon
+    if args.keypoints_out is not None:
+        try:
+            args.keypoints_out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise CommandError(f"--keypoints-out {args.keypoints_out}: {exc}") from exc
     demonstrator = SyntheticDemonstrator(task, config=synthetic, seed=args.seed)
     store = _open_store(args)
     stored = store.demonstrators.get_calibration(name)
@@ -145,6 +155,9 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
             layout_rng, _ = episode_streams(args.seed, episode)
             state = task.sample_initial_state(layout_rng)
             frames = demonstrator.episode(state, steps=steps, seed=args.seed * 100_003 + episode)
+            if args.keypoints_out is not None:
+                write_jsonl(args.keypoints_out / f"{task.name}-{name}-{episode}.jsonl", frames,
+                            init_state=state)
             traj, stats = run_episode(retargeter, frames, state)
             successes += int(stats.success)
             step_ms.append(stats.mean_step_ms)
