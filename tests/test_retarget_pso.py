@@ -139,3 +139,45 @@ def test_particle_evaluation_equals_simulating_a_full_copy(at_the_ball):
             rt.control.apply(sim, action)
     finally:
         pso.close()
+
+
+def test_concurrent_pso_sessions_get_exactly_the_results_they_get_alone(at_the_ball):
+    """pyswarms draws from numpy's process-global generator: two studio sessions refining at
+    once in their own threads must not perturb each other's swarms."""
+    import threading
+
+    task, sim, rt, frames = at_the_ball
+    action, _ = rt.step(frames[0])
+    q_target = rt.q_target.copy()
+    state = sim.get_state()
+
+    def refinements(seed: int, out: list, barrier: threading.Barrier | None = None) -> None:
+        own = Simulation(task)
+        own.reset(state)
+        pso = GraspPSO(task, own, rt.control, PSOConfig(seed=seed, threads=1))
+        try:
+            if barrier is not None:
+                barrier.wait()
+            for _ in range(8):
+                result = pso.refine(own, q_target, action)
+                out.append((result.energy, result.action.copy()))
+        finally:
+            pso.close()
+
+    alone = {}
+    for seed in (3, 4):
+        alone[seed] = []
+        refinements(seed, alone[seed])
+    together = {3: [], 4: []}
+    barrier = threading.Barrier(2)
+    threads = [threading.Thread(target=refinements, args=(seed, together[seed], barrier))
+               for seed in (3, 4)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=300)
+    for seed in (3, 4):
+        assert len(together[seed]) == 8
+        for (e_alone, a_alone), (e_both, a_both) in zip(alone[seed], together[seed], strict=True):
+            assert e_both == e_alone
+            np.testing.assert_array_equal(a_both, a_alone)

@@ -35,7 +35,11 @@ what kept the second thread from paying off (evaluation 8.2 → 5.6 ms per 16 pa
 
 pyswarms is configured not to write `report.log` and not to touch the root logger, and runs
 without its progress bar; its randomness comes from numpy's global generator, which is seeded
-per call from this object's own generator and restored.
+per call from this object's own generator and restored. That seed → optimise → restore is one
+critical section for the whole process (`_GLOBAL_RNG`): studio sessions refine in threads of
+their own, and without it one session's swarm drew from another's seeding. Each session's
+refinement is thereby exactly what it is alone; sessions take turns for the ~20 ms of a
+refine, which already keeps both cores busy with its particle threads.
 
 Must not import torch, FastAPI or the store.
 """
@@ -63,6 +67,9 @@ from backend.sim.env import Simulation
 from backend.sim.tasks import Task
 
 log = logging.getLogger(__name__)
+
+#: Guards numpy's process-global generator, which pyswarms draws from (see the docstring).
+_GLOBAL_RNG = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -538,13 +545,15 @@ class GraspPSO:
             init[1] = self._previous  # last step's refinement, carried over
         opt = self._optimizer
         opt.init_pos = np.clip(init, -1.0, 1.0)
-        global_state = np.random.get_state()
-        np.random.seed(int(self._rng.integers(2**32)))
-        try:
-            opt.reset()
-            opt.optimize(objective, iters=cfg.iterations, verbose=False)
-        finally:
-            np.random.set_state(global_state)
+        seed = int(self._rng.integers(2**32))
+        with _GLOBAL_RNG:
+            global_state = np.random.get_state()
+            np.random.seed(seed)
+            try:
+                opt.reset()
+                opt.optimize(objective, iters=cfg.iterations, verbose=False)
+            finally:
+                np.random.set_state(global_state)
         self._previous = best["offset"].copy()
         offset = np.zeros(action.shape[0])
         offset[self.searched] = best["offset"] * self.radius
