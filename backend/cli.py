@@ -13,6 +13,8 @@ import logging
 import sys
 from collections.abc import Sequence
 
+from backend.commands import CommandError
+
 # Each module defines `register(subparsers, common)`; order = order in `--help`.
 COMMAND_MODULES = (
     "backend.commands.serve",
@@ -24,10 +26,6 @@ COMMAND_MODULES = (
     "backend.commands.tokens",
     "backend.commands.db",
 )
-
-
-class CommandError(Exception):
-    """A user-facing error: printed as `error: <message>` with exit status 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -65,7 +63,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    # Re-import so that `python -m backend.cli` uses the same CommandError class as the commands.
-    from backend.cli import main as entry_point
-
-    sys.exit(entry_point())
+    sys.exit(main())

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -47,18 +48,20 @@ def ray_head():
     try:
         yield address
     finally:
+        # `ray start --block` answers SIGTERM by stopping its node, but took the whole 30 s it
+        # was given (every test session paid it): after a few seconds the group is killed.
         os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=5)
+        with contextlib.suppress(ProcessLookupError):  # the rest of the node's processes
             os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+        proc.wait()
         time.sleep(1)
         shutil.rmtree(temp, ignore_errors=True)
 
 
 def test_ray_sampler_matches_serial():
-    from workers.ray_backend import RaySampler
+    from backend.sim.ray_sampler import RaySampler
 
     temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")
     ray.init(address="local", num_cpus=2, include_dashboard=False, _temp_dir=temp,

@@ -37,8 +37,7 @@ def session(store):
 
 
 def test_watch_a_run_policy_in_the_session(store, session):
-    from backend.learn.export import load_any_policy
-    from workers.artifacts import policy_bytes
+    from backend.learn.export import load_any_policy, policy_bytes
 
     policy = load_any_policy(require_shared(POLICIES / "relocate-v0.pickle"), obs_dim=39,
                              act_dim=30)

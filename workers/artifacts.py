@@ -8,23 +8,14 @@ Reward maps (AIRL on relocate) are JSON with the xy heatmap and the reward-vs-di
 
 from __future__ import annotations
 
-import io
 import json
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import torch
 
 from backend.core.trajectory import Trajectory
-
-
-def policy_bytes(policy: Any, task_name: str, meta: dict[str, Any]) -> bytes:
-    from backend.learn.export import policy_to_dict
-
-    buffer = io.BytesIO()
-    torch.save(policy_to_dict(policy, task=task_name, metadata=meta), buffer)
-    return buffer.getvalue()
+from backend.learn.export import policy_bytes
 
 
 def _policy_meta(state: dict[str, Any], policy: Any, iteration: int,
@@ -58,17 +49,6 @@ def best_policy_artifact(result: Any, task: Any) -> tuple[int, bytes, dict[str, 
     iteration = int(result.best["iteration"])
     meta = _policy_meta(state, policy, iteration, result.best["success_rate"])
     return iteration, policy_bytes(policy, task.name, meta), meta
-
-
-def policy_to_torchscript(data: bytes) -> bytes:
-    """TorchScript bytes (mean action incl. normalisation) of a stored policy file."""
-    from backend.learn.export import MeanActionModule, policy_from_dict
-
-    policy = policy_from_dict(torch.load(io.BytesIO(data), weights_only=True))
-    scripted = torch.jit.script(MeanActionModule(policy).eval())
-    buffer = io.BytesIO()
-    torch.jit.save(scripted, buffer)
-    return buffer.getvalue()
 
 
 def reference_for_maps(task: Any, demos: Sequence[Trajectory]) -> tuple[np.ndarray, np.ndarray] | None:

@@ -1,5 +1,6 @@
-"""Scale-out on Ray: rollout sampling on Ray actors (`RaySampler`) and run execution on a Ray
-cluster (`RayJobBackend`, `dexstudio worker --backend ray --ray-address ADDR`).
+"""Scale-out on Ray: run execution on a Ray cluster (`RayJobBackend`, `dexstudio worker
+--backend ray --ray-address ADDR`); rollout sampling on Ray actors is a sampler like the others
+(`backend.sim.ray_sampler.RaySampler`).
 
 The SQLite database stays the record and only the worker process (the Ray driver) touches
 it: the training runs as a Ray task on the cluster and streams its metrics, checkpoints and
@@ -13,17 +14,14 @@ same `RAY_AUTH_MODE` (and token). Tests use their own head on 127.0.0.1 and stop
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import types
-from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
-
 from backend.core.trajectory import Trajectory
-from backend.sim.sampler import BatchPolicy, Sampler, batch_envs
-from backend.sim.tasks import Task, TaskConfig
+from backend.sim.ray_sampler import ensure_ray, task_from_config
+from backend.sim.sampler import ThreadedSampler
+from backend.sim.tasks import TaskConfig
 from backend.store import LeaseLost
 from workers.executor import (
     ArtifactPublisher,
@@ -37,82 +35,6 @@ from workers.executor import (
 from workers.worker import JobBackend
 
 log = logging.getLogger(__name__)
-
-
-def _ray():
-    try:
-        import ray
-    except ModuleNotFoundError as exc:  # pragma: no cover - depends on the install
-        raise RuntimeError('the Ray backend needs Ray: pip install "dexstudio[ray]"') from exc
-    return ray
-
-
-def _task_from_config(config: TaskConfig) -> Task:
-    from backend.sim.tasks import load
-
-    values = dataclasses.asdict(config)
-    return load(values.pop("name"), **values)
-
-
-def ensure_ray(address: str | None = None, **init_kwargs: Any) -> Any:
-    """Connect to a cluster (`address`) or start a local one; returns the ray module."""
-    ray = _ray()
-    if not ray.is_initialized():
-        ray.init(address=address, log_to_driver=False, include_dashboard=False, **init_kwargs)
-    return ray
-
-
-# ============================================================================ sampling
-class _RolloutActor:
-    """Holds a batched sampler of one task on a Ray worker."""
-
-    def __init__(self, config: TaskConfig, n_envs: int, n_threads: int) -> None:
-        from backend.sim.sampler import ThreadedSampler
-
-        self.sampler = ThreadedSampler(_task_from_config(config), n_envs=n_envs,
-                                       n_threads=n_threads)
-
-    def sample(self, policy: BatchPolicy, n_episodes: int, seed: int, deterministic: bool,
-               initial_states: Sequence[dict[str, Any]] | None, horizon: int | None,
-               record_state: bool, first_episode: int) -> list[Trajectory]:
-        return self.sampler.sample(policy, n_episodes, seed=seed, deterministic=deterministic,
-                                   initial_states=initial_states, horizon=horizon,
-                                   record_state=record_state, first_episode=first_episode)
-
-
-class RaySampler(Sampler):
-    """Episodes sharded over Ray actors by contiguous index ranges. Each actor seeds episode i
-    exactly as every other sampler does, so the result equals a serial run of the same seed."""
-
-    def __init__(self, task: Task, *, n_actors: int = 2, envs_per_actor: int | None = None,
-                 threads_per_actor: int = 1, address: str | None = None) -> None:
-        super().__init__(task)
-        envs_per_actor = batch_envs(threads_per_actor, envs_per_actor)
-        ray = ensure_ray(address)
-        actor_cls = ray.remote(num_cpus=threads_per_actor)(_RolloutActor)
-        self.actors = [actor_cls.remote(task.config, envs_per_actor, threads_per_actor)
-                       for _ in range(n_actors)]
-
-    def sample(self, policy, n_episodes, *, seed, deterministic=False, initial_states=None,
-               horizon=None, record_state=True, first_episode=0):
-        ray = _ray()
-        self._check(n_episodes, initial_states)
-        bounds = np.linspace(0, n_episodes, len(self.actors) + 1).astype(int)
-        policy_ref = ray.put(policy)
-        futures = []
-        for actor, lo, hi in zip(self.actors, bounds[:-1], bounds[1:], strict=True):
-            if hi > lo:
-                states = None if initial_states is None else list(initial_states[lo:hi])
-                futures.append(actor.sample.remote(policy_ref, int(hi - lo), seed, deterministic,
-                                                   states, horizon, record_state,
-                                                   first_episode + int(lo)))
-        return [traj for chunk in ray.get(futures) for traj in chunk]
-
-    def close(self) -> None:
-        ray = _ray()
-        for actor in self.actors:
-            ray.kill(actor)
-        self.actors = []
 
 
 # ============================================================================ run execution
@@ -146,10 +68,8 @@ def _train_remote(run: dict[str, Any], task_config: TaskConfig, demos: list[Traj
 
     from backend.learn.configs import make_config
     from backend.learn.training import run_training
-    from backend.sim.sampler import ThreadedSampler
-
     cfg = make_config(run["algo"], run["config"])
-    task = _task_from_config(task_config)
+    task = task_from_config(task_config)
 
     def send(kind: str, payload: Any) -> None:
         # Blocking put: keeps the order and gives the driver back-pressure.

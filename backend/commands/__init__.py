@@ -8,6 +8,11 @@ from typing import Any
 from backend.core.config import Settings
 from backend.sim.constants import ENVS_PER_THREAD
 
+
+class CommandError(Exception):
+    """A user-facing error: printed as `error: <message>` with exit status 2."""
+
+
 #: `--envs` help of every command that samples.
 ENVS_HELP = (f"simulations stepped together (default: {ENVS_PER_THREAD} per sampler thread, "
              "DEXSTUDIO_SAMPLER_THREADS, and no more than the episodes sampled at once)")

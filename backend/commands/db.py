@@ -13,8 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-from backend.cli import CommandError
-from backend.commands import settings_from
+from backend.commands import CommandError, settings_from
 from backend.store import Store, StoreError
 
 

@@ -7,8 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from backend.cli import CommandError
-from backend.commands import settings_from
+from backend.commands import CommandError, settings_from
 from backend.store import NotFound, Store, StoreError
 from backend.store.demos import DemoMeta, DemoValidationError, check_tags
 from backend.store.formats import EXTENSIONS, FORMATS, FormatError, detect_format

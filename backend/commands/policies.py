@@ -13,8 +13,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from backend.cli import CommandError
-from backend.commands import ENVS_HELP, positive_int, settings_from, threaded_sampler
+from backend.commands import ENVS_HELP, CommandError, positive_int, settings_from, threaded_sampler
 
 
 def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:

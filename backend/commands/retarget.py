@@ -22,8 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.cli import CommandError
-from backend.commands import settings_from
+from backend.commands import CommandError, settings_from
 
 log = logging.getLogger(__name__)
 

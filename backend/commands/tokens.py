@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from backend.cli import CommandError
-from backend.commands import settings_from
+from backend.commands import CommandError, settings_from
 from backend.store import NotFound, Store
 from backend.store.tokens import ROLES, TokenError
 

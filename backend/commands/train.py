@@ -21,8 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from backend.cli import CommandError
-from backend.commands import ENVS_HELP, positive_int, settings_from, threaded_sampler
+from backend.commands import ENVS_HELP, CommandError, positive_int, settings_from, threaded_sampler
 
 log = logging.getLogger(__name__)
 

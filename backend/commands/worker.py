@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from backend.cli import CommandError
-from backend.commands import settings_from
+from backend.commands import CommandError, settings_from
 
 
 def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:

@@ -7,6 +7,7 @@ Must not import FastAPI or the store.
 
 from __future__ import annotations
 
+import io
 import os
 import pickle
 import tempfile
@@ -45,6 +46,22 @@ def policy_from_dict(data: dict[str, Any]) -> GaussianMLPPolicy:
     policy = policy_from_architecture(data["architecture"])
     policy.load_state_dict(data["state_dict"])
     return policy
+
+
+def policy_bytes(policy: GaussianMLPPolicy, task_name: str, meta: dict[str, Any]) -> bytes:
+    """The bytes of a policy file (`policy_to_dict`, `torch.save`d): what a run stores."""
+    buffer = io.BytesIO()
+    torch.save(policy_to_dict(policy, task=task_name, metadata=meta), buffer)
+    return buffer.getvalue()
+
+
+def policy_to_torchscript(data: bytes) -> bytes:
+    """TorchScript bytes (mean action incl. normalisation) of a stored policy file."""
+    policy = policy_from_dict(torch.load(io.BytesIO(data), weights_only=True))
+    scripted = torch.jit.script(MeanActionModule(policy).eval())
+    buffer = io.BytesIO()
+    torch.jit.save(scripted, buffer)
+    return buffer.getvalue()
 
 
 def _atomic_write(path: Path, write: Any) -> None:

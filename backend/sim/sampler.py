@@ -451,7 +451,7 @@ def make_sampler(task: Task, kind: str = "threaded", **kwargs: Any) -> Sampler:
     if kind == "process":
         return ProcessSampler(task, **kwargs)
     if kind == "ray":
-        from workers.ray_backend import RaySampler  # optional dependency
+        from backend.sim.ray_sampler import RaySampler  # Ray is an optional dependency
 
         return RaySampler(task, **kwargs)
     raise ValueError(f"unknown sampler {kind!r}; expected serial, threaded, process or ray")

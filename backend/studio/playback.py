@@ -160,7 +160,7 @@ def load_run_policy(store: Any, run_id: int, which: str = "final") -> tuple[str,
     """
     import torch
 
-    from workers.artifacts import policy_to_torchscript
+    from backend.learn.export import policy_to_torchscript
 
     if which not in _POLICY_KINDS:
         raise PlaybackError(f"which must be one of {', '.join(_POLICY_KINDS)}, got {which!r}")

@@ -254,7 +254,7 @@ POLICY_KINDS = {"final": "policy_final", "best": "policy_best", "latest": "polic
 
 
 def policy_download(store: Any, run_id: int, fmt: str, which: str) -> Response:
-    from workers.artifacts import policy_to_torchscript
+    from backend.learn.export import policy_to_torchscript
 
     store.runs.get(run_id)
     data, _, iteration = store.runs.get_artifact(run_id, POLICY_KINDS[which])
