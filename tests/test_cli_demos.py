@@ -12,6 +12,8 @@ import pytest
 
 from tests.conftest import REPO
 
+pytestmark = pytest.mark.server  # CLI, server and worker subprocesses
+
 
 def dexstudio(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     proc = subprocess.run([sys.executable, "-m", "backend.cli", *args], cwd=REPO,

@@ -12,6 +12,8 @@ import torch
 from tests.conftest import DOOR_DEMOS, require_shared
 from tests.helpers.server import Server, WorkerProcess, dexstudio, last_json, make_token, wait_for
 
+pytestmark = pytest.mark.server  # CLI, server and worker subprocesses
+
 TINY = {"iterations": 3, "trajectories": 4, "eval_episodes": 2, "checkpoint_every": 1}
 SHORT = {"horizon": 40}
 

@@ -105,6 +105,7 @@ def test_policy_state_dict_file_round_trip(tmp_path) -> None:
         load_policy(bad)
 
 
+@pytest.mark.server
 def test_torchscript_export_loads_without_dexstudio(tmp_path) -> None:
     policy = _policy()
     path = export_torchscript(policy, tmp_path / "p.ts")

@@ -117,6 +117,7 @@ def check_file(path) -> None:
         raise AssertionError(f"unexpected download {name}")
 
 
+@pytest.mark.server
 def test_readme_curl_and_python_examples_work(server, tmp_path):
     env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), **server.env}
     lines = curl_lines()

@@ -15,6 +15,8 @@ from tests.conftest import DOOR_DEMOS, require_shared
 from tests.helpers.crash import crash_round, final_restart
 from tests.helpers.server import dexstudio, last_json
 
+pytestmark = pytest.mark.server  # CLI, server and worker subprocesses
+
 DEMOS_PER_UPLOAD = 8
 
 

@@ -31,6 +31,8 @@ from backend.store.transfer import import_demos
 from tests.conftest import DOOR_DEMOS, require_shared
 from tests.helpers.server import REPO, Server, dexstudio, last_json
 
+pytestmark = pytest.mark.server  # CLI, server and worker subprocesses
+
 HOLD_LOCK = """
 import select, sqlite3, sys
 conn = sqlite3.connect(sys.argv[1], isolation_level=None, timeout=30)
@@ -85,17 +87,20 @@ def test_a_locked_database_gives_503_reads_go_on_and_writes_resume(tmp_path):
             upload = client.get("/api/demos/export", params={"task": "door", "ids": "1",
                                                              "format": "npz"}).content
             with lock_held(db, 60.0) as holder:
-                start = time.perf_counter()
+                # Answered while the other process still holds the write lock (checked below):
+                # reads do not take it (WAL). A read that needed it would have got the 503.
                 listing = client.get("/api/demos")
                 assert listing.status_code == 200 and listing.json()["total"] == 3
-                assert time.perf_counter() - start < 1.0, "a read waited for the writer"
                 start = time.perf_counter()
                 patched = client.patch("/api/demos/2", json={"notes": "during the lock"})
                 waited = time.perf_counter() - start
                 assert patched.status_code == 503, patched.text
                 assert "locked" in patched.json()["detail"] and str(db) in patched.json()["detail"]
                 assert patched.headers["retry-after"] == "2"
-                assert 1.5 < waited < 5.0  # 4 tries of the 0.5 s busy timeout, then the answer
+                # It retried (4 tries of the 0.5 s busy timeout) before answering; no upper
+                # bound: a loaded machine only makes the wait longer, and the 503 itself shows
+                # it did not wait for the lock to go.
+                assert waited > 1.5
                 imported = client.post("/api/demos/import", files={"file": ("d.npz", upload)},
                                        data={"task": "door"})
                 assert imported.status_code == 503 and "locked" in imported.json()["detail"]

@@ -100,6 +100,7 @@ def _claimer(path: str, name: str, out) -> None:
     out.put(got)
 
 
+@pytest.mark.server
 def test_concurrent_claimers_never_share_a_run(tmp_path):
     path = str(tmp_path / "q.sqlite")
     Store.open(path).runs.create_many([spec(i) for i in range(60)])

@@ -103,6 +103,7 @@ def test_default_batch_is_per_thread_and_capped_by_the_work():
         assert [len(sims) for sims in sampler.sims] == [ENVS_PER_THREAD] * 2
 
 
+@pytest.mark.server
 def test_cli_rejects_a_batch_below_one(tmp_path):
     from tests.helpers.server import dexstudio
 

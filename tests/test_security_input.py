@@ -18,7 +18,6 @@ import pickle
 import secrets
 import socket
 import subprocess
-import time
 import uuid
 from collections import OrderedDict
 from pathlib import Path
@@ -127,6 +126,7 @@ def test_malicious_demo_pickles_are_refused_and_run_nothing(app_env, tmp_path):
     assert not marker.exists()
 
 
+@pytest.mark.server
 def test_malicious_policy_and_demo_files_are_refused_by_the_cli(tmp_path):
     import torch
 
@@ -203,6 +203,7 @@ def raw_request(server: Server, method: str, target: str, headers: dict[str, str
         connection.close()
 
 
+@pytest.mark.server
 def test_path_traversal_is_refused_on_every_file_route(live):
     server, token, _, folder = live
     secret = folder / f"secret-{uuid.uuid4().hex}.txt"
@@ -270,16 +271,17 @@ def _read_http_response(sock: socket.socket, timeout: float) -> tuple[int, dict[
     return int(lines[0].split()[1]), headers, body
 
 
-def _declare_upload(server: Server, length: int, headers: dict[str, str]) -> tuple[int, dict, float]:
-    """Send only the headers of an upload declaring `length` bytes; time the answer."""
+def _declare_upload(server: Server, length: int, headers: dict[str, str]) -> tuple[int, dict]:
+    """Send only the headers of an upload declaring `length` bytes and read the answer. The
+    body never comes: an answer at all shows the server did not wait for it (a server that
+    did would leave the read to time out), on a loaded machine as on a quiet one."""
     with socket.create_connection(("127.0.0.1", server.port), timeout=10) as sock:
         head = ["POST /api/demos/import HTTP/1.1", f"Host: 127.0.0.1:{server.port}",
                 "Content-Type: multipart/form-data; boundary=xyz", f"Content-Length: {length}",
                 *(f"{k}: {v}" for k, v in headers.items())]
-        start = time.perf_counter()
         sock.sendall(("\r\n".join(head) + "\r\n\r\n").encode())
-        status, _, body = _read_http_response(sock, timeout=10)
-        return status, json.loads(body), time.perf_counter() - start
+        status, _, body = _read_http_response(sock, timeout=60)
+        return status, json.loads(body)
 
 
 def _multipart(file_bytes: bytes, task: str = "door") -> tuple[bytes, str]:
@@ -291,17 +293,18 @@ def _multipart(file_bytes: bytes, task: str = "door") -> tuple[bytes, str]:
     return parts, f"multipart/form-data; boundary={boundary}"
 
 
+@pytest.mark.server
 def test_oversize_uploads_get_413_before_the_body_and_store_nothing(live):
     import httpx
 
     server, token, store, _ = live
     before = store.demos.count()
     # 10 GB declared, nothing sent: answered from the header alone.
-    status, body, elapsed = _declare_upload(server, 10 * 2**30, bearer(token))
-    assert status == 413 and "exceeds the limit" in body["detail"] and elapsed < 5
+    status, body = _declare_upload(server, 10 * 2**30, bearer(token))
+    assert status == 413 and "exceeds the limit" in body["detail"]
     # Without a token, even an upload within the limit is refused before its body arrives.
-    status, body, elapsed = _declare_upload(server, 100_000, {})
-    assert status == 401 and body == {"detail": "a valid API token is required"} and elapsed < 5
+    status, body = _declare_upload(server, 100_000, {})
+    assert status == 401 and body == {"detail": "a valid API token is required"}
     # Chunked (no Content-Length): counted while it streams, stopped past the limit.
     data, content_type = _multipart(b"0" * 3_000_000)
 
@@ -601,6 +604,7 @@ def test_hostile_keypoint_messages_are_rejected_while_the_session_goes_on(app_en
 
 
 # ====================================================================== deployment
+@pytest.mark.server
 def test_behind_a_tls_proxy_the_session_cookies_are_secure(live):
     server, token, _, _ = live
     for proto, secure in (("https", True), (None, False)):

@@ -322,6 +322,7 @@ def test_revoked_tokens_are_refused_everywhere(env):
     assert client.get("/api/health", headers=bearer(revoked)).status_code == 200  # still public
 
 
+@pytest.mark.server
 def test_a_token_revoked_with_the_cli_stops_working_at_once(env):
     client, store = env["client"], env["store"]
     token, record = store.tokens.create("short-lived", "researcher")

@@ -165,6 +165,7 @@ def _writer(path: str, worker: int, n: int) -> None:
                                                                           demonstrator=f"w{worker}"))
 
 
+@pytest.mark.server
 def test_concurrent_writer_processes_lose_nothing(tmp_path):
     path = str(tmp_path / "c.sqlite")
     Store.open(path).close()
