@@ -326,6 +326,49 @@ def test_overview_counts(page, dash):
     bars = {t["name"]: dict(zip(t["x"], t["y"], strict=True)) for t in traces(page, "demos-per-task")}
     assert bars == {"import": {"door": 25, "relocate": 0}, "policy": {"door": 0, "relocate": 3}}
     assert page.text_content("#cards .card .value") == "28"
+    # The server's one local worker, alive.
+    assert page.is_visible("#workers-panel") and not page.is_visible("#workers-alert")
+    assert page.get_attribute("#workers tbody tr", "data-worker-state") == "running"
+
+
+def test_overview_calls_out_a_worker_that_keeps_failing(browser, tmp_path):
+    """A worker pool whose worker dies at every start (in-process server: the pool's command
+    is the test's): the Overview names it as failing, with what it wrote to stderr."""
+    import sys
+    import threading
+
+    import uvicorn
+
+    from backend.api.app import create_app
+    from backend.core.config import Settings
+    from tests.helpers.server import free_port
+    from workers.supervisor import Backoff, LocalWorkerPool
+
+    settings = Settings(db=tmp_path / "failing.sqlite", auth=False, workers=1)
+    failing = [sys.executable, "-c", "import sys; sys.exit('worker: cannot open the database')"]
+    pool = LocalWorkerPool(settings, 1, command=failing, poll_s=0.05,
+                           backoff=Backoff(base_s=0.05, cap_s=0.1, min_uptime_s=600))
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(create_app(settings, worker_pool=pool),
+                                           host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    context = browser.new_context(viewport={"width": 1400, "height": 1000})
+    try:
+        wait_for(lambda: server.started and pool.status()[0]["state"] == "failing",
+                 timeout=120, what="the worker to be failing")
+        tab = context.new_page()
+        tab.goto(f"http://127.0.0.1:{port}/")
+        tab.wait_for_selector("#workers-alert:not([hidden])", timeout=30_000)
+        alert = tab.text_content("#workers-alert")
+        assert "keep failing" in alert and "cannot open the database" in alert
+        assert tab.get_attribute("#workers tbody tr", "data-worker-state") == "failing"
+        ARTIFACTS.mkdir(exist_ok=True)
+        tab.screenshot(path=str(ARTIFACTS / "dashboard-failing-worker.png"), full_page=True)
+    finally:
+        context.close()
+        server.should_exit = True
+        thread.join(timeout=60)
 
 
 def test_upload_select_tag_download_and_delete(page, dash, tmp_path):

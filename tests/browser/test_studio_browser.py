@@ -203,6 +203,12 @@ def test_studio_records_a_demo_driven_over_the_websocket(browser, server):
         states = _stream(server, session_id, frames)
         phase("streamed")
         assert states and states[-1]["recording"]
+        # The control loop records every tick, frames or not: wait for the steps instead of
+        # assuming the 1.2 s of streaming gave 100 ticks (a loaded machine ticks slower).
+        deadline = time.monotonic() + 120
+        while (api.get(f"/api/studio/sessions/{session_id}").json()["recording"]["steps"] <= 100
+               and time.monotonic() < deadline):
+            page.wait_for_timeout(200)
         page.click("#stop")
         deadline = time.monotonic() + 15
         while recording_state() != "stopped" and time.monotonic() < deadline:
