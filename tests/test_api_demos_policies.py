@@ -305,6 +305,19 @@ def test_delete(env):
     assert store.demos.count() == 25
 
 
+def test_a_run_record_says_whether_it_has_reward_maps(env):
+    """The run page reads `reward_maps` instead of keeping its own list of algorithms (it
+    once waited for GAIL maps that are never written)."""
+    from backend.learn.reward_maps import reward_maps_available
+
+    client, tokens, _, run_id = env
+    assert client.get(f"/api/runs/{run_id}", headers=auth(tokens)).json()["reward_maps"] is False
+    available = {(algo, task) for algo in ("bc", "npg", "dapg", "airl", "gail")
+                 for task in ("relocate", "door", "hammer", "pen")
+                 if reward_maps_available(algo, task)}
+    assert available == {("airl", "relocate")}
+
+
 # ====================================================================== policies
 def test_policies_list(env):
     client, tokens, _, run_id = env

@@ -16,6 +16,7 @@ import numpy as np
 
 from backend.core.trajectory import Trajectory
 from backend.learn.export import policy_bytes
+from backend.learn.reward_maps import OBJ_TGT, REWARD_MAP_TASKS
 
 
 def _policy_meta(state: dict[str, Any], policy: Any, iteration: int,
@@ -54,10 +55,10 @@ def best_policy_artifact(result: Any, task: Any) -> tuple[int, bytes, dict[str, 
 def reference_for_maps(task: Any, demos: Sequence[Trajectory]) -> tuple[np.ndarray, np.ndarray] | None:
     """(reference observation, target position) for relocate reward maps: the first demo's
     step with the object nearest the target (hand holding the ball at the goal)."""
-    if task.name != "relocate" or not demos:
+    if task.name not in REWARD_MAP_TASKS or not demos:
         return None
     demo = demos[0]
-    distances = np.linalg.norm(demo.observations[:, 36:39], axis=1)
+    distances = np.linalg.norm(demo.observations[:, OBJ_TGT:OBJ_TGT + 3], axis=1)
     reference = demo.observations[int(np.argmin(distances))].copy()
     target = np.asarray(demo.init_state.get("target_pos", np.zeros(3)), dtype=np.float64)
     return reference, target

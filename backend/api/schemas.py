@@ -58,6 +58,8 @@ class RunPublic(BaseModel):
     checkpoint_iteration: int
     best_success: float | None
     last_success: float | None
+    reward_maps: bool = Field(description="whether the run writes reward maps "
+                                          "(GET /api/runs/{id}/reward-map): AIRL on relocate")
     error: str | None
     created_at: str
     started_at: str | None

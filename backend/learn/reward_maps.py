@@ -24,6 +24,18 @@ PALM_OBJ, PALM_TGT, OBJ_TGT = 30, 33, 36
 
 RewardFn = Callable[[np.ndarray], np.ndarray]
 
+#: Algorithms whose learned reward has a state-only part to draw: AIRL's g(s). GAIL's
+#: discriminator D(s, a) needs an action at every point, so it gets no maps.
+REWARD_MAP_ALGOS = frozenset({"airl"})
+#: Tasks whose observation locates an object against a target (the maps' axes).
+REWARD_MAP_TASKS = frozenset({"relocate"})
+
+
+def reward_maps_available(algo: str, task: str) -> bool:
+    """Whether a run of `algo` on `task` writes reward maps (at each checkpoint): what the
+    run page and the REST record say, so neither repeats the rule."""
+    return algo in REWARD_MAP_ALGOS and task in REWARD_MAP_TASKS
+
 
 def _reward_fn(reward: Any) -> RewardFn:
     """An AIRLReward (its g) or any callable observations (N, obs_dim) → (N,)."""
@@ -36,7 +48,7 @@ def _reward_fn(reward: Any) -> RewardFn:
 
 def _check_task(task: Task | str) -> None:
     name = task if isinstance(task, str) else task.name
-    if name != "relocate":
+    if name not in REWARD_MAP_TASKS:
         raise ValueError(f"reward maps are defined for relocate (object and target positions in "
                          f"the observation), not {name!r}")
 

@@ -13,7 +13,6 @@
     color, plotText, flash, reportError, X_AXES, yHover } = Dex;
   const runId = parseInt(location.pathname.split("/").filter(Boolean).pop(), 10);
   const TERMINAL = new Set(["succeeded", "failed", "cancelled"]);
-  const REWARD_MAP_ALGOS = new Set(["airl", "gail"]);
   const LEARNED_REWARD_ALGOS = new Set(["airl", "gail"]);
   const POLL_MS = 3000;
 
@@ -309,8 +308,7 @@
   }
 
   function rewardMapReason() {
-    if (!REWARD_MAP_ALGOS.has(run.algo)) return `${run.algo} learns no reward: reward maps are for AIRL and GAIL runs.`;
-    if (run.task !== "relocate") return `Reward maps are drawn for relocate (object and target positions); this run is ${run.task}.`;
+    if (!run.reward_maps) return `Reward maps are drawn for AIRL runs on relocate (the learned state reward g(s) over object positions around the target); this run is ${run.algo} on ${run.task}.`;
     return "No reward map yet: one is written at every checkpoint.";
   }
 
@@ -327,7 +325,7 @@
   }
 
   function hasRewardMaps() {
-    return REWARD_MAP_ALGOS.has(run.algo) && run.task === "relocate";
+    return run.reward_maps; // the server's rule (backend.learn.reward_maps)
   }
 
   async function loadRewardMap() {

@@ -40,10 +40,13 @@ DEMO_FREE = frozenset({"npg"})
 
 
 def public(record: RunRecord) -> RunPublic:
+    from backend.learn.reward_maps import reward_maps_available  # MuJoCo: not at app import
+
     values = record.to_dict()
     for key in ("lease_expires_at", "heartbeat_at"):
         values.pop(key)
-    return RunPublic(**values, progress=record.progress)
+    return RunPublic(**values, progress=record.progress,
+                     reward_maps=reward_maps_available(record.algo, record.task))
 
 
 @router.get("/api/algorithms", response_model=AlgorithmCatalogue, operation_id="list_algorithms",
