@@ -166,3 +166,21 @@ def test_registry():
         load("relocate", horizn=5)
     with pytest.raises(ValueError, match="horizon"):
         load("relocate", horizon=0)
+
+
+@pytest.mark.parametrize("name", ["relocate", "door", "hammer", "pen"])
+def test_observation_fields_tile_the_observation(name):
+    """Every observation column belongs to exactly one named field (what code outside the
+    task uses instead of index ranges), and the plotted series name existing fields."""
+    from backend.sim.tasks import task_class
+
+    cls = task_class(name)
+    covered = np.zeros(cls.obs_dim, dtype=int)
+    for part in cls.obs_fields.values():
+        covered[part] += 1
+    assert covered.tolist() == [1] * cls.obs_dim
+    for field, kind in cls.demo_plot_fields.values():
+        assert field in cls.obs_fields and kind in ("norm", "value")
+    series = cls.demo_series(np.ones((5, cls.obs_dim)))
+    assert set(series) == set(cls.demo_plot_fields)
+    assert all(values.shape == (5,) for values in series.values())

@@ -17,10 +17,11 @@ from typing import Any
 import numpy as np
 
 from backend.sim.env import Simulation
-from backend.sim.tasks import Task
+from backend.sim.tasks import Relocate, Task
 
-# Relocate observation layout: hand qpos (30) · palm−obj · palm−tgt · obj−tgt.
-PALM_OBJ, PALM_TGT, OBJ_TGT = 30, 33, 36
+# Relocate observation layout: hand qpos (30) · palm−obj · palm−tgt · obj−tgt (its obs_fields).
+PALM_OBJ, PALM_TGT, OBJ_TGT = (Relocate.obs_fields[f].start for f in (
+    "palm_to_object", "palm_to_target", "object_to_target"))
 
 RewardFn = Callable[[np.ndarray], np.ndarray]
 

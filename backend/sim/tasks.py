@@ -134,6 +134,23 @@ class Task(ABC):
     augmentation: ClassVar[Augmentation | None] = None
     #: whether observe() reads data.sensordata (then samplers keep MuJoCo's sensor stage on)
     observes_sensors: ClassVar[bool] = False
+    #: Named parts of the observation (gymnasium-robotics v1 order): code outside the task
+    #: asks for `obs_fields["palm_to_object"]`, never for an index range.
+    obs_fields: ClassVar[dict[str, slice]]
+    #: What a demo's plots show besides reward, goal and PSO activity: series name →
+    #: (observation field, "norm" of the vector or its "value").
+    demo_plot_fields: ClassVar[dict[str, tuple[str, str]]] = {}
+
+    @classmethod
+    def demo_series(cls, observations: np.ndarray) -> dict[str, np.ndarray]:
+        """The task's plotted series of recorded observations (T, obs_dim), each (T,)."""
+        if observations.ndim != 2 or observations.shape[1] < cls.obs_dim:
+            return {}  # e.g. a velocity-control recording's extra columns come after these
+        out = {}
+        for series, (field, kind) in cls.demo_plot_fields.items():
+            part = observations[:, cls.obs_fields[field]]
+            out[series] = np.linalg.norm(part, axis=1) if kind == "norm" else part[:, 0]
+        return out
 
     def __init__(self, config: TaskConfig) -> None:
         self.config = config
@@ -332,6 +349,10 @@ class Relocate(Task):
     state_shapes: ClassVar = {"qpos": (36,), "qvel": (36,), "obj_pos": (3,), "target_pos": (3,)}
     derived_state_keys = ("hand_qpos", "palm_pos")
     reward_mask_start = 30
+    obs_fields: ClassVar = {"hand_qpos": slice(0, 30), "palm_to_object": slice(30, 33),
+                            "palm_to_target": slice(33, 36), "object_to_target": slice(36, 39)}
+    demo_plot_fields: ClassVar = {"object_target_distance": ("object_to_target", "norm"),
+                                  "palm_object_distance": ("palm_to_object", "norm")}
     # Base: ARTx world axis ≈ −x, ARTz ≈ +y (horizontal); ARRy rotates about world +z.
     augmentation = Augmentation(obs_vectors=(30, 33, 36),
                                 base_slides=((0, 0, "ARTx"), (2, 2, "ARTz")),
@@ -390,7 +411,7 @@ class Relocate(Task):
         return data.site_xpos[self.target_site].copy()
 
     def goals_from_observations(self, observations):
-        return np.linalg.norm(observations[:, 36:39], axis=1) < 0.1
+        return np.linalg.norm(observations[:, self.obs_fields["object_to_target"]], axis=1) < 0.1
 
 
 class Door(Task):
@@ -403,6 +424,12 @@ class Door(Task):
     # The hand's joint features are obs[:27]; the rest (latch, hinge, palm, handle) is the task.
     reward_mask_start = 27
     augmentation = Augmentation(obs_vectors=(29, 32, 35))
+    obs_fields: ClassVar = {"hand_qpos": slice(0, 27), "latch": slice(27, 28),
+                            "door_hinge": slice(28, 29), "palm_pos": slice(29, 32),
+                            "handle_pos": slice(32, 35), "palm_to_handle": slice(35, 38),
+                            "door_open": slice(38, 39)}
+    demo_plot_fields: ClassVar = {"door_hinge": ("door_hinge", "value"),
+                                  "palm_handle_distance": ("palm_to_handle", "norm")}
 
     def _cache_ids(self, model):
         super()._cache_ids(model)
@@ -452,7 +479,7 @@ class Door(Task):
         return data.site_xpos[self.handle_site].copy()
 
     def goals_from_observations(self, observations):
-        return observations[:, 28] >= 1.35
+        return observations[:, self.obs_fields["door_hinge"]][:, 0] >= 1.35
 
 
 class Hammer(Task):
@@ -465,6 +492,10 @@ class Hammer(Task):
     derived_state_keys = ("target_pos",)
     reward_mask_start = 30
     augmentation = None  # the board is fixed in x/y: a z-rotation is not a valid symmetry
+    obs_fields: ClassVar = {"hand_qpos": slice(0, 27), "hammer_qvel": slice(27, 33),
+                            "palm_pos": slice(33, 36), "hammer_pos": slice(36, 39),
+                            "hammer_euler": slice(39, 42), "nail_pos": slice(42, 45),
+                            "nail_impact": slice(45, 46)}
     observes_sensors = True  # the nail impact sensor
 
     def _cache_ids(self, model):
@@ -525,6 +556,11 @@ class Pen(Task):
     state_shapes: ClassVar = {"qpos": (30,), "qvel": (30,), "desired_orien": (4,)}
     reward_mask_start = 30
     augmentation = None  # orientation goal: z-rotation would need quaternion handling
+    obs_fields: ClassVar = {"hand_qpos": slice(0, 24), "pen_pos": slice(24, 27),
+                            "pen_qvel": slice(27, 33), "pen_orientation": slice(33, 36),
+                            "desired_orientation": slice(36, 39),
+                            "pen_to_target": slice(39, 42), "orientation_error": slice(42, 45)}
+    demo_plot_fields: ClassVar = {"object_target_distance": ("pen_to_target", "norm")}
 
     def _cache_ids(self, model):
         super()._cache_ids(model)
@@ -583,8 +619,10 @@ class Pen(Task):
         return reward, near & (similarity > 0.95)
 
     def goals_from_observations(self, observations):
-        distance = np.linalg.norm(observations[:, 39:42], axis=1)
-        similarity = np.einsum("ij,ij->i", observations[:, 33:36], observations[:, 36:39])
+        fields = self.obs_fields
+        distance = np.linalg.norm(observations[:, fields["pen_to_target"]], axis=1)
+        similarity = np.einsum("ij,ij->i", observations[:, fields["pen_orientation"]],
+                               observations[:, fields["desired_orientation"]])
         return (distance < 0.075) & (similarity > 0.95)
 
 
@@ -602,6 +640,13 @@ _DEFAULTS: dict[str, dict[str, Any]] = {
 def _load_xml(task: str) -> mujoco.MjModel:
     # Parsing the MJCF with its meshes costs ~0.1 s; later models are deep copies.
     return mujoco.MjModel.from_xml_path(str(C.task_xml(task)))
+
+
+def task_class(name: str) -> type[Task]:
+    """The task's class (its MDP facts as class attributes) without building a model."""
+    if name not in _TASKS:
+        raise KeyError(f"unknown task {name!r}; expected one of {', '.join(_TASKS)}")
+    return _TASKS[name]
 
 
 def task_names() -> tuple[str, ...]:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-import numpy as np
 from fastapi import APIRouter, Depends, File, Form, Query, Request, Response, UploadFile, status
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -213,14 +212,10 @@ def demo_series(demo_id: RowId, store: StoreDep) -> dict[str, Any]:
         series["goal_achieved"] = traj.goal_achieved.astype(int).tolist()
     if traj.pso_active is not None:
         series["pso_active"] = traj.pso_active.astype(int).tolist()
-    if record.task == "relocate" and obs.shape[1] >= 39:
-        series["object_target_distance"] = np.linalg.norm(obs[:, 36:39], axis=1).tolist()
-        series["palm_object_distance"] = np.linalg.norm(obs[:, 30:33], axis=1).tolist()
-    elif record.task == "door":
-        series["door_hinge"] = obs[:, 28].tolist()
-        series["palm_handle_distance"] = np.linalg.norm(obs[:, 35:38], axis=1).tolist()
-    elif record.task == "pen":
-        series["object_target_distance"] = np.linalg.norm(obs[:, 39:42], axis=1).tolist()
+    from backend.sim.tasks import task_class  # MuJoCo: not at app import
+
+    for name, values in task_class(record.task).demo_series(obs).items():
+        series[name] = values.tolist()
     return {"id": demo_id, "task": record.task, "series": series}
 
 
