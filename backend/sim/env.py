@@ -101,7 +101,7 @@ class AdroitEnv(gymnasium.Env):
         truncated = self._t >= self.task.config.horizon
         info: dict[str, Any] = {"goal_achieved": goal, "success": goal}
         if truncated:
-            info["episode_success"] = self._goal_steps > self.task.config.success_steps
+            info["episode_success"] = self.task.config.succeeded(self._goal_steps)
         return obs, reward, False, truncated, info
 
     def get_state(self) -> dict[str, np.ndarray]:

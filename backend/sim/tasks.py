@@ -67,6 +67,11 @@ class TaskConfig:
         if self.reward_type not in ("dense", "sparse"):
             raise ValueError(f"reward_type must be 'dense' or 'sparse', got {self.reward_type!r}")
 
+    def succeeded(self, goal_steps: int) -> bool:
+        """DESIGN's episode rule, the one place it is written: the goal held on more than
+        `success_steps` steps of the episode."""
+        return int(goal_steps) > self.success_steps
+
 
 def _euler2quat(euler: np.ndarray) -> np.ndarray:
     """gymnasium-robotics' euler → quaternion convention (used by pen's target orientation)."""
@@ -329,7 +334,7 @@ class Task(ABC):
 
     def episode_success(self, goal_achieved: np.ndarray) -> bool:
         """DESIGN's episode rule: the goal held on more than `success_steps` steps."""
-        return int(np.sum(goal_achieved)) > self.config.success_steps
+        return self.config.succeeded(int(np.sum(goal_achieved)))
 
     def object_position(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
         """World position of the manipulated object (for PSO, studio and reward maps)."""

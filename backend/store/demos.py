@@ -138,7 +138,7 @@ class DemoRepository:
             raise DemoValidationError(f"trajectory is for task {traj.task!r}, metadata says {meta.task!r}")
         success = meta.success
         if success is None and traj.goal_achieved is not None:
-            success = traj.success_steps > default_config(meta.task).success_steps
+            success = default_config(meta.task).succeeded(traj.success_steps)
         pso_steps = int(traj.pso_active.sum()) if traj.pso_active is not None else 0
         return {
             "task": meta.task, "demonstrator": meta.demonstrator, "source": meta.source,

@@ -92,7 +92,7 @@ class DemoPlayback:
 
     @property
     def success(self) -> bool:
-        return int(self._goal_prefix[self.index]) > self.task.config.success_steps
+        return self.task.config.succeeded(int(self._goal_prefix[self.index]))
 
     def status(self) -> dict[str, Any]:
         return {"demo_id": self.demo_id, "step": self.index, "length": self.length,
@@ -136,7 +136,7 @@ class PolicyWatch:
 
     @property
     def success(self) -> bool:
-        return self.goal_steps > self.task.config.success_steps
+        return self.task.config.succeeded(self.goal_steps)
 
     def close(self) -> None:
         self.playing = False

@@ -872,7 +872,7 @@ class StudioSession:
     # ------------------------------------------------------------ status
     @property
     def success(self) -> bool:
-        return self.goal_steps > self.task.config.success_steps
+        return self.task.config.succeeded(self.goal_steps)
 
     def status_distance(self) -> float:
         """Palm–object distance in the displayed simulation, metres."""
