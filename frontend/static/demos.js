@@ -24,9 +24,8 @@
     { key: "actions", label: "" },
   ];
 
-  async function tasks() {
-    const catalogue = await api("/api/algorithms");
-    return catalogue.tasks;
+  async function catalogue() {
+    return api("/api/algorithms");
   }
 
   function fillSelect(select, values, { keepFirst = true } = {}) {
@@ -164,21 +163,55 @@
           onclick: () => { state.offset += state.limit; load(); } }, "next →"));
       const n = selected.size;
       $("#selection-count").textContent = `${n} selected`;
-      for (const id of ["#download-selected", "#tag-add", "#tag-remove", "#delete-selected"]) $(id).disabled = n === 0;
+      for (const id of ["#download-selected", "#tag-add", "#tag-remove", "#delete-selected", "#train-selected"]) $(id).disabled = n === 0;
       document.body.dataset.ready = "1";
     }
 
     async function downloadSelected() {
-      const demos = [...selected.values()];
-      const taskSet = new Set(demos.map((d) => d.task));
+      const task = oneTask("One file");
+      if (!task) return;
+      const format = $("#download-format").value;
+      const ids = [...selected.keys()].sort((a, b) => a - b).join(",");
+      Dex.download(`/api/demos/export?${new URLSearchParams({ task, ids, format })}`);
+    }
+
+    function oneTask(action) {
+      const taskSet = new Set([...selected.values()].map((d) => d.task));
       if (taskSet.size > 1) {
-        flash(`One file holds demos of one task; the selection spans ${[...taskSet].join(", ")}. ` +
+        flash(`${action} needs demos of one task; the selection spans ${[...taskSet].join(", ")}. ` +
           "Filter by task first.", "error");
+        return null;
+      }
+      return [...taskSet][0];
+    }
+
+    // A run on exactly the selected demos (selector ids:…), e.g. the episodes just recorded
+    // in the studio; the flash links to each run's page.
+    async function trainSelected() {
+      const task = oneTask("Training");
+      if (!task) return;
+      const text = $("#train-seeds").value.trim();
+      const seeds = text ? text.split(/[\s,]+/).map((s) => Number(s)) : [0];
+      if (seeds.some((s) => !Number.isInteger(s) || s < 0)) {
+        flash(`Seeds must be whole numbers ≥ 0 separated by commas, got “${text}”.`, "error");
         return;
       }
-      const format = $("#download-format").value;
-      const ids = demos.map((d) => d.id).sort((a, b) => a - b).join(",");
-      Dex.download(`/api/demos/export?${new URLSearchParams({ task: demos[0].task, ids, format })}`);
+      const ids = [...selected.keys()].sort((a, b) => a - b).join(",");
+      const request = { preset: $("#train-preset").value, task, demos: `ids:${ids}`, seeds };
+      const name = $("#train-name").value.trim();
+      if (name) request.name = name;
+      const button = $("#train-selected");
+      button.disabled = true;
+      try {
+        const result = await api("/api/runs", { method: "POST", json: request });
+        const links = el("span", {}, `Launched ${result.runs.length} ${request.preset} run(s) on ${selected.size} demo(s): `,
+          result.runs.map((r, i) => [i ? ", " : "", el("a", { href: `/runs/${r.id}`, class: "launched-run" }, `#${r.id} (seed ${r.seed})`)]));
+        flash("", "ok", { node: links, timeout: 0 });
+      } catch (error) {
+        reportError(error, "launch refused");
+      } finally {
+        button.disabled = selected.size === 0;
+      }
     }
 
     async function editTags(add) {
@@ -246,9 +279,11 @@
 
     document.addEventListener("DOMContentLoaded", async () => {
       try {
-        const names = await tasks();
+        const { tasks: names, presets } = await catalogue();
         fillSelect(form.elements.task, names);
         fillSelect($("#upload-form").elements.task, names, { keepFirst: false });
+        fillSelect($("#train-preset"), presets.map((p) => p.name), { keepFirst: false });
+        if (presets.some((p) => p.name === "DAPG")) $("#train-preset").value = "DAPG";
       } catch (error) {
         reportError(error, "loading tasks");
       }
@@ -262,6 +297,7 @@
       $("#tag-add").addEventListener("click", () => editTags(true));
       $("#tag-remove").addEventListener("click", () => editTags(false));
       $("#delete-selected").addEventListener("click", deleteSelected);
+      $("#train-selected").addEventListener("click", trainSelected);
       $("#clear-selection").addEventListener("click", () => { selected.clear(); render(); });
       $("#upload-form").addEventListener("submit", upload);
       load();

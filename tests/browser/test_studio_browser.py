@@ -9,7 +9,6 @@ keypoints over the session's WebSocket, like an external tracker.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -17,6 +16,7 @@ import numpy as np
 import pytest
 
 from tests.helpers.server import REPO, Server, make_token
+from tests.helpers.studio import stream_keypoints
 
 pytestmark = pytest.mark.browser
 
@@ -129,31 +129,6 @@ def _open_studio(browser, server, query: str = "?fixedDpr=0.4"):
     return context, network, page, session_id
 
 
-def _stream(server, session_id: str, frames: list[dict]) -> list[dict]:
-    """Send frames at ~100 Hz over the keypoint socket; returns the state replies."""
-    from websockets.sync.client import connect
-
-    url = server.url.replace("http://", "ws://") + f"/ws/studio/{session_id}"
-    headers = {"Authorization": f"Bearer {server.demonstrator_token}"}
-    states = []
-    with connect(url, additional_headers=headers) as ws:
-        assert json.loads(ws.recv(timeout=10))["type"] == "welcome"
-        ws.send(json.dumps({"type": "hello", "source": "stream"}))
-        for i, frame in enumerate(frames):
-            ws.send(json.dumps({"type": "keypoints", "seq": i, **frame}))
-            time.sleep(0.01)
-        deadline = time.monotonic() + 15
-        while time.monotonic() < deadline:
-            message = json.loads(ws.recv(timeout=15))
-            if message["type"] == "state":
-                states.append(message)
-                if message["seq"] == len(frames) - 1:
-                    break
-            elif message["type"] == "error":
-                raise AssertionError(f"error reply: {message}")
-    return states
-
-
 def test_studio_records_a_demo_driven_over_the_websocket(browser, server):
     from backend.retarget.synthetic import SyntheticDemonstrator
     from backend.sim import tasks
@@ -200,7 +175,7 @@ def test_studio_records_a_demo_driven_over_the_websocket(browser, server):
                  15, "the page to show the recording")
         assert recording_state() == "recording"
         phase("recording")
-        states = _stream(server, session_id, frames)
+        states = stream_keypoints(server.url, server.demonstrator_token, session_id, frames)
         phase("streamed")
         assert states and states[-1]["recording"]
         # The control loop records every tick, frames or not: wait for the steps instead of
