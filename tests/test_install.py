@@ -95,8 +95,8 @@ def test_the_wheel_holds_the_product_and_imports_from_site_packages(installed):
     where = subprocess.run(
         [str(installed["venv"] / "bin" / "python"), "-c",
          "import json, backend, workers, dexstudio_frontend;"
-         "from backend.core.config import FRONTEND_DIR;"
-         "print(json.dumps([backend.__file__, workers.__file__, str(FRONTEND_DIR)]))"],
+         "from backend.core.config import frontend_dir;"
+         "print(json.dumps([backend.__file__, workers.__file__, str(frontend_dir())]))"],
         cwd=installed["tmp"], env=_clean_env(), check=True, capture_output=True, text=True)
     for path in json.loads(where.stdout):
         assert Path(path).resolve().is_relative_to(installed["purelib"].resolve()), (

@@ -27,7 +27,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from backend.api.app import create_app
-from backend.core.config import FRONTEND_DIR, Settings
+from backend.core.config import Settings, frontend_dir
 from backend.store import Store
 from backend.store.transfer import import_demos
 from tests.conftest import DOOR_DEMOS, require_shared
@@ -209,7 +209,7 @@ def test_path_traversal_is_refused_on_every_file_route(live):
     secret = folder / f"secret-{uuid.uuid4().hex}.txt"
     marker = secrets.token_hex(16)
     secret.write_text(marker)
-    static = FRONTEND_DIR / "static"
+    static = frontend_dir() / "static"
     up = os.path.relpath(secret, static)  # ../../../…/secret-….txt
     pyproject = "..%2f..%2fpyproject.toml"
     bases = ["/static/", "/static/swagger/", "/static/mediapipe/", "/static/vendor/", "/studio/",

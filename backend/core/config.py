@@ -9,16 +9,19 @@ from __future__ import annotations
 
 import importlib.util
 import os
+from functools import cache
 from pathlib import Path
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
+@cache
 def frontend_dir() -> Path:
     """Where the browser assets are: `DEXSTUDIO_FRONTEND` if set, else the installed
     `dexstudio_frontend` package (the repository's `frontend/` folder, shipped in the wheel
-    with its npm assets; an editable install maps it onto the checkout)."""
+    with its npm assets; an editable install maps it onto the checkout). Resolved once per
+    process, by the routes that serve files (a worker never asks)."""
     override = os.environ.get("DEXSTUDIO_FRONTEND")
     if override:
         return Path(override).resolve()
@@ -27,10 +30,6 @@ def frontend_dir() -> Path:
         raise RuntimeError("the dexstudio_frontend package is not installed; reinstall "
                            "dexstudio or set DEXSTUDIO_FRONTEND to a frontend/ folder")
     return Path(next(iter(spec.submodule_search_locations))).resolve()
-
-
-#: Resolved once per process: pages, the studio and the docs read their files from here.
-FRONTEND_DIR = frontend_dir()
 
 
 class Settings(BaseSettings):

@@ -12,10 +12,10 @@ from fastapi.responses import FileResponse, JSONResponse, RedirectResponse
 
 from backend.api.auth import require
 from backend.api.routes.access import page_principal
-from backend.core.config import FRONTEND_DIR
+from backend.core.config import frontend_dir
 
 router = APIRouter(include_in_schema=False)
-SWAGGER_DIR = FRONTEND_DIR / "node_modules" / "swagger-ui-dist"
+SWAGGER_DIR = frontend_dir() / "node_modules" / "swagger-ui-dist"
 SWAGGER_FILES = {"swagger-ui-bundle.js": "text/javascript", "swagger-ui.css": "text/css",
                  "favicon-32x32.png": "image/png"}
 

@@ -23,11 +23,11 @@ from fastapi import APIRouter, HTTPException, Request, Response, status
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
 
 from backend.api.auth import resolve
-from backend.core.config import FRONTEND_DIR
+from backend.core.config import frontend_dir
 from backend.store.tokens import role_rank
 
-DASHBOARD = FRONTEND_DIR / "dashboard"
-STATIC = FRONTEND_DIR / "static"
+DASHBOARD = frontend_dir() / "dashboard"
+STATIC = frontend_dir() / "static"
 PAGE_ROLE = "researcher"
 
 #: Scripts and styles from this server only; plotly sets inline styles and renders

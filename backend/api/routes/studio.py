@@ -44,7 +44,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.websockets import WebSocketDisconnect
 
 from backend.api.auth import Principal, require, websocket_principal
-from backend.core.config import FRONTEND_DIR, Settings
+from backend.core.config import Settings, frontend_dir
 from backend.retarget import keypoints as K
 from backend.store.db import SQLITE_INT_MAX
 
@@ -52,8 +52,8 @@ log = logging.getLogger(__name__)
 
 router = APIRouter(tags=["studio"])
 
-FRONTEND = FRONTEND_DIR / "studio"
-MEDIAPIPE = FRONTEND_DIR / "node_modules" / "@mediapipe" / "hands"
+FRONTEND = frontend_dir() / "studio"
+MEDIAPIPE = frontend_dir() / "node_modules" / "@mediapipe" / "hands"
 STUDIO_ASSETS = {"studio.js": "application/javascript", "studio.css": "text/css"}
 MAX_MESSAGE_BYTES = 64 * 1024
 PROTOCOL_VERSION = 1
