@@ -21,6 +21,7 @@
     stream: null,
     running: false,
     errors: 0,
+    sceneReadyMs: null, // page load → the hand's bodies in the viser scene (benchmarks read it)
   };
   window.dexStudio = state; // for tests and the curious
 
@@ -395,8 +396,36 @@
       return;
     }
     setInterval(pollStatus, 500);
+    // MediaPipe's start (≈10 MB of wasm and models to compile) competes with viser's client
+    // for the CPU: started together, the scene took 8–11 s to appear here (software WebGL,
+    // a training run beside it) against 2–2.4 s alone. The scene comes first.
+    await sceneReady(20000);
     if (params.get("mediapipe") !== "0") initMediaPipe();
     else $("mediapipe-status").textContent = "MediaPipe Hands: not loaded (?mediapipe=0)";
+  }
+
+  /** Resolves once the viser iframe's scene holds the hand (or after `timeoutMs`). */
+  function sceneReady(timeoutMs) {
+    const started = performance.now();
+    return new Promise((resolve) => {
+      const look = () => {
+        let tree = null;
+        try {
+          tree = $("viser").contentWindow.__viserSceneTree; // same origin: /viser/
+        } catch (err) {
+          tree = null;
+        }
+        if (tree && tree.getState()["/studio/bodies/palm"]) {
+          state.sceneReadyMs = performance.now();
+          resolve(true);
+        } else if (performance.now() - started > timeoutMs) {
+          resolve(false);
+        } else {
+          setTimeout(look, 100);
+        }
+      };
+      look();
+    });
   }
 
   main();
