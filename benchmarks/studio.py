@@ -17,12 +17,20 @@ Scenarios: 1 session without PSO, 4 concurrent sessions without PSO, 1 session w
   each batch with its perf_counter time; both are CLOCK_MONOTONIC on Linux, shared by the
   processes of one machine. `ack` latency (frame → state reply) is reported too.
 
-Targets (issue 6): ≥ 60 Hz per session without PSO with 4 sessions, ≥ 30 Hz with PSO with 1.
-Last line JSON: {"hz_1_session", "hz_4_sessions", "hz_pso_1_session", "latency_ms_p50",
-"latency_ms_p99", ...} (hz_4_sessions is the slowest of the four sessions; latencies are
-from the 1-session run without PSO).
+Scene readiness (issue 24): `scene_ready_s` is the median over `--scene-loads` loads of the
+studio page in headless Chromium (software WebGL, `?fixedDpr=0.4`) of the time from the start
+of the page load to the hand's bodies in the viser scene tree, as the page records it
+(`window.dexStudio.sceneReadyMs`, on the page's own clock from navigation start); measured
+quiet and again with an NPG training run going on the server's local worker
+(`scene_ready_s_training`).
 
-    python benchmarks/studio.py [--seconds 12] [--rate 100]
+Targets (issue 6): ≥ 60 Hz per session without PSO with 4 sessions, ≥ 30 Hz with PSO with 1;
+(issue 24) scene ready ≤ 3 s.
+Last line JSON: {"hz_1_session", "hz_4_sessions", "hz_pso_1_session", "latency_ms_p50",
+"latency_ms_p99", "scene_ready_s", "scene_ready_s_training", ...} (hz_4_sessions is the
+slowest of the four sessions; latencies are from the 1-session run without PSO).
+
+    python benchmarks/studio.py [--seconds 12] [--rate 100] [--scene-loads 5]
 """
 
 from __future__ import annotations
@@ -200,6 +208,50 @@ def scenario(server: Server, sessions: int, pso: bool, seconds: float, rate_hz: 
         http.close()
 
 
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--no-first-run"]
+
+
+def scene_ready_times(server: Server, loads: int) -> list[float]:
+    """Seconds from page load to the hand in the scene, for `loads` fresh studio pages."""
+    from playwright.sync_api import sync_playwright
+
+    times = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        try:
+            for _ in range(loads):
+                context = browser.new_context(viewport={"width": 1100, "height": 700})
+                page = context.new_page()
+                page.goto(f"{server.url}/login?token={server.token}&next=/api/me")
+                page.goto(f"{server.url}/studio?fixedDpr=0.4")
+                page.wait_for_function("() => window.dexStudio && window.dexStudio.sceneReadyMs",
+                                       timeout=120_000)
+                times.append(page.evaluate("() => window.dexStudio.sceneReadyMs") / 1000.0)
+                context.close()
+        finally:
+            browser.close()
+    return times
+
+
+def scene_ready_while_training(server: Server, loads: int) -> list[float]:
+    """scene_ready_times with an NPG run (no demos needed) going on the local worker."""
+    with server.client() as client:
+        launched = client.post("/api/runs", json={"algo": "npg", "task": "relocate",
+                                                  "config": {"iterations": 10_000}})
+        launched.raise_for_status()
+        run_id = launched.json()["runs"][0]["id"]
+        deadline = time.monotonic() + 120
+        while client.get(f"/api/runs/{run_id}").json()["iteration"] < 1:  # it is sampling
+            if time.monotonic() > deadline:
+                raise TimeoutError("the training run did not start")
+            time.sleep(0.5)
+        try:
+            return scene_ready_times(server, loads)
+        finally:
+            client.post(f"/api/runs/{run_id}/cancel")
+
+
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
@@ -210,14 +262,21 @@ def main() -> int:
     # measured over the steps after that (a few hundred at 12 s, a few dozen at 6 s).
     parser.add_argument("--seconds", type=float, default=12.0, help="streaming time per scenario")
     parser.add_argument("--rate", type=float, default=100.0, help="keypoint frames per second")
+    parser.add_argument("--scene-loads", type=int, default=5,
+                        help="studio page loads per scene-ready measurement")
     args = parser.parse_args()
+    if args.scene_loads < 1:
+        parser.error(f"--scene-loads must be at least 1, got {args.scene_loads}")
 
     with tempfile.TemporaryDirectory(prefix="dexstudio-bench-") as tmp:
-        server = Server(Path(tmp) / "bench.sqlite", workers=0).wait_ready(timeout=90)
+        # One local worker: idle until the last measurement trains beside the studio.
+        server = Server(Path(tmp) / "bench.sqlite", workers=1).wait_ready(timeout=90)
         try:
             one = scenario(server, 1, False, args.seconds, args.rate)
             four = scenario(server, 4, False, args.seconds, args.rate)
             pso = scenario(server, 1, True, args.seconds, args.rate)
+            scene_quiet = scene_ready_times(server, args.scene_loads)
+            scene_training = scene_ready_while_training(server, args.scene_loads)
         except BaseException:
             print(server.log_path.read_text()[-4000:], file=sys.stderr)
             raise
@@ -236,7 +295,12 @@ def main() -> int:
     print(f"PSO       : {hz_pso:.1f} Hz over {pso_steps} PSO-active steps "
           f"({pso[0]['control_hz']:.1f} Hz over the whole run), pose-out p50 "
           f"{_pct(pose_pso, 50):.1f} ms p99 {_pct(pose_pso, 99):.1f} ms")
+    print(f"scene ready: {', '.join(f'{t:.2f}' for t in scene_quiet)} s quiet; "
+          f"{', '.join(f'{t:.2f}' for t in scene_training)} s with a training run")
     result = {
+        "scene_ready_s": round(float(np.median(scene_quiet)), 2),
+        "scene_ready_s_training": round(float(np.median(scene_training)), 2),
+        "scene_ready_s_max": round(max(scene_quiet + scene_training), 2),
         "hz_1_session": round(one[0]["control_hz"], 1),
         "hz_4_sessions": round(min(hz4), 1),
         "hz_pso_1_session": round(hz_pso, 1),

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import sys
 
+import pytest
 from fastapi.testclient import TestClient
 
 from backend.api.app import create_app
@@ -93,3 +94,29 @@ def test_the_workers_route_reports_a_failing_worker(tmp_path):
     no_pool = Settings(db=tmp_path / "other.sqlite", auth=False, workers=0)
     with TestClient(create_app(no_pool)) as client:
         assert client.get("/api/workers").json() == {"supervised": False, "workers": []}
+
+
+@pytest.mark.server
+def test_local_workers_run_at_the_configured_niceness(tmp_path):
+    """Training yields the CPU to the studio and the API: `serve`'s workers are niced."""
+    import os
+
+    from tests.helpers.server import wait_for
+
+    pool = LocalWorkerPool(Settings(db=tmp_path / "db.sqlite", worker_nice=7), 1)
+    assert pool.command[-2:] == ["--nice", "7"]
+    pool.start(monitor=False)
+    try:
+        pid = pool.slots[0].proc.pid
+        base = os.getpriority(os.PRIO_PROCESS, os.getpid())
+        wait_for(lambda: os.getpriority(os.PRIO_PROCESS, pid) == min(19, base + 7),
+                 timeout=120, what="the worker to lower its priority")
+    finally:
+        pool.stop(timeout=30)
+
+
+def test_worker_refuses_a_bad_niceness(tmp_path, capsys):
+    from backend.cli import main
+
+    assert main(["worker", "--nice", "25", "--db", str(tmp_path / "db.sqlite")]) == 2
+    assert "--nice must be in [0, 19], got 25" in capsys.readouterr().err

@@ -79,7 +79,8 @@ class LocalWorkerPool:
         self.settings = settings
         self.count = count
         self.command = list(command) if command is not None else [
-            sys.executable, "-m", "backend.cli", "worker", "--db", str(settings.db)]
+            sys.executable, "-m", "backend.cli", "worker", "--db", str(settings.db),
+            "--nice", str(settings.worker_nice)]
         self.backoff = backoff or Backoff()
         self.clock = clock
         self.poll_s = poll_s

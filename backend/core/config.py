@@ -46,6 +46,11 @@ class Settings(BaseSettings):
     port: int = Field(default=8000, ge=1, le=65535, description="Port of the API server.")
     workers: int = Field(default=1, ge=0, le=64,
                          description="Local worker processes started with the API (`serve`).")
+    worker_nice: int = Field(
+        default=10, ge=0, le=19,
+        description="CPU niceness of the local workers `serve` starts: training yields the "
+                    "cores to the studio and the API (a run beside the studio delayed its "
+                    "scene from ~2 s to 8-9 s at 0).")
     worker_concurrency: int = Field(default=1, ge=1, le=16,
                                     description="Runs each worker process executes at once.")
     sampler_threads: int = Field(default=2, ge=1, le=64,
