@@ -51,6 +51,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from backend.core.config import Settings  # noqa: E402
 from backend.retarget.synthetic import SyntheticDemonstrator  # noqa: E402
 from backend.sim import tasks  # noqa: E402
 from backend.studio import headless  # noqa: E402
@@ -269,8 +270,11 @@ def main() -> int:
         parser.error(f"--scene-loads must be at least 1, got {args.scene_loads}")
 
     with tempfile.TemporaryDirectory(prefix="dexstudio-bench-") as tmp:
-        # One local worker: idle until the last measurement trains beside the studio.
-        server = Server(Path(tmp) / "bench.sqlite", workers=1).wait_ready(timeout=90)
+        # One local worker, at the product's default niceness: idle until the last
+        # measurement trains beside the studio.
+        nice = Settings.model_fields["worker_nice"].default
+        server = Server(Path(tmp) / "bench.sqlite", workers=1,
+                        extra_env={"DEXSTUDIO_WORKER_NICE": str(nice)}).wait_ready(timeout=90)
         try:
             one = scenario(server, 1, False, args.seconds, args.rate)
             four = scenario(server, 4, False, args.seconds, args.rate)

@@ -51,8 +51,10 @@ class Server:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.log_path = log_path or db.with_suffix(f".serve-{self.port}.log")
+        # Workers at full priority: a test waits on their runs, and on a loaded machine a
+        # niced worker (the product default) could starve behind other processes.
         env = {**os.environ, "DEXSTUDIO_LEASE_SECONDS": "3", "DEXSTUDIO_HEARTBEAT_SECONDS": "0.5",
-               **(extra_env or {})}
+               "DEXSTUDIO_WORKER_NICE": "0", **(extra_env or {})}
         self._log = self.log_path.open("w")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "backend.cli", "serve", "--db", str(db), "--host", "127.0.0.1",
