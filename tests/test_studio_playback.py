@@ -14,7 +14,8 @@ import pytest
 
 from backend.store.runs import RunSpec
 from backend.studio import playback
-from backend.studio.session import SessionSettings, StudioSession
+from backend.studio.session import StudioSession
+from backend.studio.settings import SessionSettings
 from tests.conftest import POLICIES, require_shared
 
 

@@ -13,7 +13,8 @@ from backend.retarget.synthetic import SyntheticDemonstrator
 from backend.sim import tasks
 from backend.studio.recorder import Recorder, RecorderError, RecordingMeta
 from backend.studio.server import SessionLimitError, SessionNotFound, SessionRegistry
-from backend.studio.session import SessionError, SessionSettings, StudioSession
+from backend.studio.session import StudioSession
+from backend.studio.settings import SessionError, SessionSettings
 
 
 def _frames(session: StudioSession, steps: int, seed: int = 1) -> list[K.KeypointFrame]:
@@ -188,7 +189,7 @@ def test_registry_cap_and_reaping(store):
 
 
 def test_settings_are_range_checked(session):
-    from backend.studio.session import SettingsError
+    from backend.studio.settings import SettingsError
 
     for bad in ({"pso": {"n_particles": 10**9}}, {"pso": {"iterations": 0}},
                 {"pso": {"c1": float("nan")}}, {"pso": {"n_particles": "16"}},

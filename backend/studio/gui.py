@@ -18,7 +18,7 @@ import numpy as np
 
 from backend.sim import tasks as task_registry
 from backend.store import StoreError
-from backend.studio.session import INPUT_SOURCES, SessionError
+from backend.studio.settings import INPUT_SOURCES, PSO_LIMITS, SessionError
 
 if TYPE_CHECKING:
     from backend.studio.session import StudioSession, Viewer
@@ -57,8 +57,11 @@ class StudioGui:
         with gui.add_folder("PSO"):
             self.pso = gui.add_checkbox("PSO assist", s.pso_enabled)
             pso = s.pso_config()
-            self.particles = gui.add_number("Particles", pso.n_particles, min=2, max=256, step=1)
-            self.iterations = gui.add_number("Iterations", pso.iterations, min=1, max=100, step=1)
+            # The sliders' ranges are the limits the session accepts (one table of them).
+            lo, hi = PSO_LIMITS["n_particles"]
+            self.particles = gui.add_number("Particles", pso.n_particles, min=lo, max=hi, step=1)
+            lo, hi = PSO_LIMITS["iterations"]
+            self.iterations = gui.add_number("Iterations", pso.iterations, min=lo, max=hi, step=1)
             self.apply_pso = gui.add_button("Apply PSO settings")
         with gui.add_folder("Playback", expand_by_default=False):
             self.demo_id = gui.add_number("Demo id", 1, min=1, step=1)

@@ -28,7 +28,8 @@ from typing import Any
 
 import viser
 
-from backend.studio.session import SessionError, SessionSettings, StudioSession
+from backend.studio.session import StudioSession
+from backend.studio.settings import SessionError, SessionSettings
 
 log = logging.getLogger(__name__)
 

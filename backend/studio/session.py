@@ -30,7 +30,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -38,157 +38,21 @@ import numpy as np
 from backend.retarget import keypoints as K
 from backend.retarget.alignment import WorkspaceMapping
 from backend.retarget.calibration import HandCalibration
-from backend.retarget.pso import PSOConfig
-from backend.retarget.retargeter import OnlineRetargeter, RetargetConfig, StepTimings
+from backend.retarget.retargeter import OnlineRetargeter, StepTimings
 from backend.sim import tasks as task_registry
 from backend.sim.env import Simulation
+from backend.studio.modes import SessionModes
 from backend.studio.recorder import Recorder, RecorderError, RecordingMeta
 from backend.studio.scene import Overlay, StudioScene
+from backend.studio.settings import (
+    Listener,
+    SessionError,
+    SessionSettings,
+    SettingsError,
+)
+from backend.studio.teleop import TeleopHand, quat_to_matrix
 
 log = logging.getLogger(__name__)
-
-INPUT_SOURCES = ("webcam", "stream", "teleop")
-MODES = ("live", "playback", "watch")
-
-Listener = Callable[[dict[str, Any]], None]
-
-
-class SessionError(RuntimeError):
-    """A session command that cannot be carried out now (wrong state); the message says what
-    to change."""
-
-
-class SettingsError(SessionError, ValueError):
-    """A session setting with a bad value; the message names it."""
-
-
-# Bounds of the PSO settings a session accepts (a swarm of a million particles would take
-# the server down, not help a demonstrator).
-PSO_LIMITS: dict[str, tuple[float, float]] = {
-    "n_particles": (2, 256), "iterations": (1, 100), "ftol_iter": (1, 100), "threads": (1, 8),
-    "activation_distance": (0.005, 0.5), "w": (0.0, 2.0), "c1": (0.0, 5.0), "c2": (0.0, 5.0),
-}
-
-
-@dataclass(frozen=True)
-class SessionSettings:
-    """What a session runs; changing task, control mode or PSO rebuilds sim and retargeter."""
-
-    task: str = "relocate"
-    """Task name (relocate, door, hammer, pen)."""
-    demonstrator: str = "anonymous"
-    """Who demonstrates (stored with every demo; selects the hand calibration)."""
-    input_source: str = "webcam"
-    """webcam | stream | teleop."""
-    control_mode: str = "position"
-    """position | velocity (see backend.retarget.control)."""
-    pso_enabled: bool = False
-    """Refine grasps with PSO while the palm is near the object."""
-    pso: dict[str, Any] = field(default_factory=dict)
-    """Overrides of PSOConfig fields (n_particles, iterations, c1, c2, ...)."""
-    seed: int = 0
-    """Seed of the initial-state draw (reset with a new seed for a new layout)."""
-    control_rate_hz: float = 100.0
-    """Control-loop rate; 100 Hz is the simulation's real time."""
-    max_record_steps: int = 0
-    """A recording stops itself after this many steps (0: the task's horizon)."""
-    scene_rate_hz: float = 60.0
-    """Most pose updates pushed to each viewer per second."""
-
-    def validate(self) -> None:
-        if self.task not in task_registry.task_names():
-            raise SettingsError(f"unknown task {self.task!r}; expected one of "
-                               f"{', '.join(task_registry.task_names())}")
-        if self.input_source not in INPUT_SOURCES:
-            raise SettingsError(f"unknown input_source {self.input_source!r}; expected one of "
-                               f"{', '.join(INPUT_SOURCES)}")
-        if self.control_mode not in ("position", "velocity"):
-            raise SettingsError(f"unknown control_mode {self.control_mode!r}; expected position "
-                               "or velocity")
-        if not self.demonstrator or len(self.demonstrator) > 128:
-            raise SettingsError("demonstrator must be 1-128 characters")
-        if not 1.0 <= self.control_rate_hz <= 1000.0:
-            raise SettingsError(f"control_rate_hz must be in [1, 1000], got {self.control_rate_hz}")
-        if not 1.0 <= self.scene_rate_hz <= 240.0:
-            raise SettingsError(f"scene_rate_hz must be in [1, 240], got {self.scene_rate_hz}")
-        if not 0 <= self.max_record_steps <= 20_000:
-            raise SettingsError(f"max_record_steps must be in [0, 20000], got {self.max_record_steps}")
-        self.pso_config()
-
-    def pso_config(self) -> PSOConfig:
-        allowed = {f for f in PSOConfig.__dataclass_fields__}
-        unknown = set(self.pso) - allowed
-        if unknown:
-            raise SettingsError(f"unknown PSO setting(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
-        for key, value in self.pso.items():
-            if value is None and key == "seed":
-                continue
-            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-                raise SettingsError(f"PSO setting {key!r} must be a finite number, got {value!r}")
-            low, high = PSO_LIMITS.get(key, (-1e6, 1e6))
-            if not low <= value <= high:
-                raise SettingsError(f"PSO setting {key!r} must be in [{low:g}, {high:g}], got {value!r}")
-        try:
-            return PSOConfig(**self.pso)
-        except (TypeError, ValueError) as exc:
-            raise SettingsError(f"bad PSO settings: {exc}") from exc
-
-    def retarget_config(self) -> RetargetConfig:
-        return RetargetConfig(control=self.control_mode, pso_enabled=self.pso_enabled,
-                              pso=self.pso_config())
-
-
-# ---------------------------------------------------------------------- teleoperation
-# Finger joints (rad) of the teleop hand fully closed: a loose power grasp around a ball, the
-# DIP joints following the PIP ones as the Adroit coupling tendons make them.
-TELEOP_GRASP: dict[str, float] = {
-    **{f"{f}J2": 1.1 for f in ("FF", "MF", "RF", "LF")},
-    **{f"{f}J1": 1.2 for f in ("FF", "MF", "RF", "LF")},
-    **{f"{f}J0": 1.2 * 1.142 for f in ("FF", "MF", "RF", "LF")},
-    "LFJ4": 0.4, "THJ4": 0.9, "THJ3": 1.1, "THJ2": 0.2, "THJ1": 0.4, "THJ0": -0.5,
-}
-
-
-class TeleopHand:
-    """Wrist pose + grasp amount → keypoints of the robot's own hand in the tracker frame.
-
-    The wrist gizmo gives the wrist landmark's world pose; the grasp amount (0 open, 1 closed)
-    blends the finger joints towards a power-grasp posture; forward kinematics of the robot
-    hand gives the 21 landmarks, and the workspace mapping's inverse puts them into the
-    tracker frame, where the retargeter expects them (its calibration is the identity for
-    teleop sessions: the hand already has the robot's size).
-    """
-
-    def __init__(self, retargeter: OnlineRetargeter) -> None:
-        from backend.retarget.ik import FINGER_JOINTS
-
-        self.hand = retargeter.hand
-        self.workspace = retargeter.workspace
-        self.rest = self.hand.rest
-        self.wrist_rest = self.rest[K.WRIST].copy()
-        closed = np.array([TELEOP_GRASP.get(name, 0.0) for name in FINGER_JOINTS])
-        opened = 0.1 * closed
-        opened[FINGER_JOINTS.index("THJ4")] = 0.5  # thumb a little opposed, as a relaxed hand
-        self.open = np.clip(opened, self.hand.lower, self.hand.upper)
-        self.closed = np.clip(closed, self.hand.lower, self.hand.upper)
-        self.position = self.wrist_rest.copy()
-        self.rotation = np.eye(3)
-        self.grasp = 0.0
-
-    def keypoints(self) -> np.ndarray:
-        """The current teleop hand as tracker-frame keypoints (21, 3)."""
-        q = (1.0 - self.grasp) * self.open + self.grasp * self.closed
-        ref = self.hand.landmarks(q)
-        world = self.position + (ref - self.wrist_rest) @ self.rotation.T
-        return self.workspace.to_tracker(world)
-
-
-def _quat_to_matrix(wxyz: np.ndarray) -> np.ndarray:
-    w, x, y, z = np.asarray(wxyz, dtype=np.float64) / max(np.linalg.norm(wxyz), 1e-12)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
 
 # ---------------------------------------------------------------------- viewers
 @dataclass
@@ -229,7 +93,7 @@ class RateMeter:
         return self.rate(time.perf_counter())
 
 
-class StudioSession:
+class StudioSession(SessionModes):
     """See the module docstring."""
 
     def __init__(self, session_id: str, settings: SessionSettings, *, store: Any = None,
@@ -481,7 +345,7 @@ class StudioSession:
                 q = np.asarray(wxyz, dtype=np.float64)
                 if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-6:
                     raise SettingsError("teleop orientation must be a non-zero quaternion wxyz")
-                self.teleop.rotation = _quat_to_matrix(q)
+                self.teleop.rotation = quat_to_matrix(q)
             if grasp is not None:
                 if not (math.isfinite(grasp) and 0.0 <= grasp <= 1.0):
                     raise SettingsError(f"grasp must be in [0, 1], got {grasp}")
@@ -536,111 +400,6 @@ class StudioSession:
                 raise SessionError(str(exc)) from exc
             log.info("session %s saved demo %d (%d steps)", self.id, demo_id, steps)
             return {"demo_id": demo_id, "steps": steps}
-
-    # playback / watch --------------------------------------------------------
-    def play_demo(self, demo_id: int) -> dict[str, Any]:
-        from backend.studio.playback import DemoPlayback
-
-        if self.store is None:
-            raise SessionError("this session has no store to load demos from")
-        with self._lock:
-            if self.recorder.state == "recording":
-                raise SessionError("stop the recording before replaying a demo")
-            record = self.store.demos.get(demo_id)
-            if record.task != self.settings.task:
-                self.configure(task=record.task)
-            playback = DemoPlayback(self.task, self.sim, self.store.demos.load(demo_id),
-                                    demo_id=demo_id)
-            self._end_watch()
-            self.playback = playback
-            self.mode = "playback"
-            playback.seek(0)
-            self._push_scene(force=True)
-            for viewer in list(self._viewers.values()):
-                if viewer.gui is not None:
-                    viewer.gui.on_playback()
-            return playback.status()
-
-    def seek(self, step: int) -> dict[str, Any]:
-        with self._lock:
-            if self.mode != "playback" or self.playback is None:
-                raise SessionError("no demo is being replayed; select one first")
-            self.playback.seek(step)
-            self._push_scene(force=True)
-            return self.playback.status()
-
-    def set_playing(self, playing: bool) -> dict[str, Any]:
-        with self._lock:
-            if self.mode == "playback" and self.playback is not None:
-                self.playback.playing = bool(playing)
-                return self.playback.status()
-            if self.mode == "watch" and self.watch is not None:
-                self.watch.playing = bool(playing)
-                return self.watch.status()
-            raise SessionError("nothing to play: replay a demo or watch a run first")
-
-    def watch_run(self, run_id: int, which: str = "final", seed: int | None = None
-                  ) -> dict[str, Any]:
-        from backend.studio.playback import PolicyWatch, load_run_policy
-
-        if self.store is None:
-            raise SessionError("this session has no store to load runs from")
-        with self._lock:
-            if self.recorder.state == "recording":
-                raise SessionError("stop the recording before watching a run")
-            task_name, policy = load_run_policy(self.store, run_id, which)
-            if task_name != self.settings.task:
-                self.configure(task=task_name)
-            watch = PolicyWatch(self.task, policy, run_id=run_id, which=which,
-                                seed=self.settings.seed if seed is None else seed)
-            self._end_watch()
-            self.playback = None
-            self.watch = watch
-            self.mode = "watch"
-            self._push_scene(force=True)
-            for viewer in list(self._viewers.values()):
-                if viewer.gui is not None:
-                    viewer.gui.on_playback()
-            return watch.status()
-
-    def _end_watch(self) -> None:
-        if self.watch is not None:
-            self.watch.close()
-            self.watch = None
-
-    def go_live(self) -> dict[str, Any]:
-        """Back to live demonstration from playback or watch (a fresh reset)."""
-        with self._lock:
-            self._end_watch()
-            self.playback = None
-            self.mode = "live"
-            self.reset(self.settings.seed)
-            for viewer in list(self._viewers.values()):
-                if viewer.gui is not None:
-                    viewer.gui.on_playback()
-            return self.status()
-
-    def show_reward_field(self, run_id: int | None) -> dict[str, Any]:
-        """Show a run's learned reward around the target as coloured points (None hides)."""
-        from backend.studio.playback import reward_field_for_run
-
-        with self._lock:
-            if run_id is None:
-                self.reward_field = None
-                info: dict[str, Any] = {"shown": False}
-            else:
-                if self.store is None:
-                    raise SessionError("this session has no store to load runs from")
-                target = self.task.target_position(self.sim.model, self.sim.data) if hasattr(
-                    self.task, "target_position") else None
-                points, values, info = reward_field_for_run(self.store, run_id, self.task,
-                                                            self.sim, target)
-                self.reward_field = (points, values)
-                info = {"shown": True, **info}
-            for viewer in list(self._viewers.values()):
-                field_ = self.reward_field
-                viewer.scene.set_reward_field(*(field_ if field_ else (None, None)))
-            return info
 
     # ------------------------------------------------------------ viewers
     def attach_viewer(self, client: Any) -> None:

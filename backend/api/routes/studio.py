@@ -275,7 +275,7 @@ def viser_page_url(request: Request, session_id: str) -> str:
 def _command(fn: Any, *args: Any, **kwargs: Any) -> Any:
     """Run a session command, turning its errors into clear HTTP errors."""
     from backend.studio.playback import PlaybackError
-    from backend.studio.session import SessionError, SettingsError
+    from backend.studio.settings import SessionError, SettingsError
 
     try:
         return fn(*args, **kwargs)
@@ -361,7 +361,7 @@ def create_session(body: SessionCreate, request: Request, principal: Demonstrato
     stream keypoints to `keypoint_ws`. Sessions without any client for
     `DEXSTUDIO_STUDIO_IDLE_TIMEOUT_S` (default 30 s) are closed."""
     from backend.studio.server import SessionLimitError
-    from backend.studio.session import SessionError, SessionSettings
+    from backend.studio.settings import SessionError, SessionSettings
 
     settings = SessionSettings(**body.model_dump())
     try:
