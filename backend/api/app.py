@@ -14,7 +14,18 @@ from fastapi import FastAPI
 
 from backend.api import errors
 from backend.api.limits import MULTIPART_SLACK_BYTES, BodyLimitMiddleware
-from backend.api.routes import access, demos, docs, health, pages, policies, runs, workers
+from backend.api.routes import (
+    access,
+    demos,
+    docs,
+    health,
+    pages,
+    policies,
+    runs,
+    studio_assets,
+    studio_sockets,
+    workers,
+)
 from backend.api.routes import studio as studio_routes
 from backend.core.config import Settings
 from backend.store import Store
@@ -74,4 +85,6 @@ def create_app(settings: Settings | None = None, *, worker_pool: Any | None = No
     app.include_router(workers.router)
     app.include_router(pages.router)
     app.include_router(studio_routes.router)
+    app.include_router(studio_assets.router)
+    app.include_router(studio_sockets.router)
     return app

@@ -6,6 +6,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from backend.store.db import SQLITE_INT_MAX
+
 RunStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 
 
@@ -102,3 +104,142 @@ class LogLine(BaseModel):
     ts: float
     level: str
     message: str
+
+
+# ====================================================================== studio
+InputSource = Literal["webcam", "stream", "teleop"]
+TaskName = Literal["relocate", "door", "hammer", "pen"]
+ControlModeName = Literal["position", "velocity"]
+
+
+class SessionCreate(BaseModel):
+    """A new studio session (each browser page gets its own)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"task": "relocate", "demonstrator": "alice", "input_source": "webcam",
+         "pso_enabled": True, "seed": 3}]})
+
+    task: TaskName = "relocate"
+    demonstrator: str = Field("anonymous", min_length=1, max_length=128,
+                              description="stored with every demo; selects the calibration")
+    input_source: InputSource = "webcam"
+    control_mode: ControlModeName = "position"
+    pso_enabled: bool = False
+    pso: dict[str, Any] = Field(default_factory=dict,
+                                description="PSOConfig overrides, e.g. n_particles, iterations")
+    seed: int = Field(0, ge=0, le=2**63 - 1, description="seed of the initial-state draw")
+    max_record_steps: int = Field(0, ge=0, le=20_000,
+                                  description="a recording stops itself after this many steps "
+                                              "(0: the task's horizon)")
+
+
+class SessionUpdate(BaseModel):
+    """Settings to change (omitted fields keep their value); refused while recording."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"input_source": "teleop"}, {"pso_enabled": True, "pso": {"n_particles": 16}}]})
+
+    task: TaskName | None = None
+    demonstrator: str | None = Field(None, min_length=1, max_length=128)
+    input_source: InputSource | None = None
+    control_mode: ControlModeName | None = None
+    pso_enabled: bool | None = None
+    pso: dict[str, Any] | None = None
+    max_record_steps: int | None = Field(None, ge=0, le=20_000)
+
+
+class SessionPublic(BaseModel):
+    """A session's settings and live status."""
+
+    id: str
+    mode: Literal["live", "playback", "watch"]
+    settings: dict[str, Any]
+    step: int = Field(description="control steps since the last reset")
+    goal: bool
+    goal_steps: int
+    success: bool
+    palm_object_m: float = Field(description="hand–object distance, metres")
+    pso_active: bool
+    control_rate_hz: float
+    keypoint_rate_hz: float
+    frames_accepted: int
+    frames_superseded: int = Field(description="frames replaced by a newer one before a tick used them")
+    frames_rejected: int
+    recording: dict[str, Any]
+    viewers: int = Field(description="viser clients showing this session")
+    sockets: int = Field(description="keypoint sockets connected")
+    last_error: str | None = Field(description="last failure of the control loop, if any")
+    live_error: str | None = Field(description="why live input is unavailable for this task")
+    playback: dict[str, Any] | None
+    watch: dict[str, Any] | None
+    viser_url: str = Field(description="page of viser's client for this session (relative)")
+    keypoint_ws: str = Field(description="keypoint WebSocket path of this session")
+
+
+class ResetRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    seed: int | None = Field(None, ge=0, le=2**63 - 2, description="default: the session's seed + 1")
+
+
+class ResetResult(BaseModel):
+    seed: int
+    init_state: dict[str, list[float]] = Field(description="DAPG init_state_dict")
+
+
+class RecordingStatus(BaseModel):
+    state: Literal["idle", "recording", "stopped"]
+    steps: int
+    goal_steps: int
+    max_steps: int
+    pso_steps: int
+    dropped_steps: int | None = None
+
+
+class SaveRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    tags: list[str] = Field(default_factory=list, max_length=32)
+    notes: str = Field("", max_length=10_000)
+
+
+class SaveResult(BaseModel):
+    demo_id: int = Field(description="id of the stored demo (GET /api/demos/{id})")
+    steps: int
+
+
+class TeleopRequest(BaseModel):
+    """Teleoperation input (the viser wrist gizmo sets the same)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"position": [0.0, -0.2, 0.15], "grasp": 0.8}]})
+
+    position: tuple[float, float, float] | None = Field(None, description="wrist, world metres")
+    wxyz: tuple[float, float, float, float] | None = Field(None, description="wrist orientation")
+    grasp: float | None = Field(None, ge=0.0, le=1.0, description="0 open … 1 closed")
+
+
+class PlaybackRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    demo_id: int = Field(..., ge=1, le=SQLITE_INT_MAX)
+
+
+class SeekRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    step: int = Field(..., ge=0, le=SQLITE_INT_MAX)
+
+
+class PlayRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    playing: bool
+
+
+class WatchRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    run_id: int = Field(..., ge=1, le=SQLITE_INT_MAX)
+    which: Literal["final", "best", "latest"] = "final"
+    seed: int | None = Field(None, ge=0, le=2**63 - 1)
+
+
+class RewardFieldRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    run_id: int | None = Field(None, ge=1, le=SQLITE_INT_MAX,
+                               description="null hides the field")
