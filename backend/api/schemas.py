@@ -192,6 +192,7 @@ class RecordingStatus(BaseModel):
     goal_steps: int
     max_steps: int
     pso_steps: int
+    success: bool = Field(False, description="the recorded steps meet the task's success rule")
     dropped_steps: int | None = None
 
 

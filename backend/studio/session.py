@@ -366,6 +366,12 @@ class StudioSession(SessionModes):
                                 "calibration": self.retargeter.calibration.to_dict(),
                                 "workspace": self.retargeter.workspace.to_dict()}})
 
+    def recording_status(self) -> dict[str, Any]:
+        """The recorder's status and whether its steps meet the task's success rule (what an
+        auto-save loop decides on)."""
+        status = self.recorder.status()
+        return {**status, "success": self.task.config.succeeded(status["goal_steps"])}
+
     def record_start(self) -> dict[str, Any]:
         with self._lock:
             if self.mode != "live":
@@ -376,17 +382,17 @@ class StudioSession(SessionModes):
                 self.recorder.start(self.sim.get_state(), self._recording_meta())
             except RecorderError as exc:
                 raise SessionError(str(exc)) from exc
-            return self.recorder.status()
+            return self.recording_status()
 
     def record_stop(self) -> dict[str, Any]:
         with self._lock:
             self.recorder.stop()
-            return self.recorder.status()
+            return self.recording_status()
 
     def record_discard(self) -> dict[str, Any]:
         with self._lock:
             dropped = self.recorder.discard()
-            return {**self.recorder.status(), "dropped_steps": dropped}
+            return {**self.recording_status(), "dropped_steps": dropped}
 
     def record_save(self, *, tags: list[str] | None = None, notes: str = "") -> dict[str, Any]:
         """Store the episode (atomic); returns {demo_id, steps}."""
@@ -556,7 +562,7 @@ class StudioSession(SessionModes):
                 None if self.settings.input_source == "teleop" else self.last_keypoints,
                 timings.pso_active, self.control.observe(self.sim))
             if stopped:
-                messages.append({"type": "recording", **self.recorder.status(),
+                messages.append({"type": "recording", **self.recording_status(),
                                  "reason": "max_steps"})
         if pending is not None:
             # Push the pose this frame produced now (not at the next tick), within the
@@ -656,7 +662,7 @@ class StudioSession(SessionModes):
                 "frames_accepted": self.frames_accepted,
                 "frames_superseded": self.frames_superseded,
                 "frames_rejected": self.frames_rejected,
-                "recording": self.recorder.status(),
+                "recording": self.recording_status(),
                 "viewers": len(self._viewers), "sockets": self._sockets,
                 "last_error": self.last_error, "live_error": self.live_error,
                 "playback": self.playback.status() if self.playback is not None else None,

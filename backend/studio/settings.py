@@ -1,8 +1,8 @@
 """What a studio session runs (`SessionSettings`) and the errors its commands raise.
 
 The settings are validated once, here (the REST schemas in backend.api check types and
-ranges of their own fields; the PSO overrides are checked against `PSO_LIMITS`, which the
-viser panel's sliders use as their ranges too). Must not import FastAPI.
+ranges of their own fields; the PSO overrides are checked against `PSO_LIMITS`). Must not
+import FastAPI.
 """
 
 from __future__ import annotations

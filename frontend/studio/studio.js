@@ -125,6 +125,7 @@
       dl.append(dt, dd);
     }
     $("record").classList.toggle("active", rec.state === "recording");
+    renderRecording(s);
     $("rate-control").textContent = `${s.control_rate_hz.toFixed(0)} Hz`;
     $("dot-scene").classList.toggle("on", s.viewers > 0);
     const scrub = $("scrub");
@@ -357,17 +358,14 @@
       const r = await api("POST", sessionPath("/reset"), { seed: Number($("seed").value) });
       log(`reset with seed ${r.seed}`);
     });
-    $("record").onclick = () => command(async () => { await api("POST", sessionPath("/recording/start")); log("recording"); });
-    $("stop").onclick = () => command(async () => {
-      const r = await api("POST", sessionPath("/recording/stop")); log(`stopped: ${r.steps} steps`);
-    });
-    $("save").onclick = () => command(async () => {
-      const r = await api("POST", sessionPath("/recording/save"), {});
-      log(`saved demo ${r.demo_id} (${r.steps} steps)`);
-    });
-    $("discard").onclick = () => command(async () => {
-      const r = await api("POST", sessionPath("/recording/discard")); log(`discarded ${r.dropped_steps} steps`);
-    });
+    $("record").onclick = () => startCountdown();
+    $("stop").onclick = () => command(stopRecording);
+    $("save").onclick = () => command(saveRecording);
+    $("discard").onclick = () => command(discardRecording);
+    $("auto-loop").onchange = () => {
+      log($("auto-loop").checked ? "hands-free loop on: Space starts the first recording" : "hands-free loop off");
+    };
+    document.addEventListener("keydown", onKey);
     let graspTimer = null;
     $("grasp").oninput = () => {
       clearTimeout(graspTimer);
@@ -384,6 +382,140 @@
       const r = await api("POST", sessionPath("/reward-field"), { run_id: Number($("run-id").value) });
       log(`reward field: ${r.points} points (${r.source}), ${r.min.toFixed(2)} … ${r.max.toFixed(2)}`);
     });
+  }
+
+  // ------------------------------------------------------------------ hands-free recording
+  // A demonstrator's hand is in the camera's view, not on the mouse: keys, a 3-2-1 countdown,
+  // a recording frame with timer and steps left, and an optional loop that saves successful
+  // episodes, resets to the next layout and counts down again.
+  const COUNTDOWN_S = Math.max(0, Number(params.get("countdown") ?? 3));
+  let countdown = null; // {timer, left} while counting down
+  let lastRecordingState = "idle";
+
+  function beep(frequency, seconds = 0.12) {
+    try {
+      const ctx = state.audio || (state.audio = new AudioContext());
+      const osc = ctx.createOscillator();
+      const gain = ctx.createGain();
+      osc.frequency.value = frequency;
+      gain.gain.value = 0.08;
+      osc.connect(gain).connect(ctx.destination);
+      osc.start();
+      osc.stop(ctx.currentTime + seconds);
+    } catch (err) {
+      // No audio device (a headless browser): the countdown on screen is the cue.
+    }
+  }
+
+  function startCountdown() {
+    if (countdown || state.session?.recording?.state === "recording") return;
+    const shown = $("countdown");
+    const tick = () => {
+      if (countdown.left <= 0) {
+        shown.hidden = true;
+        countdown = null;
+        beep(1320, 0.25);
+        command(async () => {
+          await api("POST", sessionPath("/recording/start"));
+          log("recording");
+          pollStatus();
+        });
+        return;
+      }
+      shown.textContent = String(countdown.left);
+      shown.hidden = false;
+      beep(660);
+      countdown.left -= 1;
+      countdown.timer = setTimeout(tick, 1000);
+    };
+    countdown = { left: COUNTDOWN_S, timer: null };
+    state.countdown = countdown;
+    tick();
+  }
+
+  function cancelCountdown() {
+    if (!countdown) return false;
+    clearTimeout(countdown.timer);
+    countdown = null;
+    $("countdown").hidden = true;
+    log("countdown cancelled");
+    return true;
+  }
+
+  async function stopRecording() {
+    const r = await api("POST", sessionPath("/recording/stop"));
+    log(`stopped: ${r.steps} steps${r.success ? " (success)" : ""}`);
+    return r;
+  }
+
+  async function saveRecording() {
+    const r = await api("POST", sessionPath("/recording/save"), {});
+    log(`saved demo ${r.demo_id} (${r.steps} steps)`);
+    return r;
+  }
+
+  async function discardRecording() {
+    const r = await api("POST", sessionPath("/recording/discard"));
+    log(`discarded ${r.dropped_steps} steps`);
+    return r;
+  }
+
+  async function resetNext() {
+    const seed = (state.session?.settings?.seed ?? 0) + 1;
+    const r = await api("POST", sessionPath("/reset"), { seed });
+    $("seed").value = String(r.seed);
+    log(`reset with seed ${r.seed}`);
+    return r;
+  }
+
+  function onKey(event) {
+    const t = event.target;
+    // Typing into a field keeps its keys; buttons and checkboxes do not own Space/Enter here.
+    const typing = t && ((t.tagName === "INPUT" && !["checkbox", "range", "button"].includes(t.type))
+      || t.tagName === "SELECT" || t.tagName === "TEXTAREA");
+    if (typing || event.ctrlKey || event.metaKey || event.altKey) return;
+    const recording = state.session?.recording?.state;
+    let handled = true;
+    if (event.code === "Space") {
+      if (countdown) cancelCountdown();
+      else if (recording === "recording") command(stopRecording);
+      else startCountdown();
+    } else if (event.key === "Enter") {
+      command(saveRecording);
+    } else if (event.key === "Escape") {
+      if (!cancelCountdown()) command(discardRecording);
+    } else if (event.key === "r" || event.key === "R") {
+      if (recording !== "recording") command(resetNext);
+    } else {
+      handled = false;
+    }
+    if (handled) event.preventDefault();
+  }
+
+  function renderRecording(s) {
+    const rec = s.recording;
+    const on = rec.state === "recording";
+    $("scene").classList.toggle("recording", on);
+    const indicator = $("rec-indicator");
+    indicator.hidden = !on;
+    if (on) {
+      const seconds = (rec.steps / (s.settings.control_rate_hz || 100)).toFixed(1);
+      indicator.textContent = `● REC ${seconds} s · ${Math.max(0, rec.max_steps - rec.steps)} steps left`;
+    }
+    const stopped = lastRecordingState === "recording" && rec.state === "stopped";
+    lastRecordingState = rec.state;
+    if (stopped && $("auto-loop").checked) autoLoopNext(rec);
+  }
+
+  // The loop's next round once a recording has stopped (at the horizon, or by Space).
+  async function autoLoopNext(rec) {
+    await command(async () => {
+      if (rec.success) await saveRecording();
+      else await discardRecording();
+      await resetNext();
+    });
+    await pollStatus();
+    startCountdown();
   }
 
   async function main() {

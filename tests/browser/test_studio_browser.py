@@ -239,3 +239,69 @@ def test_studio_records_a_demo_driven_over_the_websocket(browser, server):
             context2.close()
     finally:
         context.close()
+
+
+def test_hands_free_recording_with_keys_countdown_and_the_auto_loop(browser, server):
+    """Space counts down and records, the scene shows it (frame, timer, steps left), Space
+    stops, Enter saves, R resets to the next layout, Esc cancels a countdown; with the
+    hands-free loop on, a recording that stops at its step limit is discarded (the idle hand
+    did not succeed), the next layout is set and the next countdown starts, mouse-free."""
+    api = server.client(server.demonstrator_token)
+    context, _network, page, sid = _open_studio(browser, server, "?mediapipe=0&countdown=1&fixedDpr=0.4")
+    try:
+        _wait_for_bodies(page, 28)
+        path = f"/api/studio/sessions/{sid}"
+        # Long enough that only Space stops it (the horizon would stop it at 2 s).
+        assert api.patch(path, json={"input_source": "stream", "max_record_steps": 5000}
+                         ).status_code == 200
+
+        def recording() -> dict:
+            return api.get(path).json()["recording"]
+
+        unfocus = "() => document.activeElement && document.activeElement.blur()"
+        page.evaluate(unfocus)  # keys go to the page, not a field (as after a click on the scene)
+        page.keyboard.press("Space")
+        _wait_js(page, "() => !document.querySelector('#countdown').hidden", 10, "the countdown")
+        _wait_js(page, "() => document.querySelector('#scene').classList.contains('recording')",
+                 30, "the recording frame")
+        _wait_js(page, "() => /REC .* steps left/.test(document.querySelector('#rec-indicator')"
+                 ".textContent)", 10, "the recording timer")
+        assert recording()["state"] == "recording"
+        page.keyboard.press("Space")
+        deadline = time.monotonic() + 30
+        while recording()["state"] != "stopped" and time.monotonic() < deadline:
+            page.wait_for_timeout(200)
+        assert recording()["state"] == "stopped"
+        before = api.get("/api/demos", params={"source": "stream"}).json()["total"]
+        page.keyboard.press("Enter")
+        _wait_js(page, "() => /saved demo \\d+/.test(document.querySelector('#log').textContent)",
+                 30, "the saved demo")
+        assert api.get("/api/demos", params={"source": "stream"}).json()["total"] == before + 1
+
+        seed = api.get(path).json()["settings"]["seed"]
+        page.keyboard.press("r")
+        _wait_js(page, f"() => /reset with seed {seed + 1}/.test(document.querySelector('#log').textContent)",
+                 30, "the reset to the next layout")
+        page.keyboard.press("Space")
+        page.keyboard.press("Escape")
+        _wait_js(page, "() => /countdown cancelled/.test(document.querySelector('#log').textContent)",
+                 10, "the cancelled countdown")
+        assert recording()["state"] == "idle"
+
+        # The loop: short recordings that stop by themselves.
+        assert api.patch(path, json={"max_record_steps": 30}).status_code == 200
+        page.check("#auto-loop")  # focus stays on the checkbox: Space is still ours
+        page.keyboard.press("Space")
+        _wait_js(page, "() => /discarded \\d+ steps/.test(document.querySelector('#log').textContent)",
+                 60, "the loop to discard the failed episode")
+        _wait_js(page, f"() => /reset with seed {seed + 2}/.test(document.querySelector('#log').textContent)",
+                 30, "the loop's reset")
+        deadline = time.monotonic() + 60
+        while recording()["state"] != "recording" and time.monotonic() < deadline:
+            page.wait_for_timeout(200)
+        assert recording()["state"] == "recording", "the loop did not start the next recording"
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "studio-hands-free.png"))
+        page.uncheck("#auto-loop")
+    finally:
+        context.close()
