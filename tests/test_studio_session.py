@@ -200,3 +200,26 @@ def test_settings_are_range_checked(session):
     assert session.settings.pso == {} and session.settings.task == "relocate"
     with pytest.raises(SettingsError):
         session.reset(-1)
+
+
+def test_tracking_feedback_lost_low_confidence_and_the_retargeting_error(session):
+    """What the page and the scene show of the tracked hand: none before any frame, ok with
+    the fingertip error as a number, low confidence, lost after half a second without frames
+    (its ghost is then hidden in the scene)."""
+    import dataclasses
+
+    assert session.status()["tracking"] == "none" and session.status()["tracking_error_mm"] is None
+    frames = _frames(session, 30)
+    _drive(session, frames)
+    status = session.status()
+    assert status["tracking"] == "ok"
+    error = status["tracking_error_mm"]
+    assert error is not None and 0.0 < error < 500.0  # robot fingertips near the tracked ones
+    assert session._overlay().ghost is not None
+    unsure = dataclasses.replace(frames[-1], confidence=np.full(21, 0.3), t=frames[-1].t + 0.01)
+    _drive(session, [unsure], start_seq=30)
+    assert session.tracking() == "low_confidence" and session._overlay().ghost_low_confidence
+    later = session.last_frame_at + 0.6
+    assert session.tracking(now=later) == "lost"
+    session.last_frame_at -= 0.6  # as if the tracker had been silent for 0.6 s
+    assert session._overlay().ghost is None

@@ -172,6 +172,12 @@ class SessionPublic(BaseModel):
     live_error: str | None = Field(description="why live input is unavailable for this task")
     playback: dict[str, Any] | None
     watch: dict[str, Any] | None
+    tracking: Literal["none", "ok", "low_confidence", "lost", "teleop"] = Field(
+        description="the tracked hand: no frame yet, fine, low landmark confidence (< 0.5 "
+                    "mean), lost (no frame for 0.5 s), or teleoperated")
+    tracking_error_mm: float | None = Field(
+        description="mean distance of the robot's fingertips from the tracked ones (the "
+                    "retargeting error), millimetres")
     viser_url: str = Field(description="page of viser's client for this session (relative)")
     keypoint_ws: str = Field(description="keypoint WebSocket path of this session")
 

@@ -252,6 +252,7 @@ def colormap(values: np.ndarray, low: float | None = None, high: float | None = 
 TARGET_COLOR = (40, 200, 60)
 TARGET_DONE_COLOR = (255, 215, 0)
 GHOST_COLOR = (255, 90, 200)
+GHOST_LOW_CONFIDENCE_COLOR = (150, 150, 150)  # a grey ghost: the tracker is unsure
 PSO_COLOR = (255, 140, 0)
 
 
@@ -265,6 +266,7 @@ class Overlay:
     pso_active: bool = False
     palm: np.ndarray | None = None  # (3,) palm (grasp site) position
     ghost: np.ndarray | None = None  # (21, 3) world keypoints of the tracked human hand
+    ghost_low_confidence: bool = False  # drawn grey: the tracker's landmarks are unsure
 
 
 class StudioScene:
@@ -287,6 +289,7 @@ class StudioScene:
         self._last_poses: np.ndarray | None = None
         self._overlay_nodes: dict[str, Any] = {}
         self._ghost_visible = False
+        self._ghost_low_confidence = False
         self._reward_field: Any = None
 
     # ------------------------------------------------------------ build
@@ -364,9 +367,9 @@ class StudioScene:
         if overlay.success and overlay.target is not None:
             success.position = np.asarray(overlay.target, dtype=np.float64) + np.array([0.0, 0.0, 0.08])
         success.visible = bool(overlay.success)
-        self._set_ghost(overlay.ghost)
+        self._set_ghost(overlay.ghost, overlay.ghost_low_confidence)
 
-    def _set_ghost(self, keypoints: np.ndarray | None) -> None:
+    def _set_ghost(self, keypoints: np.ndarray | None, low_confidence: bool = False) -> None:
         points, bones = self._overlay_nodes["ghost_points"], self._overlay_nodes["ghost_bones"]
         if keypoints is None or not np.all(np.isfinite(keypoints)):
             if self._ghost_visible:
@@ -376,6 +379,10 @@ class StudioScene:
         kp = np.asarray(keypoints, dtype=np.float32)
         points.points = kp
         bones.points = kp[np.asarray(HAND_BONES)]
+        if low_confidence != self._ghost_low_confidence:
+            color = GHOST_LOW_CONFIDENCE_COLOR if low_confidence else GHOST_COLOR
+            points.colors = bones.colors = color
+            self._ghost_low_confidence = low_confidence
         if not self._ghost_visible:
             points.visible = bones.visible = True
             self._ghost_visible = True

@@ -33,11 +33,13 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from backend.retarget import keypoints as K
 from backend.retarget.alignment import WorkspaceMapping
 from backend.retarget.calibration import HandCalibration
+from backend.retarget.ik import LANDMARK_FRAMES, TIP_LANDMARKS
 from backend.retarget.retargeter import OnlineRetargeter, StepTimings
 from backend.sim import tasks as task_registry
 from backend.sim.env import Simulation
@@ -91,6 +93,12 @@ class RateMeter:
 
     def rate_now(self) -> float:
         return self.rate(time.perf_counter())
+
+
+#: A tracked hand whose last frame is older than this is "lost" (its ghost is hidden).
+TRACKING_LOST_S = 0.5
+#: Mean landmark confidence under which tracking is reported as low.
+LOW_CONFIDENCE = 0.5
 
 
 class StudioSession(SessionModes):
@@ -279,6 +287,13 @@ class StudioSession(SessionModes):
             self.goal = False
             self.last_keypoints: np.ndarray | None = None
             self.ghost: np.ndarray | None = None
+            self.ghost_confidence = 1.0
+            self.last_frame_at: float | None = None  # perf_counter of the last tracked frame
+            self.tracking_error_m: float | None = None
+            self._tip_landmarks = np.asarray(TIP_LANDMARKS)
+            self._tip_sites = np.asarray([mujoco.mj_name2id(
+                self.sim.model, mujoco.mjtObj.mjOBJ_SITE, LANDMARK_FRAMES[i][0])
+                for i in TIP_LANDMARKS])
             self._hold_target = self.sim.data.qpos[self._actuated_qpos].copy()
             if self.mode == "live":
                 self._push_scene(force=True)
@@ -534,7 +549,9 @@ class StudioSession(SessionModes):
                 self.frames_accepted += 1
                 if self.settings.input_source != "teleop":
                     self.last_keypoints = frame.keypoints
+                    self.last_frame_at = time.perf_counter()
                 self.ghost = self._ghost(frame)
+                self.ghost_confidence = float(np.mean(frame.confidence))
             except K.KeypointError as exc:
                 self.frames_rejected += 1
                 messages.append({"type": "error", "code": "bad_keypoints",
@@ -552,6 +569,11 @@ class StudioSession(SessionModes):
             observation = self.control.observe(self.sim)
             qpos, qvel = self.sim.data.qpos.copy(), self.sim.data.qvel.copy()
         self.control.apply(self.sim, action)
+        if self.ghost is not None and frame is not None:
+            # Retargeting error: how far the robot's fingertips are from the tracked ones.
+            tips = self.sim.data.site_xpos[self._tip_sites]
+            self.tracking_error_m = float(np.mean(np.linalg.norm(
+                self.ghost[self._tip_landmarks] - tips, axis=1)))
         reward, goal = self.task.reward(self.sim.model, self.sim.data)
         self.step_count += 1
         self.goal = bool(goal)
@@ -578,6 +600,18 @@ class StudioSession(SessionModes):
             kp = K.mirror_to_right(kp)
         return self.retargeter.workspace.to_world(self.retargeter.calibration.apply(kp))
 
+    def tracking(self, now: float | None = None) -> str:
+        """`none` (no tracker frame yet), `lost` (none for TRACKING_LOST_S), `low_confidence`,
+        `ok`, or `teleop`."""
+        if self.settings.input_source == "teleop":
+            return "teleop"
+        if self.last_frame_at is None:
+            return "none"
+        now = time.perf_counter() if now is None else now
+        if now - self.last_frame_at > TRACKING_LOST_S:
+            return "lost"
+        return "low_confidence" if self.ghost_confidence < LOW_CONFIDENCE else "ok"
+
     def _state_message(self, pending: PendingFrame, timings: StepTimings,
                        pushed_at: float | None) -> dict[str, Any]:
         sim = self.sim
@@ -597,6 +631,9 @@ class StudioSession(SessionModes):
             "recording": self.recorder.state == "recording",
             "recorded_steps": self.recorder.length,
             "retarget_ms": round(timings.total_ms, 3),
+            "tracking": self.tracking(),
+            "tracking_error_mm": (None if self.tracking_error_m is None
+                                  else round(self.tracking_error_m * 1e3, 1)),
         }
 
     def _overlay(self) -> Overlay:
@@ -605,9 +642,12 @@ class StudioSession(SessionModes):
         if hasattr(self.task, "target_position"):
             target = self.task.target_position(sim.model, sim.data)
         if self.mode == "live":
+            tracking = self.tracking()
             return Overlay(target=target, goal=self.goal, success=self.success,
                            pso_active=self.last_timings.pso_active,
-                           palm=self.task.palm_position(sim.data), ghost=self.ghost)
+                           palm=self.task.palm_position(sim.data),
+                           ghost=None if tracking == "lost" else self.ghost,
+                           ghost_low_confidence=tracking == "low_confidence")
         goal, success = False, False
         source = self.playback if self.mode == "playback" else self.watch
         if source is not None:
@@ -667,5 +707,8 @@ class StudioSession(SessionModes):
                 "last_error": self.last_error, "live_error": self.live_error,
                 "playback": self.playback.status() if self.playback is not None else None,
                 "watch": self.watch.status() if self.watch is not None else None,
+                "tracking": self.tracking(now),
+                "tracking_error_mm": (None if self.tracking_error_m is None
+                                      else round(self.tracking_error_m * 1e3, 1)),
             }
             return out

@@ -104,6 +104,26 @@
     $("teleop-controls").hidden = st.input_source !== "teleop";
   }
 
+  // What the demonstrator needs to know about tracking: the camera sees no hand (MediaPipe,
+  // at once), the server's view (lost after 0.5 s without frames, low landmark confidence),
+  // and how far the robot's fingertips are from theirs.
+  const TRACKING_TEXT = { none: "no frames yet", ok: "ok", low_confidence: "low confidence",
+    lost: "hand lost", teleop: "teleoperation" };
+
+  function renderTracking() {
+    const s = state.session;
+    const badge = $("tracking-badge");
+    let text = "";
+    if (state.running && state.cameraHand === false) text = "no hand in view";
+    else if (s && ["lost", "low_confidence"].includes(s.tracking)) text = TRACKING_TEXT[s.tracking];
+    badge.hidden = !text;
+    badge.textContent = text;
+    badge.classList.toggle("warn", text === TRACKING_TEXT.low_confidence);
+    if (!s) return;
+    $("tracking-state").textContent = TRACKING_TEXT[s.tracking] || s.tracking;
+    $("tracking-error").textContent = s.tracking_error_mm === null ? "–" : `${s.tracking_error_mm.toFixed(0)} mm`;
+  }
+
   function renderStatus(s) {
     const rec = s.recording;
     const rows = [
@@ -126,6 +146,7 @@
     }
     $("record").classList.toggle("active", rec.state === "recording");
     renderRecording(s);
+    renderTracking();
     $("rate-control").textContent = `${s.control_rate_hz.toFixed(0)} Hz`;
     $("dot-scene").classList.toggle("on", s.viewers > 0);
     const scrub = $("scrub");
@@ -257,6 +278,8 @@
     const image = results.multiHandLandmarks && results.multiHandLandmarks[0];
     const world = results.multiHandWorldLandmarks && results.multiHandWorldLandmarks[0];
     drawLandmarks(image);
+    state.cameraHand = Boolean(image && world);
+    renderTracking();
     if (!image || !world || !state.running) return;
     const video = $("video");
     const handed = results.multiHandedness && results.multiHandedness[0];

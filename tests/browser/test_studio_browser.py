@@ -9,6 +9,7 @@ keypoints over the session's WebSocket, like an external tracker.
 
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 
@@ -178,6 +179,13 @@ def test_studio_records_a_demo_driven_over_the_websocket(browser, server):
         states = stream_keypoints(server.url, server.demonstrator_token, session_id, frames)
         phase("streamed")
         assert states and states[-1]["recording"]
+        assert states[-1]["tracking"] == "ok" and states[-1]["tracking_error_mm"] is not None
+        # The stream has ended: half a second later the page says the hand is lost, and
+        # still shows the last retargeting error as a number.
+        _wait_js(page, "() => !document.querySelector('#tracking-badge').hidden && "
+                 "/hand lost/.test(document.querySelector('#tracking-badge').textContent)", 30,
+                 "the page to report the lost hand")
+        assert re.fullmatch(r"\d+ mm", page.text_content("#tracking-error"))
         # The control loop records every tick, frames or not: wait for the steps instead of
         # assuming the 1.2 s of streaming gave 100 ticks (a loaded machine ticks slower).
         deadline = time.monotonic() + 120
