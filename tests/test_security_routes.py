@@ -127,6 +127,7 @@ ROUTES: dict[tuple[str, str], Rule] = {
     ("POST", S + "/watch"): api("researcher"),
     ("POST", S + "/live"): api("demonstrator"),
     ("POST", S + "/reward-field"): api("researcher"),
+    ("POST", S + "/calibrate"): api("demonstrator", 409),  # no tracked frames in this session
     ("WS", "/viser/ws/{session_id}"): ws("demonstrator"),
     ("WS", "/ws/studio/{session_id}"): ws("demonstrator"),
 }
@@ -222,6 +223,7 @@ def request_for(method: str, path: str, env: dict, role: str | None) -> tuple[st
         ("POST", S + "/playback/play"): {"json": {"playing": False}},
         ("POST", S + "/watch"): {"json": {"run_id": run_id}},
         ("POST", S + "/reward-field"): {"json": {"run_id": None}},
+        ("POST", S + "/calibrate"): {"json": {"seconds": 1.0}},
     }
     kwargs = dict(bodies.get((method, path), {}))
     if (method, path) == ("GET", "/api/runs/{run_id}/events"):

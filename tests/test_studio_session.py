@@ -223,3 +223,28 @@ def test_tracking_feedback_lost_low_confidence_and_the_retargeting_error(session
     assert session.tracking(now=later) == "lost"
     session.last_frame_at -= 0.6  # as if the tracker had been silent for 0.6 s
     assert session._overlay().ghost is None
+
+
+def test_calibration_from_a_still_open_hand_is_stored_and_used(session, store):
+    """The page's calibration: the open hand held still in view → scale factors stored for
+    the demonstrator and used from the next frame on; too few frames, or a moving hand, are
+    refused with a reason and store nothing."""
+    from backend.retarget.calibration import HandCalibration
+
+    with pytest.raises(SessionError, match="only 0 tracked frame"):
+        session.calibrate(2.0)
+    demo = SyntheticDemonstrator(tasks.load("relocate"), seed=4)
+    capture = demo.neutral_capture(frames=40, seed=4)
+    moving = [K.KeypointFrame(keypoints=kp + np.array([0.005 * i, 0.0, 0.0]), t=0.01 * i)
+              for i, kp in enumerate(capture)]
+    _drive(session, moving)
+    with pytest.raises(SessionError, match="the hand moved"):
+        session.calibrate(10.0)
+    assert store.demonstrators.get_calibration("tester") is None
+    still = [K.KeypointFrame(keypoints=kp, t=1.0 + 0.01 * i) for i, kp in enumerate(capture)]
+    _drive(session, still, start_seq=40)
+    result = session.calibrate(0.5)  # tracker time: the still frames only (t 1.0-1.39 s)
+    assert result["frames"] == len(still) and result["stored"] and 0.2 <= result["scale"] <= 5.0
+    stored = HandCalibration.from_dict(store.demonstrators.get_calibration("tester"))
+    assert stored.scale == pytest.approx(result["scale"])
+    assert session.retargeter.calibration.scale == pytest.approx(result["scale"])

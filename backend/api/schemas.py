@@ -250,3 +250,20 @@ class RewardFieldRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
     run_id: int | None = Field(None, ge=1, le=SQLITE_INT_MAX,
                                description="null hides the field")
+
+
+class CalibrateRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    seconds: float = Field(2.0, ge=0.2, le=10.0,
+                           description="use the tracked frames of the last this many seconds")
+
+
+class CalibrationResult(BaseModel):
+    demonstrator: str = Field(description="whose calibration was measured and stored")
+    scale: float = Field(description="robot / human palm size, applied about the wrist")
+    finger_scale: dict[str, float] = Field(description="per finger, robot / scaled human length")
+    human_palm_m: float | None = Field(description="the demonstrator's palm size, metres")
+    frames: int = Field(description="frames of the capture used")
+    spread_mm: float = Field(description="how still the hand was: median landmark std, mm")
+    stored: bool = Field(description="stored for the demonstrator (used by later sessions)")
+    version: int

@@ -25,6 +25,7 @@ retargeter and mode changes; the control thread holds it for one tick at a time.
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import threading
@@ -95,6 +96,11 @@ class RateMeter:
         return self.rate(time.perf_counter())
 
 
+#: Tracked frames kept for a calibration capture (a few seconds at a tracker's rate).
+CALIBRATION_BUFFER = 600
+#: A calibration capture must be this still: median over landmarks of the norm of their
+#: position std over the frames, metres.
+CALIBRATION_STILL_M = 0.025  # tracking noise (~10 mm here) passes, a moving hand does not
 #: A tracked hand whose last frame is older than this is "lost" (its ghost is hidden).
 TRACKING_LOST_S = 0.5
 #: Mean landmark confidence under which tracking is reported as low.
@@ -288,6 +294,7 @@ class StudioSession(SessionModes):
             self.last_keypoints: np.ndarray | None = None
             self.ghost: np.ndarray | None = None
             self.ghost_confidence = 1.0
+            self._recent_frames: collections.deque = collections.deque(maxlen=CALIBRATION_BUFFER)
             self.last_frame_at: float | None = None  # perf_counter of the last tracked frame
             self.tracking_error_m: float | None = None
             self._tip_landmarks = np.asarray(TIP_LANDMARKS)
@@ -550,6 +557,7 @@ class StudioSession(SessionModes):
                 if self.settings.input_source != "teleop":
                     self.last_keypoints = frame.keypoints
                     self.last_frame_at = time.perf_counter()
+                    self._recent_frames.append((frame.t, frame.keypoints))
                 self.ghost = self._ghost(frame)
                 self.ghost_confidence = float(np.mean(frame.confidence))
             except K.KeypointError as exc:
@@ -599,6 +607,45 @@ class StudioSession(SessionModes):
         if frame.handedness == "left":
             kp = K.mirror_to_right(kp)
         return self.retargeter.workspace.to_world(self.retargeter.calibration.apply(kp))
+
+    def calibrate(self, seconds: float = 2.0) -> dict[str, Any]:
+        """Measure the demonstrator's hand from the tracked frames of the last `seconds` of
+        tracker time (the open hand held still), store the calibration for them and use it
+        from the next frame on. Refused (SessionError, nothing stored) while the hand is not
+        tracked, with too few frames or with a moving hand."""
+        from backend.retarget.calibration import calibrate
+
+        with self._lock:
+            if self.retargeter is None or self.settings.input_source == "teleop":
+                raise SessionError("calibration needs a tracked hand (webcam or keypoint "
+                                   "stream input), not teleoperation")
+            if self.recorder.state == "recording":
+                raise SessionError("stop the recording before calibrating")
+            recent = list(self._recent_frames) if self.tracking() in ("ok", "low_confidence") \
+                else []
+            since = recent[-1][0] - seconds if recent else 0.0
+            capture = [kp for t, kp in recent if t >= since]
+            if len(capture) < 10:
+                raise SessionError(f"only {len(capture)} tracked frame(s) in the last "
+                                   f"{seconds:g} s: hold your open hand in view, then calibrate")
+            frames = np.asarray(capture)
+            spread = float(np.median(np.linalg.norm(frames.std(axis=0), axis=1)))
+            if spread > CALIBRATION_STILL_M:
+                raise SessionError(f"the hand moved during the capture ({spread * 1e3:.0f} mm "
+                                   f"landmark spread, at most {CALIBRATION_STILL_M * 1e3:.0f} "
+                                   "mm): hold it open and still, then calibrate again")
+            try:
+                calibration = calibrate(frames, self.retargeter.hand.rest)
+            except (K.KeypointError, ValueError) as exc:
+                raise SessionError(f"calibration failed: {exc}") from exc
+            if self.store is not None:
+                self.store.demonstrators.set_calibration(self.settings.demonstrator,
+                                                         calibration.to_dict())
+            self.retargeter.calibration = calibration
+            log.info("session %s calibrated %r from %d frames: scale %.3f", self.id,
+                     self.settings.demonstrator, len(capture), calibration.scale)
+            return {"demonstrator": self.settings.demonstrator, "spread_mm": round(spread * 1e3, 2),
+                    "stored": self.store is not None, **calibration.to_dict()}
 
     def tracking(self, now: float | None = None) -> str:
         """`none` (no tracker frame yet), `lost` (none for TRACKING_LOST_S), `low_confidence`,

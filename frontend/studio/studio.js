@@ -381,6 +381,7 @@
       const r = await api("POST", sessionPath("/reset"), { seed: Number($("seed").value) });
       log(`reset with seed ${r.seed}`);
     });
+    $("calibrate").onclick = () => calibrateHand();
     $("record").onclick = () => startCountdown();
     $("stop").onclick = () => command(stopRecording);
     $("save").onclick = () => command(saveRecording);
@@ -463,6 +464,31 @@
     $("countdown").hidden = true;
     log("countdown cancelled");
     return true;
+  }
+
+  // Calibration: the open hand held still for a few seconds; the server measures it from the
+  // frames it received in that time, stores it for the demonstrator and uses it at once.
+  const CALIBRATION_S = 3;
+  async function calibrateHand() {
+    const shown = $("calibration");
+    const button = $("calibrate");
+    button.disabled = true;
+    try {
+      for (let left = CALIBRATION_S; left > 0; left -= 1) {
+        shown.textContent = `hold your open hand still in view… ${left}`;
+        await new Promise((resolve) => setTimeout(resolve, 1000));
+      }
+      const r = await api("POST", sessionPath("/calibrate"), { seconds: CALIBRATION_S - 0.5 });
+      const palm = r.human_palm_m === null ? "" : `, palm ${(r.human_palm_m * 100).toFixed(1)} cm`;
+      shown.textContent = `calibrated ${r.demonstrator}: scale ${r.scale.toFixed(3)}${palm} (${r.frames} frames)`;
+      log(`calibrated ${r.demonstrator}: scale ${r.scale.toFixed(3)}, fingers ` +
+        Object.entries(r.finger_scale).map(([f, v]) => `${f} ${v.toFixed(2)}`).join(" "));
+    } catch (err) {
+      shown.textContent = `not calibrated: ${err.message}`;
+      log(err.message, "error");
+    } finally {
+      button.disabled = false;
+    }
   }
 
   async function stopRecording() {

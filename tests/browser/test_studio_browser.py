@@ -313,3 +313,55 @@ def test_hands_free_recording_with_keys_countdown_and_the_auto_loop(browser, ser
         page.uncheck("#auto-loop")
     finally:
         context.close()
+
+
+def test_calibration_flow_in_the_page(browser, server):
+    """'Calibrate my hand': the page counts down while the demonstrator holds the open hand
+    still (here: a keypoint stream of a still, noisy open hand), then the session measures and
+    stores the calibration and the page shows it."""
+    import threading
+
+    from backend.retarget.synthetic import SyntheticDemonstrator
+    from backend.sim import tasks
+    from backend.store import Store
+
+    api = server.client(server.demonstrator_token)
+    stop = threading.Event()
+    context, _network, page, sid = _open_studio(browser, server, "?mediapipe=0&fixedDpr=0.4")
+    try:
+        _wait_for_bodies(page, 28)
+        name = "calibrating-person"
+        assert api.patch(f"/api/studio/sessions/{sid}", json={
+            "input_source": "stream", "demonstrator": name}).status_code == 200
+        capture = SyntheticDemonstrator(tasks.load("relocate"), seed=9).neutral_capture(
+            frames=50, seed=9)
+        frames = [{"t": 0.01 * i, "keypoints": capture[i % len(capture)].tolist()}
+                  for i in range(12_000)]  # a still hand at 100 Hz, until told to stop
+        streamer = threading.Thread(target=stream_keypoints, daemon=True, args=(
+            server.url, server.demonstrator_token, sid, frames, stop))
+        streamer.start()
+        # The hand is in view (tracked) before the demonstrator clicks.
+        deadline = time.monotonic() + 60
+        while (api.get(f"/api/studio/sessions/{sid}").json()["tracking"] != "ok"
+               and time.monotonic() < deadline):
+            page.wait_for_timeout(100)
+        page.click("#calibrate")
+        _wait_js(page, "() => /hold your open hand still/.test("
+                 "document.querySelector('#calibration').textContent)", 10, "the countdown")
+        _wait_js(page, "() => /^calibrated /.test(document.querySelector('#calibration')"
+                 ".textContent) || /^not calibrated/.test(document.querySelector('#calibration')"
+                 ".textContent)", 60, "the calibration result")
+        text = page.text_content("#calibration")
+        assert text.startswith("calibrated ") and name in text and "palm" in text, text
+        stop.set()
+        streamer.join(timeout=60)
+        store = Store.open(server.db)
+        try:
+            stored = store.demonstrators.get_calibration(name)
+        finally:
+            store.close()
+        assert stored is not None and stored["frames"] >= 10
+        assert f"{stored['scale']:.3f}" in text
+    finally:
+        stop.set()
+        context.close()

@@ -19,6 +19,8 @@ from fastapi.responses import Response
 
 from backend.api.auth import Principal, require
 from backend.api.schemas import (
+    CalibrateRequest,
+    CalibrationResult,
     PlaybackRequest,
     PlayRequest,
     RecordingStatus,
@@ -270,3 +272,16 @@ def reward_field(session_id: str, body: RewardFieldRequest, request: Request,
     each point, the rest of the state from the scene's current state."""
     session = _session(request, session_id, principal)
     return _command(session.show_reward_field, body.run_id)
+
+
+@router.post("/api/studio/sessions/{session_id}/calibrate", response_model=CalibrationResult,
+             operation_id="calibrate_studio_hand", summary="Measure and store the hand's size",
+             responses={409: {"description": "too few tracked frames, or the hand moved"}})
+def calibrate_hand(session_id: str, body: CalibrateRequest, request: Request,
+                   principal: Demonstrator) -> CalibrationResult:
+    """Per-demonstrator calibration from the tracked frames of the last `seconds`: the
+    demonstrator holds their open hand still in view; its palm size and finger lengths give
+    the scale factors onto the robot hand, stored for the session's demonstrator and used from
+    the next frame on (and by their later sessions and `dexstudio retarget`)."""
+    session = _session(request, session_id, principal)
+    return CalibrationResult(**_command(session.calibrate, body.seconds))
