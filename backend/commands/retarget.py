@@ -47,6 +47,11 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p.add_argument("--control", choices=("position", "velocity"), default="position")
     p.add_argument("--noise-mm", type=float, default=None,
                    help="tracking noise std per coordinate, mm (default: SyntheticConfig's)")
+    p.add_argument("--synthetic", dest="synthetic_overrides", action="append", default=[],
+                   metavar="KEY=VALUE",
+                   help="SyntheticConfig field override (repeatable), e.g. --synthetic "
+                        "carry_s=0.35 (see backend/retarget/synthetic.py and "
+                        "docs/demonstrating.md)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--demonstrator", default=None,
                    help="name stored with the demos and its calibration (default synthetic-SEED)")
@@ -83,6 +88,27 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def synthetic_overrides(pairs: list[str]) -> dict[str, float]:
+    """`KEY=VALUE` strings → SyntheticConfig numeric field overrides (ValueError naming a
+    bad key or value)."""
+    from dataclasses import fields
+
+    from backend.retarget.synthetic import SyntheticConfig
+
+    numeric = {f.name for f in fields(SyntheticConfig) if f.type in ("float", float)}
+    out: dict[str, float] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or key not in numeric:
+            raise ValueError(f"--synthetic {pair!r}: expected KEY=VALUE with KEY one of "
+                             f"{', '.join(sorted(numeric))}")
+        try:
+            out[key] = float(value)
+        except ValueError:
+            raise ValueError(f"--synthetic {pair!r}: {value!r} is not a number") from None
+    return out
+
+
 def _open_store(args: argparse.Namespace):
     from backend.store import Store
 
@@ -114,8 +140,9 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
     task = _load_task(args.task)
     if task.name != "relocate":
         raise CommandError(f"the synthetic demonstrator knows relocate only, not {task.name!r}")
-    overrides = {} if args.noise_mm is None else {"noise_mm": args.noise_mm}
+    overrides: dict[str, Any] = {} if args.noise_mm is None else {"noise_mm": args.noise_mm}
     try:
+        overrides.update(synthetic_overrides(args.synthetic_overrides))
         synthetic = SyntheticConfig(**overrides)
     except ValueError as exc:
         raise CommandError(str(exc)) from exc

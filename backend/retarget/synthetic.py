@@ -123,6 +123,23 @@ class SyntheticConfig:
     nothing tells the demonstrator how firmly the ball is held)."""
     finger_margin_std_mm: float = 3.0
     """Std of each finger's own closure error on top of it, mm."""
+    reach_s: float = 0.4
+    """Mean duration of the reach from the start pose to above the ball, seconds."""
+    descend_s: float = 0.2
+    """Mean duration of the descent from above the ball to the grasp pose, seconds."""
+    close_s: float = 0.15
+    """Mean duration of the hand's closing, seconds."""
+    lift_delay_s: float = 0.08
+    """Mean pause between the hand closed and the lift, seconds."""
+    lift_s: float = 0.15
+    """Mean duration of the lift (5 cm straight up), seconds."""
+    carry_s: float = 0.5
+    """Mean duration of the carry to the target, seconds; the hand then holds there."""
+    lift_squeeze_mm: float = 0.0
+    """Extra fingertip closure a demonstrator adds as the lift starts, mm, on top of the
+    episode's (noisy) margins: people raise their grip force in anticipation of an object's
+    weight before lifting it (anticipatory grip-force scaling). 0 keeps the visual-contact
+    grasp through the carry."""
     rate_hz: float = 100.0
     """Tracker frame rate."""
 
@@ -148,6 +165,8 @@ class EpisodePlan:
     grasp: np.ndarray  # (22,) finger joints the hand closes to (TOUCH + margin · SQUEEZE)
     margins_mm: np.ndarray  # (5,) closure past visual contact per finger (thumb, index…little)
     duration: float
+    held: np.ndarray | None = None  # (22,) finger joints from the lift on (None: the grasp)
+    lift_times: tuple[float, float] = (math.inf, math.inf)  # the lift's start and end
 
 
 class SyntheticDemonstrator:
@@ -248,14 +267,14 @@ class SyntheticDemonstrator:
 
         hover = ball + np.array([0.0, 0.0, 0.06])
         grasp = ball
-        t_hover = dur(0.4)
-        t_grasp = t_hover + dur(0.2)
+        t_hover = dur(cfg.reach_s)
+        t_grasp = t_hover + dur(cfg.descend_s)
         close_start = t_grasp + float(rng.normal(0.0, cfg.closure_timing_jitter_s))
-        close_end = close_start + dur(0.15)
-        lift = max(close_end, t_grasp) + dur(0.08)
+        close_end = close_start + dur(cfg.close_s)
+        lift = max(close_end, t_grasp) + dur(cfg.lift_delay_s)
         lifted = grasp + np.array([0.0, 0.0, 0.05])
-        t_lifted = lift + dur(0.15)
-        t_target = t_lifted + dur(0.5)
+        t_lifted = lift + dur(cfg.lift_s)
+        t_target = t_lifted + dur(cfg.carry_s)
         margins = (rng.normal(cfg.closure_margin_mean_mm, cfg.closure_margin_std_mm)
                    + rng.normal(0.0, cfg.finger_margin_std_mm, len(K.FINGERS)))
         # The demonstrator starts where the studio shows the hand (base at zero) and plans
@@ -265,10 +284,14 @@ class SyntheticDemonstrator:
             poses.append(self.base_for_ball(point, pitch_pref=float(poses[-1][3]) or 0.28))
         times = (0.0, t_hover, t_grasp, lift, t_lifted, t_target)
         waypoints = tuple(zip(times, poses, strict=True))
+        held = None
+        if cfg.lift_squeeze_mm:
+            held = self.posture(1.0, margins + cfg.lift_squeeze_mm)
         return EpisodePlan(waypoints=waypoints,
                            closure_times=(t_hover, close_start, close_end),
                            preshape=self.posture(0.5), grasp=self.posture(1.0, margins),
-                           margins_mm=margins, duration=t_target)
+                           margins_mm=margins, duration=t_target, held=held,
+                           lift_times=(lift, t_lifted))
 
     def intent(self, plan: EpisodePlan, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(base joints placing the hand, finger joints) the demonstrator means at time t."""
@@ -285,6 +308,10 @@ class SyntheticDemonstrator:
         else:
             s = _min_jerk((t - c_start) / max(c_end - c_start, 1e-6))
             fingers = plan.preshape + s * (plan.grasp - plan.preshape)
+            lift, lifted = plan.lift_times
+            if plan.held is not None and t > lift:
+                s = _min_jerk((t - lift) / max(lifted - lift, 1e-6))
+                fingers = fingers + s * (plan.held - plan.grasp)
         return pose, fingers
 
     # ------------------------------------------------------------------ frames
