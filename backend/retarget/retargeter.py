@@ -119,6 +119,15 @@ class RetargetConfig:
     """Landmarks below this confidence keep their last value."""
     max_joint_rate: float = 20.0
     """Clip of the target rates fed forward (rad/s or m/s), against tracking spikes."""
+    target_rate_cutoff_hz: float = 3.0
+    """Low-pass cut-off of the joint-target rates q̇* the control mode feeds forward (first
+    order, per joint; 0: the raw frame-to-frame difference). The rate terms (the finger
+    servos' damping feed-forward, the base's velocity feedback on q̇* − q̇) turn millimetres
+    of tracking noise differenced at 100 Hz into the recorded action's jitter: measured on
+    the synthetic demonstrator (6 mm noise, PSO off), they carried 0.095 of the base's 0.100
+    and 0.109 of the fingers' 0.111 mean |a_t − a_t−1|, the targets themselves 0.003 and
+    0.030. A policy cannot predict that noise from its observation, so BC and DAPG's demo
+    term learn from labels that are mostly noise."""
     first_frame_ik_iterations: int = 30
     """IK iterations for the first frame (no warm start yet)."""
     bone_limits: K.BoneLimits = field(default_factory=K.BoneLimits)
@@ -258,6 +267,7 @@ class OnlineRetargeter:
             self.pso.reset()
         self._raw_last: np.ndarray | None = None
         self._q_target: np.ndarray | None = None
+        self._qd_target: np.ndarray | None = None
         self.last_alignment = None
         self.frames = 0
 
@@ -344,6 +354,10 @@ class OnlineRetargeter:
                 rate = self.config.max_joint_rate
                 qd_target = np.minimum(np.maximum((q_target - self._q_target) / max(dt, 1e-4),
                                                   -rate), rate)
+                cutoff = self.config.target_rate_cutoff_hz
+                if cutoff > 0 and self._qd_target is not None:
+                    alpha = OneEuroFilter._alpha(cutoff, max(dt, 1e-4))
+                    qd_target = alpha * qd_target + (1.0 - alpha) * self._qd_target
             # Commit: from here on the frame is accepted.
             self._clock.accept(frame.t)
             self._filter.commit(filtered, speed)
@@ -351,6 +365,7 @@ class OnlineRetargeter:
             self._joint_filter.commit(q_fingers, q_fingers_rate)
             self._raw_last = raw
             self._q_target = q_target
+            self._qd_target = qd_target
             self.last_alignment = alignment
             self.frames += 1
             timings.base_clamped = alignment.base.clamped
