@@ -1,0 +1,76 @@
+"""benchmarks/demos_to_policy.py: its arguments (bad values refused by name)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "demos_to_policy.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("demos_to_policy", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_defaults_and_seed_list(bench):
+    args = bench.parse_args(["--task", "relocate", "--demonstrator-seed", "7"])
+    assert args.seeds == [0, 1, 2, 3] and args.algo == "dapg" and args.control == "position"
+    assert args.episodes == 25 and args.iterations == 100 and args.final_episodes == 100
+    args = bench.parse_args(["--task", "relocate", "--demonstrator-seed", "8", "--seeds", "2,5",
+                             "--algo", "airl-mask", "--synthetic", "lift_squeeze_mm=4"])
+    assert args.seeds == [2, 5] and args.algo == "airl-mask"
+
+
+@pytest.mark.parametrize(("argv", "named"), [
+    (["--seeds", "0,x"], "--seeds"),
+    (["--seeds", "0,-1"], "--seeds"),
+    (["--seeds", "1,1"], "--seeds"),
+    (["--algo", "ppo"], "--algo"),
+    (["--episodes", "0"], "--episodes"),
+    (["--iterations", "-3"], "--iterations"),
+    (["--noise-mm", "-1"], "--noise-mm"),
+    (["--synthetic", "grip=2"], "grip=2"),
+    (["--synthetic", "carry_s=fast"], "carry_s=fast"),
+    (["--control", "velocity"], "--control velocity"),
+])
+def test_bad_values_are_refused_by_name(bench, capsys, argv, named):
+    with pytest.raises(SystemExit) as exc:
+        bench.parse_args(["--task", "relocate", "--demonstrator-seed", "7", *argv])
+    assert exc.value.code == 2
+    assert named in capsys.readouterr().err
+
+
+def test_task_and_demonstrator_seed_are_required(bench, capsys):
+    with pytest.raises(SystemExit):
+        bench.parse_args(["--task", "door", "--demonstrator-seed", "7"])
+    assert "--task" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        bench.parse_args(["--task", "relocate"])
+    assert "--demonstrator-seed" in capsys.readouterr().err
+
+
+def test_a_tiny_run_prints_the_summary_keys_last(bench, capsys, tmp_path):
+    out = tmp_path / "result.json"
+    code = bench.main(["--task", "relocate", "--demonstrator-seed", "3", "--seeds", "0",
+                       "--episodes", "2", "--pso", "off", "--iterations", "1",
+                       "--set", "trajectories=2", "--set", "eval_episodes=1",
+                       "--final-episodes", "2", "--envs", "2", "--db", str(tmp_path / "d.sqlite"),
+                       "--out", str(out)])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert list(summary) == ["task", "control", "demonstrator_seed", "demos", "successful_demos",
+                             "replay_successes", "bc_success", "runs", "seeds_at_90"]
+    assert summary["demos"] == 2 and summary["control"] == "position"
+    # Replaying the stored actions reproduces every recording, failures included.
+    assert summary["replay_successes"] == summary["successful_demos"]
+    (run,) = summary["runs"]
+    assert list(run) == ["algo", "seed", "iterations_to_90", "final_success", "minutes"]
+    assert run["algo"] == "dapg" and run["seed"] == 0 and 0.0 <= run["final_success"] <= 1.0
+    assert json.loads(out.read_text())["histories"]["0"][0]["iteration"] == 1
