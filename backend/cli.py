@@ -12,6 +12,7 @@ import importlib
 import logging
 import sys
 from collections.abc import Sequence
+from importlib import metadata
 
 from backend.commands import CommandError
 
@@ -28,14 +29,30 @@ COMMAND_MODULES = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--db", default=None,
+def _version() -> str:
+    try:
+        return metadata.version("dexstudio")
+    except metadata.PackageNotFoundError:  # run from a checkout that was never installed
+        return "unknown (not installed)"
+
+
+def _global_options(parser: argparse.ArgumentParser, default: object) -> None:
+    parser.add_argument("--db", default=default,
                         help="SQLite database file (default: $DEXSTUDIO_DB or demos_db/dexstudio.sqlite)")
-    common.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("-v", "--verbose", action="store_true", default=default,
+                        help="debug logging")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    # --db and -v work before the sub-command and after it: the sub-commands' copies leave the
+    # attribute alone unless given (SUPPRESS), so a value given before is not reset.
+    common = argparse.ArgumentParser(add_help=False)
+    _global_options(common, argparse.SUPPRESS)
     parser = argparse.ArgumentParser(
         prog="dexstudio",
         description="DexStudio: demonstrations and learning for the Adroit hand.")
+    parser.add_argument("--version", action="version", version=f"dexstudio {_version()}")
+    _global_options(parser, None)
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMAND_MODULES:
         try:
@@ -51,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+    logging.basicConfig(level=logging.DEBUG if getattr(args, "verbose", False) else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)

@@ -39,6 +39,30 @@ GAIL) and serves the results.
 """
 
 
+PUBLIC_OPERATIONS = frozenset({"health"})
+
+
+def _openapi_with_bearer(app: FastAPI) -> dict[str, Any]:
+    """FastAPI's schema plus the bearer token scheme every route but the health check needs
+    (the auth dependency is ours, so FastAPI cannot see it): Swagger UI's Authorize button
+    then sends `Authorization: Bearer <token>` with each call it makes."""
+    if app.openapi_schema is None:
+        from fastapi.openapi.utils import get_openapi
+
+        schema = get_openapi(title=app.title, version=app.version,
+                             description=app.description, routes=app.routes)
+        schema.setdefault("components", {})["securitySchemes"] = {"bearer": {
+            "type": "http", "scheme": "bearer",
+            "description": "an API token: `dexstudio tokens create --role ROLE --name NAME`"}}
+        schema["security"] = [{"bearer": []}]
+        for item in schema.get("paths", {}).values():
+            for operation in item.values():
+                if isinstance(operation, dict) and operation.get("operationId") in PUBLIC_OPERATIONS:
+                    operation["security"] = []
+        app.openapi_schema = schema
+    return app.openapi_schema
+
+
 def create_app(settings: Settings | None = None, *, worker_pool: Any | None = None) -> FastAPI:
     """The app for `settings`; a `worker_pool` (with start()/stop()) lives as long as the app
     — stopped in the lifespan, because uvicorn re-raises SIGTERM after its shutdown and code
@@ -70,6 +94,7 @@ def create_app(settings: Settings | None = None, *, worker_pool: Any | None = No
     # Docs are served by routes/docs.py (self-hosted Swagger UI, behind a token).
     app = FastAPI(title="DexStudio", version="0.1.0", description=API_DESCRIPTION,
                   lifespan=lifespan, docs_url=None, redoc_url=None, openapi_url=None)
+    app.openapi = lambda: _openapi_with_bearer(app)  # type: ignore[method-assign]
     app.state.settings = settings
     app.state.worker_pool = worker_pool
     errors.install(app)
