@@ -50,13 +50,13 @@ from backend.commands import ENVS_HELP, positive_int  # noqa: E402
 from backend.learn.configs import ALGORITHMS, PRESETS, config_class, make_config, preset  # noqa: E402
 from backend.learn.evaluation import evaluate  # noqa: E402
 from backend.learn.export import load_any_policy  # noqa: E402
-from backend.learn.mjrl_import import load_dapg_demos  # noqa: E402
 from backend.learn.training import run_training  # noqa: E402
 from backend.sim import tasks  # noqa: E402
 from backend.sim.constants import TASK_NAMES  # noqa: E402
 from backend.sim.env import Simulation  # noqa: E402
 from backend.sim.replay import replay  # noqa: E402
 from backend.sim.sampler import batch_envs, make_sampler  # noqa: E402
+from backend.store.formats import read_dapg  # noqa: E402
 
 EXPERT_DEMO_SEED = 424_242  # initial states of generated expert demos (not the eval states)
 FINAL_EVAL_SEED = 7_777_777
@@ -115,7 +115,7 @@ def demonstrations(args: argparse.Namespace, task: Any, sampler: Any, algo: str)
         return [], "none"
     if args.demos_file or (args.task == "door" and not args.expert):
         path = Path(args.demos_file) if args.demos_file else DAPG_DATA / "door-v0_demos.pickle"
-        demos = load_dapg_demos(path, args.task)
+        demos = [d.trajectory for d in read_dapg(path.read_bytes(), args.task)]
         source = f"file:{path.name}"
         if args.replayed:
             sim = Simulation(task)

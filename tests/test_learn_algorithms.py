@@ -13,7 +13,6 @@ import torch
 from backend.learn.airl import AIRLReward, state_reward_fn
 from backend.learn.base import METRIC_KEYS
 from backend.learn.configs import ALGORITHMS, NPGConfig, make_config
-from backend.learn.mjrl_import import load_dapg_demos
 from backend.learn.networks import GaussianMLPPolicy
 from backend.learn.reward_maps import (
     observations_for_offsets,
@@ -30,6 +29,7 @@ from backend.learn.training import (
 from backend.sim import tasks
 from backend.sim.env import Simulation
 from backend.sim.sampler import SerialSampler
+from backend.store.formats import read_dapg
 from tests.conftest import DOOR_DEMOS
 
 TASKS = ("relocate", "door", "hammer", "pen")
@@ -44,7 +44,8 @@ def tiny_task(name: str):
 @cache
 def tiny_demos(name: str):
     if name == "door":  # the real human demos (conftest: missing shared data is a failure)
-        return tuple(t.slice(0, 40) for t in load_dapg_demos(DOOR_DEMOS, "door")[:2])
+        parsed = read_dapg(DOOR_DEMOS.read_bytes(), "door")[:2]
+        return tuple(d.trajectory.slice(0, 40) for d in parsed)
     task = tiny_task(name)
     policy = GaussianMLPPolicy(task.obs_dim, task.act_dim, seed=5)
     return tuple(SerialSampler(task).sample(policy.snapshot(), 2, seed=9))

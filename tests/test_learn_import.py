@@ -14,17 +14,12 @@ import pytest
 import torch
 
 from backend.cli import main
+from backend.core.safe_pickle import UnsafePickleError, restricted_loads
 from backend.learn.evaluation import evaluate, evaluate_both
-from backend.learn.mjrl_import import (
-    _MJRL_GLOBALS,
-    InertObject,
-    UnsafePickleError,
-    import_mjrl_policy,
-    load_dapg_demos,
-    restricted_load,
-)
+from backend.learn.mjrl_import import _MJRL_GLOBALS, InertObject, import_mjrl_policy
 from backend.sim import tasks
 from backend.sim.sampler import ThreadedSampler
+from backend.store.formats import read_dapg
 from tests.conftest import DOOR_DEMOS, POLICIES, require_shared
 
 # CI has ../shared beside the checkout: missing data fails (in conftest), it is not skipped.
@@ -54,11 +49,11 @@ def test_restricted_unpickler_refuses_and_runs_nothing(tmp_path) -> None:
     marker = tmp_path / "pwned"
     payload = pickle.dumps(_Evil(str(marker)))
     with pytest.raises(UnsafePickleError, match="system"):
-        restricted_load(payload, _MJRL_GLOBALS)
+        restricted_loads(payload, _MJRL_GLOBALS)
     assert not marker.exists()
     # an allowed name (builtins.getattr) used in a way the importer does not allow: refused
     with pytest.raises(UnsafePickleError):
-        restricted_load(pickle.dumps(_Getattr()), _MJRL_GLOBALS)
+        restricted_loads(pickle.dumps(_Getattr()), _MJRL_GLOBALS)
     with pytest.raises(UnsafePickleError):
         import_mjrl_policy(_write(tmp_path / "evil.pickle", payload))
     assert not marker.exists()
@@ -76,7 +71,7 @@ def test_import_released_policies(name: str) -> None:
     path = POLICIES / f"{name}-v0.pickle"
     policy = import_mjrl_policy(path, obs_dim=task.obs_dim, act_dim=task.act_dim)
     # the mjrl forward pass computed by hand from the recorded (inert) state
-    root = restricted_load(path.read_bytes(), _MJRL_GLOBALS)
+    root = restricted_loads(path.read_bytes(), _MJRL_GLOBALS)
     net = root.get("model")
     layers = [m.get("_parameters") for m in net.get("_modules")["fc_layers"].get("_modules").values()]
     obs = np.random.default_rng(0).normal(size=(4, task.obs_dim))
@@ -102,7 +97,7 @@ def test_imported_relocate_expert_succeeds() -> None:
 
 @needs_data
 def test_door_demos_load() -> None:
-    demos = load_dapg_demos(DOOR_DEMOS, "door")
+    demos = [d.trajectory for d in read_dapg(DOOR_DEMOS.read_bytes(), "door")]
     assert len(demos) == 25
     assert all(d.obs_dim == 39 and d.act_dim == 28 for d in demos)
     assert set(demos[0].init_state) == {"qpos", "qvel", "door_body_pos"}

@@ -118,11 +118,11 @@ def _atomic_torch_save(obj: Any, path: Path) -> None:
 def load_demos(args: argparse.Namespace, task: str, algo: str) -> tuple[list, dict[str, Any]]:
     """Demonstrations for a run: (trajectories, description for config.json)."""
     if args.demos_file:
-        from backend.learn.mjrl_import import MjrlImportError, UnsafePickleError, load_dapg_demos
+        from backend.store.formats import FormatError, read_dapg
 
         try:
-            demos = load_dapg_demos(args.demos_file, task)
-        except (OSError, MjrlImportError, UnsafePickleError) as exc:
+            demos = [d.trajectory for d in read_dapg(Path(args.demos_file).read_bytes(), task)]
+        except (OSError, FormatError) as exc:
             raise CommandError(f"cannot read demos from {args.demos_file}: {exc}") from exc
         return demos, {"file": str(args.demos_file), "count": len(demos)}
     if algo == "npg" and args.demos is None:

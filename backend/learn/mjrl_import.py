@@ -1,8 +1,9 @@
-"""Import the released DAPG (mjrl) policy pickles and DAPG demo pickles without running them.
+"""Import the released DAPG (mjrl) policy pickles without running them (demo pickles are
+read by backend.store.formats; both through backend.core.safe_pickle).
 
 The pickles reference mjrl and torch classes (`mjrl.policies.gaussian_mlp.MLP`, torch.nn
 modules, storage rebuild functions). Plain `pickle.load` would import and call whatever a file
-names, so `RestrictedUnpickler.find_class` admits only an explicit allow-list: mjrl and
+names, so the restricted unpickler admits only an explicit allow-list: mjrl and
 torch.nn classes become inert stand-ins that only record their state; tensor rebuild functions
 are replaced by our own; the serialised storages inside (`torch.storage._load_from_bytes`) are
 decoded with `torch.load(weights_only=True)`; numpy arrays use numpy's own reconstructors.
@@ -14,28 +15,15 @@ FCNetwork). Must not import FastAPI or the store.
 from __future__ import annotations
 
 import io
-import pickle
 import warnings
-from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from backend.core.trajectory import Trajectory
+from backend.core.safe_pickle import NUMPY_GLOBALS, UnsafePickleError, restricted_loads
 from backend.learn.networks import GaussianMLPPolicy
-
-try:  # numpy ≥ 2 keeps the reconstructors in numpy._core; older versions in numpy.core
-    from numpy._core.multiarray import _reconstruct as _np_reconstruct
-    from numpy._core.multiarray import scalar as _np_scalar
-except ImportError:  # pragma: no cover - numpy < 2
-    from numpy.core.multiarray import _reconstruct as _np_reconstruct
-    from numpy.core.multiarray import scalar as _np_scalar
-
-
-class UnsafePickleError(pickle.UnpicklingError):
-    """The pickle names a global outside the allow-list; nothing from it was run."""
 
 
 class MjrlImportError(ValueError):
@@ -105,18 +93,8 @@ def _rebuild_parameter(data: torch.Tensor, *_: Any) -> torch.Tensor:
     return data
 
 
-_NUMPY_GLOBALS: dict[tuple[str, str], Any] = {
-    ("numpy.core.multiarray", "_reconstruct"): _np_reconstruct,
-    ("numpy._core.multiarray", "_reconstruct"): _np_reconstruct,
-    ("numpy.core.multiarray", "scalar"): _np_scalar,
-    ("numpy._core.multiarray", "scalar"): _np_scalar,
-    ("numpy", "ndarray"): np.ndarray,
-    ("numpy", "dtype"): np.dtype,
-}
-
 _MJRL_GLOBALS: dict[tuple[str, str], Any] = {
-    **_NUMPY_GLOBALS,
-    ("collections", "OrderedDict"): OrderedDict,
+    **NUMPY_GLOBALS,
     ("mjrl.policies.gaussian_mlp", "MLP"): _stand_in("mjrl.policies.gaussian_mlp.MLP"),
     ("mjrl.utils.fc_network", "FCNetwork"): _stand_in("mjrl.utils.fc_network.FCNetwork"),
     ("torch.nn.modules.container", "ModuleList"): _stand_in("torch.nn.ModuleList"),
@@ -130,27 +108,6 @@ _MJRL_GLOBALS: dict[tuple[str, str], Any] = {
     ("torch._C", "_VariableFunctions"): _TorchFunctions,
     ("builtins", "getattr"): _safe_getattr,
 }
-
-
-class RestrictedUnpickler(pickle.Unpickler):
-    """An Unpickler whose globals come only from `allowed` ((module, name) → object)."""
-
-    def __init__(self, file: Any, allowed: dict[tuple[str, str], Any]) -> None:
-        super().__init__(file)
-        self.allowed = allowed
-
-    def find_class(self, module: str, name: str) -> Any:
-        try:
-            return self.allowed[(module, name)]
-        except KeyError:
-            raise UnsafePickleError(
-                f"refusing to load {module}.{name}: not on the allow-list of this importer "
-                "(nothing from the file was executed)") from None
-
-
-def restricted_load(data: bytes, allowed: dict[tuple[str, str], Any]) -> Any:
-    """Unpickle bytes with only the given globals available."""
-    return RestrictedUnpickler(io.BytesIO(data), allowed).load()
 
 
 # ============================================================================ policies
@@ -182,7 +139,7 @@ def _linear_layers(network: InertObject) -> list[tuple[np.ndarray, np.ndarray]]:
 def policy_from_mjrl_bytes(data: bytes, *, obs_dim: int | None = None,
                            act_dim: int | None = None) -> GaussianMLPPolicy:
     """A GaussianMLPPolicy from the bytes of an mjrl `MLP` pickle (restricted unpickling)."""
-    root = restricted_load(data, _MJRL_GLOBALS)
+    root = restricted_loads(data, _MJRL_GLOBALS)
     if not isinstance(root, InertObject) or getattr(root, "pickled_name", "") != \
             "mjrl.policies.gaussian_mlp.MLP":
         raise MjrlImportError(f"not an mjrl Gaussian MLP policy (top object {type(root).__name__})")
@@ -221,24 +178,3 @@ def import_mjrl_policy(path: str | Path, *, obs_dim: int | None = None,
                        act_dim: int | None = None) -> GaussianMLPPolicy:
     """Load a released DAPG policy pickle (e.g. `relocate-v0.pickle`) as our policy."""
     return policy_from_mjrl_bytes(Path(path).read_bytes(), obs_dim=obs_dim, act_dim=act_dim)
-
-
-# ============================================================================ demos
-def load_dapg_demos(path: str | Path, task: str) -> list[Trajectory]:
-    """The DAPG demo pickle format (a list of dicts with observations, actions, rewards,
-    init_state_dict) as Trajectories; only numpy globals are allowed."""
-    raw = restricted_load(Path(path).read_bytes(), _NUMPY_GLOBALS)
-    if not isinstance(raw, list) or not all(isinstance(d, dict) for d in raw):
-        raise MjrlImportError(f"{path}: expected a list of demonstration dicts")
-    demos = []
-    for i, demo in enumerate(raw):
-        missing = [k for k in ("observations", "actions") if k not in demo]
-        if missing:
-            raise MjrlImportError(f"{path}: demo {i} lacks {', '.join(missing)}")
-        obs = np.asarray(demo["observations"], dtype=np.float64)
-        rewards = np.asarray(demo.get("rewards", np.zeros(len(obs))), dtype=np.float64)
-        init = {k: np.asarray(v, dtype=np.float64)
-                for k, v in (demo.get("init_state_dict") or {}).items()}
-        demos.append(Trajectory(task=task, observations=obs, actions=demo["actions"],
-                                rewards=rewards, init_state=init))
-    return demos

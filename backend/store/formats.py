@@ -1,11 +1,11 @@
-"""Demonstration file formats: DAPG pickle, NPZ and JSON, read and written; the restricted
-unpickler used everywhere a pickle is read.
+"""Demonstration file formats: DAPG pickle, NPZ and JSON, read and written. This is the one
+reader of DAPG demo pickles (imports, uploads and `dexstudio train --demos-file` alike).
 
 DAPG format: a pickled list of dicts with `observations`, `actions`, `rewards` and
 `init_state_dict` (the mjrl/DAPG convention). Pickles are never loaded with `pickle.load`:
-`SafeUnpickler` resolves only plain containers and numpy array/dtype/scalar reconstructors,
-and refuses everything else (a pickle that would run a command is rejected before anything
-runs). NPZ and JSON are DexStudio's own lossless formats (all arrays + metadata).
+`backend.core.safe_pickle` resolves only plain containers and numpy array/dtype/scalar
+reconstructors, and refuses everything else (a pickle that would run a command is rejected
+before anything runs). NPZ and JSON are DexStudio's own lossless formats (all arrays + metadata).
 
 All readers parse and validate the whole file before returning, so an import can be
 all-or-nothing. This module must not import the database layer or FastAPI.
@@ -16,12 +16,12 @@ from __future__ import annotations
 import io
 import json
 import pickle
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from backend.core import safe_pickle
 from backend.core.trajectory import Trajectory, TrajectoryError
 
 FORMATS = ("dapg", "npz", "json")
@@ -33,59 +33,19 @@ class FormatError(ValueError):
     """A demonstration file that cannot be read (bad format, unsafe pickle, bad arrays)."""
 
 
-class UnsafePickleError(FormatError):
+class UnsafePickleError(FormatError, safe_pickle.UnsafePickleError):
     """The pickle references something outside the allow-list; nothing was executed."""
 
 
 # ---------------------------------------------------------------------- safe unpickling
-def _numpy_reconstruct() -> Any:
-    from numpy._core.multiarray import _reconstruct
-
-    return _reconstruct
-
-
-def _numpy_scalar() -> Any:
-    from numpy._core.multiarray import scalar
-
-    return scalar
-
-
-# (module, name) → factory of the object; numpy.core.* is what numpy < 2 wrote.
-_SAFE_GLOBALS: dict[tuple[str, str], Any] = {
-    ("numpy", "ndarray"): lambda: np.ndarray,
-    ("numpy", "dtype"): lambda: np.dtype,
-    ("numpy.core.multiarray", "_reconstruct"): _numpy_reconstruct,
-    ("numpy._core.multiarray", "_reconstruct"): _numpy_reconstruct,
-    ("numpy.core.multiarray", "scalar"): _numpy_scalar,
-    ("numpy._core.multiarray", "scalar"): _numpy_scalar,
-    ("collections", "OrderedDict"): lambda: OrderedDict,
-}
-
-
-class SafeUnpickler(pickle.Unpickler):
-    """Unpickler that resolves only the globals in `allowed` (default: numpy arrays and plain
-    containers). Subclasses may extend `allowed` with inert stand-ins."""
-
-    allowed: dict[tuple[str, str], Any] = _SAFE_GLOBALS
-
-    def find_class(self, module: str, name: str) -> Any:
-        factory = self.allowed.get((module, name))
-        if factory is None:
-            raise UnsafePickleError(
-                f"refused to load pickle: it references {module}.{name}, which is not an "
-                "allowed type (only numpy arrays and plain containers are accepted)")
-        return factory()
-
-    def persistent_load(self, pid: Any) -> Any:
-        raise UnsafePickleError("refused to load pickle: persistent ids are not allowed")
-
-
 def safe_loads(data: bytes) -> Any:
-    """Load a pickle through SafeUnpickler; any failure is a FormatError."""
+    """Load a demo pickle through the restricted unpickler (numpy arrays and plain containers
+    only); any failure is a FormatError."""
     try:
-        obj = SafeUnpickler(io.BytesIO(data)).load()
-    except UnsafePickleError:
-        raise
+        obj = safe_pickle.restricted_loads(data, safe_pickle.NUMPY_GLOBALS)
+    except safe_pickle.UnsafePickleError as exc:
+        raise UnsafePickleError(f"{exc} (only numpy arrays and plain containers are "
+                                "accepted in demonstration files)") from exc
     except Exception as exc:  # truncated/garbled pickles raise many different types
         raise FormatError(f"not a readable pickle: {type(exc).__name__}: {exc}") from exc
     _reject_object_arrays(obj)
