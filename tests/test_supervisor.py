@@ -120,3 +120,25 @@ def test_worker_refuses_a_bad_niceness(tmp_path, capsys):
 
     assert main(["worker", "--nice", "25", "--db", str(tmp_path / "db.sqlite")]) == 2
     assert "--nice must be in [0, 19], got 25" in capsys.readouterr().err
+
+
+def test_a_crash_looping_worker_is_failing_even_while_its_next_try_runs(tmp_path):
+    """In a fast crash loop the newest try is alive most of the time: it still reads as
+    failing, with the last exited try's stderr, until it has stayed up for min_uptime_s."""
+    sleeper = [sys.executable, "-c", "import time; time.sleep(120)"]
+    pool = LocalWorkerPool(Settings(db=tmp_path / "db.sqlite"), 1, command=sleeper,
+                           backoff=Backoff(base_s=1.0, cap_s=4.0, min_uptime_s=10.0),
+                           clock=lambda: 0.0)
+    pool.start(monitor=False)
+    try:
+        slot = pool.slots[0]
+        slot.consecutive_failures, slot.last_error = 3, ["boom: cannot open the database"]
+        [row] = pool.status(5.0)
+        assert row["state"] == "failing" and row["pid"] == slot.proc.pid
+        assert row["last_error"] == ["boom: cannot open the database"]
+        pool.check(9.0)
+        assert pool.status(9.0)[0]["state"] == "failing"  # not up for 10 s yet
+        pool.check(10.5)
+        assert pool.status(10.5)[0]["state"] == "running"  # it stayed up: recovered
+    finally:
+        pool.stop(timeout=10)

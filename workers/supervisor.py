@@ -61,6 +61,8 @@ class WorkerSlot:
     consecutive_failures: int = 0
     last_exit_code: int | None = None
     restart_at: float | None = None
+    last_error: list[str] = field(default_factory=list)
+    """What the last exited worker wrote to stderr last (kept while the next one starts)."""
     reader: threading.Thread | None = None
     stderr_tail: collections.deque = field(
         default_factory=lambda: collections.deque(maxlen=STDERR_TAIL))
@@ -135,6 +137,9 @@ class LocalWorkerPool:
                 proc = slot.proc
                 if proc is not None and proc.poll() is not None:
                     self._exited(slot, proc, now)
+                elif (proc is not None and slot.consecutive_failures
+                      and now - slot.started_at >= self.backoff.min_uptime_s):
+                    slot.consecutive_failures = 0  # it has stayed up: recovered
                 if slot.proc is None and slot.restart_at is not None and now >= slot.restart_at:
                     slot.restarts += 1
                     self._spawn(slot, now)
@@ -145,6 +150,7 @@ class LocalWorkerPool:
             slot.reader.join(timeout=2.0)
         uptime = now - slot.started_at
         slot.proc, slot.last_exit_code = None, proc.returncode
+        slot.last_error = list(slot.stderr_tail)[-5:]
         quick = uptime < self.backoff.min_uptime_s
         slot.consecutive_failures = slot.consecutive_failures + 1 if quick else 0
         delay = self.backoff.delay(slot.consecutive_failures)
@@ -166,10 +172,12 @@ class LocalWorkerPool:
         with self._lock:
             for slot in self.slots:
                 running = slot.proc is not None and slot.proc.poll() is None
-                if running:
-                    state = "running"
-                elif slot.consecutive_failures >= 2:
+                # A worker that died at its last starts is failing even while its next try
+                # runs: that try has not stayed up yet (a fast crash loop is mostly "alive").
+                if slot.consecutive_failures >= 2:
                     state = "failing"
+                elif running:
+                    state = "running"
                 else:
                     state = "restarting"
                 rows.append({
@@ -179,7 +187,7 @@ class LocalWorkerPool:
                     "restarts": slot.restarts,
                     "consecutive_failures": slot.consecutive_failures,
                     "last_exit_code": slot.last_exit_code,
-                    "last_error": list(slot.stderr_tail)[-5:],
+                    "last_error": slot.last_error,
                     "next_start_in_s": (None if slot.restart_at is None
                                         else round(max(0.0, slot.restart_at - now), 1)),
                     "uptime_s": round(now - slot.started_at, 1) if running else None,

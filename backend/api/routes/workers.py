@@ -21,7 +21,8 @@ class WorkerStatus(BaseModel):
     restarts: int
     consecutive_failures: int = Field(description="quick exits in a row (restarts back off)")
     last_exit_code: int | None
-    last_error: list[str] = Field(description="the last lines it wrote to stderr")
+    last_error: list[str] = Field(description="the last lines its last exited process wrote "
+                                              "to stderr")
     next_start_in_s: float | None = Field(description="seconds until its next start, if exited")
     uptime_s: float | None
 
