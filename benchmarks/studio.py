@@ -55,6 +55,7 @@ from backend.core.config import Settings  # noqa: E402
 from backend.retarget.synthetic import SyntheticDemonstrator  # noqa: E402
 from backend.sim import tasks  # noqa: E402
 from backend.studio import headless  # noqa: E402
+from tests.helpers.browser import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
 from tests.helpers.server import Server  # noqa: E402
 
 PALM = "/studio/bodies/palm"
@@ -209,17 +210,13 @@ def scenario(server: Server, sessions: int, pso: bool, seconds: float, rate_hz: 
         http.close()
 
 
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--no-first-run"]
-
-
 def scene_ready_times(server: Server, loads: int) -> list[float]:
     """Seconds from page load to the hand in the scene, for `loads` fresh studio pages."""
     from playwright.sync_api import sync_playwright
 
     times = []
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
             for _ in range(loads):
                 context = browser.new_context(viewport={"width": 1100, "height": 700})

@@ -22,14 +22,11 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import DOOR_DEMOS, POLICIES, require_shared
-from tests.helpers.server import REPO, Server, dexstudio, make_token, wait_for
+from tests.helpers.browser import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, require_chromium
+from tests.helpers.server import Server, dexstudio, make_token, wait_for
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--no-first-run"]
-ARTIFACTS = REPO / "test-artifacts"
 BC = {"epochs": 3, "eval_episodes": 2}
 AIRL = {"iterations": 2, "trajectories": 4, "eval_episodes": 2, "checkpoint_every": 1}
 LIVE_ITERATIONS = 8
@@ -45,8 +42,7 @@ def stop_server(server: Server) -> None:
 
 @pytest.fixture(scope="module")
 def dash(tmp_path_factory):
-    if not Path(CHROMIUM).exists():
-        pytest.fail(f"Chromium not found at {CHROMIUM} (make test installs it)")
+    require_chromium()
     db = tmp_path_factory.mktemp("dashboard") / "dashboard.sqlite"
     dexstudio("demos", "import", str(require_shared(DOOR_DEMOS)), "--task", "door", db=db)
     dexstudio("demos", "generate", "--task", "relocate", "--episodes", "3", "--envs", "3",

@@ -6,31 +6,28 @@ server's own local worker."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-from tests.helpers.server import REPO, Server, make_token
+from tests.helpers.browser import (
+    ARTIFACTS,
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    require_chromium,
+    server_with_token,
+)
 from tests.helpers.studio import stream_keypoints
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--no-first-run"]
-ARTIFACTS = REPO / "test-artifacts"
 EPISODES = 2
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    if not Path(CHROMIUM).exists():
-        pytest.fail(f"Chromium not found at {CHROMIUM} (make test installs it)")
-    db = tmp_path_factory.mktemp("loop") / "loop.sqlite"
-    token = make_token(db, role="researcher", name="loop-researcher")
-    srv = Server(db, workers=1).wait_ready()
-    srv.researcher_token = token
+    require_chromium()
+    srv, srv.researcher_token = server_with_token(
+        tmp_path_factory.mktemp("loop") / "loop.sqlite", "researcher", "loop-researcher", workers=1)
     yield srv
     srv.stop()
 

@@ -11,20 +11,21 @@ from __future__ import annotations
 
 import re
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.helpers.server import REPO, Server, make_token
+from tests.helpers.browser import (
+    ARTIFACTS,
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    require_chromium,
+    server_with_token,
+)
 from tests.helpers.studio import stream_keypoints
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--no-first-run"]
-ARTIFACTS = REPO / "test-artifacts"
 # Node names from the scene tree; poses from viser's mutable pose map (updated per message
 # without a React render; the tree only holds the creation messages).
 BODIES_JS = """() => {
@@ -46,12 +47,9 @@ MEDIAPIPE_FILES = ("hands.js", "hands_solution_packed_assets_loader.js", "hands.
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    if not Path(CHROMIUM).exists():
-        pytest.fail(f"Chromium not found at {CHROMIUM} (make test installs it)")
-    db = tmp_path_factory.mktemp("studio") / "studio.sqlite"
-    token = make_token(db, role="demonstrator", name="browser-demonstrator")
-    srv = Server(db, workers=0).wait_ready()
-    srv.demonstrator_token = token
+    require_chromium()
+    srv, srv.demonstrator_token = server_with_token(
+        tmp_path_factory.mktemp("studio") / "studio.sqlite", "demonstrator", "browser-demonstrator")
     yield srv
     srv.stop()  # by its own PID (SIGTERM, then SIGKILL of its process group)
 
