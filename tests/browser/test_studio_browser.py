@@ -363,3 +363,38 @@ def test_calibration_flow_in_the_page(browser, server):
     finally:
         stop.set()
         context.close()
+
+
+A11Y_JS = """() => {
+  const panel = document.querySelector('#panel');
+  const controls = [...panel.querySelectorAll('a[href], button, input, select, textarea')];
+  const visible = (el) => el.offsetParent !== null && !el.disabled;
+  const name = (el) => (el.getAttribute('aria-label') || (el.labels && el.labels.length
+      ? el.labels[0].textContent : '') || (el.tagName === 'INPUT' ? '' : el.textContent)
+      || el.title || '').trim();
+  return {
+    unnamed: controls.filter((el) => !name(el)).map((el) => el.outerHTML.slice(0, 80)),
+    positiveTabindex: controls.filter((el) => el.tabIndex > 0).map((el) => el.id),
+    order: controls.filter(visible).map((el) => el.id || el.textContent.trim()),
+  };
+}"""
+
+
+def test_studio_controls_are_labelled_and_tab_in_reading_order(browser, server):
+    """Every control of the page's panel has an accessible name (label, aria-label or
+    text), none forces a tab position, and Tab walks them in the order they are read."""
+    context, _network, page, _sid = _open_studio(browser, server, "?mediapipe=0&fixedDpr=0.4")
+    try:
+        report = page.evaluate(A11Y_JS)
+        assert report["unnamed"] == [] and report["positiveTabindex"] == []
+        expected = report["order"]
+        assert len(expected) >= 20 and {"record", "save", "calibrate", "auto-loop"} <= set(expected)
+        page.focus("#panel a.nav")
+        walked = []
+        for _ in range(len(expected)):
+            walked.append(page.evaluate("() => document.activeElement.id || "
+                                        "document.activeElement.textContent.trim()"))
+            page.keyboard.press("Tab")
+        assert walked == expected
+    finally:
+        context.close()
