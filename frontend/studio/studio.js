@@ -275,6 +275,7 @@
 
   function onResults(results) {
     state.camera.push(performance.now());
+    state.cameraResults = (state.cameraResults || 0) + 1; // MediaPipe results since the page loaded
     const image = results.multiHandLandmarks && results.multiHandLandmarks[0];
     const world = results.multiHandWorldLandmarks && results.multiHandWorldLandmarks[0];
     drawLandmarks(image);

@@ -414,42 +414,43 @@ def _write_y4m(path: Path, frames: int = 60, width: int = 320, height: int = 240
             fh.write(b"FRAME\n" + luma.tobytes() + chroma.tobytes() + chroma.tobytes())
 
 
-def test_the_webcam_path_runs_on_camera_frames(server, tmp_path):
+def test_the_webcam_path_runs_on_camera_frames(browser, server, tmp_path):
     """Chromium's fake capture device plays a video file as the webcam: the page starts the
     camera, MediaPipe Hands (from our server) processes its frames, and the page reports
     what it sees. What this cannot show: the frames hold no hand (no hand video can be had
     from a package here), so MediaPipe finds none, and the keypoints → retargeter → robot
     part of the webcam path is covered by the keypoint-stream tests instead."""
-    from playwright.sync_api import sync_playwright
-
     video = tmp_path / "camera.y4m"
     _write_y4m(video)
     args = [*CHROMIUM_ARGS, "--use-fake-device-for-media-stream", "--use-fake-ui-for-media-stream",
             f"--use-file-for-fake-video-capture={video}"]
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=args)
-        try:
-            context = browser.new_context(viewport={"width": 1100, "height": 700},
-                                          permissions=["camera"])
-            page = context.new_page()
-            errors: list[str] = []
-            page.on("pageerror", lambda exc: errors.append(str(exc)))
-            page.goto(f"{server.url}/login?token={server.demonstrator_token}"
-                      "&next=/studio?fixedDpr=0.4")
-            _wait_js(page, "() => window.dexStudio && window.dexStudio.handsReady === true", 120,
-                     "MediaPipe Hands")
-            page.click("#camera-start")
-            _wait_js(page, "() => document.querySelector('#video').readyState >= 2 && "
-                     "document.querySelector('#video').videoWidth === 320", 30,
-                     "the camera's frames in the page")
-            _wait_js(page, "() => parseInt(document.querySelector('#rate-camera').textContent) > 0",
-                     60, "MediaPipe results on camera frames")
-            _wait_js(page, "() => /no hand in view/.test("
-                     "document.querySelector('#tracking-badge').textContent)", 30,
-                     "the page to say it sees no hand")
-            assert page.is_enabled("#camera-stop") and not page.is_enabled("#camera-start")
-            ARTIFACTS.mkdir(exist_ok=True)
-            page.screenshot(path=str(ARTIFACTS / "studio-fake-camera.png"))
-            assert not errors, errors
-        finally:
-            browser.close()
+    # A Chromium of its own (the camera flags are per process), from the module's Playwright:
+    # a second sync_playwright() inside the first one's event loop is refused.
+    camera_browser = browser.browser_type.launch(executable_path=CHROMIUM, args=args)
+    try:
+        context = camera_browser.new_context(viewport={"width": 1100, "height": 700},
+                                             permissions=["camera"])
+        page = context.new_page()
+        errors: list[str] = []
+        page.on("pageerror", lambda exc: errors.append(str(exc)))
+        page.goto(f"{server.url}/login?token={server.demonstrator_token}"
+                  "&next=/studio?fixedDpr=0.4")
+        _wait_js(page, "() => window.dexStudio && window.dexStudio.handsReady === true", 180,
+                 "MediaPipe Hands")
+        page.click("#camera-start")
+        _wait_js(page, "() => document.querySelector('#video').readyState >= 2 && "
+                 "document.querySelector('#video').videoWidth === 320", 30,
+                 "the camera's frames in the page")
+        # Counted, not timed: MediaPipe on software rendering may manage well under one
+        # frame a second on a loaded machine, which a per-second rate would read as 0.
+        _wait_js(page, "() => (window.dexStudio.cameraResults || 0) >= 3", 180,
+                 "MediaPipe results on camera frames")
+        _wait_js(page, "() => /no hand in view/.test("
+                 "document.querySelector('#tracking-badge').textContent)", 30,
+                 "the page to say it sees no hand")
+        assert page.is_enabled("#camera-stop") and not page.is_enabled("#camera-start")
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "studio-fake-camera.png"))
+        assert not errors, errors
+    finally:
+        camera_browser.close()
