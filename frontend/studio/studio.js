@@ -441,7 +441,10 @@
         countdown = null;
         beep(1320, 0.25);
         command(async () => {
-          await api("POST", sessionPath("/recording/start"));
+          noteRecording(await api("POST", sessionPath("/recording/start")));
+          // Known to be recording from here on, whether or not a status poll (every 0.5 s)
+          // catches it: a short recording can start and stop between two polls.
+          lastRecordingState = "recording";
           log("recording");
           pollStatus();
         });
@@ -492,20 +495,29 @@
     }
   }
 
+  // The commands' answers update what the page knows at once: keys must not act on a state
+  // that is one status poll old (R after Enter was ignored as "still recording" under load).
+  function noteRecording(status) {
+    if (state.session && status) state.session.recording = { ...state.session.recording, ...status };
+  }
+
   async function stopRecording() {
     const r = await api("POST", sessionPath("/recording/stop"));
+    noteRecording(r);
     log(`stopped: ${r.steps} steps${r.success ? " (success)" : ""}`);
     return r;
   }
 
   async function saveRecording() {
     const r = await api("POST", sessionPath("/recording/save"), {});
+    noteRecording({ state: "idle", steps: 0 });
     log(`saved demo ${r.demo_id} (${r.steps} steps)`);
     return r;
   }
 
   async function discardRecording() {
     const r = await api("POST", sessionPath("/recording/discard"));
+    noteRecording(r);
     log(`discarded ${r.dropped_steps} steps`);
     return r;
   }

@@ -303,10 +303,10 @@ def test_hands_free_recording_with_keys_countdown_and_the_auto_loop(browser, ser
                  60, "the loop to discard the failed episode")
         _wait_js(page, f"() => /reset with seed {seed + 2}/.test(document.querySelector('#log').textContent)",
                  30, "the loop's reset")
-        deadline = time.monotonic() + 60
-        while recording()["state"] != "recording" and time.monotonic() < deadline:
-            page.wait_for_timeout(200)
-        assert recording()["state"] == "recording", "the loop did not start the next recording"
+        # ... and it goes round again by itself: counted down, recorded, discarded, reset.
+        # (Its 0.3 s recordings can start and stop between two status polls of this test.)
+        _wait_js(page, f"() => /reset with seed {seed + 3}/.test(document.querySelector('#log').textContent)",
+                 90, "the loop's second round")
         ARTIFACTS.mkdir(exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "studio-hands-free.png"))
         page.uncheck("#auto-loop")
