@@ -43,28 +43,37 @@ PROTOCOL_VERSION = 1
 
 
 # ====================================================================== viser relay
+async def _owned_session(websocket: WebSocket, session_id: str) -> Any | None:
+    """The caller's live session, or None once the handshake has been refused (no token:
+    closed 1008 by websocket_principal; unknown or someone else's session: accepted, then
+    closed 4404 with a reason, so a tracker sees why instead of a bare HTTP 403)."""
+    principal = await websocket_principal(websocket, "demonstrator")
+    if principal is None:
+        return None
+    studio = getattr(websocket.app.state, "studio", None)
+    session = studio.sessions.find(session_id) if studio is not None else None
+    if session is None or not owns(principal, session):
+        await websocket.accept()
+        await websocket.close(code=4404, reason="no such studio session (closed or expired)")
+        return None
+    return session
+
+
 @router.websocket("/viser/ws/{session_id}")
 async def viser_relay(websocket: WebSocket, session_id: str) -> None:
     """Relay between a browser's viser client and the embedded viser server (127.0.0.1)."""
     import websockets.asyncio.client
     import websockets.exceptions
 
-    principal = await websocket_principal(websocket, "demonstrator")
-    if principal is None:
-        return
-    studio = getattr(websocket.app.state, "studio", None)
-    session = studio.sessions.find(session_id) if studio is not None else None
-    if session is None or not owns(principal, session):
-        # Accept, then close with a reason: a tracker sees why instead of a bare HTTP 403.
-        await websocket.accept()
-        await websocket.close(code=4404, reason="no such studio session (closed or expired)")
+    session = await _owned_session(websocket, session_id)
+    if session is None:
         return
     offered = websocket.scope.get("subprotocols") or []
     protocol = next((p for p in offered if p.startswith("viser-v")), None)
     await websocket.accept(subprotocol=protocol)
     try:
         upstream = await websockets.asyncio.client.connect(
-            studio.upstream_url(session_id), subprotocols=[protocol] if protocol else None,
+            websocket.app.state.studio.upstream_url(session_id), subprotocols=[protocol] if protocol else None,
             max_size=None, compression=None, open_timeout=10, ping_interval=None)
     except (OSError, websockets.exceptions.WebSocketException) as exc:
         log.warning("viser relay for session %s could not reach viser: %s", session_id, exc)
@@ -154,15 +163,8 @@ def parse_keypoint_message(obj: dict[str, Any]) -> tuple[K.KeypointFrame, int | 
 @router.websocket("/ws/studio/{session_id}")
 async def keypoint_socket(websocket: WebSocket, session_id: str) -> None:
     """Keypoint frames in, state and error replies out (see the module docstring)."""
-    principal = await websocket_principal(websocket, "demonstrator")
-    if principal is None:
-        return
-    studio = getattr(websocket.app.state, "studio", None)
-    session = studio.sessions.find(session_id) if studio is not None else None
-    if session is None or not owns(principal, session):
-        # Accept, then close with a reason: a tracker sees why instead of a bare HTTP 403.
-        await websocket.accept()
-        await websocket.close(code=4404, reason="no such studio session (closed or expired)")
+    session = await _owned_session(websocket, session_id)
+    if session is None:
         return
     settings: Settings = websocket.app.state.settings
     await websocket.accept()
