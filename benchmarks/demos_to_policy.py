@@ -181,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
                                                   training, sampler, args.final_episodes)
             runs.append({"algo": args.algo, "seed": seed, **outcome})
             histories[seed] = history
+            # A run of four seeds takes hours here: keep what each finished seed measured.
+            print(json.dumps({"finished_seed": runs[-1]}), flush=True)
     finally:
         sampler.close()
     summary = {
