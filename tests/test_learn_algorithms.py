@@ -20,6 +20,7 @@ from backend.learn.reward_maps import (
     reward_map_xy,
     reward_vs_distance,
 )
+from backend.learn.state import TrainingState
 from backend.learn.training import (
     discriminator_from_state,
     fixed_reward_evaluation,
@@ -87,16 +88,13 @@ def test_smoke_every_algorithm_on_every_task(algo: str, task_name: str) -> None:
         assert np.isfinite(seen[-1]["kl"]) and np.isfinite(seen[-1]["return_mean"])
     if algo in ("airl", "gail"):
         assert seen[-1]["disc_loss"] is not None and seen[-1]["learned_reward_mean"] is not None
-    assert states and states[-1]["iteration"] == 2
+    assert states and states[-1].iteration == 2
     obs = np.zeros((1, task.obs_dim))
     assert np.all(np.isfinite(result.policy.mean_action(obs)))
 
 
-def _roundtrip(state):
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    buf.seek(0)
-    return torch.load(buf, weights_only=True)
+def _roundtrip(state: TrainingState) -> TrainingState:
+    return TrainingState.from_bytes(state.to_bytes())
 
 
 @pytest.mark.parametrize("algo", ["bc", "dapg", "airl", "gail"])
@@ -117,7 +115,7 @@ def test_resume_gives_bitwise_equal_metrics(algo: str) -> None:
     whole = run_training(algo, cfg, task, demos, SerialSampler(task), progress=full.append,
                          checkpoint=states.append)
     mid = _roundtrip(states[0])
-    assert mid["iteration"] == 2
+    assert mid.iteration == 2
     resumed = []
     rest = run_training(algo, cfg, task, demos, SerialSampler(task), progress=resumed.append,
                         resume_from=mid)
@@ -135,6 +133,41 @@ def test_resume_gives_bitwise_equal_metrics(algo: str) -> None:
                                       whole.reward_model.state_reward(obs))
     assert torch.equal(rest.policy.flat_parameters(), whole.policy.flat_parameters())
     assert [m["iteration"] for m in rest.history] == [1, 2, 3, 4]
+
+
+def test_training_state_reads_the_stored_layout_and_names_what_is_wrong(tmp_path) -> None:
+    task = tiny_task("relocate")
+    cfg = make_config("bc", tiny_overrides("bc", epochs=1))
+    states: list[TrainingState] = []
+    run_training("bc", cfg, task, list(tiny_demos("relocate")), SerialSampler(task),
+                 checkpoint=states.append)
+    stored = states[-1].to_dict()
+    # The flat layout checkpoints have always had; BC states before TrainingState had no
+    # initial_metrics key.
+    assert stored["format"] == "dexstudio-train-state" and stored["version"] == 1
+    assert "optimiser" in stored and "parts" not in stored
+    legacy = {k: v for k, v in stored.items() if k != "initial_metrics"}
+    buffer = io.BytesIO()
+    torch.save(legacy, buffer)
+    (tmp_path / "old.pt").write_bytes(buffer.getvalue())
+    loaded = TrainingState.load(tmp_path / "old.pt")
+    assert loaded.iteration == 1 and loaded.initial_metrics is None
+    assert torch.equal(loaded.policy_module().flat_parameters(),
+                       states[-1].policy_module().flat_parameters())
+    # save() then load() gives the same state back
+    states[-1].save(tmp_path / "new.pt")
+    again = TrainingState.load(tmp_path / "new.pt")
+    assert again.history == states[-1].history and again.numpy_rng == states[-1].numpy_rng
+    assert all(torch.equal(again.policy[k], v) for k, v in states[-1].policy.items())
+    assert not list(tmp_path.glob(".*.tmp"))
+    with pytest.raises(ValueError, match="optimiser"):
+        TrainingState.from_dict({k: v for k, v in stored.items() if k != "optimiser"})
+    with pytest.raises(ValueError, match="version 7"):
+        TrainingState.from_dict({**stored, "version": 7})
+    with pytest.raises(ValueError, match="'sac'"):
+        TrainingState.from_dict({**stored, "algo": "sac"})
+    with pytest.raises(ValueError, match="not a DexStudio training state"):
+        TrainingState.from_dict({"policy": {}})
 
 
 def test_resume_refuses_other_algorithm_or_task() -> None:

@@ -92,24 +92,26 @@ def test_reward_field_from_the_reward_network(store, session, monkeypatch):
 
 
 def test_reward_network_is_rebuilt_from_an_airl_checkpoint(store, session):
-    import io
-
     import torch
 
     from backend.learn.airl import AIRLDiscriminator
     from backend.learn.configs import AIRLConfig
+    from backend.learn.networks import GaussianMLPPolicy
+    from backend.learn.state import TrainingState
 
     cfg = AIRLConfig(state_masking=True)
     disc = AIRLDiscriminator(39, cfg.disc_hidden, session.task.reward_mask_start, seed=0)
-    state = {"algo": "airl", "config": cfg.to_dict(), "iteration": 1,
-             "reward_model": {"network": disc.state_dict()}}
-    buffer = io.BytesIO()
-    torch.save(state, buffer)
+    # A checkpoint whose only trained part is the reward network (what the studio reads).
+    state = TrainingState(
+        algo="airl", task="relocate", config=cfg.to_dict(), iteration=1, samples=0,
+        wall_time_s=0.0, policy=GaussianMLPPolicy(39, 30, cfg.policy_hidden).state_dict(),
+        numpy_rng={}, torch_rng=torch.get_rng_state(),
+        parts={"value": {}, "value_optim": {}, "reward_model": {"network": disc.state_dict()}})
     (run_id,) = store.runs.create_many([RunSpec(algo="airl", task="relocate", config={},
                                                 seed=0, demo_ids=[], iterations=1,
                                                 group_id="g")])
     store.runs.claim("w", 60.0)
-    store.runs.save_checkpoint(run_id, "w", 1, buffer.getvalue(), 60.0)
+    store.runs.save_checkpoint(run_id, "w", 1, state.to_bytes(), 60.0)
     info = session.show_reward_field(run_id)
     assert info["source"] == "reward_network"
     points, values = session.reward_field

@@ -17,38 +17,30 @@ import numpy as np
 from backend.core.trajectory import Trajectory
 from backend.learn.export import policy_bytes
 from backend.learn.reward_maps import OBJ_TGT, REWARD_MAP_TASKS
+from backend.learn.state import TrainingState
 
 
-def _policy_meta(state: dict[str, Any], policy: Any, iteration: int,
+def _policy_meta(state: TrainingState, policy: Any, iteration: int,
                  success_rate: float | None) -> dict[str, Any]:
-    return {"iteration": iteration, "success_rate": success_rate, "algo": state.get("algo"),
-            "task": state.get("task"), "obs_dim": policy.obs_dim, "act_dim": policy.act_dim}
+    return {"iteration": iteration, "success_rate": success_rate, "algo": state.algo,
+            "task": state.task, "obs_dim": policy.obs_dim, "act_dim": policy.act_dim}
 
 
-def _last_success(state: dict[str, Any]) -> float | None:
-    history = state.get("history") or []
-    return history[-1].get("success_rate") if history else None
-
-
-def policy_artifact(state: dict[str, Any], task: Any) -> tuple[bytes, dict[str, Any]]:
+def policy_artifact(state: TrainingState, task: Any) -> tuple[bytes, dict[str, Any]]:
     """(file bytes, metadata) of the policy in a training state."""
-    from backend.learn.training import policy_from_state
-
-    policy = policy_from_state(state)
-    meta = _policy_meta(state, policy, int(state["iteration"]), _last_success(state))
+    policy = state.policy_module()
+    meta = _policy_meta(state, policy, state.iteration, state.last_success_rate)
     return policy_bytes(policy, task.name, meta), meta
 
 
-def best_policy_artifact(result: Any, task: Any) -> tuple[int, bytes, dict[str, Any]] | None:
+def best_policy_artifact(state: TrainingState, task: Any
+                         ) -> tuple[int, bytes, dict[str, Any]] | None:
     """(iteration, bytes, metadata) of the best-evaluated policy of a finished run."""
-    from backend.learn.training import policy_from_state
-
-    if not result.best:
+    if not state.best:
         return None
-    state = {**result.state, "policy": result.best["policy"]}
-    policy = policy_from_state(state)
-    iteration = int(result.best["iteration"])
-    meta = _policy_meta(state, policy, iteration, result.best["success_rate"])
+    policy = state.policy_module(state.best["policy"])
+    iteration = int(state.best["iteration"])
+    meta = _policy_meta(state, policy, iteration, state.best["success_rate"])
     return iteration, policy_bytes(policy, task.name, meta), meta
 
 
@@ -64,7 +56,7 @@ def reference_for_maps(task: Any, demos: Sequence[Trajectory]) -> tuple[np.ndarr
     return reference, target
 
 
-def reward_map_artifact(state: dict[str, Any], task: Any,
+def reward_map_artifact(state: TrainingState, task: Any,
                         reference: tuple[np.ndarray, np.ndarray] | None
                         ) -> tuple[bytes, dict[str, Any]] | None:
     """JSON bytes of the learned reward's maps, or None (not AIRL, or not relocate)."""
@@ -82,10 +74,10 @@ def reward_map_artifact(state: dict[str, Any], task: Any,
     xy = reward_map_xy(fn, reference_obs, task=task, target_position=target)
     curve = reward_vs_distance(fn, reference_obs, task=task)
     body = {
-        "task": task.name, "algo": state.get("algo"), "source": "g(s), the learned state reward",
+        "task": task.name, "algo": state.algo, "source": "g(s), the learned state reward",
         "heatmap": {"x": xy["x"].tolist(), "y": xy["y"].tolist(), "values": xy["values"].tolist(),
                     "target": target.tolist(), "extent": xy["extent"],
                     "units": "offset of the object from the target, metres"},
         "distance_curve": {k: np.asarray(v).tolist() for k, v in curve.items()},
     }
-    return json.dumps(body).encode(), {"iteration": int(state["iteration"])}
+    return json.dumps(body).encode(), {"iteration": state.iteration}

@@ -1,14 +1,16 @@
-"""Execution of one claimed run: config → task, demos, sampler → `train(...)`, with the
-algorithm's progress/checkpoint callbacks adapted to the store.
+"""Execution of one claimed run, one core for every backend: config → task, demos, the
+checkpoint to resume from → the backend's training, with the algorithm's progress/checkpoint
+callbacks adapted to the store.
 
-The algorithms know nothing of the store; this module is where their callbacks become
-fenced metric rows, checkpoints, artifacts and log lines, and where cancellation, lease loss
-and worker shutdown turn into exceptions raised at the next iteration boundary.
+The algorithms know nothing of the store; `execute_run` is where their metrics, checkpoints
+(`TrainingState`, serialised once) and final state become fenced metric rows, checkpoint and
+policy artifacts and log lines, and where cancellation, lease loss, worker shutdown and
+failures become the run's final status. The local backend (`execute_local`) trains in this
+process; the Ray backend (workers/ray_backend.py) trains on a cluster and feeds the same core.
 """
 
 from __future__ import annotations
 
-import io
 import logging
 import math
 import threading
@@ -17,8 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-import torch
-
+from backend.learn.state import TrainingState
 from backend.store import LeaseLost, RunRecord, Store
 
 log = logging.getLogger(__name__)
@@ -30,17 +31,6 @@ class RunCancelled(Exception):
 
 class WorkerStopping(Exception):
     """The worker is shutting down; the run goes back to the queue."""
-
-
-def serialise_state(state: dict[str, Any]) -> bytes:
-    buffer = io.BytesIO()
-    torch.save(state, buffer)
-    return buffer.getvalue()
-
-
-def deserialise_state(data: bytes) -> dict[str, Any]:
-    # weights_only: torch's restricted unpickler (tensors, containers, primitives only).
-    return torch.load(io.BytesIO(data), weights_only=True)
 
 
 def clean_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
@@ -125,70 +115,131 @@ class StoreHooks:
                 self._on_best(iteration)
         self.check()
 
-    def checkpoint(self, state: dict[str, Any]) -> None:
+    def checkpoint(self, iteration: int, data: bytes) -> None:
         ctx = self.ctx
-        iteration = int(state["iteration"])
-        ctx.store.runs.save_checkpoint(ctx.run.id, ctx.worker_id, iteration,
-                                       serialise_state(state), ctx.lease_seconds)
+        ctx.store.runs.save_checkpoint(ctx.run.id, ctx.worker_id, iteration, data,
+                                       ctx.lease_seconds)
         self.check()
 
     def log(self, level: str, message: str) -> None:
         self.ctx.store.runs.log(self.ctx.run.id, level, message)
 
 
-def execute_local(ctx: RunContext) -> str:
-    """Run the training in this process; returns the final status."""
-    from backend.learn.configs import make_config
-    from backend.learn.training import run_training
-    from backend.sim.sampler import ThreadedSampler
-    from backend.sim.tasks import load
+class RunExecution:
+    """The store side of executing one claimed run, the same for every backend.
 
+    `execute_run(ctx, train)` loads what the run needs (task, demos, the checkpoint to resume
+    from), calls the backend's `train(execution)` — which trains here or elsewhere and feeds
+    `metric`, `checkpoint` and `finish` as results come in — and turns how the training ended
+    into the run's final status. A backend that trains elsewhere passes `stop` (ask the remote
+    training to stop at its next iteration boundary and wait for it) and `abort` (kill it).
+    """
+
+    def __init__(self, ctx: RunContext, hooks: StoreHooks) -> None:
+        from backend.sim.tasks import load
+
+        run = ctx.run
+        self.ctx, self.hooks = ctx, hooks
+        self.task = load(run.task, **run.task_overrides)
+        self.demos = ctx.store.demos.load_many(run.demo_ids)
+        self.resume: bytes | None = None
+        if run.checkpoint_iteration >= 0:
+            self.resume, _, _ = ctx.store.runs.get_artifact(run.id, "checkpoint")
+        self.publisher = ArtifactPublisher(ctx, self.task, self.demos)
+        self.final: TrainingState | None = None
+
+    def metric(self, metrics: dict[str, Any]) -> None:
+        self.hooks.progress(metrics)
+
+    def checkpoint(self, state: TrainingState, data: bytes | None = None) -> None:
+        """Store a checkpoint (`data`: its bytes when they came over the wire already, so a
+        state is serialised once) and publish its artifacts."""
+        self.hooks.checkpoint(state.iteration, state.to_bytes() if data is None else data)
+        self.publisher.on_checkpoint(state)
+
+    def finish(self, state: TrainingState) -> None:
+        """The training's final state: final and best policies."""
+        self.publisher.on_finish(state)
+        self.final = state
+
+    def check(self) -> None:
+        self.hooks.check()
+
+
+def _describe(exc: BaseException) -> str:
+    """One line for the run's error field: the original exception (a remote one unwrapped)."""
+    cause = getattr(exc, "cause", None)  # Ray's RayTaskError carries the task's exception
+    original = cause if isinstance(cause, BaseException) else exc
+    lines = "".join(traceback.format_exception_only(type(original), original)).strip()
+    return lines.splitlines()[0][:500] if lines else type(original).__name__
+
+
+def execute_run(ctx: RunContext, train: Callable[[RunExecution], None], *, where: str = "",
+                stop: Callable[[str], None] | None = None,
+                abort: Callable[[], None] | None = None) -> str:
+    """Execute one run with a backend's `train`; returns the outcome (the run's final status,
+    or "released" / "lease_lost")."""
     store, run = ctx.store, ctx.run
     with StoreHooks(ctx) as hooks:
         try:
-            cfg = make_config(run.algo, run.config)
-            task = load(run.task, **run.task_overrides)
-            demos = store.demos.load_many(run.demo_ids)
-            resume_from = None
-            if run.checkpoint_iteration >= 0:
-                data, _, _ = store.runs.get_artifact(run.id, "checkpoint")
-                resume_from = deserialise_state(data)
-                hooks.log("info", f"resuming from checkpoint at iteration {run.checkpoint_iteration}")
+            execution = RunExecution(ctx, hooks)
+            if execution.resume is not None:
+                hooks.log("info", f"resuming from checkpoint at iteration "
+                                  f"{run.checkpoint_iteration}{where}")
             else:
-                hooks.log("info", f"starting {run.algo} on {run.task} with {len(demos)} demos, "
-                                  f"seed {run.seed}")
-            publisher = ArtifactPublisher(ctx, task, demos)
-            with ThreadedSampler(task, n_threads=ctx.sampler_threads) as sampler:
-                def on_checkpoint(state: dict[str, Any]) -> None:
-                    hooks.checkpoint(state)
-                    publisher.on_checkpoint(state)
-
-                result = run_training(run.algo, cfg, task, demos, sampler,
-                                      progress=hooks.progress, checkpoint=on_checkpoint,
-                                      resume_from=resume_from)
-            publisher.on_finish(result)
+                hooks.log("info", f"starting {run.algo} on {run.task} with "
+                                  f"{len(execution.demos)} demos, seed {run.seed}{where}")
+            train(execution)
+            if execution.final is None:
+                raise RuntimeError("the training ended without a result")
             store.runs.finish(run.id, ctx.worker_id, "succeeded")
-            hooks.log("info", f"finished: {result.final.get('success_rate')} success rate")
+            hooks.log("info", f"finished: {execution.final.last_success_rate} success rate")
             return "succeeded"
         except RunCancelled:
+            if stop is not None:
+                stop("cancel")
             hooks.log("info", "cancelled by the user; metrics so far are kept")
             store.runs.finish(run.id, ctx.worker_id, "cancelled")
             return "cancelled"
         except WorkerStopping:
+            if stop is not None:
+                stop("shutdown")
             store.runs.release(run.id, ctx.worker_id)
             return "released"
         except LeaseLost:
             log.warning("run %s: lease lost; another worker owns it now", run.id)
+            if abort is not None:
+                abort()
             return "lease_lost"
         except Exception as exc:
-            detail = "".join(traceback.format_exception_only(type(exc), exc)).strip()
             log.exception("run %s failed", run.id)
+            if abort is not None:
+                abort()
             try:
-                hooks.log("error", traceback.format_exc(limit=8))
-                store.runs.finish(run.id, ctx.worker_id, "failed", error=detail)
+                hooks.log("error", traceback.format_exc(limit=8)[-5000:])
+                store.runs.finish(run.id, ctx.worker_id, "failed", error=_describe(exc))
             except LeaseLost:
                 return "lease_lost"
             return "failed"
+
+
+def execute_local(ctx: RunContext) -> str:
+    """Run the training in this process; returns the outcome."""
+    from backend.learn.configs import make_config
+    from backend.learn.training import run_training
+    from backend.sim.sampler import ThreadedSampler
+
+    def train(execution: RunExecution) -> None:
+        run = ctx.run
+        cfg = make_config(run.algo, run.config)
+        resume = None if execution.resume is None else TrainingState.from_bytes(execution.resume)
+        with ThreadedSampler(execution.task, n_threads=ctx.sampler_threads) as sampler:
+            result = run_training(run.algo, cfg, execution.task, execution.demos, sampler,
+                                  progress=execution.metric, checkpoint=execution.checkpoint,
+                                  resume_from=resume)
+        execution.finish(result.state)
+
+    return execute_run(ctx, train)
 
 
 class ArtifactPublisher:
@@ -207,22 +258,20 @@ class ArtifactPublisher:
                                          data, meta, self.ctx.lease_seconds,
                                          replace_kind=replace_kind)
 
-    def on_checkpoint(self, state: dict[str, Any]) -> None:
+    def on_checkpoint(self, state: TrainingState) -> None:
         from workers.artifacts import policy_artifact, reward_map_artifact
 
-        iteration = int(state["iteration"])
-        self._put("policy_latest", iteration, *policy_artifact(state, self.task),
+        self._put("policy_latest", state.iteration, *policy_artifact(state, self.task),
                   replace_kind=True)
         reward_map = reward_map_artifact(state, self.task, self.reference)
         if reward_map is not None:
-            self._put("reward_map", iteration, *reward_map)
+            self._put("reward_map", state.iteration, *reward_map)
 
-    def on_finish(self, result: Any) -> None:
+    def on_finish(self, state: TrainingState) -> None:
         from workers.artifacts import best_policy_artifact, policy_artifact
 
-        iteration = int(result.state["iteration"])
-        self._put("policy_final", iteration, *policy_artifact(result.state, self.task),
+        self._put("policy_final", state.iteration, *policy_artifact(state, self.task),
                   replace_kind=True)
-        best = best_policy_artifact(result, self.task)
+        best = best_policy_artifact(state, self.task)
         if best is not None:
             self._put("policy_best", best[0], best[1], best[2], replace_kind=True)

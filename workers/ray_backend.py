@@ -15,23 +15,14 @@ same `RAY_AUTH_MODE` (and token). Tests use their own head on 127.0.0.1 and stop
 from __future__ import annotations
 
 import logging
-import types
 from typing import Any
 
 from backend.core.trajectory import Trajectory
+from backend.learn.state import TrainingState
 from backend.sim.ray_sampler import ensure_ray, task_from_config
 from backend.sim.sampler import ThreadedSampler
 from backend.sim.tasks import TaskConfig
-from backend.store import LeaseLost
-from workers.executor import (
-    ArtifactPublisher,
-    RunCancelled,
-    RunContext,
-    StoreHooks,
-    WorkerStopping,
-    deserialise_state,
-    serialise_state,
-)
+from workers.executor import RunContext, RunExecution, execute_run
 from workers.worker import JobBackend
 
 log = logging.getLogger(__name__)
@@ -63,35 +54,41 @@ class _StopRequested(Exception):
 
 def _train_remote(run: dict[str, Any], task_config: TaskConfig, demos: list[Trajectory],
                   resume: bytes | None, channel: Any, sampler_threads: int) -> str:
-    """The training, on a Ray worker: metrics/checkpoints go to `channel`."""
+    """The training, on a Ray worker: metrics, checkpoint bytes and the result go to `channel`."""
     import ray
 
     from backend.learn.configs import make_config
     from backend.learn.training import run_training
     cfg = make_config(run["algo"], run["config"])
     task = task_from_config(task_config)
+    last_sent: list[TrainingState] = []
 
     def send(kind: str, payload: Any) -> None:
         # Blocking put: keeps the order and gives the driver back-pressure.
         if ray.get(channel.put.remote(kind, payload)) is not None:
             raise _StopRequested()
 
+    def checkpoint(state: TrainingState) -> None:
+        send("checkpoint", state.to_bytes())
+        last_sent[:] = [state]
+
     with ThreadedSampler(task, n_threads=sampler_threads) as sampler:
         try:
             result = run_training(
                 run["algo"], cfg, task, demos, sampler,
-                progress=lambda metrics: send("metric", metrics),
-                checkpoint=lambda state: send("checkpoint", serialise_state(state)),
-                resume_from=None if resume is None else deserialise_state(resume))
+                progress=lambda metrics: send("metric", metrics), checkpoint=checkpoint,
+                resume_from=None if resume is None else TrainingState.from_bytes(resume))
         except _StopRequested:
             return "stopped"
-    send("result", serialise_state({"state": result.state, "best": result.best,
-                                    "final": result.final}))
+    # The final state is the last checkpoint (the learners checkpoint after the last
+    # iteration): send it again only if it is not.
+    send("result", None if last_sent and last_sent[0] is result.state else result.state.to_bytes())
     return "done"
 
 
 class RayJobBackend(JobBackend):
-    """Execute claimed runs as Ray tasks on a cluster; the driver keeps the store current."""
+    """Execute claimed runs as Ray tasks on a cluster; the driver keeps the store current
+    through the same `execute_run` core as a local run."""
 
     name = "ray"
 
@@ -103,71 +100,48 @@ class RayJobBackend(JobBackend):
         self._train = self.ray.remote(_train_remote)
 
     def execute(self, ctx: RunContext) -> str:
-        from backend.sim.tasks import load
-
-        ray, store, run = self.ray, ctx.store, ctx.run
-        task = load(run.task, **run.task_overrides)
-        demos = store.demos.load_many(run.demo_ids)
-        resume = None
-        if run.checkpoint_iteration >= 0:
-            resume, _, _ = store.runs.get_artifact(run.id, "checkpoint")
+        ray, run = self.ray, ctx.run
         channel = self._channel_cls.remote()
-        with StoreHooks(ctx) as hooks:
-            hooks.log("info", f"executing on Ray ({self.address or 'local cluster'}); "
-                              f"{'resuming from iteration ' + str(run.checkpoint_iteration) if resume else 'starting'}")
-            publisher = ArtifactPublisher(ctx, task, demos)
+        futures: list[Any] = []
+
+        def train(execution: RunExecution) -> None:
             future = self._train.options(num_cpus=ctx.sampler_threads).remote(
-                {"algo": run.algo, "config": run.config}, task.config, demos, resume, channel,
-                ctx.sampler_threads)
-            outcome: str | None = None
-            try:
-                while True:
-                    done, _ = ray.wait([future], timeout=self.poll_seconds)
-                    for kind, payload in ray.get(channel.drain.remote()):
-                        if kind == "metric":
-                            hooks.progress(payload)
-                        elif kind == "checkpoint":
-                            state = deserialise_state(payload)
-                            hooks.checkpoint(state)
-                            publisher.on_checkpoint(state)
-                        elif kind == "result":
-                            body = deserialise_state(payload)
-                            publisher.on_finish(types.SimpleNamespace(**body))
-                            outcome = "succeeded"
-                    hooks.check()
-                    if done:
-                        ray.get(future)  # re-raise a remote failure
-                        break
-            except RunCancelled:
-                channel.request_stop.remote("cancel")
-                ray.get(future)
-                hooks.log("info", "cancelled by the user; metrics so far are kept")
-                store.runs.finish(run.id, ctx.worker_id, "cancelled")
-                return "cancelled"
-            except WorkerStopping:
-                channel.request_stop.remote("shutdown")
-                ray.get(future)
-                store.runs.release(run.id, ctx.worker_id)
-                return "released"
-            except LeaseLost:
-                log.warning("run %s: lease lost; stopping its Ray task", run.id)
-                ray.cancel(future, force=True)
-                return "lease_lost"
-            except Exception as exc:  # remote errors arrive as RayTaskError
-                log.exception("run %s failed on Ray", run.id)
-                ray.cancel(future, force=True)
-                hooks.log("error", f"{type(exc).__name__}: {exc}"[:5000])
-                store.runs.finish(run.id, ctx.worker_id, "failed",
-                                  error=f"{type(exc).__name__}: {str(exc).splitlines()[0][:500]}")
-                return "failed"
-            finally:
-                ray.kill(channel)
-            if outcome is None:
-                store.runs.finish(run.id, ctx.worker_id, "failed", error="remote task ended without a result")
-                return "failed"
-            store.runs.finish(run.id, ctx.worker_id, "succeeded")
-            hooks.log("info", "finished on Ray")
-            return outcome
+                {"algo": run.algo, "config": run.config}, execution.task.config,
+                execution.demos, execution.resume, channel, ctx.sampler_threads)
+            futures.append(future)
+            last: TrainingState | None = None
+            while True:
+                done, _ = ray.wait([future], timeout=self.poll_seconds)
+                for kind, payload in ray.get(channel.drain.remote()):
+                    if kind == "metric":
+                        execution.metric(payload)
+                    elif kind == "checkpoint":
+                        last = TrainingState.from_bytes(payload)
+                        execution.checkpoint(last, data=payload)
+                    elif kind == "result":
+                        final = last if payload is None else TrainingState.from_bytes(payload)
+                        if final is None:
+                            raise RuntimeError("the remote training sent no final state")
+                        execution.finish(final)
+                execution.check()
+                if done:
+                    ray.get(future)  # re-raise a remote failure
+                    return
+
+        def stop(reason: str) -> None:
+            channel.request_stop.remote(reason)
+            if futures:
+                ray.get(futures[0])
+
+        def abort() -> None:
+            if futures:
+                ray.cancel(futures[0], force=True)
+
+        try:
+            return execute_run(ctx, train, stop=stop, abort=abort,
+                               where=f"; executing on Ray ({self.address or 'local cluster'})")
+        finally:
+            ray.kill(channel)
 
     def close(self) -> None:
         if self.ray.is_initialized():

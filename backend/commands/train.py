@@ -14,9 +14,7 @@ import argparse
 import json
 import logging
 import math
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -102,19 +100,6 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def _atomic_torch_save(obj: Any, path: Path) -> None:
-    import torch
-
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def load_demos(args: argparse.Namespace, task: str, algo: str) -> tuple[list, dict[str, Any]]:
     """Demonstrations for a run: (trajectories, description for config.json)."""
     if args.demos_file:
@@ -144,11 +129,10 @@ def load_demos(args: argparse.Namespace, task: str, algo: str) -> tuple[list, di
 
 # ============================================================================ train
 def cmd_train(args: argparse.Namespace) -> int:
-    import torch
-
     from backend.learn.configs import ConfigError, config_class, make_config, preset
     from backend.learn.export import export_torchscript, save_policy
-    from backend.learn.training import config_from_state, run_training
+    from backend.learn.state import TrainingState
+    from backend.learn.training import run_training
     from backend.sim import tasks
     from backend.sim.sampler import make_sampler
 
@@ -161,9 +145,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         ckpt = run_dir / "checkpoint.pt"
         if not ckpt.is_file():
             raise CommandError(f"--resume: {ckpt} does not exist")
-        resume_state = torch.load(ckpt, weights_only=True)
-        algo, cfg = config_from_state(resume_state)
-        task_name = resume_state["task"]
+        try:
+            resume_state = TrainingState.load(ckpt)
+        except (ValueError, RuntimeError) as exc:  # torch.load raises RuntimeError on junk
+            raise CommandError(f"--resume: {ckpt} is not a training checkpoint ({exc})") from exc
+        algo, cfg, task_name = resume_state.algo, resume_state.algo_config(), resume_state.task
         meta = json.loads((run_dir / "config.json").read_text())
         demo_args = argparse.Namespace(**{**vars(args), "demos": meta["demos"].get("selector"),
                                           "demos_file": meta["demos"].get("file")})
@@ -215,8 +201,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(line, flush=True)
         bar.update(int(metrics["iteration"]), f"success {_fmt(metrics['success_rate'])}")
 
-    def checkpoint(state: dict[str, Any]) -> None:
-        _atomic_torch_save(state, run_dir / "checkpoint.pt")
+    def checkpoint(state: TrainingState) -> None:
+        state.save(run_dir / "checkpoint.pt")
 
     sampler = (make_sampler(task, "serial") if args.sampler == "serial" else
                threaded_sampler(task, args, getattr(cfg, "trajectories", None)))

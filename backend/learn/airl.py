@@ -30,6 +30,7 @@ from backend.learn.configs import AIRLConfig
 from backend.learn.maths import RewardNormaliser, airl_logits, rotate_z, rotation_frame
 from backend.learn.networks import GaussianMLPPolicy, mlp
 from backend.learn.npg import run_policy_gradient
+from backend.learn.state import TrainingState
 from backend.sim.sampler import Sampler
 from backend.sim.tasks import Task
 
@@ -303,7 +304,7 @@ def _frozen_copy(network: AIRLDiscriminator) -> AIRLDiscriminator:
 
 def train(cfg: AIRLConfig, task: Task, demos: Sequence[Trajectory], sampler: Sampler, *,
           progress: ProgressFn | None = None, checkpoint: CheckpointFn | None = None,
-          resume_from: dict[str, Any] | None = None) -> Result:
+          resume_from: TrainingState | None = None) -> Result:
     """AIRL with a DAPG generator on the learned reward; the result's `reward_model` is the
     `AIRLReward` (g, h, normaliser) for reward maps and fixed-reward evaluation."""
     if type(cfg) is not AIRLConfig:

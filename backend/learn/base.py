@@ -1,5 +1,5 @@
-"""What the learners share: the per-iteration metric record, the result and checkpoint state
-types, the batch of sampled episodes as arrays, RNG state helpers and seeding.
+"""What the learners share: the per-iteration metric record, the result type (the checkpoint
+state is `backend.learn.state.TrainingState`), the batch of sampled episodes as arrays, RNG state helpers and seeding.
 
 Must not import FastAPI or the store.
 """
@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from backend.core.trajectory import Trajectory
+from backend.learn.state import TrainingState
 
 #: Keys of the dict passed to `progress` once per iteration (None where not applicable).
 METRIC_KEYS = (
@@ -33,8 +34,7 @@ METRIC_KEYS = (
 )
 
 ProgressFn = Callable[[dict[str, Any]], None]
-CheckpointFn = Callable[[dict[str, Any]], None]
-STATE_FORMAT = "dexstudio-train-state"
+CheckpointFn = Callable[[TrainingState], None]
 
 
 def empty_metrics(iteration: int) -> dict[str, Any]:
@@ -52,7 +52,7 @@ class Result:
     config: Any
     policy: Any  # GaussianMLPPolicy
     history: list[dict[str, Any]]
-    state: dict[str, Any]  # the final checkpoint state (resumable)
+    state: TrainingState  # the final checkpoint state (resumable)
     reward_model: Any | None = None  # AIRL / GAIL discriminator (frozen copy usable as reward)
     initial_metrics: dict[str, Any] | None = None  # after BC pre-training, before the first update
     final: dict[str, Any] = field(default_factory=dict)
@@ -106,15 +106,6 @@ def detached_copy(obj: Any) -> Any:
         return type(obj)(detached_copy(v) for v in obj)
     return copy.deepcopy(obj)
 
-
-def check_state(state: dict[str, Any], algo: str, task_name: str) -> None:
-    """Refuse to resume from a state of another format, algorithm or task."""
-    if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
-        raise ValueError("resume_from is not a DexStudio training state")
-    if state.get("algo") != algo:
-        raise ValueError(f"cannot resume a {state.get('algo')!r} state with algorithm {algo!r}")
-    if state.get("task") != task_name:
-        raise ValueError(f"cannot resume a state of task {state.get('task')!r} on task {task_name!r}")
 
 
 @dataclass

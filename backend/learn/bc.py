@@ -21,6 +21,7 @@ from backend.learn.base import CheckpointFn, DemoArrays, ProgressFn, Result
 from backend.learn.configs import BCConfig
 from backend.learn.evaluation import evaluate
 from backend.learn.networks import GaussianMLPPolicy
+from backend.learn.state import TrainingState
 from backend.sim.sampler import Sampler
 from backend.sim.tasks import Task
 
@@ -97,7 +98,7 @@ def pretrain(policy: GaussianMLPPolicy, demos: DemoArrays, *, epochs: int, lr: f
 
 def train(cfg: BCConfig, task: Task, demos: Sequence[Trajectory], sampler: Sampler, *,
           progress: ProgressFn | None = None, checkpoint: CheckpointFn | None = None,
-          resume_from: dict[str, Any] | None = None) -> Result:
+          resume_from: TrainingState | None = None) -> Result:
     """Behaviour cloning for `cfg.epochs` epochs; one progress record per epoch (success
     from a deterministic evaluation of `cfg.eval_episodes` episodes)."""
     torch.set_num_threads(1)
@@ -113,25 +114,26 @@ def train(cfg: BCConfig, task: Task, demos: Sequence[Trajectory], sampler: Sampl
     start_epoch, wall0 = 0, 0.0
     best = base.BestTracker()
     if resume_from is not None:
-        base.check_state(resume_from, "bc", task.name)
-        policy.load_state_dict(resume_from["policy"])
-        optimiser.load_state_dict(resume_from["optimiser"])
-        base.set_rng_state(rng, resume_from["numpy_rng"])
-        torch.set_rng_state(resume_from["torch_rng"])
-        history = list(resume_from["history"])
-        start_epoch, wall0 = int(resume_from["iteration"]), float(resume_from["wall_time_s"])
-        best = base.BestTracker(resume_from.get("best"))
+        resume = TrainingState.coerce(resume_from)
+        resume.check("bc", task.name)
+        policy.load_state_dict(resume.policy)
+        optimiser.load_state_dict(resume.parts["optimiser"])
+        base.set_rng_state(rng, resume.numpy_rng)
+        torch.set_rng_state(resume.torch_rng)
+        history = list(resume.history)
+        start_epoch, wall0 = resume.iteration, resume.wall_time_s
+        best = base.BestTracker(resume.best)
     clock = time.perf_counter()
 
-    def state(epoch: int, wall: float) -> dict[str, Any]:
-        return base.detached_copy({
-            "format": base.STATE_FORMAT, "version": 1, "algo": "bc", "task": task.name,
-            "config": cfg.to_dict(), "iteration": epoch, "samples": 0, "wall_time_s": wall,
-            "policy": policy.state_dict(), "optimiser": optimiser.state_dict(),
+    def state(epoch: int, wall: float) -> TrainingState:
+        return TrainingState(**base.detached_copy({
+            "algo": "bc", "task": task.name, "config": cfg.to_dict(), "iteration": epoch,
+            "samples": 0, "wall_time_s": wall, "policy": policy.state_dict(),
             "numpy_rng": base.rng_state(rng), "torch_rng": torch.get_rng_state(),
-            "history": history, "best": best.best})
+            "history": history, "best": best.best,
+            "parts": {"optimiser": optimiser.state_dict()}}))
 
-    final_state: dict[str, Any] = {}
+    final_state: TrainingState | None = None
     for epoch in range(start_epoch, cfg.epochs):
         (loss,) = behaviour_clone(policy, data.observations, data.actions, epochs=1, lr=cfg.lr,
                                   batch_size=cfg.batch_size, loss=cfg.loss, rng=rng,
@@ -153,7 +155,7 @@ def train(cfg: BCConfig, task: Task, demos: Sequence[Trajectory], sampler: Sampl
         if checkpoint is not None and ((epoch + 1) % cfg.checkpoint_every == 0 or last):
             final_state = state(epoch + 1, record["wall_time_s"])
             checkpoint(final_state)
-    if not final_state:
+    if final_state is None:
         final_state = state(cfg.epochs, wall0 + time.perf_counter() - clock)
     return Result(algo="bc", config=cfg, policy=policy, history=history, state=final_state,
                   best=best.best)

@@ -9,19 +9,19 @@ term when given a DAPGConfig. Must not import FastAPI or the store.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 from backend.core.trajectory import Trajectory
 from backend.learn.base import CheckpointFn, ProgressFn, Result
 from backend.learn.configs import DAPGConfig
 from backend.learn.npg import run_policy_gradient
+from backend.learn.state import TrainingState
 from backend.sim.sampler import Sampler
 from backend.sim.tasks import Task
 
 
 def train(cfg: DAPGConfig, task: Task, demos: Sequence[Trajectory], sampler: Sampler, *,
           progress: ProgressFn | None = None, checkpoint: CheckpointFn | None = None,
-          resume_from: dict[str, Any] | None = None) -> Result:
+          resume_from: TrainingState | None = None) -> Result:
     """DAPG on the task's (engineered) reward with the given demonstrations."""
     if type(cfg) is not DAPGConfig:
         raise TypeError(f"dapg.train expects a DAPGConfig, got {type(cfg).__name__}")

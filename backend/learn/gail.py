@@ -7,7 +7,6 @@ Must not import FastAPI or the store.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 import torch
@@ -20,6 +19,7 @@ from backend.learn.base import CheckpointFn, EpisodeBatch, ProgressFn, Result
 from backend.learn.configs import GAILConfig
 from backend.learn.networks import GaussianMLPPolicy, mlp
 from backend.learn.npg import run_policy_gradient
+from backend.learn.state import TrainingState
 from backend.sim.sampler import Sampler
 from backend.sim.tasks import Task
 
@@ -62,7 +62,7 @@ class GAILReward(AdversarialReward):
 
 def train(cfg: GAILConfig, task: Task, demos: Sequence[Trajectory], sampler: Sampler, *,
           progress: ProgressFn | None = None, checkpoint: CheckpointFn | None = None,
-          resume_from: dict[str, Any] | None = None) -> Result:
+          resume_from: TrainingState | None = None) -> Result:
     """GAIL with an NPG generator (DAPG terms configurable)."""
     if type(cfg) is not GAILConfig:
         raise TypeError(f"gail.train expects a GAILConfig, got {type(cfg).__name__}")

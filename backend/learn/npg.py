@@ -34,6 +34,7 @@ from backend.learn.maths import (
     npg_step_size,
 )
 from backend.learn.networks import GaussianMLPPolicy, ValueMLP
+from backend.learn.state import TrainingState
 from backend.sim.sampler import Sampler
 from backend.sim.tasks import Task
 
@@ -211,7 +212,7 @@ RewardFactory = Callable[[GaussianMLPPolicy], RewardModel]
 def run_policy_gradient(algo: str, cfg: NPGConfig, task: Task, demos: Sequence[Trajectory],
                         sampler: Sampler, *, progress: ProgressFn | None = None,
                         checkpoint: CheckpointFn | None = None,
-                        resume_from: dict[str, Any] | None = None,
+                        resume_from: TrainingState | None = None,
                         reward_factory: RewardFactory | None = None,
                         frozen_reward: Callable[[EpisodeBatch], np.ndarray] | None = None
                         ) -> Result:
@@ -236,19 +237,20 @@ def run_policy_gradient(algo: str, cfg: NPGConfig, task: Task, demos: Sequence[T
     best = base.BestTracker()
 
     if resume_from is not None:
-        base.check_state(resume_from, algo, task.name)
-        policy.load_state_dict(resume_from["policy"])
-        value.load_state_dict(resume_from["value"])
-        updater.value_optimiser.load_state_dict(resume_from["value_optim"])
+        resume = TrainingState.coerce(resume_from)
+        resume.check(algo, task.name)
+        policy.load_state_dict(resume.policy)
+        value.load_state_dict(resume.parts["value"])
+        updater.value_optimiser.load_state_dict(resume.parts["value_optim"])
         if reward_model is not None:
-            reward_model.load_state_dict(resume_from["reward_model"])
-        base.set_rng_state(rng, resume_from["numpy_rng"])
-        torch.set_rng_state(resume_from["torch_rng"])
-        history = list(resume_from["history"])
-        initial = resume_from.get("initial_metrics")
-        best = base.BestTracker(resume_from.get("best"))
-        start, samples = int(resume_from["iteration"]), int(resume_from["samples"])
-        wall0 = float(resume_from["wall_time_s"])
+            reward_model.load_state_dict(resume.parts["reward_model"])
+        base.set_rng_state(rng, resume.numpy_rng)
+        torch.set_rng_state(resume.torch_rng)
+        history = list(resume.history)
+        initial = resume.initial_metrics
+        best = base.BestTracker(resume.best)
+        start, samples = resume.iteration, resume.samples
+        wall0 = resume.wall_time_s
     clock = time.perf_counter()
 
     if resume_from is None and is_dapg and cfg.bc_epochs > 0 and demo_data is not None:
@@ -265,17 +267,18 @@ def run_policy_gradient(algo: str, cfg: NPGConfig, task: Task, demos: Sequence[T
         log.info("%s: BC pre-training done, loss %.4f, success %s", algo, losses[-1],
                  initial["success_rate"])
 
-    def state(iteration: int, wall: float) -> dict[str, Any]:
-        return base.detached_copy({
-            "format": base.STATE_FORMAT, "version": 1, "algo": algo, "task": task.name,
-            "config": cfg.to_dict(), "iteration": iteration, "samples": samples,
-            "wall_time_s": wall, "policy": policy.state_dict(), "value": value.state_dict(),
-            "value_optim": updater.value_optimiser.state_dict(),
-            "reward_model": None if reward_model is None else reward_model.state_dict(),
+    def state(iteration: int, wall: float) -> TrainingState:
+        return TrainingState(**base.detached_copy({
+            "algo": algo, "task": task.name, "config": cfg.to_dict(), "iteration": iteration,
+            "samples": samples, "wall_time_s": wall, "policy": policy.state_dict(),
             "numpy_rng": base.rng_state(rng), "torch_rng": torch.get_rng_state(),
-            "history": history, "initial_metrics": initial, "best": best.best})
+            "history": history, "initial_metrics": initial, "best": best.best,
+            "parts": {"value": value.state_dict(),
+                      "value_optim": updater.value_optimiser.state_dict(),
+                      "reward_model": None if reward_model is None
+                      else reward_model.state_dict()}}))
 
-    final_state: dict[str, Any] = {}
+    final_state: TrainingState | None = None
     for it in range(start, cfg.iterations):
         record = base.empty_metrics(it + 1)
         scale = reward_model.log_std_scale(it) if reward_model is not None else 1.0
@@ -336,7 +339,7 @@ def run_policy_gradient(algo: str, cfg: NPGConfig, task: Task, demos: Sequence[T
         if checkpoint is not None and ((it + 1) % cfg.checkpoint_every == 0 or last):
             final_state = state(it + 1, record["wall_time_s"])
             checkpoint(final_state)
-    if not final_state:
+    if final_state is None:
         final_state = state(cfg.iterations, wall0 + time.perf_counter() - clock)
     return Result(algo=algo, config=cfg, policy=policy, history=history, state=final_state,
                   reward_model=reward_model, initial_metrics=initial, best=best.best)
@@ -344,7 +347,7 @@ def run_policy_gradient(algo: str, cfg: NPGConfig, task: Task, demos: Sequence[T
 
 def train(cfg: NPGConfig, task: Task, demos: Sequence[Trajectory], sampler: Sampler, *,
           progress: ProgressFn | None = None, checkpoint: CheckpointFn | None = None,
-          resume_from: dict[str, Any] | None = None) -> Result:
+          resume_from: TrainingState | None = None) -> Result:
     """NPG from scratch on the task's reward (demonstrations are ignored)."""
     if type(cfg) is not NPGConfig:
         raise TypeError(f"npg.train expects an NPGConfig, got {type(cfg).__name__}")

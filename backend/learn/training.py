@@ -4,14 +4,14 @@ evaluation of a learned reward (thesis table 5.1).
 `run_training(algo, cfg, task, demos, sampler, progress=…, checkpoint=…, resume_from=…)`
 dispatches to `<algo>.train`. `progress(metrics)` is called once per iteration with the keys
 of `base.METRIC_KEYS`; `checkpoint(state)` every `cfg.checkpoint_every` iterations and after
-the last, with a state dict (tensors, numbers, strings, lists: `torch.save`-able and readable
-with `torch.load(weights_only=True)`) from which `resume_from=state` continues with the same
-subsequent metrics as an uninterrupted run. Must not import FastAPI or the store.
+the last, with a `TrainingState` (backend/learn/state.py: its bytes and files) from which
+`resume_from=state` continues with the same subsequent metrics as an uninterrupted run.
+Must not import FastAPI or the store.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -21,10 +21,11 @@ from backend.learn import airl, bc, dapg, gail, npg
 from backend.learn.base import METRIC_KEYS, CheckpointFn, EpisodeBatch, ProgressFn, Result
 from backend.learn.configs import ALGORITHMS, AIRLConfig, NPGConfig, _Config, config_class
 from backend.learn.networks import GaussianMLPPolicy
+from backend.learn.state import TrainingState
 from backend.sim.sampler import Sampler
 from backend.sim.tasks import Task
 
-__all__ = ["ALGORITHMS", "METRIC_KEYS", "Result", "config_from_state",
+__all__ = ["ALGORITHMS", "METRIC_KEYS", "Result", "TrainingState", "config_from_state",
            "discriminator_from_state", "fixed_reward_evaluation", "policy_from_state",
            "run_training"]
 
@@ -35,47 +36,45 @@ _TRAINERS: dict[str, Callable[..., Result]] = {
 def run_training(algo: str, cfg: _Config, task: Task, demos: Sequence[Trajectory],
                  sampler: Sampler, *, progress: ProgressFn | None = None,
                  checkpoint: CheckpointFn | None = None,
-                 resume_from: dict[str, Any] | None = None) -> Result:
-    """Train `algo` (bc, npg, dapg, airl, gail) with its config on `task`."""
+                 resume_from: TrainingState | Mapping[str, Any] | None = None) -> Result:
+    """Train `algo` (bc, npg, dapg, airl, gail) with its config on `task`; `resume_from` may
+    also be a stored state dict (`TrainingState.to_dict()`)."""
     if algo not in _TRAINERS:
         raise ValueError(f"unknown algorithm {algo!r}; expected one of {', '.join(ALGORITHMS)}")
     expected = config_class(algo)
     if type(cfg) is not expected:
         raise TypeError(f"algorithm {algo!r} needs a {expected.__name__}, got {type(cfg).__name__}")
+    resume = None if resume_from is None else TrainingState.coerce(resume_from)
     return _TRAINERS[algo](cfg, task, demos, sampler, progress=progress, checkpoint=checkpoint,
-                           resume_from=resume_from)
+                           resume_from=resume)
 
 
-def config_from_state(state: dict[str, Any]) -> tuple[str, _Config]:
+def config_from_state(state: TrainingState | Mapping[str, Any]) -> tuple[str, _Config]:
     """(algo, config) stored in a training state (to resume it)."""
-    algo = state.get("algo")
-    if algo not in _TRAINERS:
-        raise ValueError(f"training state names an unknown algorithm {algo!r}")
-    return algo, config_class(algo).from_dict(state["config"])
+    state = TrainingState.coerce(state)
+    return state.algo, state.algo_config()
 
 
-def policy_from_state(state: dict[str, Any]) -> GaussianMLPPolicy:
+def policy_from_state(state: TrainingState | Mapping[str, Any]) -> GaussianMLPPolicy:
     """The policy stored in a training state (checkpoint), ready to evaluate or export."""
-    _, cfg = config_from_state(state)
-    weights = state["policy"]
-    policy = GaussianMLPPolicy(int(weights["in_shift"].shape[0]), int(weights["out_shift"].shape[0]),
-                               cfg.policy_hidden, min_log_std=cfg.min_log_std)
-    policy.load_state_dict(weights)
-    return policy
+    return TrainingState.coerce(state).policy_module()
 
 
-def discriminator_from_state(state: dict[str, Any], task: Task) -> airl.AIRLDiscriminator | None:
+def discriminator_from_state(state: TrainingState | Mapping[str, Any],
+                             task: Task) -> airl.AIRLDiscriminator | None:
     """AIRL's g/h networks from a training state (None for other algorithms): what reward
     maps need (`reward_maps.reward_map_xy(disc_reward(...), ...)`)."""
-    if state.get("algo") != "airl" or state.get("reward_model") is None:
+    state = TrainingState.coerce(state)
+    reward_model = state.parts.get("reward_model")
+    if state.algo != "airl" or reward_model is None:
         return None
-    _, cfg = config_from_state(state)
+    cfg = state.algo_config()
     assert isinstance(cfg, AIRLConfig)
     start = 0
     if cfg.state_masking:
         start = cfg.mask_start if cfg.mask_start is not None else task.reward_mask_start
     disc = airl.AIRLDiscriminator(task.obs_dim, cfg.disc_hidden, start)
-    disc.load_state_dict(state["reward_model"]["network"])
+    disc.load_state_dict(reward_model["network"])
     return disc
 
 

@@ -223,9 +223,8 @@ def _run_reward_function(store: Any, run_id: int, task: Task
                          ) -> Callable[[np.ndarray], np.ndarray] | None:
     """The run's learned state reward g(s), rebuilt from its latest checkpoint; None when the
     run has no checkpoint or no learned reward (not AIRL)."""
-    import torch
-
     from backend.learn.airl import state_reward_fn
+    from backend.learn.state import TrainingState
     from backend.learn.training import discriminator_from_state
     from backend.store import NotFound
 
@@ -233,7 +232,6 @@ def _run_reward_function(store: Any, run_id: int, task: Task
         data, _meta, _iteration = store.runs.get_artifact(run_id, "checkpoint")
     except NotFound:
         return None
-    # weights_only: torch's restricted unpickler (tensors, containers, primitives only).
-    state = torch.load(io.BytesIO(data), weights_only=True)
+    state = TrainingState.from_bytes(data)
     discriminator = discriminator_from_state(state, task)
     return None if discriminator is None else state_reward_fn(discriminator)
