@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -14,6 +15,10 @@ DOOR_DEMOS = SHARED / "data" / "dapg" / "door-v0_demos.pickle"
 POLICIES = SHARED / "data" / "dapg" / "policies"
 
 warnings.filterwarnings("ignore", message=".*environment's reward functions were updated.*")
+
+# A command run without --db (e.g. `dexstudio train`, which records its run) must never write
+# into the developer's demos_db/: the suite's default database is a throw-away one.
+os.environ["DEXSTUDIO_DB"] = str(Path(tempfile.mkdtemp(prefix="dexstudio-tests-")) / "default.sqlite")
 
 
 def require_shared(path: Path) -> Path:

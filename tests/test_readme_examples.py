@@ -187,3 +187,28 @@ def test_the_researcher_quickstart_works_with_only_the_repository(tmp_path):
     assert (tmp_path / "runs" / "bc-relocate" / "policy.pt").is_file()
     evaluation = json.loads(outputs[4].strip().splitlines()[-1])
     assert 0.0 <= evaluation["success_rate"] <= 1.0 and evaluation["episodes"] == 10
+
+
+# ====================================================================== client example
+@pytest.mark.server
+def test_readme_client_example_records_a_run(server, tmp_path):
+    """The "Runs from your own training script" example, as written but for the server's
+    address and a real token, in a fresh interpreter."""
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    start = text.index("### Runs from your own training script")
+    [code] = re.findall(r"```python\n(.*?)```", text[start:text.index("\n## ", start)], flags=re.S)
+    assert 'token="…"' in code and "http://127.0.0.1:8000" in code
+    code = code.replace("http://127.0.0.1:8000", server.url).replace(
+        'token="…"', f'token="{server.env["TOKEN"]}"')
+    proc = subprocess.run([sys.executable, "-c", code + "\nprint(run.id)"], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    run_id = int(proc.stdout.split()[-1])
+    with server.client(server.env["TOKEN"]) as client:
+        record = client.get(f"/api/runs/{run_id}").json()
+        metrics = client.get(f"/api/runs/{run_id}/metrics").json()["metrics"]
+        policy = client.get(f"/api/runs/{run_id}/policy")
+    assert (record["status"], record["tags"], record["name"]) == ("succeeded", ["baseline"],
+                                                                  "my script")
+    assert [m["success_rate"] for m in metrics] == pytest.approx([0.1, 0.2, 0.3])
+    assert policy.status_code == 200

@@ -86,6 +86,12 @@ ROUTES: dict[tuple[str, str], Rule] = {
     ("POST", "/api/runs"): api("researcher", 201),
     ("GET", "/api/runs"): api("researcher"),
     ("GET", "/api/runs/{run_id}"): api("researcher"),
+    ("PATCH", "/api/runs/{run_id}"): api("researcher"),
+    ("POST", "/api/runs/record"): api("researcher", 201),
+    # A run key that does not hold the (finished) run: 409; junk instead of a policy: 422.
+    ("POST", "/api/runs/{run_id}/record/metrics"): api("researcher", 409),
+    ("PUT", "/api/runs/{run_id}/record/policy"): api("researcher", 422),
+    ("POST", "/api/runs/{run_id}/record/end"): api("researcher", 409),
     ("POST", "/api/runs/{run_id}/cancel"): api("researcher", 409),  # the run has finished
     ("DELETE", "/api/runs/{run_id}"): api("researcher", 404),
     ("GET", "/api/runs/{run_id}/metrics"): api("researcher"),
@@ -213,6 +219,14 @@ def request_for(method: str, path: str, env: dict, role: str | None) -> tuple[st
         ("PATCH", "/api/demos/{demo_id}"): {"json": {"notes": f"seen by {role}"}},
         ("POST", "/api/runs"): {"json": {"preset": "BC", "task": "door", "demos": "ids:1",
                                          "config": {"epochs": 1}, "seeds": [RANK[role] + 10]}},
+        ("PATCH", "/api/runs/{run_id}"): {"json": {"notes": f"seen by {role}"}},
+        ("POST", "/api/runs/record"): {"json": {"task": "door", "algo": "script", "iterations": 1}},
+        ("POST", "/api/runs/{run_id}/record/metrics"): {
+            "json": {"metrics": [{"iteration": 10**6}]}, "headers": {"X-Run-Key": "k" * 32}},
+        ("PUT", "/api/runs/{run_id}/record/policy"): {
+            "content": b"not a policy", "headers": {"X-Run-Key": "k" * 32}},
+        ("POST", "/api/runs/{run_id}/record/end"): {
+            "json": {"status": "succeeded"}, "headers": {"X-Run-Key": "k" * 32}},
         ("POST", "/api/studio/sessions"): {"json": {"input_source": "teleop"}},
         ("PATCH", S): {"json": {"demonstrator": f"{role}-person"}},
         ("POST", S + "/reset"): {"json": {"seed": 5}},
@@ -273,8 +287,9 @@ def test_each_role_gets_exactly_its_routes(env, role):
             if not ok:
                 failures.append(f"WS {url}: {outcome} {detail}")
             continue
-        response = client.request(method, url, headers=bearer(token), follow_redirects=False,
-                                  **kwargs)
+        extra_headers = kwargs.pop("headers", {})
+        response = client.request(method, url, headers={**bearer(token), **extra_headers},
+                                  follow_redirects=False, **kwargs)
         status = response.status_code
         if status >= 500:
             failures.append(f"{method} {url}: {status} {response.text[:200]}")
@@ -360,13 +375,15 @@ def test_cookie_changes_need_the_csrf_header_and_our_origin_on_every_route(env):
     try:
         for method, path in _changing_routes():
             url, kwargs = request_for(method, path, env, "admin")
-            missing = client.request(method, url, **kwargs)
+            extra = kwargs.pop("headers", {})
+            missing = client.request(method, url, headers=extra, **kwargs)
             if missing.status_code != 403 or "x-csrf-token" not in missing.json()["detail"]:
                 failures.append(f"{method} {url} without the CSRF header: {missing.status_code}")
-            wrong = client.request(method, url, headers={"X-CSRF-Token": "forged"}, **kwargs)
+            wrong = client.request(method, url, headers={**extra, "X-CSRF-Token": "forged"},
+                                   **kwargs)
             if wrong.status_code != 403:
                 failures.append(f"{method} {url} with a forged CSRF header: {wrong.status_code}")
-            cross = client.request(method, url, headers={"X-CSRF-Token": csrf,
+            cross = client.request(method, url, headers={**extra, "X-CSRF-Token": csrf,
                                                          "Origin": "http://evil.example"}, **kwargs)
             if cross.status_code != 403 or "cross-site" not in cross.json()["detail"]:
                 failures.append(f"{method} {url} from another origin: {cross.status_code}")

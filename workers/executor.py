@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import socket
 import threading
 import traceback
 from collections.abc import Callable
@@ -20,7 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from backend.learn.state import TrainingState
-from backend.store import LeaseLost, RunRecord, Store
+from backend.store import LeaseLost, RunRecord, RunSpec, Store
 
 log = logging.getLogger(__name__)
 
@@ -240,6 +242,49 @@ def execute_local(ctx: RunContext) -> str:
         execution.finish(result.state)
 
     return execute_run(ctx, train)
+
+
+class ForegroundRecord:
+    """The store record of a run trained in the foreground (`dexstudio train`): created
+    running and held by this process, with the same metrics, checkpoints, policy artifacts,
+    heartbeat and final status as a worker's run, so the dashboard shows it like any other.
+    `metric` raises RunCancelled when someone cancels the run on the dashboard."""
+
+    def __init__(self, store: Store, spec: RunSpec, task: Any, demos: list[Any], *,
+                 lease_seconds: float = 60.0, heartbeat_seconds: float = 10.0,
+                 close_store: bool = False) -> None:
+        self._close_store = close_store
+        holder = f"cli-{socket.gethostname()}-{os.getpid()}"
+        run_id = store.runs.create_recorded(spec, holder, lease_seconds)
+        self.ctx = RunContext(store=store, run=store.runs.get(run_id), worker_id=holder,
+                              lease_seconds=lease_seconds, heartbeat_seconds=heartbeat_seconds,
+                              sampler_threads=0, stop_event=threading.Event())
+        self.id = run_id
+        self.hooks = StoreHooks(self.ctx).__enter__()
+        self.publisher = ArtifactPublisher(self.ctx, task, demos)
+
+    def backfill(self, history: list[dict[str, Any]]) -> None:
+        """A resumed run's iterations before its checkpoint."""
+        for record in history:
+            self.hooks.progress(record)
+
+    def metric(self, metrics: dict[str, Any]) -> None:
+        self.hooks.progress(metrics)
+
+    def checkpoint(self, state: TrainingState, data: bytes) -> None:
+        self.hooks.checkpoint(state.iteration, data)
+        self.publisher.on_checkpoint(state)
+
+    def end(self, status: str, state: TrainingState | None = None,
+            error: str | None = None) -> None:
+        try:
+            if state is not None:
+                self.publisher.on_finish(state)
+            self.ctx.store.runs.finish(self.id, self.ctx.worker_id, status, error=error)
+        finally:
+            self.hooks.__exit__(None, None, None)
+            if self._close_store:
+                self.ctx.store.close()
 
 
 class ArtifactPublisher:

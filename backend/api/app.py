@@ -21,6 +21,7 @@ from backend.api.routes import (
     health,
     pages,
     policies,
+    run_records,
     runs,
     studio_assets,
     studio_sockets,
@@ -105,6 +106,7 @@ def create_app(settings: Settings | None = None, *, worker_pool: Any | None = No
     app.include_router(docs.router)
     app.include_router(access.router)
     app.include_router(demos.router)
+    app.include_router(run_records.router)
     app.include_router(runs.router)
     app.include_router(policies.router)
     app.include_router(workers.router)

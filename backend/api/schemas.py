@@ -34,6 +34,19 @@ class RunCreate(BaseModel):
                              description="one run per seed")
     name: str = Field("", max_length=200, description="free-text label")
     backend: Literal["any", "local", "ray"] = Field("any", description="which workers may run it")
+    tags: list[str] = Field(default_factory=list, max_length=32,
+                            description="labels to filter runs by (GET /api/runs?tag=...)")
+    notes: str = Field("", max_length=10_000, description="free text shown on the run page")
+
+
+class RunUpdate(BaseModel):
+    """Rename a run, replace its tags or its notes (any status)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str | None = Field(None, max_length=200)
+    tags: list[str] | None = Field(None, max_length=32, description="replaces the run's tags")
+    notes: str | None = Field(None, max_length=10_000)
 
 
 class RunPublic(BaseModel):
@@ -49,8 +62,12 @@ class RunPublic(BaseModel):
     task_overrides: dict[str, Any]
     demo_selector: str | None
     demo_ids: list[int]
-    backend: str
+    backend: str = Field(description="any, local or ray (executed by workers), or external "
+                                      "(recorded by a script through POST /api/runs/record or "
+                                      "by `dexstudio train`)")
     owner: str
+    tags: list[str]
+    notes: str
     worker_id: str | None
     attempts: int
     cancel_requested: bool

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 from backend.core.config import Settings
@@ -11,6 +12,23 @@ from backend.sim.constants import ENVS_PER_THREAD
 
 class CommandError(Exception):
     """A user-facing error: printed as `error: <message>` with exit status 2."""
+
+
+def progress_bar(total: int, desc: str, unit: str = "it") -> Any:
+    """A tqdm bar on stderr while stderr is a terminal; disabled (nothing drawn) otherwise, so
+    logs and pipes get only the commands' plain lines. Print those lines with `say`."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True,
+                disable=not sys.stderr.isatty())
+
+
+def say(line: str) -> None:
+    """Print a line on stdout without tearing a progress bar drawn on the terminal."""
+    from tqdm import tqdm
+
+    tqdm.write(line, file=sys.stdout)
+    sys.stdout.flush()
 
 
 #: `--envs` help of every command that samples.

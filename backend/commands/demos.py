@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from backend.commands import CommandError, settings_from
+from backend.commands import CommandError, progress_bar, say, settings_from
 from backend.store import NotFound, Store, StoreError
 from backend.store.demos import DemoMeta, DemoValidationError, check_tags
 from backend.store.formats import EXTENSIONS, FORMATS, FormatError, detect_format
@@ -154,7 +154,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     successes = 0
     replayed = 0
     to_save = []
+    bar = progress_bar(len(ids), f"replay {args.task}", "demo")
     for demo_id in ids:
+        bar.update(1)
         demo = store.demos.load(demo_id)
         if not demo.init_state:
             print(f"demo {demo_id}: no initial state, skipped", file=sys.stderr)
@@ -163,8 +165,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         ok = task.episode_success(result.goal_achieved)
         successes += int(ok)
         replayed += 1
-        print(f"demo {demo_id}: {result.success_steps} success steps of {result.length}"
-              f"{'  (success)' if ok else ''}")
+        say(f"demo {demo_id}: {result.success_steps} success steps of {result.length}"
+            f"{'  (success)' if ok else ''}")
         if args.save:
             record = records[demo_id]
             if record.source == "replay":  # replaying is deterministic: it would be a copy
@@ -176,6 +178,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 pso_settings=record.pso_settings, tags=tags,
                 notes=f"open-loop replay of demo {demo_id} ({record.source}) in this simulator",
                 extra={"replay_of": demo_id})))
+    bar.close()
     summary: dict = {"task": args.task, "demos": replayed, "successes": successes}
     if args.save:
         # One transaction: every replay is stored, or none.

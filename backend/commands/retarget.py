@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.commands import CommandError, settings_from
+from backend.commands import CommandError, progress_bar, say, settings_from
 
 log = logging.getLogger(__name__)
 
@@ -176,6 +176,7 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
                                   workspace=demonstrator.workspace)
     successes, ids, step_ms, pso_ms = 0, [], [], []
     started = time.perf_counter()
+    bar = progress_bar(args.episodes, f"demonstrate {task.name}", "episode")
     try:
         for episode in range(args.episodes):
             layout_rng, _ = episode_streams(args.seed, episode)
@@ -201,10 +202,13 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
                                  "seed": args.seed, "episode": episode}))
             demo_id = store.demos.add(traj, meta)
             ids.append(demo_id)
-            print(f"episode {episode}: demo {demo_id} {'success' if stats.success else 'failure'}"
-                  f" ({traj.success_steps} goal steps, {stats.pso_steps} PSO steps, "
-                  f"{stats.control_hz:.0f} Hz)", flush=True)
+            say(f"episode {episode}: demo {demo_id} {'success' if stats.success else 'failure'}"
+                f" ({traj.success_steps} goal steps, {stats.pso_steps} PSO steps, "
+                f"{stats.control_hz:.0f} Hz)")
+            bar.update(1)
+            bar.set_postfix_str(f"{successes} successful")
     finally:
+        bar.close()
         retargeter.close()
     control_hz = 1e3 / float(np.mean(step_ms))
     summary = {"episodes": args.episodes, "successes": successes, "pso": args.pso,

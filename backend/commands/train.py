@@ -19,7 +19,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-from backend.commands import ENVS_HELP, CommandError, positive_int, settings_from, threaded_sampler
+from backend.commands import (
+    ENVS_HELP,
+    CommandError,
+    positive_int,
+    progress_bar,
+    say,
+    settings_from,
+    threaded_sampler,
+)
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +56,11 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR")
     p.add_argument("--sampler", choices=("threaded", "serial"), default="threaded")
     p.add_argument("--envs", type=positive_int, default=None, help=ENVS_HELP)
+    p.add_argument("--name", default="", help="name of the run on the dashboard")
+    p.add_argument("--tag", dest="tags", action="append", default=[], metavar="TAG",
+                   help="tag of the run on the dashboard (repeatable)")
+    p.add_argument("--no-record", action="store_true",
+                   help="do not record the run in the database (the dashboard will not show it)")
     p.set_defaults(func=cmd_train)
 
     e = subparsers.add_parser("eval", parents=[common], help="success rate of a policy",
@@ -64,28 +77,6 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
 
 
 # ============================================================================ helpers
-class ProgressBar:
-    """A one-line bar on stderr, drawn only when stderr is a terminal."""
-
-    def __init__(self, total: int, stream: Any = None) -> None:
-        self.total = max(total, 1)
-        self.stream = stream or sys.stderr
-        self.enabled = hasattr(self.stream, "isatty") and self.stream.isatty()
-
-    def update(self, done: int, text: str) -> None:
-        if not self.enabled:
-            return
-        width = 30
-        filled = int(width * min(done / self.total, 1.0))
-        self.stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{self.total} {text}")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
 def _json_value(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
@@ -135,6 +126,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from backend.learn.training import run_training
     from backend.sim import tasks
     from backend.sim.sampler import make_sampler
+    from workers.executor import RunCancelled
 
     resume_state = None
     if args.resume:
@@ -189,7 +181,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             {"algo": algo, "task": task_name, "config": cfg.to_dict(), "demos": demo_info},
             indent=2))
     total = cfg.epochs if algo == "bc" else cfg.iterations
-    bar = ProgressBar(total)
+    bar = progress_bar(total, f"{algo} {task_name}", "iteration" if algo != "bc" else "epoch")
     metrics_file = (run_dir / "metrics.jsonl").open("a")
 
     def progress(metrics: dict[str, Any]) -> None:
@@ -198,30 +190,87 @@ def cmd_train(args: argparse.Namespace) -> int:
         line = (f"iter {metrics['iteration']:>4}  success {_fmt(metrics['success_rate'])}  "
                 f"return {_fmt(metrics['return_mean'])}  kl {_fmt(metrics['kl'])}  "
                 f"disc {_fmt(metrics['disc_loss'])}  t {metrics['wall_time_s']:.0f}s")
-        print(line, flush=True)
-        bar.update(int(metrics["iteration"]), f"success {_fmt(metrics['success_rate'])}")
+        say(line)
+        bar.update(int(metrics["iteration"]) - bar.n)
+        bar.set_postfix_str(f"success {_fmt(metrics['success_rate'])}")
+
+    record = None if args.no_record else _record(args, algo, task_name, cfg, task, demos,
+                                                    demo_info, run_dir, resume_state)
+
+    def recorded_progress(metrics: dict[str, Any]) -> None:
+        progress(metrics)
+        if record is not None:
+            record.metric(metrics)  # raises RunCancelled when cancelled on the dashboard
 
     def checkpoint(state: TrainingState) -> None:
-        state.save(run_dir / "checkpoint.pt")
+        data = state.to_bytes()
+        state.save(run_dir / "checkpoint.pt", data)
+        if record is not None:
+            record.checkpoint(state, data)
 
     sampler = (make_sampler(task, "serial") if args.sampler == "serial" else
                threaded_sampler(task, args, getattr(cfg, "trajectories", None)))
+    status, error, result = "failed", None, None
     try:
-        result = run_training(algo, cfg, task, demos, sampler, progress=progress,
+        result = run_training(algo, cfg, task, demos, sampler, progress=recorded_progress,
                               checkpoint=checkpoint, resume_from=resume_state)
+        status = "succeeded"
     except ValueError as exc:
+        error = str(exc)
         raise CommandError(str(exc)) from exc
+    except BaseException as exc:
+        if isinstance(exc, RunCancelled):
+            status = "cancelled"
+            print(f"run {record.id if record else ''} cancelled on the dashboard; "
+                  f"the last checkpoint is in {run_dir}", file=sys.stderr)
+            return 3
+        if isinstance(exc, KeyboardInterrupt):
+            status = "cancelled"
+        else:
+            error = f"{type(exc).__name__}: {exc}"[:500]
+        raise
     finally:
         bar.close()
         metrics_file.close()
         sampler.close()
+        if record is not None:
+            record.end(status, None if result is None else result.state, error)
     policy_path = save_policy(result.policy, run_dir / "policy.pt", task=task_name,
                               metadata={"algo": algo, "config": cfg.to_dict()})
     export_torchscript(result.policy, run_dir / "policy.ts")
     final = {k: _json_value(v) for k, v in result.final.items()}
     print(json.dumps({"algo": algo, "task": task_name, "seed": cfg.seed, **final,
-                      "run_dir": str(run_dir), "policy": str(policy_path)}))
+                      "run_dir": str(run_dir), "policy": str(policy_path),
+                      "run_id": None if record is None else record.id}))
     return 0
+
+
+def _record(args: argparse.Namespace, algo: str, task_name: str, cfg: Any, task: Any,
+            demos: list[Any], demo_info: dict[str, Any], run_dir: Path,
+            resume_state: Any) -> Any:
+    """The run's record in the database (`--no-record` skips it): on the dashboard at once,
+    with its curves, policies and status, like a worker's run."""
+    from backend.store import RunSpec, Store
+    from backend.store.demos import DemoValidationError
+    from workers.executor import ForegroundRecord
+
+    spec = RunSpec(algo=algo, task=task_name, config=cfg.to_dict(), seed=cfg.seed,
+                   demo_ids=list(demo_info.get("ids", [])),
+                   iterations=int(cfg.epochs if algo == "bc" else cfg.iterations),
+                   group_id=f"cli-{run_dir.name}"[:64], demo_selector=demo_info.get("selector"),
+                   name=args.name or run_dir.name, owner="cli", tags=list(args.tags),
+                   notes=f"dexstudio train in the foreground; run folder {run_dir}")
+    store = Store.open(settings_from(args).db)
+    try:
+        record = ForegroundRecord(store, spec, task, demos, close_store=True)
+    except DemoValidationError as exc:
+        store.close()
+        raise CommandError(f"--tag: {exc}") from exc
+    if resume_state is not None:
+        record.backfill(resume_state.history)
+    print(f"recording as run {record.id} (see it on the dashboard; --no-record to skip)",
+          file=sys.stderr, flush=True)
+    return record
 
 
 # ============================================================================ eval

@@ -132,13 +132,14 @@ class TrainingState:
         # weights_only: torch's restricted unpickler (tensors, containers, primitives only).
         return cls.from_dict(torch.load(io.BytesIO(data), weights_only=True))
 
-    def save(self, path: str | Path) -> Path:
-        """Write atomically: a reader never sees half a checkpoint."""
+    def save(self, path: str | Path, data: bytes | None = None) -> Path:
+        """Write atomically (a reader never sees half a checkpoint); `data`: this state's
+        `to_bytes()` when the caller has them already."""
         path = Path(path)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         try:
             with os.fdopen(fd, "wb") as fh:
-                fh.write(self.to_bytes())
+                fh.write(self.to_bytes() if data is None else data)
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)

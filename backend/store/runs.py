@@ -10,6 +10,9 @@ Queue protocol (every step one BEGIN IMMEDIATE transaction):
   so two workers never both record one run.
 - Cancellation is a flag the worker reads at each heartbeat/metric write (within one
   iteration); a queued run is cancelled at once.
+- A run recorded from a researcher's own script (`create_recorded`, backend "external") is
+  created running, held by its client id exactly as a worker holds a claimed run, and never
+  claimed by a worker; if its client stops renewing the lease, the next claim marks it failed.
 """
 
 from __future__ import annotations
@@ -22,10 +25,13 @@ from datetime import UTC, datetime
 from typing import Any
 
 from backend.store.db import SQLITE_INT_MAX, Database, NotFound, StoreError
+from backend.store.demos import check_tags
 
 STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
 TERMINAL = frozenset({"succeeded", "failed", "cancelled"})
 MAX_ATTEMPTS = 5
+EXTERNAL = "external"  # the backend of runs a client records itself
+NOTES_MAX = 10_000
 
 
 class LeaseLost(StoreError):
@@ -56,7 +62,15 @@ class RunSpec:
     task_overrides: dict[str, Any] = field(default_factory=dict)
     name: str = ""
     owner: str = ""
-    backend: str = "any"  # any | local | ray
+    backend: str = "any"  # any | local | ray | external
+    tags: list[str] = field(default_factory=list)
+    notes: str = ""
+
+
+def check_notes(notes: str) -> str:
+    if not isinstance(notes, str) or len(notes) > NOTES_MAX:
+        raise ValueError(f"notes must be a string of at most {NOTES_MAX} characters")
+    return notes
 
 
 @dataclass
@@ -90,6 +104,8 @@ class RunRecord:
     started_at: str | None
     finished_at: str | None
     updated_at: str | None
+    tags: list[str] = field(default_factory=list)
+    notes: str = ""
 
     @classmethod
     def from_row(cls, row: dict[str, Any]) -> RunRecord:
@@ -97,6 +113,8 @@ class RunRecord:
         for key in ("config", "task_overrides"):
             values[key] = json.loads(values[key] or "{}")
         values["demo_ids"] = json.loads(values["demo_ids"] or "[]")
+        values["tags"] = json.loads(values.get("tags") or "[]")
+        values["notes"] = values.get("notes") or ""
         values["cancel_requested"] = bool(values["cancel_requested"])
         values["attempts"] = values["attempts"] or 0
         values["name"] = values["name"] or ""
@@ -118,24 +136,40 @@ class RunRepository:
     # ---------------------------------------------------------------- creation
     def create_many(self, specs: Sequence[RunSpec]) -> list[int]:
         """Queue runs in one transaction (a launch with several seeds is all-or-nothing)."""
-        now = _now_iso()
-        ids = []
         with self.database.write() as db:
-            for spec in specs:
-                row = {
-                    "name": spec.name, "algo": spec.algo, "task": spec.task, "preset": spec.preset,
-                    "config": json.dumps(spec.config), "task_overrides": json.dumps(spec.task_overrides),
-                    "demo_selector": spec.demo_selector, "demo_ids": json.dumps(list(spec.demo_ids)),
-                    "seed": int(spec.seed), "group_id": spec.group_id, "status": "queued",
-                    "backend": spec.backend, "owner": spec.owner, "attempts": 0,
-                    "cancel_requested": 0, "iterations": int(spec.iterations), "iteration": -1,
-                    "checkpoint_iteration": -1, "created_at": now, "updated_at": now,
-                }
-                cursor = db.conn.execute(
-                    f"INSERT INTO runs ({', '.join(row)}) VALUES ({', '.join('?' * len(row))})",
-                    list(row.values()))
-                ids.append(int(cursor.lastrowid))
-        return ids
+            return [self._insert(db, spec, {}) for spec in specs]
+
+    def create_recorded(self, spec: RunSpec, client_id: str, lease_seconds: float) -> int:
+        """A run that a client records itself (its own training script, or `dexstudio train`
+        in the foreground): created running and held by `client_id` — the client then writes
+        metrics, artifacts and the end with the same fenced calls as a worker."""
+        now = time.time()
+        with self.database.write() as db:
+            run_id = self._insert(db, spec, {
+                "backend": EXTERNAL, "status": "running", "worker_id": client_id,
+                "lease_expires_at": now + lease_seconds, "heartbeat_at": now, "attempts": 1,
+                "started_at": _now_iso()})
+            self._log(db, run_id, "info", f"recorded by {client_id}")
+        return run_id
+
+    @staticmethod
+    def _insert(db: Any, spec: RunSpec, overrides: dict[str, Any]) -> int:
+        now = _now_iso()
+        row = {
+            "name": spec.name, "algo": spec.algo, "task": spec.task, "preset": spec.preset,
+            "config": json.dumps(spec.config), "task_overrides": json.dumps(spec.task_overrides),
+            "demo_selector": spec.demo_selector, "demo_ids": json.dumps(list(spec.demo_ids)),
+            "seed": int(spec.seed), "group_id": spec.group_id, "status": "queued",
+            "backend": spec.backend, "owner": spec.owner, "attempts": 0,
+            "cancel_requested": 0, "iterations": int(spec.iterations), "iteration": -1,
+            "checkpoint_iteration": -1, "created_at": now, "updated_at": now,
+            "tags": json.dumps(check_tags(spec.tags)), "notes": check_notes(spec.notes),
+            **overrides,
+        }
+        cursor = db.conn.execute(
+            f"INSERT INTO runs ({', '.join(row)}) VALUES ({', '.join('?' * len(row))})",
+            list(row.values()))
+        return int(cursor.lastrowid)
 
     # ---------------------------------------------------------------- reads
     def get(self, run_id: int) -> RunRecord:
@@ -146,7 +180,10 @@ class RunRepository:
 
     def list(self, *, status: str | None = None, algo: str | None = None, task: str | None = None,
              group_id: str | None = None, ids: Sequence[int] | None = None,
+             tag: str | None = None, search: str | None = None,
              limit: int | None = None, offset: int = 0, descending: bool = True) -> list[RunRecord]:
+        """Runs matching every filter given; `tag`: runs carrying that tag, `search`: a
+        case-insensitive substring of the name."""
         clauses, params = [], []
         for column, value in (("status", status), ("algo", algo), ("task", task),
                               ("group_id", group_id)):
@@ -158,6 +195,13 @@ class RunRepository:
             ids = [int(i) for i in ids if 0 <= int(i) <= SQLITE_INT_MAX]
             clauses.append(f"id IN ({', '.join('?' * len(ids)) or 'NULL'})")
             params.extend(ids)
+        if tag is not None:
+            clauses.append("EXISTS (SELECT 1 FROM json_each(runs.tags) WHERE value = ?)")
+            params.append(tag)
+        if search:
+            escaped = search.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_")
+            clauses.append("name LIKE ? ESCAPE '\\'")  # LIKE is case-insensitive for ASCII
+            params.append(f"%{escaped}%")
         sql = "SELECT * FROM runs" + (" WHERE " + " AND ".join(clauses) if clauses else "")
         sql += f" ORDER BY id {'DESC' if descending else 'ASC'}"
         if limit is not None:
@@ -222,6 +266,7 @@ class RunRepository:
         now = time.time() if now is None else now
         marks = ", ".join("?" * len(backends))
         with self.database.write() as db:
+            self._expire_recorded(db, now)
             while True:
                 row = db.conn.execute(
                     f"SELECT id, status, attempts, checkpoint_iteration FROM runs "
@@ -254,6 +299,19 @@ class RunRepository:
                               f"{'the start' if checkpoint_iteration < 0 else f'iteration {checkpoint_iteration}'}")
                 break
         return self.get(run_id)
+
+    def _expire_recorded(self, db: Any, now: float) -> None:
+        """Recorded runs whose client stopped renewing the lease cannot be resumed by a
+        worker: they fail, with what the client sent kept."""
+        expired = [r[0] for r in db.conn.execute(
+            "SELECT id FROM runs WHERE backend = ? AND status = 'running' AND "
+            "lease_expires_at < ?", [EXTERNAL, now]).fetchall()]
+        for run_id in expired:
+            db.conn.execute(
+                "UPDATE runs SET status = 'failed', finished_at = ?, updated_at = ?, "
+                "lease_expires_at = NULL, error = ? WHERE id = ?",
+                [_now_iso(), _now_iso(), "its client stopped reporting before finishing the "
+                                         "run (lease expired)", run_id])
 
     def _fence(self, db: Any, run_id: int, worker_id: str, lease_seconds: float,
                extra_sql: str = "", extra_params: Sequence[Any] = ()) -> bool:
@@ -352,6 +410,26 @@ class RunRepository:
                 db.conn.execute("UPDATE runs SET cancel_requested = 1, updated_at = ? WHERE id = ?",
                                 [_now_iso(), run_id])
             self._log(db, run_id, "info", "cancellation requested")
+        return self.get(run_id)
+
+    def update_info(self, run_id: int, *, name: str | None = None,
+                    tags: Sequence[str] | None = None, notes: str | None = None) -> RunRecord:
+        """Rename a run, replace its tags and/or its notes (any status)."""
+        changes: dict[str, Any] = {}
+        if name is not None:
+            if len(name) > 200:
+                raise ValueError("name must be at most 200 characters")
+            changes["name"] = name
+        if tags is not None:
+            changes["tags"] = json.dumps(check_tags(tags))
+        if notes is not None:
+            changes["notes"] = check_notes(notes)
+        with self.database.write() as db:
+            self.get(run_id)
+            if changes:
+                assignments = ", ".join(f"{k} = ?" for k in changes)
+                db.conn.execute(f"UPDATE runs SET {assignments}, updated_at = ? WHERE id = ?",
+                                [*changes.values(), _now_iso(), run_id])
         return self.get(run_id)
 
     def delete(self, run_id: int) -> None:

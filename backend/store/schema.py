@@ -58,7 +58,7 @@ def _v2_runs(db: sqlite_utils.Database) -> None:
         "seed": int,
         "group_id": str,  # seeds of one launch share a group
         "status": str,  # queued | running | succeeded | failed | cancelled
-        "backend": str,  # local | ray
+        "backend": str,  # any | local | ray | external (recorded by a client, never claimed)
         "owner": str,  # token name that launched it
         "worker_id": str,
         "lease_expires_at": float,  # unix time; a running run past it is reclaimed
@@ -109,4 +109,11 @@ def _v3_tokens(db: sqlite_utils.Database) -> None:
     db["tokens"].create_index(["token_hash"], unique=True)
 
 
-MIGRATIONS = [_v1_demos, _v2_runs, _v3_tokens]
+def _v4_run_tags_notes(db: sqlite_utils.Database) -> None:
+    # Runs get what demos have (tags to filter, notes to explain); runs recorded by a
+    # researcher's own script (backend "external") need nothing else.
+    db["runs"].add_column("tags", str)  # JSON list
+    db["runs"].add_column("notes", str)
+
+
+MIGRATIONS = [_v1_demos, _v2_runs, _v3_tokens, _v4_run_tags_notes]

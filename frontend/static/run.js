@@ -1,7 +1,8 @@
 /* One run (/runs/{id}): live learning curves fed by the run's server-sent events, the
  * learned-reward heatmap over the xy plane around the target and the reward-vs-distance
  * curve (thesis fig. 6.1) for the latest or any checkpoint, configuration (differences from
- * the algorithm's defaults marked), logs, policy downloads, "watch in studio", cancel.
+ * the algorithm's defaults marked), logs, policy downloads, "watch in studio", cancel, and
+ * the run's tags and notes (editable; PATCH /api/runs/{id}).
  *
  * New metric rows redraw the figures with Plotly.react and a fixed uirevision: zoom, pan and
  * legend toggles survive live updates. `window.__dexLive` reports the event stream's state
@@ -177,6 +178,24 @@
         active ? el("button", { type: "button", class: "danger", id: "cancel-run", onclick: cancel }, run.cancel_requested ? "Cancelling…" : "Cancel run") : null,
         policyLinks()));
     live.status = run.status;
+  }
+
+  // ------------------------------------------------------------------ tags and notes
+  function renderInfo() {
+    $("#run-tags").value = run.tags.join(", ");
+    $("#run-notes").value = run.notes;
+  }
+
+  async function saveInfo(event) {
+    event.preventDefault();
+    const tags = $("#run-tags").value.split(",").map((t) => t.trim()).filter(Boolean);
+    try {
+      run = await api(`/api/runs/${runId}`, { method: "PATCH", json: { tags, notes: $("#run-notes").value } });
+      renderInfo();
+      flash("Tags and notes saved.", "ok");
+    } catch (error) {
+      reportError(error, "tags and notes");
+    }
   }
 
   async function cancel() {
@@ -437,6 +456,8 @@
       return;
     }
     renderHead();
+    renderInfo();
+    $("#run-info").addEventListener("submit", saveInfo);
     renderConfig();
     drawCurves();
     await Promise.all([loadLogs(), loadRewardMap()]);

@@ -26,7 +26,8 @@
     return el("tr", { dataset: { runId: run.id, status: run.status } },
       el("td", {}, check),
       el("td", {}, el("a", { href: `/runs/${run.id}` }, `#${run.id}`)),
-      el("td", {}, run.name || "—"),
+      el("td", {}, run.name || "—", run.tags.map((tag) => el("button", { type: "button", class: "tag",
+        title: `show the runs tagged ${tag}`, onclick: () => { filterForm().elements.tag.value = tag; loadRuns(); } }, tag))),
       el("td", {}, statusBadge(run.status), run.error ? el("span", { class: "bad", title: run.error }, " ⚠") : null),
       el("td", {}, run.algo), el("td", {}, run.task), el("td", {}, run.preset || "—"),
       el("td", { class: "num" }, run.seed),
@@ -57,7 +58,8 @@
   async function loadRuns() {
     clearTimeout(refreshTimer);
     const f = filterForm().elements;
-    const params = { status: f.status.value, algo: f.algo.value, task: f.task.value };
+    const params = { status: f.status.value, algo: f.algo.value, task: f.task.value,
+      tag: f.tag.value.trim(), q: f.q.value.trim() };
     Dex.setQuery(params);
     const query = new URLSearchParams(Object.fromEntries(Object.entries(params).filter(([, v]) => v)));
     query.set("limit", "200");
@@ -384,8 +386,15 @@
     }
     clear(ff.elements.algo, [...ff.elements.algo.options].slice(0, 1), catalogue.algorithms.map((a) => el("option", { value: a.algo }, a.algo)));
     clear(ff.elements.task, [...ff.elements.task.options].slice(0, 1), catalogue.tasks.map((t) => el("option", { value: t }, t)));
-    for (const name of ["status", "algo", "task"]) ff.elements[name].value = q.get(name) || "";
+    for (const name of ["status", "algo", "task", "tag", "q"]) ff.elements[name].value = q.get(name) || "";
     ff.addEventListener("change", loadRuns);
+    let typing = null;  // search as the user types, once they pause
+    ff.addEventListener("input", (e) => {
+      if (e.target.name !== "tag" && e.target.name !== "q") return;
+      clearTimeout(typing);
+      typing = setTimeout(loadRuns, 300);
+    });
+    ff.addEventListener("submit", (e) => { e.preventDefault(); loadRuns(); });
     $("#compare-selected").addEventListener("click", () => {
       location.assign(`/compare?runs=${[...selected].sort((a, b) => a - b).join(",")}`);
     });

@@ -197,6 +197,42 @@ def test_launch_from_form_and_watch_the_curve_grow_live(page, dash):
 
 
 # ====================================================================== compare
+def test_a_run_recorded_by_a_script_is_found_by_tag_and_name_and_annotated(page, dash):
+    from backend.client import Client
+
+    client = Client(dash.url, dash.researcher_token)
+    with client.start_run(task="relocate", algo="my-script", iterations=2, tags=["from-script"],
+                          name="zebra script run") as run:
+        run.log(1, success_rate=0.2, return_mean=10.0)
+        run.log(2, success_rate=0.4, return_mean=20.0)
+    ready(page, "/runs?tag=from-script", dash)
+    rows = page.locator("#runs-table tbody tr[data-run-id]")
+    assert [int(x) for x in rows.evaluate_all("rs => rs.map(r => r.dataset.runId)")] == [run.id]
+    page.fill("#run-filters input[name=tag]", "")
+    page.fill("#run-filters input[name=q]", "ZEBRA")
+    page.wait_for_function("() => location.search.includes('q=ZEBRA') && "
+                           "!location.search.includes('tag=')")
+    page.wait_for_function(f"() => [...document.querySelectorAll('#runs-table tbody tr')]"
+                           f".map(r => r.dataset.runId).join() === '{run.id}'")
+
+    ready(page, f"/runs/{run.id}", dash)
+    success = next(t for t in traces(page, "success") if t["name"] == "evaluation (mean action)")
+    assert success["y"] == [0.2, 0.4]
+    assert page.input_value("#run-tags") == "from-script"
+    page.fill("#run-tags", "paper, fig-5.3")
+    page.fill("#run-notes", "first try from my own script")
+    page.click("#run-info-save")
+    page.wait_for_selector(".flash:has-text('saved')")
+    record = api(dash, f"/api/runs/{run.id}")
+    assert (record["tags"], record["notes"]) == (["paper", "fig-5.3"],
+                                                 "first try from my own script")
+    page.fill("#run-tags", "x" * 70)  # too long: refused, and the saved tags stay
+    page.expected_failures.append(f"/api/runs/{run.id}")
+    page.click("#run-info-save")
+    page.wait_for_selector(".flash-error:has-text('bad tag')")
+    assert api(dash, f"/api/runs/{run.id}")["tags"] == ["paper", "fig-5.3"]
+
+
 def test_compare_two_groups_mean_band_and_csv(page, dash):
     group_ids = [g["group_id"] for g in dash.groups]
     for group in dash.groups:

@@ -27,10 +27,11 @@ from backend.api.schemas import (
     RunList,
     RunPublic,
     RunStatus,
+    RunUpdate,
 )
 from backend.store import RunRecord, RunSpec
 from backend.store.db import SQLITE_INT_MAX
-from backend.store.demos import DemoValidationError
+from backend.store.demos import DemoValidationError, check_tags
 from backend.store.runs import TERMINAL
 
 router = APIRouter(tags=["runs"], dependencies=[Depends(require("researcher"))])
@@ -91,6 +92,10 @@ def build_specs(body: RunCreate, store: Any, owner: str = "") -> list[RunSpec]:
         load(body.task, **body.task_overrides)
     except (KeyError, ValueError, TypeError) as exc:
         raise invalid(["body", "task_overrides"], str(exc).strip('"')) from exc
+    try:
+        check_tags(body.tags)
+    except DemoValidationError as exc:
+        raise invalid(["body", "tags"], str(exc)) from exc
     if len(set(body.seeds)) != len(body.seeds):
         raise invalid(["body", "seeds"], f"duplicate seeds in {body.seeds}")
     configs = []
@@ -115,7 +120,7 @@ def build_specs(body: RunCreate, store: Any, owner: str = "") -> list[RunSpec]:
                                                       or getattr(cfg, "epochs", 1)),
                     group_id=group_id, demo_selector=body.demos, preset=body.preset,
                     task_overrides=dict(body.task_overrides), name=body.name, owner=owner,
-                    backend=body.backend)
+                    backend=body.backend, tags=list(body.tags), notes=body.notes)
             for cfg in configs]
 
 
@@ -139,9 +144,12 @@ def launch_runs(body: RunCreate, store: StoreDep, request: Request) -> RunLaunch
 def list_runs(store: StoreDep, status_: Annotated[RunStatus | None, Query(alias="status")] = None,
               algo: str | None = None, task: str | None = None, group: str | None = None,
               ids: Annotated[str | None, Query(description="comma-separated run ids")] = None,
+              tag: Annotated[str | None, Query(max_length=64, description="runs with this tag")] = None,
+              q: Annotated[str | None, Query(max_length=200,
+                                             description="text in the run's name")] = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 200,
               offset: QueryCount = 0) -> RunList:
-    """Newest first; filter by status, algorithm, task, group or ids."""
+    """Newest first; filter by status, algorithm, task, group, ids, tag or name text."""
     id_list = None
     if ids:
         try:
@@ -149,7 +157,7 @@ def list_runs(store: StoreDep, status_: Annotated[RunStatus | None, Query(alias=
         except ValueError as exc:
             raise invalid(["query", "ids"], f"bad run ids {ids!r}") from exc
     runs = store.runs.list(status=status_, algo=algo, task=task, group_id=group, ids=id_list,
-                           limit=limit, offset=offset)
+                           tag=tag, search=q, limit=limit, offset=offset)
     return RunList(runs=[public(r) for r in runs], count=len(runs))
 
 
@@ -157,6 +165,17 @@ def list_runs(store: StoreDep, status_: Annotated[RunStatus | None, Query(alias=
             summary="One run")
 def get_run(run_id: RowId, store: StoreDep) -> RunPublic:
     return public(store.runs.get(run_id))
+
+
+@router.patch("/api/runs/{run_id}", response_model=RunPublic, operation_id="update_run",
+              summary="Rename a run, set its tags or notes")
+def update_run(run_id: RowId, body: RunUpdate, store: StoreDep) -> RunPublic:
+    """Only the fields given change; 422 names a bad tag."""
+    try:
+        return public(store.runs.update_info(run_id, name=body.name, tags=body.tags,
+                                             notes=body.notes))
+    except DemoValidationError as exc:  # the tag rules are the demos'
+        raise invalid(["body", "tags"], str(exc)) from exc
 
 
 @router.post("/api/runs/{run_id}/cancel", response_model=RunPublic, operation_id="cancel_run",
