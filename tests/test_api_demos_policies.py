@@ -4,7 +4,8 @@ One temporary database holds the 25 public DAPG door demos and one finished tiny
 (executed in-process by a real `Worker`, so its policies are real artifacts). Every demos and
 policies route is exercised: list/filter/sort/page, metadata, series, downloads and exports
 that load back into identical arrays, all-or-nothing import, patch (bearer and cookie with
-CSRF), delete, policy listing and both download formats.
+CSRF), delete, policy listing and every download format (state dict, TorchScript, ONNX run in
+onnxruntime, torch.export).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import pickle
 import zipfile
 
 import numpy as np
+import onnxruntime
 import pytest
 import torch
 from fastapi.testclient import TestClient
@@ -358,12 +360,28 @@ def test_policy_downloads_load_with_plain_torch(env, tmp_path):
     torch.testing.assert_close(module(obs), expected, rtol=1e-5, atol=1e-5)
     assert module(torch.zeros(1, 39)).shape == (1, 28)
 
+    # ONNX, in onnxruntime, and torch.export: the same mean action as our forward pass.
+    onnx_file = client.get(f"/api/policies/{run_id}/download", headers=auth(tokens),
+                           params={"format": "onnx", "which": "best"})
+    assert onnx_file.status_code == 200
+    assert onnx_file.headers["content-disposition"].endswith('-best-policy.onnx"')
+    best = policy_from_dict(torch.load(io.BytesIO(store.runs.get_artifact(run_id, "policy_best")[0]),
+                                       weights_only=True))
+    session = onnxruntime.InferenceSession(onnx_file.content, providers=["CPUExecutionProvider"])
+    [onnx_actions] = session.run(None, {"observation": obs.numpy()})
+    np.testing.assert_allclose(onnx_actions, best.mean_action(obs.numpy()), rtol=0, atol=1e-5)
+    exported = client.get(f"/api/runs/{run_id}/policy", headers=auth(tokens),
+                          params={"format": "torch_export"})
+    assert exported.headers["content-disposition"].endswith('-final-policy.pt2"')
+    program = torch.export.load(io.BytesIO(exported.content)).module()
+    torch.testing.assert_close(program(obs), expected, rtol=1e-5, atol=1e-5)
+
     for which in ("best", "latest"):
         other = client.get(f"/api/policies/{run_id}/download", headers=auth(tokens), params={"which": which})
         assert other.status_code == 200
         assert torch.load(io.BytesIO(other.content), weights_only=True)["architecture"]["obs_dim"] == 39
     assert client.get(f"/api/policies/{run_id}/download", headers=auth(tokens),
-                      params={"format": "onnx"}).status_code == 422
+                      params={"format": "tflite"}).status_code == 422
     assert client.get("/api/policies/9999/download", headers=auth(tokens)).status_code == 404
     assert client.get(f"/api/policies/{run_id}/download", headers=auth(tokens, "demonstrator")).status_code == 403
 

@@ -5,7 +5,7 @@ The curl lines of the section's `sh` blocks run in bash, in order, in one folder
 from the DAPG policy, one finished tiny BC run on relocate). Each must return 2xx; every file
 it writes must load (demos with our readers and plain numpy, policies with plain torch). The
 section's `python` blocks then run in a fresh interpreter in that folder and must not import
-DexStudio.
+DexStudio (the ONNX one not even torch).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import subprocess
 import sys
 
 import numpy as np
+import onnxruntime
 import pytest
 import torch
 
@@ -64,10 +65,12 @@ def test_section_covers_every_download():
     commands = "\n".join(curl_lines())
     for needle in ("/api/demos?", "/api/demos/1\"", "format=dapg", "format=npz", "format=json",
                    "/api/demos/export?", "/api/demos/import", "/api/policies?",
-                   "format=torchscript", "format=state_dict"):
+                   "format=torchscript", "format=state_dict", "format=onnx",
+                   "format=torch_export"):
         assert needle in commands, needle
     code = "\n".join(blocks("python"))
     assert "torch.jit.load" in code and "torch.zeros(1, 39)" in code and "weights_only=True" in code
+    assert "ort.InferenceSession" in code and "torch.export.load" in code
 
 
 @pytest.fixture(scope="module")
@@ -102,6 +105,11 @@ def check_file(path) -> None:
     if name.endswith(".ts.pt"):
         module = torch.jit.load(str(path))
         assert module(torch.zeros(1, 39)).shape == (1, 30)
+    elif name.endswith(".onnx"):
+        session = onnxruntime.InferenceSession(data, providers=["CPUExecutionProvider"])
+        assert session.run(None, {"observation": np.zeros((2, 39), np.float32)})[0].shape == (2, 30)
+    elif name.endswith(".pt2"):
+        assert torch.export.load(str(path)).module()(torch.zeros(2, 39)).shape == (2, 30)
     elif name.endswith(".pt"):
         policy = torch.load(io.BytesIO(data), weights_only=True)
         assert policy["architecture"]["obs_dim"] == 39 and policy["task"] == "relocate"
@@ -140,13 +148,18 @@ def test_readme_curl_and_python_examples_work(server, tmp_path):
 
     outputs = []
     for code in blocks("python"):
+        if "onnxruntime" in code:  # the ONNX policy needs no torch either
+            code += "\nimport sys as _sys\nassert 'torch' not in _sys.modules, 'imported torch'\n"
         proc = subprocess.run([sys.executable, "-I", "-c", code + NO_DEXSTUDIO], cwd=tmp_path,
                               capture_output=True, text=True, timeout=120,
                               env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
         assert proc.returncode == 0, f"{code}\n{proc.stderr}"
         outputs.append(proc.stdout)
-    assert "torch.Size([1, 30])" in outputs[1] and "relocate torch.Size([1, 30])" in outputs[2]
-    assert outputs[0].split()[0] == "3"
+    npz, onnx, exported, script, state_dict = outputs
+    assert npz.split()[0] == "3"
+    assert onnx.split("\n")[:2] == ["relocate", "(1, 30)"]  # ONNX in onnxruntime, no torch
+    assert "torch.Size([4, 30])" in exported and "torch.Size([1, 30])" in script
+    assert "relocate torch.Size([1, 30])" in state_dict
 
 
 # ====================================================================== quickstart

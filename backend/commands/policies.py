@@ -1,7 +1,8 @@
 """`dexstudio policies import-dapg | export` and `dexstudio demos generate`.
 
 import-dapg converts a released DAPG (mjrl) policy pickle, read with the restricted unpickler,
-into our policy file; export writes TorchScript; `demos generate` (registered into the `demos`
+into our policy file; export writes the policy's mean action as ONNX, torch.export and/or
+TorchScript (backend/learn/export.py's PORTABLE_FORMATS); `demos generate` (registered into the `demos`
 group by `backend.commands.demos` through `register_generate`) rolls a policy out and stores
 the episodes as demonstrations with source `policy`.
 """
@@ -14,6 +15,16 @@ from pathlib import Path
 from typing import Any
 
 from backend.commands import ENVS_HELP, CommandError, positive_int, settings_from, threaded_sampler
+
+# `policies export` flags: PORTABLE_FORMATS key → (flag, help). Not read from PORTABLE_FORMATS
+# itself: that would import torch to build the parser of every command.
+EXPORT_FLAGS = {
+    "onnx": ("--onnx", "ONNX file to write (input `observation`, output `action`; onnxruntime)"),
+    "torch_export": ("--torch-export", "torch.export program (.pt2) to write "
+                                       "(torch.export.load(f).module())"),
+    "torchscript": ("--torchscript", "TorchScript file to write (torch.jit.load; deprecated by "
+                                     "torch)"),
+}
 
 
 def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
@@ -31,9 +42,17 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                      help="also write TorchScript (mean action)")
     imp.set_defaults(func=cmd_import_dapg)
 
-    exp = sub.add_parser("export", parents=[common], help="write a policy as TorchScript")
+    exp = sub.add_parser(
+        "export", parents=[common], help="write a policy's mean action as ONNX / torch.export / "
+                                         "TorchScript",
+        description="Write the policy's mean action (normalisation included; (B, obs_dim) "
+                    "float32 in, (B, act_dim) float32 out) in one or more portable formats, "
+                    "each loadable without DexStudio.")
     exp.add_argument("policy", help="policy .pt (or mjrl pickle)")
-    exp.add_argument("--torchscript", required=True, metavar="FILE")
+    for flag, what in EXPORT_FLAGS.values():
+        exp.add_argument(flag, default=None, metavar="FILE", help=what)
+    exp.add_argument("--task", choices=TASK_NAMES, default=None,
+                     help="check that the policy fits this task; recorded in the ONNX metadata")
     exp.set_defaults(func=cmd_export)
 
 
@@ -58,11 +77,14 @@ def register_generate(demos_subparsers: argparse._SubParsersAction,
     g.set_defaults(func=cmd_generate)
 
 
-def _load(path: str, task: Any):
+def _load(path: str, task: Any | None):
+    """The policy in `path`, checked against `task`'s dimensions when one is given."""
     from backend.learn.export import PolicyFileError, load_any_policy
     from backend.learn.mjrl_import import MjrlImportError, UnsafePickleError
 
     try:
+        if task is None:
+            return load_any_policy(path)
         return load_any_policy(path, obs_dim=task.obs_dim, act_dim=task.act_dim)
     except (PolicyFileError, MjrlImportError, UnsafePickleError, OSError) as exc:
         raise CommandError(f"cannot load policy {path}: {exc}") from exc
@@ -89,15 +111,17 @@ def cmd_import_dapg(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from backend.learn.export import PolicyFileError, export_torchscript, load_any_policy
-    from backend.learn.mjrl_import import MjrlImportError, UnsafePickleError
+    from backend.learn.export import export_policy
+    from backend.sim import tasks
 
-    try:
-        policy = load_any_policy(args.policy)
-    except (PolicyFileError, MjrlImportError, UnsafePickleError, OSError) as exc:
-        raise CommandError(f"cannot load policy {args.policy}: {exc}") from exc
-    out = export_torchscript(policy, args.torchscript)
-    print(json.dumps({"torchscript": str(out)}))
+    outputs = {fmt: getattr(args, fmt) for fmt in EXPORT_FLAGS if getattr(args, fmt)}
+    if not outputs:
+        raise CommandError("nothing to write: give at least one of "
+                           + ", ".join(f"{flag} FILE" for flag, _ in EXPORT_FLAGS.values()))
+    policy = _load(args.policy, tasks.task_class(args.task) if args.task else None)
+    result = {fmt: str(export_policy(policy, path, fmt, task=args.task))
+              for fmt, path in outputs.items()}
+    print(json.dumps(result))
     return 0
 
 

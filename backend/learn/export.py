@@ -1,6 +1,8 @@
 """Policy files: our `.pt` (state dict + architecture, readable by plain
-`torch.load(weights_only=True)`) and TorchScript (mean action with normalisation, loadable by
-plain `torch.jit.load` without DexStudio).
+`torch.load(weights_only=True)`) and the portable forms of its mean action (normalisation
+included), each loadable without DexStudio: TorchScript (`torch.jit.load`; torch now warns that
+TorchScript is deprecated), ONNX (onnxruntime or any ONNX runtime, no torch needed) and
+torch.export (`torch.export.load`).
 
 Must not import FastAPI or the store.
 """
@@ -8,9 +10,13 @@ Must not import FastAPI or the store.
 from __future__ import annotations
 
 import io
+import logging
 import os
 import pickle
 import tempfile
+import threading
+import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -57,11 +63,110 @@ def policy_bytes(policy: GaussianMLPPolicy, task_name: str, meta: dict[str, Any]
 
 def policy_to_torchscript(data: bytes) -> bytes:
     """TorchScript bytes (mean action incl. normalisation) of a stored policy file."""
-    policy = policy_from_dict(torch.load(io.BytesIO(data), weights_only=True))
+    return convert_policy(data, "torchscript")
+
+
+def torchscript_bytes(policy: GaussianMLPPolicy, *, task: str | None = None) -> bytes:
+    """TorchScript of the policy's mean action: (B, obs_dim) float tensor → (B, act_dim)
+    float32. (`task` is not recorded: the signature is shared by PORTABLE_FORMATS.)"""
     scripted = torch.jit.script(MeanActionModule(policy).eval())
     buffer = io.BytesIO()
     torch.jit.save(scripted, buffer)
     return buffer.getvalue()
+
+
+# torch.export traces through dynamo, whose state is process-global: two API threads exporting
+# at once must not interleave. A warm export takes about 1 s, the first one in a process ~5 s.
+_EXPORT_LOCK = threading.Lock()
+ONNX_OPSET = 20
+ONNX_INPUT, ONNX_OUTPUT = "observation", "action"
+
+
+def _traceable(policy: GaussianMLPPolicy) -> dict[str, Any]:
+    """What both exporters trace: the mean-action module, an example batch (2 rows, not 1: a
+    size-1 dimension would be specialised) and a free batch dimension."""
+    return {"mod": MeanActionModule(policy).eval(), "args": (torch.zeros(2, policy.obs_dim),),
+            "dynamic_shapes": ({0: torch.export.Dim("batch")},)}
+
+
+def _quiet_export(build: Callable[[], bytes]) -> bytes:
+    """Run an export under the lock, without torch's internal warnings (deprecations inside
+    torch.export and 'torchvision is not installed' from the ONNX op registry: nothing a user
+    of the file can act on, and they would land in every CLI run's output)."""
+    with _EXPORT_LOCK, warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)
+        registry = logging.getLogger("torch.onnx._internal.exporter._registration")
+        level = registry.level
+        registry.setLevel(logging.ERROR)
+        try:
+            return build()
+        finally:
+            registry.setLevel(level)
+
+
+def onnx_bytes(policy: GaussianMLPPolicy, *, task: str | None = None) -> bytes:
+    """ONNX model (opset 20) of the policy's mean action: input `observation` (batch, obs_dim)
+    float32 → output `action` (batch, act_dim) float32, the batch size free. The model's
+    metadata holds the task, obs_dim and act_dim."""
+
+    def build() -> bytes:
+        traced = _traceable(policy)
+        program = torch.onnx.export(
+            traced["mod"], traced["args"], dynamic_shapes=traced["dynamic_shapes"], dynamo=True,
+            input_names=[ONNX_INPUT], output_names=[ONNX_OUTPUT], opset_version=ONNX_OPSET,
+            verbose=False)
+        model = program.model_proto
+        for key, value in (("task", task or ""), ("obs_dim", str(policy.obs_dim)),
+                           ("act_dim", str(policy.act_dim))):
+            entry = model.metadata_props.add()
+            entry.key, entry.value = key, value
+        return model.SerializeToString()
+
+    return _quiet_export(build)
+
+
+def torch_export_bytes(policy: GaussianMLPPolicy, *, task: str | None = None) -> bytes:
+    """`torch.export.save`d program of the policy's mean action (the successor torch names for
+    TorchScript): `torch.export.load(f).module()(observations)`, the batch size free."""
+
+    def build() -> bytes:
+        buffer = io.BytesIO()
+        torch.export.save(torch.export.export(**_traceable(policy)), buffer)
+        return buffer.getvalue()
+
+    return _quiet_export(build)
+
+
+#: Portable forms of a policy's mean action: format → (converter, file suffix).
+PORTABLE_FORMATS: dict[str, tuple[Callable[..., bytes], str]] = {
+    "torchscript": (torchscript_bytes, ".ts.pt"),
+    "onnx": (onnx_bytes, ".onnx"),
+    "torch_export": (torch_export_bytes, ".pt2"),
+}
+
+
+def _converter(fmt: str) -> Callable[..., bytes]:
+    if fmt not in PORTABLE_FORMATS:
+        raise PolicyFileError(f"unknown policy format {fmt!r}; expected one of "
+                              f"{', '.join(PORTABLE_FORMATS)}")
+    return PORTABLE_FORMATS[fmt][0]
+
+
+def convert_policy(data: bytes, fmt: str) -> bytes:
+    """A stored policy file (`policy_bytes`) in one of PORTABLE_FORMATS."""
+    convert = _converter(fmt)
+    stored = torch.load(io.BytesIO(data), weights_only=True)
+    return convert(policy_from_dict(stored), task=stored.get("task"))
+
+
+def export_policy(policy: GaussianMLPPolicy, path: str | Path, fmt: str, *,
+                  task: str | None = None) -> Path:
+    """Write the policy's mean action in one of PORTABLE_FORMATS (atomically); returns the path."""
+    data = _converter(fmt)(policy, task=task)
+    path = Path(path)
+    _atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
+    return path
 
 
 def _atomic_write(path: Path, write: Any) -> None:
@@ -122,6 +227,8 @@ class MeanActionModule(nn.Module):
         self.register_buffer("out_shift", policy.out_shift.detach().float().clone())
         self.register_buffer("out_scale", policy.out_scale.detach().float().clone())
         self.register_buffer("log_std", policy.log_std.detach().float().clone())
+        # An inference module: callers get plain tensors (no autograd graph to detach from).
+        self.requires_grad_(False)
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         x = (observations.to(torch.float32) - self.in_shift) / (self.in_scale + 1e-8)
@@ -130,10 +237,7 @@ class MeanActionModule(nn.Module):
 
 def export_torchscript(policy: GaussianMLPPolicy, path: str | Path) -> Path:
     """Write a TorchScript file of the policy's mean action (log_std kept as a buffer)."""
-    path = Path(path)
-    scripted = torch.jit.script(MeanActionModule(policy).eval())
-    _atomic_write(path, lambda tmp: torch.jit.save(scripted, tmp))
-    return path
+    return export_policy(policy, path, "torchscript")
 
 
 def load_any_policy(path: str | Path, *, obs_dim: int | None = None,

@@ -1,5 +1,5 @@
 """Trained policies: the final and best policy of every finished run, downloadable as a torch
-state dict or as TorchScript."""
+state dict or as a portable mean-action model (ONNX, torch.export, TorchScript)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pydantic import BaseModel, Field
 
 from backend.api.auth import require
 from backend.api.deps import RowId, StoreDep
-from backend.api.routes.runs import policy_download
+from backend.api.routes.runs import PolicyFormat, PolicyWhich, policy_download
 from backend.store import NotFound
 
 router = APIRouter(tags=["policies"], dependencies=[Depends(require("researcher"))])
@@ -51,8 +51,8 @@ def list_policies(store: StoreDep, task: str | None = None) -> list[PolicyPublic
 @router.get("/api/policies/{run_id}/download", operation_id="download_policy",
             summary="Download a run's policy",
             responses={200: {"content": {"application/octet-stream": {}}}})
-def download(run_id: RowId, store: StoreDep,
-             format: Literal["state_dict", "torchscript"] = "state_dict",
-             which: Literal["final", "best", "latest"] = "final") -> Response:
-    """Same files as GET /api/runs/{run_id}/policy."""
+def download(run_id: RowId, store: StoreDep, format: PolicyFormat = "state_dict",
+             which: PolicyWhich = "final") -> Response:
+    """Same files as GET /api/runs/{run_id}/policy: the policy file (`state_dict`) or its mean
+    action as `onnx`, `torch_export` or `torchscript`."""
     return policy_download(store, run_id, format, which)

@@ -254,34 +254,43 @@ def get_logs(run_id: RowId, store: StoreDep, after: QueryCount = 0) -> list[LogL
 
 
 POLICY_KINDS = {"final": "policy_final", "best": "policy_best", "latest": "policy_latest"}
+PolicyFormat = Annotated[
+    Literal["state_dict", "torchscript", "onnx", "torch_export"],
+    Query(description=(
+        "`state_dict` (default): the `torch.save`d policy file (`format`, `version`, `task`, "
+        "`architecture`, `state_dict`, `metadata`), readable with `torch.load(f, "
+        "weights_only=True)`. The other three map a (B, obs_dim) float32 observation batch to "
+        "the (B, act_dim) float32 mean action, normalisation included, without DexStudio: "
+        "`onnx` (`.onnx`, opset 20, input `observation`, output `action`, batch size free; "
+        "runs in onnxruntime without torch), `torch_export` (`.pt2`: "
+        "`torch.export.load(f).module()`), `torchscript` (`.ts.pt`: `torch.jit.load`; torch "
+        "warns that TorchScript is deprecated)."))]
+PolicyWhich = Annotated[Literal["final", "best", "latest"], Query(description=(
+    "final, best (highest evaluation success) or latest (last checkpoint, available while "
+    "the run is running)"))]
 
 
 def policy_download(store: Any, run_id: int, fmt: str, which: str) -> Response:
-    from backend.learn.export import policy_to_torchscript
+    """A run's stored policy as a download, converted to `fmt` unless it is `state_dict`."""
+    from backend.learn.export import PORTABLE_FORMATS, convert_policy
 
     store.runs.get(run_id)
     data, _, iteration = store.runs.get_artifact(run_id, POLICY_KINDS[which])
-    if fmt == "torchscript":
-        data = policy_to_torchscript(data)
-        filename = f"run-{run_id}-{which}-policy.ts.pt"
-    else:
-        filename = f"run-{run_id}-{which}-policy.pt"
+    suffix = ".pt"
+    if fmt != "state_dict":
+        data, suffix = convert_policy(data, fmt), PORTABLE_FORMATS[fmt][1]
     return Response(data, media_type="application/octet-stream", headers={
-        "Content-Disposition": f'attachment; filename="{filename}"',
+        "Content-Disposition": f'attachment; filename="run-{run_id}-{which}-policy{suffix}"',
         "X-Policy-Iteration": str(iteration)})
 
 
 @router.get("/api/runs/{run_id}/policy", operation_id="download_run_policy",
             summary="Download the run's policy",
             responses={200: {"content": {"application/octet-stream": {}}}})
-def download_policy(run_id: RowId, store: StoreDep,
-                    format: Literal["state_dict", "torchscript"] = "state_dict",
-                    which: Literal["final", "best", "latest"] = "final") -> Response:
-    """`state_dict`: a `torch.save`d dict (`state_dict`, `architecture`, `normalisation`,
-    `task`, `algo`, `config`) readable with `torch.load(f, weights_only=True)`.
-    `torchscript`: a module mapping a (B, obs_dim) float32 tensor to mean actions, loadable
-    with `torch.jit.load` without DexStudio. `which`: final, best (highest success rate) or
-    latest (last checkpoint, available while running)."""
+def download_policy(run_id: RowId, store: StoreDep, format: PolicyFormat = "state_dict",
+                    which: PolicyWhich = "final") -> Response:
+    """The run's policy file, or its mean action as ONNX, torch.export or TorchScript
+    (`format`). The `X-Policy-Iteration` header says which training iteration it is from."""
     return policy_download(store, run_id, format, which)
 
 
