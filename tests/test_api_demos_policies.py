@@ -190,6 +190,44 @@ def test_export_errors(env):
                       params={"task": "door"}).status_code == 403
 
 
+def test_export_as_a_minari_dataset(env, tmp_path):
+    """format=minari: a zip of `<dataset_id>/data/...` that minari.load_dataset reads once it
+    is unzipped into a datasets root; the id is checked and belongs to format=minari only."""
+    import minari
+
+    client, tokens, store, _ = env
+    response = client.get("/api/demos/export", headers=auth(tokens), params={
+        "task": "door", "ids": "2,1", "format": "minari", "dataset_id": "lab/door/picked-v3"})
+    assert response.status_code == 200, response.text
+    assert response.headers["content-type"] == "application/zip"
+    assert response.headers["content-disposition"] == 'attachment; filename="door-demos.zip"'
+    with zipfile.ZipFile(io.BytesIO(response.content)) as archive:
+        assert sorted(archive.namelist()) == ["lab/door/picked-v3/data/main_data.hdf5",
+                                              "lab/door/picked-v3/data/metadata.json"]
+        archive.extractall(tmp_path)
+    dataset = minari.MinariDataset(tmp_path / "lab/door/picked-v3/data")
+    assert dataset.id == "lab/door/picked-v3" and dataset.env_spec.id == "AdroitHandDoor-v1"
+    for demo_id, episode in zip((1, 2), dataset.iterate_episodes(), strict=True):
+        stored = store.demos.load(demo_id)
+        np.testing.assert_array_equal(episode.observations[:-1], stored.observations)
+        np.testing.assert_array_equal(episode.actions, stored.actions)
+        np.testing.assert_array_equal(episode.infos["success"][1:], stored.goal_achieved)
+
+    one = client.get("/api/demos/5/download", headers=auth(tokens), params={"format": "minari"})
+    with zipfile.ZipFile(io.BytesIO(one.content)) as archive:  # the default id
+        assert "dexstudio/door/demos-v0/data/metadata.json" in archive.namelist()
+    for params, message in (({"format": "minari", "dataset_id": "../up"}, "bad Minari dataset id"),
+                            ({"format": "npz", "dataset_id": "a/b-v0"}, "format=minari")):
+        bad = client.get("/api/demos/export", headers=auth(tokens), params={"task": "door", **params})
+        assert bad.status_code == 422
+        assert bad.json()["detail"][0]["loc"] == ["query", "dataset_id"]
+        assert message in bad.json()["detail"][0]["msg"]
+    # Minari datasets import from a folder (CLI), never as an upload (libhdf5 on a token's bytes).
+    upload = client.post("/api/demos/import", headers=auth(tokens), data={"task": "door"},
+                         files={"file": ("door-demos.zip", response.content)})
+    assert upload.status_code == 422 and "dexstudio demos import FOLDER" in upload.text
+
+
 # ====================================================================== import
 def test_import_is_all_or_nothing(env, tmp_path):
     client, tokens, store, _ = env

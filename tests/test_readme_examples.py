@@ -18,6 +18,7 @@ import re
 import signal
 import subprocess
 import sys
+import zipfile
 
 import numpy as np
 import onnxruntime
@@ -66,11 +67,12 @@ def test_section_covers_every_download():
     for needle in ("/api/demos?", "/api/demos/1\"", "format=dapg", "format=npz", "format=json",
                    "/api/demos/export?", "/api/demos/import", "/api/policies?",
                    "format=torchscript", "format=state_dict", "format=onnx",
-                   "format=torch_export"):
+                   "format=torch_export", "format=minari"):
         assert needle in commands, needle
     code = "\n".join(blocks("python"))
     assert "torch.jit.load" in code and "torch.zeros(1, 39)" in code and "weights_only=True" in code
     assert "ort.InferenceSession" in code and "torch.export.load" in code
+    assert "minari.load_dataset" in code
 
 
 @pytest.fixture(scope="module")
@@ -119,6 +121,13 @@ def check_file(path) -> None:
         assert read_demos(data, "npz", "door")
     elif name.endswith(".pickle"):
         assert read_demos(data, "dapg", "door")
+    elif name.endswith(".zip"):  # a Minari dataset folder, zipped
+        import minari
+
+        with zipfile.ZipFile(path) as archive:
+            archive.extractall(path.parent / "check-minari")
+        [metadata] = (path.parent / "check-minari").glob("**/data/metadata.json")
+        assert minari.MinariDataset(metadata.parent).total_episodes == 3
     elif name.endswith(".json"):
         assert json.loads(data)["format"] == "dexstudio-demos" and read_demos(data, "json", "door")
     else:
@@ -155,8 +164,9 @@ def test_readme_curl_and_python_examples_work(server, tmp_path):
                               env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
         assert proc.returncode == 0, f"{code}\n{proc.stderr}"
         outputs.append(proc.stdout)
-    npz, onnx, exported, script, state_dict = outputs
+    npz, minari_dataset, onnx, exported, script, state_dict = outputs
     assert npz.split()[0] == "3"
+    assert minari_dataset.split() == ["3", "AdroitHandDoor-v1", "28", "bool"]
     assert onnx.split("\n")[:2] == ["relocate", "(1, 30)"]  # ONNX in onnxruntime, no torch
     assert "torch.Size([4, 30])" in exported and "torch.Size([1, 30])" in script
     assert "relocate torch.Size([1, 30])" in state_dict

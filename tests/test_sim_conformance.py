@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from backend.sim.env import AdroitEnv
-from backend.sim.tasks import StateError, default_config, load, task_names
+from backend.sim.tasks import StateError, default_config, load, task_class, task_names
 
-GYM_IDS = {"relocate": "AdroitHandRelocate-v1", "door": "AdroitHandDoor-v1",
-           "hammer": "AdroitHandHammer-v1", "pen": "AdroitHandPen-v1"}
+# What each task names as its gymnasium-robotics twin (Minari exports record it as the env):
+# the conformance checks below are what make that claim true.
+GYM_IDS = {name: task_class(name).gymnasium_id for name in task_names()}
 
 
 @pytest.fixture(scope="module", autouse=True)

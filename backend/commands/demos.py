@@ -1,4 +1,5 @@
-"""`dexstudio demos ...`: import, list, show, export, replay, tag and delete demonstrations."""
+"""`dexstudio demos ...`: import, list, show, export, replay, tag and delete demonstrations
+(files in our formats, DAPG pickles, and Minari datasets)."""
 
 from __future__ import annotations
 
@@ -10,18 +11,26 @@ from pathlib import Path
 from backend.commands import CommandError, settings_from
 from backend.store import NotFound, Store, StoreError
 from backend.store.demos import DemoMeta, DemoValidationError, check_tags
-from backend.store.formats import EXTENSIONS, FORMATS, FormatError, detect_format
+from backend.store.formats import EXPORT_FORMATS, EXTENSIONS, FORMATS, FormatError, detect_format
 
 
 def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
     demos = subparsers.add_parser("demos", help="manage stored demonstrations")
     sub = demos.add_subparsers(dest="demos_command", metavar="ACTION", required=True)
 
-    p = sub.add_parser("import", parents=[common], help="import a DAPG pickle / NPZ / JSON file")
-    p.add_argument("file", type=Path)
-    p.add_argument("--task", required=True)
+    p = sub.add_parser(
+        "import", parents=[common], help="import a DAPG pickle / NPZ / JSON file or a Minari dataset",
+        description="Import every demo of a file, or every episode of a local Minari dataset "
+                    "(ours, or one in the layout of D4RL's Adroit datasets), all-or-nothing.")
+    p.add_argument("file", type=Path, metavar="PATH_OR_ID",
+                   help="a demo file; a Minari dataset folder (or its data/ folder); or a Minari "
+                        "dataset id in $MINARI_DATASETS_PATH (default ~/.minari/datasets). "
+                        "Nothing is downloaded")
+    p.add_argument("--task", default=None,
+                   help="the demos' task (required for files; a Minari dataset's env names it)")
     p.add_argument("--demonstrator", default=None, help="name stored with every imported demo")
-    p.add_argument("--format", choices=FORMATS, default=None, help="default: from the file name")
+    p.add_argument("--format", choices=(*FORMATS, "minari"), default=None,
+                   help="default: minari for a folder or dataset id, else from the file name")
     p.add_argument("--tag", action="append", default=[], help="tag to add (repeatable)")
     p.set_defaults(func=cmd_import)
 
@@ -31,11 +40,16 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p.add_argument("--json", action="store_true", help="one JSON object per line")
     p.set_defaults(func=cmd_list)
 
-    p = sub.add_parser("export", parents=[common], help="export demos to one file")
+    p = sub.add_parser("export", parents=[common], help="export demos to one file or a Minari dataset")
     p.add_argument("--task", required=True)
-    p.add_argument("--format", choices=FORMATS, required=True)
+    p.add_argument("--format", choices=EXPORT_FORMATS, required=True)
     p.add_argument("--demos", default=None, help="selector: all, ids:1,2, tag:NAME, source:NAME, success")
-    p.add_argument("-o", "--output", type=Path, required=True)
+    p.add_argument("-o", "--output", "--out", type=Path, required=True,
+                   help="the file to write; for minari the datasets root folder the dataset goes "
+                        "into (as OUT/DATASET_ID, what minari.load_dataset(DATASET_ID) reads with "
+                        "MINARI_DATASETS_PATH=OUT)")
+    p.add_argument("--dataset-id", default=None,
+                   help="minari: the dataset id (default dexstudio/TASK/demos-v0)")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("replay", parents=[common],
@@ -75,11 +89,39 @@ def open_store(args: argparse.Namespace) -> Store:
         raise CommandError(str(exc)) from exc
 
 
-def cmd_import(args: argparse.Namespace) -> int:
-    from backend.store.transfer import import_demos
+def _is_minari(args: argparse.Namespace) -> bool:
+    from backend.store.minari_format import check_dataset_id
 
+    if args.format is not None:
+        return args.format == "minari"
+    if args.file.is_dir():
+        return True
+    if args.file.exists():
+        return False
+    try:  # not a path: a dataset id in the local Minari root?
+        check_dataset_id(str(args.file))
+    except FormatError:
+        return False
+    return True
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from backend.store.transfer import import_demos, import_minari
+
+    if _is_minari(args):
+        store = open_store(args)
+        try:
+            task, dataset_id, ids = import_minari(store, args.file, args.task,
+                                                  demonstrator=args.demonstrator, tags=args.tag)
+        except (FormatError, StoreError, ValueError) as exc:
+            raise CommandError(f"{args.file}: {exc} (nothing was imported)") from exc
+        print(f"imported {len(ids)} episode(s) of Minari dataset {dataset_id} into {store.path}")
+        print(json.dumps({"task": task, "ids": ids, "dataset_id": dataset_id}))
+        return 0
     if not args.file.is_file():
         raise CommandError(f"no such file: {args.file}")
+    if args.task is None:
+        raise CommandError(f"{args.file}: give the demos' task (--task)")
     data = args.file.read_bytes()
     store = open_store(args)
     try:
@@ -113,11 +155,15 @@ def cmd_list(args: argparse.Namespace) -> int:
 def cmd_export(args: argparse.Namespace) -> int:
     from backend.store.transfer import export_demos
 
+    if args.dataset_id is not None and args.format != "minari":
+        raise CommandError("--dataset-id names a Minari dataset: give --format minari too")
     store = open_store(args)
     try:
         ids = store.demos.select(args.task, args.demos)
         if not ids:
             raise CommandError(f"no {args.task} demos match {args.demos or 'all'}")
+        if args.format == "minari":
+            return _export_minari(args, store, ids)
         data = export_demos(store, ids, args.format)
     except (StoreError, ValueError) as exc:
         raise CommandError(str(exc)) from exc
@@ -128,6 +174,17 @@ def cmd_export(args: argparse.Namespace) -> int:
     print(f"wrote {len(ids)} demo(s) to {output} ({len(data)} bytes)")
     print(json.dumps({"task": args.task, "demos": len(ids), "format": args.format,
                       "file": str(output)}))
+    return 0
+
+
+def _export_minari(args: argparse.Namespace, store: Store, ids: list[int]) -> int:
+    from backend.store.transfer import export_minari
+
+    dataset_id, folder = export_minari(store, ids, args.output, args.dataset_id)
+    print(f"wrote {len(ids)} demo(s) as Minari dataset {dataset_id} to {folder}; load it with "
+          f"MINARI_DATASETS_PATH={args.output} and minari.load_dataset({dataset_id!r})")
+    print(json.dumps({"task": args.task, "demos": len(ids), "format": "minari",
+                      "dataset_id": dataset_id, "root": str(args.output), "path": str(folder)}))
     return 0
 
 

@@ -130,6 +130,9 @@ class Task(ABC):
     name: ClassVar[str]
     obs_dim: ClassVar[int]
     act_dim: ClassVar[int]
+    #: The gymnasium-robotics v1 environment whose observations and actions this task shares
+    #: (also the env of the D4RL Adroit datasets on Minari). Its reward differs: see the README.
+    gymnasium_id: ClassVar[str]
     #: keys of the DAPG init_state_dict that set_state needs, with their shapes
     state_shapes: ClassVar[dict[str, tuple[int, ...]]]
     #: keys that DAPG/mj_envs also write into init_state_dict but which are derived (ignored)
@@ -349,6 +352,7 @@ class Relocate(Task):
     """Grasp the ball and move it to the green target (the thesis's main task)."""
 
     name = "relocate"
+    gymnasium_id = "AdroitHandRelocate-v1"
     obs_dim = 39
     act_dim = 30
     state_shapes: ClassVar = {"qpos": (36,), "qvel": (36,), "obj_pos": (3,), "target_pos": (3,)}
@@ -423,6 +427,7 @@ class Door(Task):
     """Undo the latch and swing the door open."""
 
     name = "door"
+    gymnasium_id = "AdroitHandDoor-v1"
     obs_dim = 39
     act_dim = 28
     state_shapes: ClassVar = {"qpos": (30,), "qvel": (30,), "door_body_pos": (3,)}
@@ -491,6 +496,7 @@ class Hammer(Task):
     """Pick up the hammer and drive the nail into the board."""
 
     name = "hammer"
+    gymnasium_id = "AdroitHandHammer-v1"
     obs_dim = 46
     act_dim = 26
     state_shapes: ClassVar = {"qpos": (33,), "qvel": (33,), "board_pos": (3,)}
@@ -556,6 +562,7 @@ class Pen(Task):
     """Rotate the pen in hand to the target orientation."""
 
     name = "pen"
+    gymnasium_id = "AdroitHandPen-v1"
     obs_dim = 45
     act_dim = 24
     state_shapes: ClassVar = {"qpos": (30,), "qvel": (30,), "desired_orien": (4,)}

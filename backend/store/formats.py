@@ -1,5 +1,6 @@
 """Demonstration file formats: DAPG pickle, NPZ and JSON, read and written. This is the one
 reader of DAPG demo pickles (imports, uploads and `dexstudio train --demos-file` alike).
+Minari datasets (folders, not files) are backend/store/minari_format.py's.
 
 DAPG format: a pickled list of dicts with `observations`, `actions`, `rewards` and
 `init_state_dict` (the mjrl/DAPG convention). Pickles are never loaded with `pickle.load`:
@@ -25,6 +26,10 @@ from backend.core import safe_pickle
 from backend.core.trajectory import Trajectory, TrajectoryError
 
 FORMATS = ("dapg", "npz", "json")
+# Export also writes Minari datasets (backend/store/minari_format.py): a folder, or over REST
+# that folder zipped. They are imported from a local folder only (`dexstudio demos import`),
+# never uploaded: an HDF5 file from an upload would put libhdf5's parser before any token.
+EXPORT_FORMATS = (*FORMATS, "minari")
 JSON_FORMAT_NAME = "dexstudio-demos"
 JSON_FORMAT_VERSION = 1
 
@@ -85,7 +90,8 @@ def _as_array(value: Any, where: str, *, ndim: int | None = None) -> np.ndarray:
     return array
 
 
-def _check_dims(traj: Trajectory, where: str, obs_dim: int | None, act_dim: int | None) -> None:
+def check_dims(traj: Trajectory, where: str, obs_dim: int | None, act_dim: int | None) -> None:
+    """Refuse a trajectory whose observation or action size is not the task's, naming both."""
     if obs_dim is not None and traj.obs_dim != obs_dim:
         raise FormatError(f"{where}: observations have {traj.obs_dim} dims, the task has {obs_dim}")
     if act_dim is not None and traj.act_dim != act_dim:
@@ -122,7 +128,7 @@ def read_dapg(data: bytes, task: str, *, obs_dim: int | None = None,
             )
         except TrajectoryError as exc:
             raise FormatError(f"{where}: {exc}") from exc
-        _check_dims(traj, where, obs_dim, act_dim)
+        check_dims(traj, where, obs_dim, act_dim)
         out.append(ParsedDemo(traj))
     return out
 
@@ -178,7 +184,7 @@ def read_npz(data: bytes, task: str, *, obs_dim: int | None = None,
             traj = Trajectory.from_arrays(task, groups[key])
         except TrajectoryError as exc:
             raise FormatError(f"{key}: {exc}") from exc
-        _check_dims(traj, key, obs_dim, act_dim)
+        check_dims(traj, key, obs_dim, act_dim)
         out.append(ParsedDemo(traj, {k: v for k, v in meta.items() if k != "task"}))
     if not out:
         raise FormatError("NPZ file holds no demonstrations")
@@ -221,7 +227,7 @@ def read_json(data: bytes, task: str, *, obs_dim: int | None = None,
             traj = Trajectory.from_arrays(task, arrays)
         except TrajectoryError as exc:
             raise FormatError(f"{where}: {exc}") from exc
-        _check_dims(traj, where, obs_dim, act_dim)
+        check_dims(traj, where, obs_dim, act_dim)
         out.append(ParsedDemo(traj, {k: v for k, v in meta.items() if k != "task"}))
     return out
 
@@ -241,6 +247,10 @@ def detect_format(filename: str | None, data: bytes) -> str:
         return "npz"
     if name.endswith(".json"):
         return "json"
+    if name.endswith(".zip"):
+        raise FormatError(f"{filename}: a zip is not a demo file here; a Minari dataset (e.g. "
+                          "from format=minari) imports from its unzipped folder with "
+                          "`dexstudio demos import FOLDER`")
     if data[:2] == b"PK":
         return "npz"
     if data[:1] == b"\x80":
@@ -272,8 +282,8 @@ def write_demos(demos: list[tuple[Trajectory, dict[str, Any]]], fmt: str) -> byt
 
 
 MEDIA_TYPES = {"dapg": "application/octet-stream", "npz": "application/zip",
-               "json": "application/json"}
-EXTENSIONS = {"dapg": "pickle", "npz": "npz", "json": "json"}
+               "json": "application/json", "minari": "application/zip"}
+EXTENSIONS = {"dapg": "pickle", "npz": "npz", "json": "json", "minari": "zip"}
 
 
 def encode_arrays(traj: Trajectory) -> bytes:

@@ -1,4 +1,5 @@
-"""Import and export of demonstrations between files and the store (used by the CLI and REST).
+"""Import and export of demonstrations between files (and Minari dataset folders) and the
+store, used by the CLI and REST.
 
 Imports parse and validate the whole file first, then write every demo in one transaction:
 a bad demo anywhere in a file means nothing from that file is stored.
@@ -10,13 +11,21 @@ import json
 import threading
 from collections import OrderedDict
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from backend.store import Store
 from backend.store.demos import DemoMeta, DemoValidationError
-from backend.store.formats import FormatError, read_demos, write_demos
+from backend.store.formats import FormatError, ParsedDemo, read_demos, write_demos
+from backend.store.minari_format import (
+    dataset_zip,
+    default_dataset_id,
+    read_dataset,
+    write_dataset,
+)
 
-# Metadata fields restored from DexStudio NPZ/JSON files (everything else is recomputed).
+# Metadata fields restored from DexStudio NPZ/JSON files and Minari exports (everything else is
+# recomputed).
 _META_FIELDS = ("demonstrator", "source", "control_mode", "pso_enabled", "pso_settings", "tags",
                 "notes", "extra")
 
@@ -29,12 +38,38 @@ def import_demos(store: Store, data: bytes, fmt: str, task: str, *,
     Demos without per-step goals get them recomputed from their observations where the task
     allows it (relocate, door, pen), so their success is known.
     """
+    spec = _task(task)
+    parsed = read_demos(data, fmt, task, obs_dim=spec.obs_dim, act_dim=spec.act_dim)
+    return _store_parsed(store, parsed, spec, keep_source=fmt != "dapg",
+                         demonstrator=demonstrator, source=source, tags=tags)
+
+
+def import_minari(store: Store, path_or_id: str | Path, task: str | None = None, *,
+                  demonstrator: str | None = None, source: str = "import",
+                  tags: Sequence[str] = ()) -> tuple[str, str, list[int]]:
+    """Store every episode of a local Minari dataset (ours, or D4RL's Adroit layout)
+    all-or-nothing; (task, dataset id, new demo ids). The task defaults to the dataset's env's."""
+    if task is not None:
+        _task(task)  # an unknown task is named before the dataset is read
+    found, dataset_id, parsed = read_dataset(path_or_id, task)
+    ids = _store_parsed(store, parsed, _task(found), keep_source=True,
+                        demonstrator=demonstrator, source=source, tags=tags)
+    return found, dataset_id, ids
+
+
+def _task(task: str) -> Any:
     from backend.sim.tasks import load, task_names
 
     if task not in task_names():
         raise DemoValidationError(f"unknown task {task!r}; expected one of {', '.join(task_names())}")
-    spec = load(task)
-    parsed = read_demos(data, fmt, task, obs_dim=spec.obs_dim, act_dim=spec.act_dim)
+    return load(task)
+
+
+def _store_parsed(store: Store, parsed: Sequence[ParsedDemo], spec: Any, *, keep_source: bool,
+                  demonstrator: str | None, source: str, tags: Sequence[str]) -> list[int]:
+    """Validate parsed demos of the task `spec` (initial states, metadata; goals recomputed
+    where missing) and store them in one transaction. `keep_source`: a demo's recorded source
+    (our own formats) wins over `source`."""
     batch = []
     for i, demo in enumerate(parsed):
         traj = demo.trajectory
@@ -46,13 +81,13 @@ def import_demos(store: Store, data: bytes, fmt: str, task: str, *,
             except ValueError as exc:
                 raise FormatError(f"demo {i}: {exc}") from exc
         values: dict[str, Any] = {k: demo.meta[k] for k in _META_FIELDS if k in demo.meta}
-        if fmt == "dapg" or "source" not in values:
+        if not keep_source or "source" not in values:
             values["source"] = source
         if demonstrator is not None:
             values["demonstrator"] = demonstrator
         values.setdefault("demonstrator", "unknown")
         values["tags"] = list(dict.fromkeys([*values.get("tags", []), *tags]))
-        meta = DemoMeta(task=task, **values)
+        meta = DemoMeta(task=spec.name, **values)
         try:
             meta.validate()
         except DemoValidationError as exc:
@@ -96,28 +131,48 @@ class _ExportCache:
 _cache = _ExportCache()
 
 
-def export_demos(store: Store, ids: Sequence[int], fmt: str) -> bytes:
-    """One file (dapg | npz | json) holding the given demos, in the given order."""
-    if not ids:
-        raise DemoValidationError("no demos selected for export")
-    records = [store.demos.get(i) for i in ids]
+def export_demos(store: Store, ids: Sequence[int], fmt: str, *,
+                 dataset_id: str | None = None) -> bytes:
+    """One file (dapg | npz | json, or minari: the dataset folder zipped, `dataset_id` default
+    dexstudio/<task>/demos-v0) holding the given demos, in the given order."""
+    records = _records(store, ids, fmt)
+    if fmt == "minari":
+        dataset_id = dataset_id or default_dataset_id(records[0].task)
     digests = store.demos.digests([r.id for r in records])
-    key = (str(store.path), fmt, tuple(
+    key = (str(store.path), fmt, dataset_id, tuple(
         (r.id, digests.get(r.id), r.created_at, json.dumps(_meta(r), sort_keys=True))
         for r in records))
     cached = _cache.get(key)
     if cached is not None:
         return cached
-    data = _export(store, records, fmt)
+    demos = _demos(store, records)
+    data = dataset_zip(demos, dataset_id) if fmt == "minari" else write_demos(demos, fmt)
     _cache.put(key, data)
     return data
 
 
-def _export(store: Store, records: list[Any], fmt: str) -> bytes:
-    tasks = {r.task for r in records}
-    if len(tasks) > 1 and fmt == "dapg":
-        raise DemoValidationError(f"a DAPG file holds one task; selection spans {sorted(tasks)}")
-    return write_demos([(store.demos.load(r.id), _meta(r)) for r in records], fmt)
+def export_minari(store: Store, ids: Sequence[int], root: str | Path,
+                  dataset_id: str | None = None) -> tuple[str, Path]:
+    """Write the given demos as a Minari dataset under the datasets root `root`:
+    (dataset id, its folder)."""
+    records = _records(store, ids, "minari")
+    dataset_id = dataset_id or default_dataset_id(records[0].task)
+    return dataset_id, write_dataset(_demos(store, records), root, dataset_id)
+
+
+def _records(store: Store, ids: Sequence[int], fmt: str) -> list[Any]:
+    if not ids:
+        raise DemoValidationError("no demos selected for export")
+    records = [store.demos.get(i) for i in ids]
+    tasks = sorted({r.task for r in records})
+    if len(tasks) > 1 and fmt in ("dapg", "minari"):
+        kind = "DAPG file" if fmt == "dapg" else "Minari dataset"
+        raise DemoValidationError(f"a {kind} holds one task; selection spans {tasks}")
+    return records
+
+
+def _demos(store: Store, records: list[Any]) -> list[tuple[Any, dict[str, Any]]]:
+    return [(store.demos.load(r.id), _meta(r)) for r in records]
 
 
 def _meta(record: Any) -> dict[str, Any]:

@@ -1,5 +1,6 @@
-"""Demonstrations: list/filter, metadata, download (DAPG pickle / NPZ / JSON), bulk export,
-upload (all-or-nothing import), tags/notes, delete, and per-demo trajectory series for plots."""
+"""Demonstrations: list/filter, metadata, download (DAPG pickle / NPZ / JSON / Minari dataset),
+bulk export, upload (all-or-nothing import), tags/notes, delete, and per-demo trajectory series
+for plots."""
 
 from __future__ import annotations
 
@@ -19,7 +20,16 @@ router = APIRouter(tags=["demos"])
 READ = [Depends(require("demonstrator"))]  # demo metadata: everyone who records
 FULL = [Depends(require("researcher"))]  # downloads and changes
 
-Format = Literal["dapg", "npz", "json"]
+Format = Literal["dapg", "npz", "json"]  # what an upload may be
+# Downloads also come as a Minari dataset (zipped folder). Uploads of those are refused on
+# purpose: backend/store/formats.py says why; `dexstudio demos import FOLDER` reads them.
+ExportFormat = Annotated[Literal["dapg", "npz", "json", "minari"], Query(description=(
+    "`dapg`: DAPG pickle; `npz` / `json`: DexStudio's lossless formats; `minari`: a zip of a "
+    "Minari dataset folder `<dataset_id>/data/...` (HDF5, the layout of D4RL's Adroit "
+    "datasets): unzip it into a Minari datasets root and `minari.load_dataset(dataset_id)`"))]
+DatasetId = Annotated[str | None, Query(
+    max_length=200, description="format=minari: the dataset id, `(namespace/)name-v<version>` "
+                                "(default `dexstudio/<task>/demos-v0`)")]
 
 
 class DemoPublic(BaseModel):
@@ -128,13 +138,15 @@ def _download(data: bytes, fmt: str, stem: str) -> Response:
 @router.get("/api/demos/export", operation_id="export_demos", dependencies=FULL,
             summary="Download many demos as one file",
             responses={200: {"content": {"application/octet-stream": {}}}})
-def export_demos_route(store: StoreDep, task: str, format: Format = "dapg",
+def export_demos_route(store: StoreDep, task: str, format: ExportFormat = "dapg",
                        ids: Annotated[str | None, Query(description="comma-separated ids")] = None,
-                       demos: Annotated[str | None, Query(description="selector (instead of ids)")] = None
-                       ) -> Response:
-    """One DAPG pickle / NPZ / JSON with the selected demos of `task` (by `ids`, by selector,
-    or all demos of the task)."""
+                       demos: Annotated[str | None, Query(description="selector (instead of ids)")] = None,
+                       dataset_id: DatasetId = None) -> Response:
+    """One DAPG pickle / NPZ / JSON / Minari dataset (zip) with the selected demos of `task`
+    (by `ids`, by selector, or all demos of the task)."""
     from backend.store.transfer import export_demos
+
+    dataset_id = _dataset_id(dataset_id, format)
 
     selector = demos
     if ids:
@@ -148,7 +160,23 @@ def export_demos_route(store: StoreDep, task: str, format: Format = "dapg",
         raise invalid(["query", "ids" if ids else "demos"], str(exc)) from exc
     if not selected:
         raise invalid(["query", "task"], f"no {task} demos selected")
-    return _download(export_demos(store, selected, format), format, f"{task}-demos")
+    return _download(export_demos(store, selected, format, dataset_id=dataset_id), format,
+                     f"{task}-demos")
+
+
+def _dataset_id(dataset_id: str | None, fmt: str) -> str | None:
+    from backend.store.formats import FormatError
+    from backend.store.minari_format import check_dataset_id
+
+    if dataset_id is None:
+        return None
+    if fmt != "minari":
+        raise invalid(["query", "dataset_id"], "dataset_id names a Minari dataset: use it with "
+                                               "format=minari")
+    try:
+        return check_dataset_id(dataset_id)
+    except FormatError as exc:
+        raise invalid(["query", "dataset_id"], str(exc)) from exc
 
 
 @router.post("/api/demos/import", response_model=ImportResult, status_code=status.HTTP_201_CREATED,
@@ -191,11 +219,14 @@ def get_demo(demo_id: RowId, store: StoreDep) -> DemoPublic:
 @router.get("/api/demos/{demo_id}/download", operation_id="download_demo", dependencies=FULL,
             summary="Download one demo",
             responses={200: {"content": {"application/octet-stream": {}}}})
-def download_demo(demo_id: RowId, store: StoreDep, format: Format = "dapg") -> Response:
+def download_demo(demo_id: RowId, store: StoreDep, format: ExportFormat = "dapg",
+                  dataset_id: DatasetId = None) -> Response:
     from backend.store.transfer import export_demos
 
+    dataset_id = _dataset_id(dataset_id, format)
     record = store.demos.get(demo_id)
-    return _download(export_demos(store, [demo_id], format), format, f"{record.task}-demo-{demo_id}")
+    return _download(export_demos(store, [demo_id], format, dataset_id=dataset_id), format,
+                     f"{record.task}-demo-{demo_id}")
 
 
 @router.get("/api/demos/{demo_id}/series", operation_id="demo_series", dependencies=READ,
