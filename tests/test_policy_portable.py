@@ -122,3 +122,16 @@ def test_cli_export_refuses_a_policy_of_another_task_and_an_empty_request(door, 
     assert not out.exists()
     assert main(["policies", "export", str(source)]) == 2
     assert "--onnx FILE" in capsys.readouterr().err
+
+
+def test_every_portable_format_is_offered_by_rest_and_the_cli():
+    """The REST `format` choices and the `policies export` flags are written out (neither may
+    import torch to build itself): they must name exactly the formats export.py converts to."""
+    from typing import get_args
+
+    from backend.api.routes.runs import PolicyFormat
+    from backend.commands.policies import EXPORT_FLAGS
+
+    literal, _query = get_args(PolicyFormat)
+    assert set(get_args(literal)) == {"state_dict", *PORTABLE_FORMATS}
+    assert set(EXPORT_FLAGS) == set(PORTABLE_FORMATS)
