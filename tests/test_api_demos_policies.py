@@ -4,7 +4,8 @@ One temporary database holds the 25 public DAPG door demos and one finished tiny
 (executed in-process by a real `Worker`, so its policies are real artifacts). Every demos and
 policies route is exercised: list/filter/sort/page, metadata, series, downloads and exports
 that load back into identical arrays, all-or-nothing import, patch (bearer and cookie with
-CSRF), delete, policy listing and both download formats.
+CSRF), delete, policy listing and every download format (state dict, TorchScript, ONNX run in
+onnxruntime, torch.export).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import pickle
 import zipfile
 
 import numpy as np
+import onnxruntime
 import pytest
 import torch
 from fastapi.testclient import TestClient
@@ -188,6 +190,44 @@ def test_export_errors(env):
                       params={"task": "door"}).status_code == 403
 
 
+def test_export_as_a_minari_dataset(env, tmp_path):
+    """format=minari: a zip of `<dataset_id>/data/...` that minari.load_dataset reads once it
+    is unzipped into a datasets root; the id is checked and belongs to format=minari only."""
+    import minari
+
+    client, tokens, store, _ = env
+    response = client.get("/api/demos/export", headers=auth(tokens), params={
+        "task": "door", "ids": "2,1", "format": "minari", "dataset_id": "lab/door/picked-v3"})
+    assert response.status_code == 200, response.text
+    assert response.headers["content-type"] == "application/zip"
+    assert response.headers["content-disposition"] == 'attachment; filename="door-demos.zip"'
+    with zipfile.ZipFile(io.BytesIO(response.content)) as archive:
+        assert sorted(archive.namelist()) == ["lab/door/picked-v3/data/main_data.hdf5",
+                                              "lab/door/picked-v3/data/metadata.json"]
+        archive.extractall(tmp_path)
+    dataset = minari.MinariDataset(tmp_path / "lab/door/picked-v3/data")
+    assert dataset.id == "lab/door/picked-v3" and dataset.env_spec.id == "AdroitHandDoor-v1"
+    for demo_id, episode in zip((1, 2), dataset.iterate_episodes(), strict=True):
+        stored = store.demos.load(demo_id)
+        np.testing.assert_array_equal(episode.observations[:-1], stored.observations)
+        np.testing.assert_array_equal(episode.actions, stored.actions)
+        np.testing.assert_array_equal(episode.infos["success"][1:], stored.goal_achieved)
+
+    one = client.get("/api/demos/5/download", headers=auth(tokens), params={"format": "minari"})
+    with zipfile.ZipFile(io.BytesIO(one.content)) as archive:  # the default id
+        assert "dexstudio/door/demos-v0/data/metadata.json" in archive.namelist()
+    for params, message in (({"format": "minari", "dataset_id": "../up"}, "bad Minari dataset id"),
+                            ({"format": "npz", "dataset_id": "a/b-v0"}, "format=minari")):
+        bad = client.get("/api/demos/export", headers=auth(tokens), params={"task": "door", **params})
+        assert bad.status_code == 422
+        assert bad.json()["detail"][0]["loc"] == ["query", "dataset_id"]
+        assert message in bad.json()["detail"][0]["msg"]
+    # Minari datasets import from a folder (CLI), never as an upload (libhdf5 on a token's bytes).
+    upload = client.post("/api/demos/import", headers=auth(tokens), data={"task": "door"},
+                         files={"file": ("door-demos.zip", response.content)})
+    assert upload.status_code == 422 and "dexstudio demos import FOLDER" in upload.text
+
+
 # ====================================================================== import
 def test_import_is_all_or_nothing(env, tmp_path):
     client, tokens, store, _ = env
@@ -358,12 +398,28 @@ def test_policy_downloads_load_with_plain_torch(env, tmp_path):
     torch.testing.assert_close(module(obs), expected, rtol=1e-5, atol=1e-5)
     assert module(torch.zeros(1, 39)).shape == (1, 28)
 
+    # ONNX, in onnxruntime, and torch.export: the same mean action as our forward pass.
+    onnx_file = client.get(f"/api/policies/{run_id}/download", headers=auth(tokens),
+                           params={"format": "onnx", "which": "best"})
+    assert onnx_file.status_code == 200
+    assert onnx_file.headers["content-disposition"].endswith('-best-policy.onnx"')
+    best = policy_from_dict(torch.load(io.BytesIO(store.runs.get_artifact(run_id, "policy_best")[0]),
+                                       weights_only=True))
+    session = onnxruntime.InferenceSession(onnx_file.content, providers=["CPUExecutionProvider"])
+    [onnx_actions] = session.run(None, {"observation": obs.numpy()})
+    np.testing.assert_allclose(onnx_actions, best.mean_action(obs.numpy()), rtol=0, atol=1e-5)
+    exported = client.get(f"/api/runs/{run_id}/policy", headers=auth(tokens),
+                          params={"format": "torch_export"})
+    assert exported.headers["content-disposition"].endswith('-final-policy.pt2"')
+    program = torch.export.load(io.BytesIO(exported.content)).module()
+    torch.testing.assert_close(program(obs), expected, rtol=1e-5, atol=1e-5)
+
     for which in ("best", "latest"):
         other = client.get(f"/api/policies/{run_id}/download", headers=auth(tokens), params={"which": which})
         assert other.status_code == 200
         assert torch.load(io.BytesIO(other.content), weights_only=True)["architecture"]["obs_dim"] == 39
     assert client.get(f"/api/policies/{run_id}/download", headers=auth(tokens),
-                      params={"format": "onnx"}).status_code == 422
+                      params={"format": "tflite"}).status_code == 422
     assert client.get("/api/policies/9999/download", headers=auth(tokens)).status_code == 404
     assert client.get(f"/api/policies/{run_id}/download", headers=auth(tokens, "demonstrator")).status_code == 403
 

@@ -5,7 +5,7 @@ The curl lines of the section's `sh` blocks run in bash, in order, in one folder
 from the DAPG policy, one finished tiny BC run on relocate). Each must return 2xx; every file
 it writes must load (demos with our readers and plain numpy, policies with plain torch). The
 section's `python` blocks then run in a fresh interpreter in that folder and must not import
-DexStudio.
+DexStudio (the ONNX one not even torch).
 """
 
 from __future__ import annotations
@@ -18,8 +18,10 @@ import re
 import signal
 import subprocess
 import sys
+import zipfile
 
 import numpy as np
+import onnxruntime
 import pytest
 import torch
 
@@ -64,10 +66,13 @@ def test_section_covers_every_download():
     commands = "\n".join(curl_lines())
     for needle in ("/api/demos?", "/api/demos/1\"", "format=dapg", "format=npz", "format=json",
                    "/api/demos/export?", "/api/demos/import", "/api/policies?",
-                   "format=torchscript", "format=state_dict"):
+                   "format=torchscript", "format=state_dict", "format=onnx",
+                   "format=torch_export", "format=minari"):
         assert needle in commands, needle
     code = "\n".join(blocks("python"))
     assert "torch.jit.load" in code and "torch.zeros(1, 39)" in code and "weights_only=True" in code
+    assert "ort.InferenceSession" in code and "torch.export.load" in code
+    assert "minari.load_dataset" in code
 
 
 @pytest.fixture(scope="module")
@@ -102,6 +107,11 @@ def check_file(path) -> None:
     if name.endswith(".ts.pt"):
         module = torch.jit.load(str(path))
         assert module(torch.zeros(1, 39)).shape == (1, 30)
+    elif name.endswith(".onnx"):
+        session = onnxruntime.InferenceSession(data, providers=["CPUExecutionProvider"])
+        assert session.run(None, {"observation": np.zeros((2, 39), np.float32)})[0].shape == (2, 30)
+    elif name.endswith(".pt2"):
+        assert torch.export.load(str(path)).module()(torch.zeros(2, 39)).shape == (2, 30)
     elif name.endswith(".pt"):
         policy = torch.load(io.BytesIO(data), weights_only=True)
         assert policy["architecture"]["obs_dim"] == 39 and policy["task"] == "relocate"
@@ -111,6 +121,13 @@ def check_file(path) -> None:
         assert read_demos(data, "npz", "door")
     elif name.endswith(".pickle"):
         assert read_demos(data, "dapg", "door")
+    elif name.endswith(".zip"):  # a Minari dataset folder, zipped
+        import minari
+
+        with zipfile.ZipFile(path) as archive:
+            archive.extractall(path.parent / "check-minari")
+        [metadata] = (path.parent / "check-minari").glob("**/data/metadata.json")
+        assert minari.MinariDataset(metadata.parent).total_episodes == 3
     elif name.endswith(".json"):
         assert json.loads(data)["format"] == "dexstudio-demos" and read_demos(data, "json", "door")
     else:
@@ -140,13 +157,19 @@ def test_readme_curl_and_python_examples_work(server, tmp_path):
 
     outputs = []
     for code in blocks("python"):
+        if "onnxruntime" in code:  # the ONNX policy needs no torch either
+            code += "\nimport sys as _sys\nassert 'torch' not in _sys.modules, 'imported torch'\n"
         proc = subprocess.run([sys.executable, "-I", "-c", code + NO_DEXSTUDIO], cwd=tmp_path,
                               capture_output=True, text=True, timeout=120,
                               env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
         assert proc.returncode == 0, f"{code}\n{proc.stderr}"
         outputs.append(proc.stdout)
-    assert "torch.Size([1, 30])" in outputs[1] and "relocate torch.Size([1, 30])" in outputs[2]
-    assert outputs[0].split()[0] == "3"
+    npz, minari_dataset, onnx, exported, script, state_dict = outputs
+    assert npz.split()[0] == "3"
+    assert minari_dataset.split() == ["3", "AdroitHandDoor-v1", "28", "bool"]
+    assert onnx.split("\n")[:2] == ["relocate", "(1, 30)"]  # ONNX in onnxruntime, no torch
+    assert "torch.Size([4, 30])" in exported and "torch.Size([1, 30])" in script
+    assert "relocate torch.Size([1, 30])" in state_dict
 
 
 # ====================================================================== quickstart
