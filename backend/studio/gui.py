@@ -22,7 +22,8 @@ import numpy as np
 from backend.studio.settings import SessionError
 
 if TYPE_CHECKING:
-    from backend.studio.session import StudioSession, Viewer
+    from backend.studio.session import StudioSession
+    from backend.studio.viewers import Viewer
 
 log = logging.getLogger(__name__)
 

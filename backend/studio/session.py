@@ -13,11 +13,10 @@ Input sources: `webcam` and `stream` send keypoint frames over the session's Web
 hand (`TeleopHand`), which go through the same retargeter, so teleoperated demos get the same
 control compensation and PSO as tracked ones.
 
-Modes: `live` (inputs drive the hand), `playback` (a stored demo scrubbed or played in the
-scene, see playback.py) and `watch` (a trained policy acting in this session's own
-simulation). Viewers: every viser client attached to the session gets its own `StudioScene`
-and GUI (`client.scene` / `client.gui`); poses are pushed from the control thread at most
-`scene_rate_hz` times a second (viser sends at most one batch per 1/60 s anyway).
+Its other parts live beside it, each a base class working on the session's state under its
+lock: modes.py (`playback` of a stored demo, `watch` of a trained policy), recording.py
+(record / stop / discard / save), tracking.py (tracking quality, the ghost, calibration) and
+viewers.py (one `StudioScene` and GUI per viser client, scene pushes).
 
 Must not import FastAPI. Thread safety: `_lock` (re-entrant) guards the simulation, the
 retargeter and mode changes; the control thread holds it for one tick at a time.
@@ -31,7 +30,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from typing import Any
 
 import mujoco
@@ -45,8 +44,8 @@ from backend.retarget.retargeter import OnlineRetargeter, StepTimings
 from backend.sim import tasks as task_registry
 from backend.sim.env import Simulation
 from backend.studio.modes import SessionModes
-from backend.studio.recorder import Recorder, RecorderError, RecordingMeta
-from backend.studio.scene import Overlay, StudioScene
+from backend.studio.recorder import Recorder
+from backend.studio.recording import SessionRecording
 from backend.studio.settings import (
     Listener,
     SessionError,
@@ -54,60 +53,12 @@ from backend.studio.settings import (
     SettingsError,
 )
 from backend.studio.teleop import TeleopHand, quat_to_matrix
+from backend.studio.tracking import CALIBRATION_BUFFER, PendingFrame, RateMeter, SessionTracking
+from backend.studio.viewers import SessionViewers, Viewer
 
 log = logging.getLogger(__name__)
 
-# ---------------------------------------------------------------------- viewers
-@dataclass
-class Viewer:
-    """One viser client attached to the session: its scene and GUI."""
-
-    client: Any
-    scene: StudioScene
-    gui: Any = None  # backend.studio.gui.StudioGui, built after the scene
-
-
-@dataclass
-class PendingFrame:
-    frame: K.KeypointFrame
-    seq: int | None
-    received: float  # perf_counter when the socket got it
-
-
-class RateMeter:
-    """Events per second over a sliding window."""
-
-    def __init__(self, window_s: float = 1.0) -> None:
-        self.window_s = window_s
-        self._times: list[float] = []
-
-    def tick(self, now: float) -> None:
-        self._times.append(now)
-        cutoff = now - self.window_s
-        while self._times and self._times[0] < cutoff:
-            self._times.pop(0)
-
-    def rate(self, now: float) -> float:
-        cutoff = now - self.window_s
-        recent = [t for t in self._times if t >= cutoff]
-        return len(recent) / self.window_s
-
-    def rate_now(self) -> float:
-        return self.rate(time.perf_counter())
-
-
-#: Tracked frames kept for a calibration capture (a few seconds at a tracker's rate).
-CALIBRATION_BUFFER = 600
-#: A calibration capture must be this still: median over landmarks of the norm of their
-#: position std over the frames, metres.
-CALIBRATION_STILL_M = 0.025  # tracking noise (~10 mm here) passes, a moving hand does not
-#: A tracked hand whose last frame is older than this is "lost" (its ghost is hidden).
-TRACKING_LOST_S = 0.5
-#: Mean landmark confidence under which tracking is reported as low.
-LOW_CONFIDENCE = 0.5
-
-
-class StudioSession(SessionModes):
+class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionViewers):
     """See the module docstring."""
 
     def __init__(self, session_id: str, settings: SessionSettings, *, store: Any = None,
@@ -374,107 +325,6 @@ class StudioSession(SessionModes):
                 self.teleop.grasp = float(grasp)
             self._teleop_dirty = True
 
-    # recording --------------------------------------------------------------
-    def _recording_meta(self) -> RecordingMeta:
-        s = self.settings
-        assert self.retargeter is not None and self.control is not None
-        return RecordingMeta(
-            task=s.task, demonstrator=s.demonstrator, input_source=s.input_source,
-            control_mode=s.control_mode, pso_enabled=s.pso_enabled,
-            pso_settings=asdict(s.pso_config()) if s.pso_enabled else {},
-            extra={"studio_session": self.id, "seed": s.seed,
-                   "control_rate_hz": s.control_rate_hz,
-                   "retarget": {"control": self.control.to_dict(),
-                                "calibration": self.retargeter.calibration.to_dict(),
-                                "workspace": self.retargeter.workspace.to_dict()}})
-
-    def recording_status(self) -> dict[str, Any]:
-        """The recorder's status and whether its steps meet the task's success rule (what an
-        auto-save loop decides on)."""
-        status = self.recorder.status()
-        return {**status, "success": self.task.config.succeeded(status["goal_steps"])}
-
-    def record_start(self) -> dict[str, Any]:
-        with self._lock:
-            if self.mode != "live":
-                raise SessionError(f"recording needs live mode; the session is in {self.mode}")
-            if self.retargeter is None:
-                raise SessionError(self.live_error or "live input is not available")
-            try:
-                self.recorder.start(self.sim.get_state(), self._recording_meta())
-            except RecorderError as exc:
-                raise SessionError(str(exc)) from exc
-            return self.recording_status()
-
-    def record_stop(self) -> dict[str, Any]:
-        with self._lock:
-            self.recorder.stop()
-            return self.recording_status()
-
-    def record_discard(self) -> dict[str, Any]:
-        with self._lock:
-            dropped = self.recorder.discard()
-            return {**self.recording_status(), "dropped_steps": dropped}
-
-    def record_save(self, *, tags: list[str] | None = None, notes: str = "") -> dict[str, Any]:
-        """Store the episode (atomic); returns {demo_id, steps}."""
-        if self.store is None:
-            raise SessionError("this session has no store to save into")
-        with self._lock:
-            steps = self.recorder.length
-            try:
-                demo_id = self.recorder.save(self.store, tags=tags, notes=notes)
-            except RecorderError as exc:
-                raise SessionError(str(exc)) from exc
-            log.info("session %s saved demo %d (%d steps)", self.id, demo_id, steps)
-            return {"demo_id": demo_id, "steps": steps}
-
-    # ------------------------------------------------------------ viewers
-    def attach_viewer(self, client: Any) -> None:
-        """Build this session's scene and GUI in a viser client (called from viser's pool)."""
-        from backend.studio.gui import StudioGui
-
-        with self._lock:
-            if self.closed:
-                return
-            scene = StudioScene(client, self.settings.task)
-            scene.build(self._display_data())
-            viewer = Viewer(client=client, scene=scene)
-            self._viewers[client.client_id] = viewer
-            viewer.gui = StudioGui(self, viewer)
-            if self.reward_field is not None:
-                scene.set_reward_field(*self.reward_field)
-            self._touch()
-            self._push_scene(force=True)
-        log.info("session %s: viewer %d attached", self.id, client.client_id)
-
-    def detach_viewer(self, client_id: int) -> None:
-        with self._lock:
-            if self._viewers.pop(client_id, None) is not None:
-                log.info("session %s: viewer %d detached", self.id, client_id)
-            self._touch()
-
-    @property
-    def viewer_count(self) -> int:
-        return len(self._viewers)
-
-    def _rebuild_viewer_scene(self, viewer: Viewer) -> None:
-        viewer.scene.remove()
-        viewer.scene = StudioScene(viewer.client, self.settings.task)
-        viewer.scene.build(self._display_data())
-        if viewer.gui is not None:
-            viewer.gui.on_scene_rebuilt()
-
-    def _display_data(self) -> Any:
-        if self.mode == "watch" and self.watch is not None:
-            return self.watch.sim.data
-        return self.sim.data
-
-    def _display_sim(self) -> Simulation:
-        if self.mode == "watch" and self.watch is not None:
-            return self.watch.sim
-        return self.sim
-
     # ------------------------------------------------------------ control loop
     def _run(self) -> None:
         period = 1.0 / self.settings.control_rate_hz
@@ -601,64 +451,6 @@ class StudioSession(SessionModes):
             messages.append(self._state_message(pending, timings, pushed_at))
         return messages
 
-    def _ghost(self, frame: K.KeypointFrame) -> np.ndarray | None:
-        assert self.retargeter is not None
-        kp = frame.keypoints
-        if frame.handedness == "left":
-            kp = K.mirror_to_right(kp)
-        return self.retargeter.workspace.to_world(self.retargeter.calibration.apply(kp))
-
-    def calibrate(self, seconds: float = 2.0) -> dict[str, Any]:
-        """Measure the demonstrator's hand from the tracked frames of the last `seconds` of
-        tracker time (the open hand held still), store the calibration for them and use it
-        from the next frame on. Refused (SessionError, nothing stored) while the hand is not
-        tracked, with too few frames or with a moving hand."""
-        from backend.retarget.calibration import calibrate
-
-        with self._lock:
-            if self.retargeter is None or self.settings.input_source == "teleop":
-                raise SessionError("calibration needs a tracked hand (webcam or keypoint "
-                                   "stream input), not teleoperation")
-            if self.recorder.state == "recording":
-                raise SessionError("stop the recording before calibrating")
-            recent = list(self._recent_frames) if self.tracking() in ("ok", "low_confidence") \
-                else []
-            since = recent[-1][0] - seconds if recent else 0.0
-            capture = [kp for t, kp in recent if t >= since]
-            if len(capture) < 10:
-                raise SessionError(f"only {len(capture)} tracked frame(s) in the last "
-                                   f"{seconds:g} s: hold your open hand in view, then calibrate")
-            frames = np.asarray(capture)
-            spread = float(np.median(np.linalg.norm(frames.std(axis=0), axis=1)))
-            if spread > CALIBRATION_STILL_M:
-                raise SessionError(f"the hand moved during the capture ({spread * 1e3:.0f} mm "
-                                   f"landmark spread, at most {CALIBRATION_STILL_M * 1e3:.0f} "
-                                   "mm): hold it open and still, then calibrate again")
-            try:
-                calibration = calibrate(frames, self.retargeter.hand.rest)
-            except (K.KeypointError, ValueError) as exc:
-                raise SessionError(f"calibration failed: {exc}") from exc
-            if self.store is not None:
-                self.store.demonstrators.set_calibration(self.settings.demonstrator,
-                                                         calibration.to_dict())
-            self.retargeter.calibration = calibration
-            log.info("session %s calibrated %r from %d frames: scale %.3f", self.id,
-                     self.settings.demonstrator, len(capture), calibration.scale)
-            return {"demonstrator": self.settings.demonstrator, "spread_mm": round(spread * 1e3, 2),
-                    "stored": self.store is not None, **calibration.to_dict()}
-
-    def tracking(self, now: float | None = None) -> str:
-        """`none` (no tracker frame yet), `lost` (none for TRACKING_LOST_S), `low_confidence`,
-        `ok`, or `teleop`."""
-        if self.settings.input_source == "teleop":
-            return "teleop"
-        if self.last_frame_at is None:
-            return "none"
-        now = time.perf_counter() if now is None else now
-        if now - self.last_frame_at > TRACKING_LOST_S:
-            return "lost"
-        return "low_confidence" if self.ghost_confidence < LOW_CONFIDENCE else "ok"
-
     def _state_message(self, pending: PendingFrame, timings: StepTimings,
                        pushed_at: float | None) -> dict[str, Any]:
         sim = self.sim
@@ -682,44 +474,6 @@ class StudioSession(SessionModes):
             "tracking_error_mm": (None if self.tracking_error_m is None
                                   else round(self.tracking_error_m * 1e3, 1)),
         }
-
-    def _overlay(self) -> Overlay:
-        sim = self._display_sim()
-        target = None
-        if hasattr(self.task, "target_position"):
-            target = self.task.target_position(sim.model, sim.data)
-        if self.mode == "live":
-            tracking = self.tracking()
-            return Overlay(target=target, goal=self.goal, success=self.success,
-                           pso_active=self.last_timings.pso_active,
-                           palm=self.task.palm_position(sim.data),
-                           ghost=None if tracking == "lost" else self.ghost,
-                           ghost_low_confidence=tracking == "low_confidence")
-        goal, success = False, False
-        source = self.playback if self.mode == "playback" else self.watch
-        if source is not None:
-            goal, success = source.goal, source.success
-        return Overlay(target=target, goal=goal, success=success,
-                       palm=self.task.palm_position(sim.data))
-
-    def _push_scene(self, force: bool = False) -> float | None:
-        """Send the current poses to every viewer (at most `scene_rate_hz` unless forced);
-        returns the perf_counter time of the push, None if nothing was pushed."""
-        if not self._viewers:
-            return None
-        now = time.perf_counter()
-        if not force and now - self._last_push < 1.0 / self.settings.scene_rate_hz:
-            return None
-        self._last_push = now
-        data = self._display_data()
-        overlay = self._overlay()
-        for viewer in list(self._viewers.values()):
-            try:
-                viewer.scene.update(data, overlay)
-            except Exception:  # a viewer that went away mid-update; it is detached by viser
-                log.exception("session %s: scene update of viewer %d failed", self.id,
-                              viewer.client.client_id)
-        return now
 
     # ------------------------------------------------------------ status
     @property
