@@ -47,7 +47,7 @@ from backend.retarget.retargeter import (  # noqa: E402
 )
 from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator  # noqa: E402
 from backend.sim.env import Simulation  # noqa: E402
-from backend.sim.sampler import episode_streams  # noqa: E402
+from backend.sim.rollout import initial_state  # noqa: E402
 from backend.sim.tasks import load  # noqa: E402
 
 
@@ -91,8 +91,7 @@ def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_ena
             rt.pso.refine = counted
         try:
             for episode in range(d, episodes, demonstrators):
-                layout, _ = episode_streams(seed, episode)
-                state = task.sample_initial_state(layout)
+                state = initial_state(task, seed, episode)
                 frames = demo.episode(state, steps=task.config.horizon,
                                       seed=seed * 100_003 + episode)
                 _, stats = run_episode(rt, frames, state, on_step=on_step)

@@ -110,3 +110,49 @@ def test_cli_rejects_a_batch_below_one(tmp_path):
     proc = dexstudio("eval", "missing.pt", "--task", "door", "--envs", "0",
                      db=tmp_path / "x.sqlite", check=False)
     assert proc.returncode == 2 and "argument --envs: must be >= 1, got 0" in proc.stderr
+
+
+def test_every_step_loop_starts_episode_k_of_seed_s_from_the_same_state():
+    """One seeding scheme (backend.sim.rollout): the serial and threaded samplers, the
+    studio's Reset and its policy watch all start episode k of seed s from one state."""
+    from backend.sim.replay import replay
+    from backend.sim.rollout import initial_state
+    from backend.studio.playback import PolicyWatch
+    from backend.studio.session import StudioSession
+    from backend.studio.settings import SessionSettings
+
+    task = load("relocate")
+
+    def same(a, b) -> bool:
+        return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+    policy = LinearPolicy(task.obs_dim, task.act_dim)
+    serial = SerialSampler(task).sample(policy, 2, seed=11, horizon=3)
+    with ThreadedSampler(task, n_envs=2, n_threads=2) as sampler:
+        threaded = sampler.sample(policy, 2, seed=11, horizon=3)
+    for k in (0, 1):
+        assert same(serial[k].init_state, initial_state(task, 11, k))
+        assert same(threaded[k].init_state, initial_state(task, 11, k))
+        np.testing.assert_array_equal(serial[k].observations, threaded[k].observations)
+        # replaying the recorded actions gives the recorded episode back
+        np.testing.assert_array_equal(replay(task, serial[k]).observations, serial[k].observations)
+    watch = PolicyWatch(task, lambda obs: np.zeros(task.act_dim), run_id=1, which="final",
+                        seed=11)
+    assert same(watch.episode.init_state, initial_state(task, 11, 0))
+    for _ in range(task.config.horizon):
+        watch.step()
+    assert watch.episodes == 1 and same(watch.episode.init_state, initial_state(task, 11, 1))
+    session = StudioSession("seeding", SessionSettings(input_source="teleop", seed=11))
+    try:
+        np.testing.assert_array_equal(session.sim.observe(),
+                                      task.observe(*_reset_to(task, initial_state(task, 11))))
+    finally:
+        session.close()
+
+
+def _reset_to(task, state):
+    from backend.sim.env import Simulation
+
+    sim = Simulation(task)
+    sim.reset(state)
+    return sim.model, sim.data

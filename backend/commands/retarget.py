@@ -136,7 +136,7 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
     from backend.retarget.sources import write_jsonl
     from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator
     from backend.sim.env import Simulation
-    from backend.sim.sampler import episode_streams
+    from backend.sim.rollout import initial_state
     from backend.store import DemoMeta
 
     if args.episodes < 1:
@@ -179,8 +179,7 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
     bar = progress_bar(args.episodes, f"demonstrate {task.name}", "episode")
     try:
         for episode in range(args.episodes):
-            layout_rng, _ = episode_streams(args.seed, episode)
-            state = task.sample_initial_state(layout_rng)
+            state = initial_state(task, args.seed, episode)
             frames = demonstrator.episode(state, steps=steps, seed=args.seed * 100_003 + episode)
             if args.keypoints_out is not None:
                 write_jsonl(args.keypoints_out / f"{task.name}-{name}-{episode}.jsonl", frames,
@@ -226,7 +225,7 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     from backend.retarget.pso import PSOConfig
     from backend.retarget.retargeter import RetargetConfig, retarget_frames
     from backend.retarget.sources import RecordingSource
-    from backend.sim.sampler import episode_streams
+    from backend.sim.rollout import initial_state
     from backend.sim.tasks import StateError
     from backend.store import DemoMeta
 
@@ -240,8 +239,7 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     if recording.init_state is not None:
         state = recording.init_state
     else:
-        layout_rng, _ = episode_streams(args.seed, 0)
-        state = task.sample_initial_state(layout_rng)
+        state = initial_state(task, args.seed)
         log.info("%s carries no init_state; scene sampled with seed %d", args.file, args.seed)
     store = _open_store(args)
     stored = store.demonstrators.get_calibration(args.demonstrator)

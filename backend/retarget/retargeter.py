@@ -53,6 +53,7 @@ from backend.retarget.control import ControlMode, make_control
 from backend.retarget.ik import IK_TARGETS, FingerIK, HandKinematics, IKConfig, IKError
 from backend.retarget.pso import GraspPSO, PSOConfig
 from backend.sim.env import Simulation
+from backend.sim.rollout import Rollout
 from backend.sim.tasks import Task
 
 log = logging.getLogger(__name__)
@@ -432,9 +433,9 @@ def run_episode(retargeter: OnlineRetargeter, frames: Iterable[K.KeypointFrame |
     (step_ms: retargeting + simulation), with the simulation in its new state.
     """
     sim, task, control = retargeter.sim, retargeter.task, retargeter.control
-    sim.reset(init_state)
+    episode = Rollout(sim, init_state, observe=control.observe, apply=control.apply)
     retargeter.reset()
-    obs, actions, rewards, goals, qpos, qvel, kps, pso_flags = [], [], [], [], [], [], [], []
+    kps, pso_flags = [], []
     step_ms, pso_ms, rejected = [], [], 0
     last_kp = None
     for frame in frames:
@@ -453,16 +454,9 @@ def run_episode(retargeter: OnlineRetargeter, frames: Iterable[K.KeypointFrame |
             action, timings = retargeter.step(None)
         if last_kp is None:
             continue  # nothing tracked yet: no step to record
-        obs.append(control.observe(sim))
-        qpos.append(sim.data.qpos.copy())
-        qvel.append(sim.data.qvel.copy())
         t_sim = time.perf_counter()
-        control.apply(sim, action)
+        episode.step(action)
         sim_ms = (time.perf_counter() - t_sim) * 1e3
-        reward, goal = task.reward(sim.model, sim.data)
-        actions.append(action)
-        rewards.append(reward)
-        goals.append(goal)
         kps.append(last_kp)
         pso_flags.append(timings.pso_active)
         step_ms.append(timings.total_ms + sim_ms)
@@ -470,13 +464,9 @@ def run_episode(retargeter: OnlineRetargeter, frames: Iterable[K.KeypointFrame |
             pso_ms.append(timings.total_ms + sim_ms)
         if on_step is not None:
             on_step(timings, timings.total_ms + sim_ms)
-    if not actions:
+    if not episode.t:
         raise K.KeypointError("the recording has no valid frame")
-    traj = Trajectory(task=task.name, observations=np.array(obs), actions=np.array(actions),
-                      rewards=np.array(rewards), goal_achieved=np.array(goals),
-                      qpos=np.array(qpos), qvel=np.array(qvel), keypoints=np.array(kps),
-                      pso_active=np.array(pso_flags), init_state=dict(init_state),
-                      final_observation=control.observe(sim))
+    traj = episode.trajectory(keypoints=np.array(kps), pso_active=np.array(pso_flags))
     mean_ms = float(np.mean(step_ms))
     stats = EpisodeStats(steps=traj.length, success=task.episode_success(traj.goal_achieved),
                          score=traj.score, pso_steps=int(np.sum(pso_flags)),

@@ -29,7 +29,11 @@ import numpy as np
 from backend.core.trajectory import Trajectory
 from backend.sim.constants import ENVS_PER_THREAD
 from backend.sim.env import Simulation
+from backend.sim.rollout import Rollout, episode_streams
 from backend.sim.tasks import Task
+
+__all__ = ["BatchPolicy", "Sampler", "SerialSampler", "ThreadedSampler",
+           "batch_envs", "episode_streams", "make_sampler"]
 
 # ENVS_PER_THREAD (backend.sim.constants, so the CLI can name it without importing MuJoCo):
 # simulations each stepper thread (or sampler process) steps in lockstep by default. Fewer
@@ -64,12 +68,6 @@ def _actions(policy: BatchPolicy, observations: np.ndarray, noise: np.ndarray | 
                          f"{observations.shape[0]} observations; expected "
                          f"{(observations.shape[0], act_dim)}")
     return actions
-
-
-def episode_streams(seed: int, episode: int) -> tuple[np.random.Generator, np.random.Generator]:
-    """The (layout, noise) generators of episode `episode` of a call seeded `seed`."""
-    layout, noise = np.random.SeedSequence([int(seed), int(episode)]).spawn(2)
-    return np.random.default_rng(layout), np.random.default_rng(noise)
 
 
 @dataclass
@@ -114,15 +112,23 @@ class Sampler(ABC):
         self.close()
 
     # ---------------------------------------------------------------- shared
-    def _new_episode(self, i: int, seed: int, deterministic: bool,
-                     initial_states: Sequence[dict[str, Any]] | None, horizon: int,
-                     record_state: bool, first_episode: int = 0) -> _Episode:
+    def _episode_start(self, i: int, seed: int, deterministic: bool,
+                       initial_states: Sequence[dict[str, Any]] | None, horizon: int,
+                       first_episode: int = 0) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
+        """(initial state, action noise or None) of episode i: the seeding scheme."""
         layout_rng, noise_rng = episode_streams(seed, first_episode + i)
         if initial_states is not None:
             init = self.task.check_state(initial_states[i])
         else:
             init = self.task.sample_initial_state(layout_rng)
         noise = None if deterministic else noise_rng.standard_normal((horizon, self.task.act_dim))
+        return init, noise
+
+    def _new_episode(self, i: int, seed: int, deterministic: bool,
+                     initial_states: Sequence[dict[str, Any]] | None, horizon: int,
+                     record_state: bool, first_episode: int = 0) -> _Episode:
+        init, noise = self._episode_start(i, seed, deterministic, initial_states, horizon,
+                                          first_episode)
         nq, nv = self.task.model.nq, self.task.model.nv
         return _Episode(
             index=first_episode + i, init_state=init, noise=noise,
@@ -157,23 +163,15 @@ class SerialSampler(Sampler):
         self._check(n_episodes, initial_states)
         horizon = horizon or self.task.config.horizon
         out = []
-        task, sim = self.task, self.sim
         for i in range(n_episodes):
-            ep = self._new_episode(i, seed, deterministic, initial_states, horizon, record_state,
-                                   first_episode)
-            obs = sim.reset(ep.init_state)
+            init, noise = self._episode_start(i, seed, deterministic, initial_states, horizon,
+                                              first_episode)
+            episode = Rollout(self.sim, init, record_state=record_state)
             for t in range(horizon):
-                noise = None if ep.noise is None else ep.noise[t:t + 1]
-                action = _actions(policy, obs[None], noise, task.act_dim)[0]
-                ep.observations[t] = obs
-                ep.actions[t] = action
-                if record_state:
-                    ep.qpos[t] = sim.data.qpos
-                    ep.qvel[t] = sim.data.qvel
-                sim.apply(action)
-                ep.rewards[t], ep.goals[t] = task.reward(sim.model, sim.data)
-                obs = task.observe(sim.model, sim.data)
-            out.append(self._finish(ep, obs))
+                step_noise = None if noise is None else noise[t:t + 1]
+                episode.step(_actions(policy, episode.observation[None], step_noise,
+                                      self.task.act_dim)[0])
+            out.append(episode.trajectory())
         return out
 
 

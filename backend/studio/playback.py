@@ -26,6 +26,7 @@ import numpy as np
 
 from backend.core.trajectory import Trajectory
 from backend.sim.env import Simulation
+from backend.sim.rollout import Rollout, initial_state
 from backend.sim.tasks import Task
 
 log = logging.getLogger(__name__)
@@ -113,23 +114,29 @@ class PolicyWatch:
         self._reset()
 
     def _reset(self) -> None:
-        rng = np.random.default_rng(self.seed + self.episodes)
-        self.sim.reset(self.task.sample_initial_state(rng))
-        self.t = 0
-        self.goal = False
-        self.goal_steps = 0
+        # Episode k of the watch is episode k of its seed, as in the samplers.
+        self.episode = Rollout(self.sim, initial_state(self.task, self.seed, self.episodes),
+                               record=False)
+
+    @property
+    def t(self) -> int:
+        return self.episode.t
+
+    @property
+    def goal(self) -> bool:
+        return self.episode.goal
+
+    @property
+    def goal_steps(self) -> int:
+        return self.episode.goal_steps
 
     def step(self) -> None:
-        obs = self.sim.observe()
-        action = np.asarray(self.policy(obs), dtype=np.float64).reshape(-1)
+        action = np.asarray(self.policy(self.episode.observation), dtype=np.float64).reshape(-1)
         if action.shape != (self.task.act_dim,) or not np.all(np.isfinite(action)):
             raise PlaybackError(f"policy of run {self.run_id} returned a bad action "
                                 f"(shape {action.shape}, task needs ({self.task.act_dim},))")
-        _, _, goal = self.sim.step(action)
-        self.t += 1
-        self.goal = bool(goal)
-        self.goal_steps += int(goal)
-        if self.t >= self.task.config.horizon:
+        self.episode.step(action)
+        if self.episode.t >= self.task.config.horizon:
             self.successes += int(self.success)
             self.episodes += 1
             self._reset()

@@ -43,6 +43,7 @@ from backend.retarget.ik import LANDMARK_FRAMES, TIP_LANDMARKS
 from backend.retarget.retargeter import OnlineRetargeter, StepTimings
 from backend.sim import tasks as task_registry
 from backend.sim.env import Simulation
+from backend.sim.rollout import initial_state
 from backend.studio.modes import SessionModes
 from backend.studio.recorder import Recorder
 from backend.studio.recording import SessionRecording
@@ -229,7 +230,7 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
             if not 0 <= int(seed) < 2**63:
                 raise SettingsError(f"seed must be a non-negative integer, got {seed}")
             self.settings = replace(self.settings, seed=int(seed))
-            state = self.task.sample_initial_state(np.random.default_rng(int(seed)))
+            state = initial_state(self.task, int(seed))  # the scene seed N names everywhere
             self.sim.reset(state)
             if self.retargeter is not None:
                 self.retargeter.reset()
