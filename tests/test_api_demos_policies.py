@@ -26,7 +26,6 @@ from backend.core.config import Settings
 from backend.store import Store
 from backend.store.formats import read_demos, safe_loads
 from backend.store.transfer import import_demos
-from tests.conftest import DOOR_DEMOS, require_shared
 
 ARRAYS = ("observations", "actions", "rewards", "goal_achieved")
 
@@ -34,15 +33,13 @@ ARRAYS = ("observations", "actions", "rewards", "goal_achieved")
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
     """(client, tokens, store, run_id) on a database with door demos and one finished BC run."""
+    from tests.helpers.data import door_database, role_tokens
     from tests.helpers.runs import finished_bc_run
 
     db = tmp_path_factory.mktemp("api") / "api.sqlite"
     settings = Settings(db=db, auth=True, workers=0)
-    store = Store.open(db)
-    import_demos(store, require_shared(DOOR_DEMOS).read_bytes(), "dapg", "door",
-                 demonstrator="dapg-human", tags=["dapg"])
-    tokens = {role: store.tokens.create(f"t-{role}", role)[0]
-              for role in ("demonstrator", "researcher", "admin")}
+    store = door_database(db, demonstrator="dapg-human", tags=("dapg",))
+    tokens = role_tokens(store)
     run_id = finished_bc_run(store, settings, demos="ids:1,2,3", epochs=2)
     with TestClient(create_app(settings)) as client:
         yield client, tokens, store, run_id
@@ -393,7 +390,7 @@ def test_policy_downloads_load_with_plain_torch(env, tmp_path):
     path = tmp_path / "policy.ts.pt"
     path.write_bytes(script.content)
     module = torch.jit.load(str(path))
-    obs = torch.as_tensor(store.demos.load(1).observations[:5], dtype=torch.float32)
+    obs = torch.tensor(store.demos.load(1).observations[:5], dtype=torch.float32)
     expected = policy_from_dict(data)(obs.double()).float()
     torch.testing.assert_close(module(obs), expected, rtol=1e-5, atol=1e-5)
     assert module(torch.zeros(1, 39)).shape == (1, 28)

@@ -193,3 +193,22 @@ def test_export_cache_never_serves_stale_files(store):
     (second,) = store.demos.add_many([(make_traj(seed=2), DemoMeta(task="relocate", tags=["b"]))])
     again = read_demos(export_demos(store, [second], "npz"), "npz", "relocate")[0].trajectory
     np.testing.assert_array_equal(again.observations, store.demos.load(second).observations)
+
+
+def test_a_trajectory_cannot_be_changed_after_validation():
+    from dataclasses import FrozenInstanceError
+
+    from backend.core.trajectory import Trajectory, TrajectoryError
+
+    traj = Trajectory(task="relocate", observations=np.zeros((3, 2)), actions=np.zeros((3, 1)),
+                      rewards=np.zeros(3), init_state={"qpos": np.zeros(4)})
+    with pytest.raises(ValueError, match="read-only"):
+        traj.actions[0, 0] = 1.0
+    with pytest.raises(ValueError, match="read-only"):
+        traj.init_state["qpos"][0] = 1.0
+    with pytest.raises(FrozenInstanceError):
+        traj.actions = np.ones((3, 1))
+    changed = traj.with_arrays(rewards=np.ones(3))
+    assert changed.score == 3.0 and traj.score == 0.0
+    with pytest.raises(TrajectoryError, match="rewards has 2 rows"):
+        traj.with_arrays(rewards=np.ones(2))

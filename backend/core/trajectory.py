@@ -1,12 +1,16 @@
 """The one container of arrays for an episode: sampler output, stored demonstration, import/export unit.
 
 A `Trajectory` is what the sampler produces, what the store saves, what the DAPG/NPZ/JSON
-importers build and what the learners consume. Arrays are numpy, time-major. This module must
-not import torch, MuJoCo, FastAPI or the store.
+importers build and what the learners consume. Arrays are numpy, time-major. Once built (and
+validated) a trajectory is immutable: its fields cannot be reassigned and its arrays are
+read-only, so no consumer can change a demo another one is reading; `with_arrays` makes a
+changed copy (validated again). This module must not import torch, MuJoCo, FastAPI or the
+store.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -22,7 +26,7 @@ class TrajectoryError(ValueError):
     """A trajectory's arrays are inconsistent (shape, length, non-finite values)."""
 
 
-@dataclass
+@dataclass(frozen=True)
 class Trajectory:
     """One episode of a task, time-major.
 
@@ -44,21 +48,28 @@ class Trajectory:
     final_observation: np.ndarray | None = None  # (obs_dim,)
 
     def __post_init__(self) -> None:
-        self.observations = np.asarray(self.observations, dtype=np.float64)
-        self.actions = np.asarray(self.actions, dtype=np.float64)
-        self.rewards = np.asarray(self.rewards, dtype=np.float64).reshape(-1)
+        def put(name: str, value: Any) -> None:
+            object.__setattr__(self, name, value)  # frozen: only here, before validation
+
+        put("observations", np.asarray(self.observations, dtype=np.float64))
+        put("actions", np.asarray(self.actions, dtype=np.float64))
+        put("rewards", np.asarray(self.rewards, dtype=np.float64).reshape(-1))
         if self.goal_achieved is not None:
-            self.goal_achieved = np.asarray(self.goal_achieved, dtype=bool).reshape(-1)
+            put("goal_achieved", np.asarray(self.goal_achieved, dtype=bool).reshape(-1))
         if self.pso_active is not None:
-            self.pso_active = np.asarray(self.pso_active, dtype=bool).reshape(-1)
-        for name in ("qpos", "qvel", "keypoints"):
+            put("pso_active", np.asarray(self.pso_active, dtype=bool).reshape(-1))
+        for name in ("qpos", "qvel", "keypoints", "final_observation"):
             value = getattr(self, name)
             if value is not None:
-                setattr(self, name, np.asarray(value, dtype=np.float64))
-        if self.final_observation is not None:
-            self.final_observation = np.asarray(self.final_observation, dtype=np.float64)
-        self.init_state = {k: np.asarray(v, dtype=np.float64) for k, v in self.init_state.items()}
+                put(name, np.asarray(value, dtype=np.float64))
+        put("init_state", {k: np.asarray(v, dtype=np.float64) for k, v in self.init_state.items()})
         self.validate()
+        for value in (*self.arrays().values(), *self.init_state.values()):
+            value.flags.writeable = False
+
+    def with_arrays(self, **changes: Any) -> Trajectory:
+        """A copy with some fields replaced (validated like a new trajectory)."""
+        return dataclasses.replace(self, **changes)
 
     # ------------------------------------------------------------------ checks
     def validate(self) -> None:

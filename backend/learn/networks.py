@@ -177,7 +177,8 @@ class GaussianMLPPolicy(nn.Module):
     def mean_action(self, observations: np.ndarray) -> np.ndarray:
         """Numpy convenience: mean actions (N, act_dim) of observations (N, obs_dim)."""
         with torch.no_grad():
-            return self(torch.as_tensor(np.asarray(observations, dtype=np.float64))).numpy()
+            # A copy: trajectories' arrays are read-only, which torch warns about on sharing.
+            return self(torch.as_tensor(np.array(observations, dtype=np.float64))).numpy()
 
 
 def policy_from_architecture(arch: dict) -> GaussianMLPPolicy:

@@ -74,7 +74,7 @@ def _store_parsed(store: Store, parsed: Sequence[ParsedDemo], spec: Any, *, keep
     for i, demo in enumerate(parsed):
         traj = demo.trajectory
         if traj.goal_achieved is None:
-            traj.goal_achieved = spec.goals_from_observations(traj.observations)
+            traj = traj.with_arrays(goal_achieved=spec.goals_from_observations(traj.observations))
         if traj.init_state:
             try:
                 spec.check_state(traj.init_state)
