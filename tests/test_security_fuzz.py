@@ -28,9 +28,6 @@ import threading
 import pytest
 
 from backend.core.config import Settings
-from backend.store import Store
-from backend.store.transfer import import_demos
-from tests.conftest import DOOR_DEMOS, require_shared
 from tests.helpers.server import Server
 
 FUZZ_TOKEN_ID = 999_999_937
@@ -54,22 +51,16 @@ def _keep_alive(url: str, stop: threading.Event) -> None:
 
 @pytest.mark.slow
 def test_schemathesis_finds_no_server_errors(tmp_path):
-    from backend.api.routes.runs import build_specs
-    from backend.api.schemas import RunCreate
-    from workers.worker import Worker
+    from tests.helpers.data import door_database
+    from tests.helpers.runs import finished_bc_run
 
     db = tmp_path / "fuzz.sqlite"
-    store = Store.open(db)
-    demo_ids = import_demos(store, require_shared(DOOR_DEMOS).read_bytes(), "dapg", "door")
+    store = door_database(db)
+    demo_ids = [r.id for r in store.demos.list()]
     token, record = store.tokens.create("fuzzer", "admin")
     with store.database.write() as handle:
         handle.conn.execute("UPDATE tokens SET id = ? WHERE id = ?", [FUZZ_TOKEN_ID, record.id])
-    body = RunCreate(preset="BC", task="door", config={"epochs": 1, "eval_episodes": 1},
-                     demos="ids:1,2")
-    (run_id,) = store.runs.create_many(build_specs(body, store, owner="fuzzer"))
-    worker = Worker(Settings(db=db, workers=0))
-    assert worker.run_once() == "succeeded"
-    worker.store.close()
+    run_id = finished_bc_run(store, Settings(db=db, workers=0), demos="ids:1,2", owner="fuzzer")
     store.close()
 
     server = Server(db).wait_ready()

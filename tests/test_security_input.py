@@ -29,8 +29,8 @@ from fastapi.testclient import TestClient
 from backend.api.app import create_app
 from backend.core.config import Settings, frontend_dir
 from backend.store import Store
-from backend.store.transfer import import_demos
-from tests.conftest import DOOR_DEMOS, require_shared
+from tests.helpers.data import door_database, role_tokens
+from tests.helpers.runs import finished_bc_run
 from tests.helpers.server import Server, dexstudio
 
 
@@ -42,12 +42,8 @@ def bearer(token: str) -> dict[str, str]:
 def app_env(tmp_path_factory):
     """(client, store, tokens) of an in-process app on a database with three door demos."""
     db = tmp_path_factory.mktemp("input") / "input.sqlite"
-    store = Store.open(db)
-    import_demos(store, require_shared(DOOR_DEMOS).read_bytes(), "dapg", "door")
-    for demo_id in range(4, store.demos.count() + 1):
-        store.demos.delete(demo_id)
-    tokens = {role: store.tokens.create(f"t-{role}", role)[0]
-              for role in ("demonstrator", "researcher", "admin")}
+    store = door_database(db, keep=3)
+    tokens = role_tokens(store)
     settings = Settings(db=db, auth=True, workers=0, max_queued_runs_per_token=3)
     with TestClient(create_app(settings)) as client:
         yield client, store, tokens
@@ -163,21 +159,11 @@ def test_malicious_policy_and_demo_files_are_refused_by_the_cli(tmp_path):
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     """A real server (upload limit 1 MB) with one door demo and a finished BC run's policy."""
-    from backend.api.routes.runs import build_specs
-    from backend.api.schemas import RunCreate
-    from workers.worker import Worker
-
     folder = tmp_path_factory.mktemp("live")
     db = folder / "live.sqlite"
-    store = Store.open(db)
-    import_demos(store, require_shared(DOOR_DEMOS).read_bytes(), "dapg", "door")
+    store = door_database(db)
     token = store.tokens.create("admin", "admin")[0]
-    body = RunCreate(preset="BC", task="door", config={"epochs": 1, "eval_episodes": 1},
-                     demos="ids:1")
-    store.runs.create_many(build_specs(body, store, owner="admin"))
-    worker = Worker(Settings(db=db, workers=0))
-    assert worker.run_once() == "succeeded"
-    worker.store.close()
+    finished_bc_run(store, Settings(db=db, workers=0), demos="ids:1", owner="admin")
     server = Server(db, extra_env={"DEXSTUDIO_MAX_UPLOAD_MB": "1"}).wait_ready()
     try:
         yield server, token, store, folder

@@ -28,9 +28,6 @@ from starlette.websockets import WebSocketDisconnect
 
 from backend.api.app import create_app
 from backend.core.config import Settings
-from backend.store import Store
-from backend.store.transfer import import_demos
-from tests.conftest import DOOR_DEMOS, require_shared
 from tests.helpers.server import dexstudio
 
 ROLES = ("demonstrator", "researcher", "admin")
@@ -165,15 +162,14 @@ def app_routes(app: Any) -> set[tuple[str, str]]:
 def env(tmp_path_factory):
     """A database with the door demos, one finished BC run, a token per role (and a revoked
     one), a studio session per role, and the app on it."""
+    from tests.helpers.data import door_database, role_tokens
     from tests.helpers.runs import finished_bc_run
 
     db = tmp_path_factory.mktemp("roles") / "roles.sqlite"
     # Sessions live until the module ends: no test may lose one to the idle reaper on a slow day.
     settings = Settings(db=db, auth=True, workers=0, studio_idle_timeout_s=86_400)
-    store = Store.open(db)
-    import_demos(store, require_shared(DOOR_DEMOS).read_bytes(), "dapg", "door",
-                 demonstrator="dapg-human")
-    tokens = {role: store.tokens.create(f"t-{role}", role)[0] for role in ROLES}
+    store = door_database(db, demonstrator="dapg-human")
+    tokens = role_tokens(store, ROLES)
     revoked, record = store.tokens.create("t-revoked", "admin")
     store.tokens.revoke(record.id)
     run_id = finished_bc_run(store, settings, demos="ids:1,2", epochs=1)

@@ -26,31 +26,9 @@
   window.dexStudio = state; // for tests and the curious
 
   // ------------------------------------------------------------------ REST
-  function csrf() {
-    const m = document.cookie.match(/(?:^|; )dex_csrf=([^;]*)/);
-    return m ? decodeURIComponent(m[1]) : "";
-  }
-
-  async function api(method, path, body) {
-    const headers = { "Content-Type": "application/json" };
-    if (method !== "GET") headers["X-CSRF-Token"] = csrf();
-    const res = await fetch(path, {
-      method, headers, credentials: "same-origin",
-      body: body === undefined ? undefined : JSON.stringify(body),
-    });
-    if (res.status === 401) {
-      location.href = "/login?next=" + encodeURIComponent(location.pathname + location.search);
-      throw new Error("not logged in");
-    }
-    const text = await res.text();
-    const data = text ? JSON.parse(text) : null;
-    if (!res.ok) {
-      const detail = data && data.detail;
-      const msg = Array.isArray(detail) ? detail.map((d) => d.msg).join("; ") : detail;
-      throw new Error(msg || res.statusText);
-    }
-    return data;
-  }
+  // The dashboard's client (/static/api.js): CSRF header on changes, the login page on a
+  // 401, and errors that name the offending field.
+  const api = (method, path, body) => Dex.api(path, { method, json: body });
 
   const sessionPath = (suffix = "") => `/api/studio/sessions/${state.session.id}${suffix}`;
 
