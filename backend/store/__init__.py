@@ -1,4 +1,4 @@
-"""The SQLite store: demonstrations, demonstrators, runs and tokens behind one `Store` object.
+"""The SQLite store: demonstrations, demonstrators, runs, experiments and tokens behind one `Store` object.
 
 `Store.open(path)` creates or migrates the database. Repositories share the per-thread
 connections of one `Database`; every write is a BEGIN IMMEDIATE transaction (see db.py).
@@ -17,12 +17,14 @@ from backend.store.demos import (
     DemoRepository,
     DemoValidationError,
 )
+from backend.store.experiments import ExperimentRecord, ExperimentRepository, PlannedRun
 from backend.store.runs import LeaseLost, RunRecord, RunRepository, RunSpec, RunStateError
 from backend.store.schema import MIGRATIONS
 from backend.store.tokens import TokenRepository
 
-__all__ = ["DemoMeta", "DemoRecord", "DemoValidationError", "LeaseLost", "NotFound", "RunRecord",
-           "RunSpec", "RunStateError", "Store", "StoreError"]
+__all__ = ["DemoMeta", "DemoRecord", "DemoValidationError", "ExperimentRecord", "LeaseLost",
+           "NotFound", "PlannedRun", "RunRecord", "RunSpec", "RunStateError", "Store",
+           "StoreError"]
 
 
 class Store:
@@ -34,6 +36,7 @@ class Store:
         self.demonstrators = DemonstratorRepository(database)
         self.runs = RunRepository(database)
         self.tokens = TokenRepository(database)
+        self.experiments = ExperimentRepository(database)
 
     @classmethod
     def open(cls, path: str | Path, *, busy_timeout_s: float = BUSY_TIMEOUT_S) -> Store:

@@ -10,6 +10,9 @@ Queue protocol (every step one BEGIN IMMEDIATE transaction):
   so two workers never both record one run.
 - Cancellation is a flag the worker reads at each heartbeat/metric write (within one
   iteration); a queued run is cancelled at once.
+- A fixed-reward run (`reward_of` = {"run_id": source, ...}) is not claimed while its source
+  run is queued or running: an experiment queues the training run and the run that trains on
+  its frozen reward together, and the second starts once the first has finished.
 - A run recorded from a researcher's own script (`create_recorded`, backend "external") is
   created running, held by its client id exactly as a worker holds a claimed run, and never
   claimed by a worker; if its client stops renewing the lease, the next claim marks it failed.
@@ -65,6 +68,11 @@ class RunSpec:
     backend: str = "any"  # any | local | ray | external
     tags: list[str] = field(default_factory=list)
     notes: str = ""
+    experiment_id: int | None = None
+    variant: str = ""
+    #: fixed-reward runs: {"run_id": the AIRL/GAIL run, "iteration": its checkpoint or None
+    #: for the last}; completed by the worker with what it resolved (see `set_reward_of`).
+    reward_of: dict[str, Any] | None = None
 
 
 def check_notes(notes: str) -> str:
@@ -106,12 +114,17 @@ class RunRecord:
     updated_at: str | None
     tags: list[str] = field(default_factory=list)
     notes: str = ""
+    experiment_id: int | None = None
+    variant: str = ""
+    reward_of: dict[str, Any] | None = None
 
     @classmethod
     def from_row(cls, row: dict[str, Any]) -> RunRecord:
         values = dict(row)
         for key in ("config", "task_overrides"):
             values[key] = json.loads(values[key] or "{}")
+        values["reward_of"] = json.loads(values["reward_of"]) if values.get("reward_of") else None
+        values["variant"] = values.get("variant") or ""
         values["demo_ids"] = json.loads(values["demo_ids"] or "[]")
         values["tags"] = json.loads(values.get("tags") or "[]")
         values["notes"] = values.get("notes") or ""
@@ -164,6 +177,8 @@ class RunRepository:
             "cancel_requested": 0, "iterations": int(spec.iterations), "iteration": -1,
             "checkpoint_iteration": -1, "created_at": now, "updated_at": now,
             "tags": json.dumps(check_tags(spec.tags)), "notes": check_notes(spec.notes),
+            "experiment_id": spec.experiment_id, "variant": spec.variant,
+            "reward_of": None if spec.reward_of is None else json.dumps(spec.reward_of),
             **overrides,
         }
         cursor = db.conn.execute(
@@ -181,12 +196,13 @@ class RunRepository:
     def list(self, *, status: str | None = None, algo: str | None = None, task: str | None = None,
              group_id: str | None = None, ids: Sequence[int] | None = None,
              tag: str | None = None, search: str | None = None,
+             experiment_id: int | None = None,
              limit: int | None = None, offset: int = 0, descending: bool = True) -> list[RunRecord]:
         """Runs matching every filter given; `tag`: runs carrying that tag, `search`: a
         case-insensitive substring of the name."""
         clauses, params = [], []
         for column, value in (("status", status), ("algo", algo), ("task", task),
-                              ("group_id", group_id)):
+                              ("group_id", group_id), ("experiment_id", experiment_id)):
             if value is not None:
                 clauses.append(f"{column} = ?")
                 params.append(value)
@@ -271,7 +287,10 @@ class RunRepository:
                 row = db.conn.execute(
                     f"SELECT id, status, attempts, checkpoint_iteration FROM runs "
                     f"WHERE backend IN ({marks}) AND (status = 'queued' OR "
-                    f"(status = 'running' AND lease_expires_at < ?)) ORDER BY id LIMIT 1",
+                    f"(status = 'running' AND lease_expires_at < ?)) AND NOT EXISTS "
+                    f"(SELECT 1 FROM runs AS src WHERE src.id = "
+                    f"json_extract(runs.reward_of, '$.run_id') AND "
+                    f"src.status IN ('queued', 'running')) ORDER BY id LIMIT 1",
                     [*backends, now]).fetchone()
                 if row is None:
                     return None
@@ -370,6 +389,41 @@ class RunRepository:
                 "INSERT OR REPLACE INTO run_artifacts (run_id, kind, iteration, data, meta, "
                 "created_at) VALUES (?, ?, ?, ?, ?, ?)",
                 [run_id, kind, iteration, data, json.dumps(meta), _now_iso()])
+
+    def set_reward_of(self, run_id: int, worker_id: str, reward_of: dict[str, Any],
+                      lease_seconds: float) -> None:
+        """Record (fenced) what a fixed-reward run resolved its reward to: the source run's
+        iteration actually used and a description of the reward."""
+        with self.database.write() as db:
+            self._fence(db, run_id, worker_id, lease_seconds, ", reward_of = ?",
+                        [json.dumps(reward_of)])
+
+    def reward_source(self, run_id: int, iteration: int | None = None
+                      ) -> tuple[str, bytes, int]:
+        """(kind, data, iteration) of the learned reward a run left at `iteration` (None:
+        its last): the `reward_model` artifact written at each checkpoint of AIRL/GAIL
+        runs, else — for the last iteration, or runs from before those artifacts existed —
+        the run's checkpoint (only its latest is kept)."""
+        if iteration is None:
+            stored = self.artifact_iterations(run_id, "reward_model")
+            checkpoint = self.artifact_iterations(run_id, "checkpoint")
+            if stored and (not checkpoint or stored[-1] >= checkpoint[-1]):
+                return ("reward_model", *self._artifact_pair(run_id, "reward_model", stored[-1]))
+            if checkpoint:
+                return ("checkpoint", *self._artifact_pair(run_id, "checkpoint", checkpoint[-1]))
+            raise NotFound(f"run {run_id} has no checkpoint to take a learned reward from")
+        if iteration in self.artifact_iterations(run_id, "reward_model"):
+            return ("reward_model", *self._artifact_pair(run_id, "reward_model", iteration))
+        if iteration in self.artifact_iterations(run_id, "checkpoint"):
+            return ("checkpoint", *self._artifact_pair(run_id, "checkpoint", iteration))
+        available = sorted(set(self.artifact_iterations(run_id, "reward_model"))
+                           | set(self.artifact_iterations(run_id, "checkpoint")))
+        raise NotFound(f"run {run_id} has no learned reward at iteration {iteration}; it has "
+                       f"one at {', '.join(map(str, available)) or 'no iteration'}")
+
+    def _artifact_pair(self, run_id: int, kind: str, iteration: int) -> tuple[bytes, int]:
+        data, _, it = self.get_artifact(run_id, kind, iteration)
+        return data, it
 
     def finish(self, run_id: int, worker_id: str, status: str, error: str | None = None) -> None:
         if status not in TERMINAL:

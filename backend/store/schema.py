@@ -116,4 +116,23 @@ def _v4_run_tags_notes(db: sqlite_utils.Database) -> None:
     db["runs"].add_column("notes", str)
 
 
-MIGRATIONS = [_v1_demos, _v2_runs, _v3_tokens, _v4_run_tags_notes]
+def _v5_experiments(db: sqlite_utils.Database) -> None:
+    # An experiment is a named sweep whose runs are ordinary queued runs (so it survives
+    # worker and server restarts); the runs say which experiment and variant they belong to.
+    db["experiments"].create({
+        "id": int,
+        "name": str,
+        "spec": str,  # JSON of the experiment file as launched
+        "owner": str,  # token name that launched it
+        "created_at": str,
+    }, pk="id", not_null={"name", "spec", "created_at"})
+    db["runs"].add_column("experiment_id", int)
+    db["runs"].add_column("variant", str)  # the experiment variant's name
+    # Fixed-reward runs (thesis 5.7): JSON {"run_id", "iteration", ...} of the AIRL/GAIL run
+    # whose frozen learned reward the run trains on; a run waits in the queue until that
+    # source run has finished.
+    db["runs"].add_column("reward_of", str)
+    db["runs"].create_index(["experiment_id"])
+
+
+MIGRATIONS = [_v1_demos, _v2_runs, _v3_tokens, _v4_run_tags_notes, _v5_experiments]

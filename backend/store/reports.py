@@ -1,0 +1,206 @@
+"""The report of an experiment, computed from its runs' stored metrics: per variant and task
+the learning curve as mean ± std over seeds per iteration, the final success (mean ± std, n),
+iterations to 80 % and 90 % success (median and range), training wall-clock, for fixed-reward
+variants the thesis's Table 5.1 figure, the configuration differences between variants, and
+which runs' reward maps can be shown side by side at one iteration.
+
+Everything is recomputed on each request from what is in the database, so a report of a
+sweep still running fills in as its runs progress. Must not import FastAPI, torch or the
+learning code.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import statistics
+from collections.abc import Sequence
+from typing import Any
+
+from backend.store.runs import RunRecord
+
+THRESHOLDS = (0.8, 0.9)
+#: Columns of the report table, in order (the CSV header).
+TABLE_COLUMNS = (
+    "variant", "task", "kind", "algo", "preset", "runs", "succeeded", "running", "queued",
+    "failed", "cancelled", "final_success_mean", "final_success_std", "final_success_n",
+    "iters_to_80_median", "iters_to_80_min", "iters_to_80_max", "reached_80",
+    "iters_to_90_median", "iters_to_90_min", "iters_to_90_max", "reached_90",
+    "wall_clock_s_mean", "wall_clock_s_max", "fixed_reward_return_mean",
+    "fixed_reward_return_std", "fixed_reward_n", "thesis_value", "reward_of_variant")
+#: Algorithms whose runs write reward maps (on relocate): the learned state reward g.
+REWARD_MAP_ALGOS = frozenset({"airl"})
+
+
+def mean_std(values: Sequence[float]) -> tuple[float | None, float | None]:
+    """Mean and population standard deviation (the compare page's convention); Nones if empty."""
+    if not values:
+        return None, None
+    mean = sum(values) / len(values)
+    return mean, math.sqrt(sum((v - mean) ** 2 for v in values) / len(values))
+
+
+def first_iteration_reaching(rows: Sequence[dict[str, Any]], threshold: float,
+                             key: str = "success_rate") -> int | None:
+    """The first iteration whose `key` is at least `threshold` (None: never)."""
+    for row in rows:
+        value = row.get(key)
+        if value is not None and value >= threshold:
+            return int(row["iteration"])
+    return None
+
+
+def curve(per_run: Sequence[Sequence[dict[str, Any]]], keys: Sequence[str]) -> dict[str, list]:
+    """Per iteration, over the runs that reached it: mean and std of each key, and n."""
+    by_iteration: dict[int, list[dict[str, Any]]] = {}
+    for rows in per_run:
+        for row in rows:
+            by_iteration.setdefault(int(row["iteration"]), []).append(row)
+    out: dict[str, list] = {"iteration": sorted(by_iteration), "n": []}
+    for key in keys:
+        out[f"{key}_mean"], out[f"{key}_std"] = [], []
+    for iteration in out["iteration"]:
+        rows = by_iteration[iteration]
+        out["n"].append(len(rows))
+        for key in keys:
+            mean, std = mean_std([r[key] for r in rows if r.get(key) is not None])
+            out[f"{key}_mean"].append(mean)
+            out[f"{key}_std"].append(std)
+    return out
+
+
+def fixed_reward_figure(rows: Sequence[dict[str, Any]]) -> float | None:
+    """Thesis Table 5.1, per run: the maximum over the iterations of the mean true (task)
+    return of the training episodes; the table averages it over seeds."""
+    returns = [r["return_mean"] for r in rows if r.get("return_mean") is not None]
+    return max(returns) if returns else None
+
+
+def _median_range(values: Sequence[int]) -> tuple[float | None, int | None, int | None]:
+    if not values:
+        return None, None, None
+    return float(statistics.median(values)), min(values), max(values)
+
+
+def _flat_config(run: RunRecord) -> dict[str, Any]:
+    out: dict[str, Any] = {"algo": run.algo, "preset": run.preset}
+    out.update({f"task.{k}": v for k, v in run.task_overrides.items()})
+    out.update({k: v for k, v in run.config.items() if k != "seed"})
+    if run.reward_of is not None:
+        out["reward_of.iteration"] = run.reward_of.get("requested_iteration",
+                                                       run.reward_of.get("iteration"))
+    return out
+
+
+def _group_row(variant: dict[str, Any], task: str, runs: list[RunRecord],
+               metrics: dict[int, list[dict[str, Any]]]) -> dict[str, Any]:
+    statuses = [r.status for r in runs]
+    finished = [r for r in runs if r.status == "succeeded"]
+    finals = [metrics[r.id][-1] for r in finished if metrics[r.id]]
+    success_mean, success_std = mean_std([m["success_rate"] for m in finals
+                                          if m.get("success_rate") is not None])
+    row: dict[str, Any] = {
+        "variant": variant["name"], "task": task,
+        "kind": "fixed_reward" if variant.get("fixed_reward_of") else "train",
+        "algo": runs[0].algo, "preset": runs[0].preset, "runs": len(runs),
+        **{s: statuses.count(s) for s in ("succeeded", "running", "queued", "failed",
+                                          "cancelled")},
+        "final_success_mean": success_mean, "final_success_std": success_std,
+        "final_success_n": len([m for m in finals if m.get("success_rate") is not None]),
+    }
+    with_metrics = [metrics[r.id] for r in runs if metrics[r.id]]
+    for threshold in THRESHOLDS:
+        label = round(threshold * 100)
+        reached = [it for rows in with_metrics
+                   if (it := first_iteration_reaching(rows, threshold)) is not None]
+        median, low, high = _median_range(reached)
+        row.update({f"iters_to_{label}_median": median, f"iters_to_{label}_min": low,
+                    f"iters_to_{label}_max": high,
+                    f"reached_{label}": f"{len(reached)}/{len(with_metrics)}"})
+    walls = [m["wall_time_s"] for m in finals if m.get("wall_time_s") is not None]
+    row["wall_clock_s_mean"], _ = mean_std(walls)
+    row["wall_clock_s_max"] = max(walls) if walls else None
+    figures = [f for r in finished if (f := fixed_reward_figure(metrics[r.id])) is not None]
+    figure_mean, figure_std = mean_std(figures) if row["kind"] == "fixed_reward" else (None, None)
+    row.update(fixed_reward_return_mean=figure_mean, fixed_reward_return_std=figure_std,
+               fixed_reward_n=len(figures) if row["kind"] == "fixed_reward" else None,
+               thesis_value=(variant.get("thesis") or {}).get(task),
+               reward_of_variant=variant.get("fixed_reward_of"))
+    return row
+
+
+def experiment_report(store: Any, experiment_id: int) -> dict[str, Any]:
+    """The report of one experiment (see the module docstring); `store` is a `Store`."""
+    experiment = store.experiments.get(experiment_id)
+    runs = store.runs.list(experiment_id=experiment_id, descending=False)
+    metrics = {r.id: store.runs.metrics(r.id) for r in runs}
+    variants = experiment.spec.get("variants", [])
+    tasks = experiment.spec.get("tasks", [])
+    groups: list[dict[str, Any]] = []
+    table: list[dict[str, Any]] = []
+    for variant in variants:
+        for task in tasks:
+            members = sorted((r for r in runs if r.variant == variant["name"] and r.task == task),
+                             key=lambda r: (r.seed, r.id))
+            if not members:
+                continue
+            row = _group_row(variant, task, members, metrics)
+            table.append(row)
+            groups.append({
+                "variant": variant["name"], "task": task, "kind": row["kind"],
+                "algo": members[0].algo, "preset": members[0].preset,
+                "group_id": members[0].group_id,
+                "runs": [{"id": r.id, "seed": r.seed, "status": r.status,
+                          "iteration": r.iteration, "iterations": r.iterations,
+                          "last_success": r.last_success, "reward_of": r.reward_of}
+                         for r in members],
+                "curves": curve([metrics[r.id] for r in members],
+                                ("success_rate", "return_mean")),
+                "config": _flat_config(members[0]),
+            })
+    return {"experiment": experiment.to_dict(), "groups": groups, "table": table,
+            "columns": list(TABLE_COLUMNS), "config_differences": _differences(groups),
+            "reward_maps": _reward_maps(store, groups)}
+
+
+def _differences(groups: list[dict[str, Any]]) -> dict[str, Any]:
+    """The settings whose values differ between the variants (first run of each group)."""
+    configs = [g["config"] for g in groups]
+    keys = sorted({k for c in configs for k in c})
+    differing = [k for k in keys if len({repr(c.get(k)) for c in configs}) > 1]
+    return {"keys": differing,
+            "rows": [{"variant": g["variant"], "task": g["task"],
+                      "values": {k: g["config"].get(k) for k in differing}} for g in groups]}
+
+
+def _reward_maps(store: Any, groups: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """One run per AIRL variant (its lowest seed with maps) and the latest iteration at which
+    all of them have a reward map, so the maps compare the variants at equal training."""
+    chosen = []
+    for group in groups:
+        if group["algo"] not in REWARD_MAP_ALGOS or group["kind"] != "train":
+            continue
+        for run in group["runs"]:
+            iterations = store.runs.artifact_iterations(run["id"], "reward_map")
+            if iterations:
+                chosen.append({"variant": group["variant"], "task": group["task"],
+                               "run_id": run["id"], "iterations": iterations})
+                break
+    if not chosen:
+        return None
+    common = set(chosen[0]["iterations"]).intersection(*(c["iterations"] for c in chosen[1:]))
+    return {"iteration": max(common) if common else None,
+            "runs": [{k: c[k] for k in ("variant", "task", "run_id")} | {
+                "iteration": max(common) if common else c["iterations"][-1]} for c in chosen]}
+
+
+def table_csv(table: Sequence[dict[str, Any]]) -> str:
+    """The report table as CSV (TABLE_COLUMNS; empty cells for None)."""
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=TABLE_COLUMNS, extrasaction="ignore",
+                            lineterminator="\n")
+    writer.writeheader()
+    for row in table:
+        writer.writerow({k: "" if row.get(k) is None else row[k] for k in TABLE_COLUMNS})
+    return buffer.getvalue()
