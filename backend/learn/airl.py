@@ -16,7 +16,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -33,6 +33,8 @@ from backend.learn.npg import run_policy_gradient
 from backend.learn.state import TrainingState
 from backend.sim.sampler import Sampler
 from backend.sim.tasks import Task
+
+ModuleT = TypeVar("ModuleT", bound=nn.Module)
 
 
 class AIRLDiscriminator(nn.Module):
@@ -279,23 +281,32 @@ class AIRLReward(AdversarialReward):
         """The current reward as a fixed function of a batch (thesis table 5.1): g(s') or
         f(s, s') as configured (`logit` falls back to f: it would need the new policy),
         normalised with the normaliser's current μ and σ."""
-        network = _frozen_copy(self.discriminator)
-        gamma, source = self.cfg.gamma, self.cfg.reward_source
-        mu, sigma = self.normaliser.mu, max(self.normaliser.sigma, 1e-8)
-
-        def reward(batch: EpisodeBatch) -> np.ndarray:
-            nxt = batch.flat("next_observations")
-            if source == "g":
-                raw = _no_grad_numpy(network.g_value, nxt)
-            else:
-                raw = _no_grad_numpy(lambda o, n: network.f_value(o, n, gamma),
-                                     batch.flat("observations"), nxt)
-            return ((raw - mu) / sigma).reshape(batch.n_episodes, batch.horizon)
-
-        return reward
+        return frozen_reward_fn(self.discriminator, self.cfg.gamma, self.cfg.reward_source,
+                                self.normaliser.mu, self.normaliser.sigma)
 
 
-def _frozen_copy(network: AIRLDiscriminator) -> AIRLDiscriminator:
+def frozen_reward_fn(discriminator: AIRLDiscriminator, gamma: float, source: str, mu: float,
+                     sigma: float) -> Callable[[EpisodeBatch], np.ndarray]:
+    """A frozen copy of an AIRL reward as a function of a batch → (N, T) rewards: g(s') for
+    `source` "g", else f(s, s') (`logit` needs the policy being trained, so it falls back to
+    f), normalised with fixed μ and σ."""
+    network = frozen_copy(discriminator)
+    sigma = max(sigma, 1e-8)
+
+    def reward(batch: EpisodeBatch) -> np.ndarray:
+        nxt = batch.flat("next_observations")
+        if source == "g":
+            raw = _no_grad_numpy(network.g_value, nxt)
+        else:
+            raw = _no_grad_numpy(lambda o, n: network.f_value(o, n, gamma),
+                                 batch.flat("observations"), nxt)
+        return ((raw - mu) / sigma).reshape(batch.n_episodes, batch.horizon)
+
+    return reward
+
+
+def frozen_copy(network: ModuleT) -> ModuleT:
+    """A deep copy of a network with gradients off (a reward that no longer learns)."""
     clone = copy.deepcopy(network)
     for p in clone.parameters():
         p.requires_grad_(False)

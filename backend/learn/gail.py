@@ -1,12 +1,14 @@
 """GAIL (Ho & Ermon 2016), the imitation-only reference: a discriminator D(s, a) = P(expert)
 and the generator reward −log(1 − D(s, a)); generator NPG (DAPG machinery with BC and the demo
-term off by default). There is no reward to keep: GAIL imitates, it does not infer a reward.
+term off by default). GAIL imitates rather than infers a reward, but its discriminator's
+−log(1 − D) frozen is still a reward a policy can be trained on from scratch: the
+fixed-reward test of Table 5.1 applies to it as to AIRL (`frozen_reward_fn`).
 Must not import FastAPI or the store.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -14,7 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from backend.core.trajectory import Trajectory
-from backend.learn.airl import AdversarialReward
+from backend.learn.airl import AdversarialReward, frozen_copy
 from backend.learn.base import CheckpointFn, EpisodeBatch, ProgressFn, Result
 from backend.learn.configs import GAILConfig
 from backend.learn.networks import GaussianMLPPolicy, mlp
@@ -58,6 +60,23 @@ class GAILReward(AdversarialReward):
                                   torch.as_tensor(batch.flat("actions")))
             raw = F.softplus(logits).numpy()
         return raw.reshape(batch.n_episodes, batch.horizon)
+
+
+def frozen_reward_fn(discriminator: GAILDiscriminator, mu: float = 0.0, sigma: float = 1.0
+                     ) -> Callable[[EpisodeBatch], np.ndarray]:
+    """A frozen copy of GAIL's reward softplus(logit D(s, a)) as a function of a batch →
+    (N, T) rewards, normalised with fixed μ and σ (0 and 1: GAIL does not normalise)."""
+    network = frozen_copy(discriminator)
+    sigma = max(sigma, 1e-8)
+
+    def reward(batch: EpisodeBatch) -> np.ndarray:
+        with torch.no_grad():
+            logits = network(torch.as_tensor(batch.flat("observations")),
+                             torch.as_tensor(batch.flat("actions")))
+        raw = F.softplus(logits).numpy().reshape(batch.n_episodes, batch.horizon)
+        return (raw - mu) / sigma
+
+    return reward
 
 
 def train(cfg: GAILConfig, task: Task, demos: Sequence[Trajectory], sampler: Sampler, *,

@@ -6,6 +6,8 @@ dispatches to `<algo>.train`. `progress(metrics)` is called once per iteration w
 of `base.METRIC_KEYS`; `checkpoint(state)` every `cfg.checkpoint_every` iterations and after
 the last, with a `TrainingState` (backend/learn/state.py: its bytes and files) from which
 `resume_from=state` continues with the same subsequent metrics as an uninterrupted run.
+`frozen_reward=FrozenReward` (backend/learn/fixed_reward.py) makes an NPG run train on a
+learned reward frozen from an AIRL/GAIL run instead of the task's (thesis 5.7).
 Must not import FastAPI or the store.
 """
 
@@ -20,12 +22,14 @@ from backend.core.trajectory import Trajectory
 from backend.learn import airl, bc, dapg, gail, npg
 from backend.learn.base import METRIC_KEYS, CheckpointFn, EpisodeBatch, ProgressFn, Result
 from backend.learn.configs import ALGORITHMS, AIRLConfig, NPGConfig, _Config, config_class
+from backend.learn.fixed_reward import FrozenReward, airl_discriminator
 from backend.learn.networks import GaussianMLPPolicy
 from backend.learn.state import TrainingState
 from backend.sim.sampler import Sampler
 from backend.sim.tasks import Task
 
-__all__ = ["ALGORITHMS", "METRIC_KEYS", "Result", "TrainingState", "config_from_state",
+__all__ = ["ALGORITHMS", "METRIC_KEYS", "FrozenReward", "Result", "TrainingState",
+           "config_from_state",
            "discriminator_from_state", "fixed_reward_evaluation", "policy_from_state",
            "run_training"]
 
@@ -36,15 +40,25 @@ _TRAINERS: dict[str, Callable[..., Result]] = {
 def run_training(algo: str, cfg: _Config, task: Task, demos: Sequence[Trajectory],
                  sampler: Sampler, *, progress: ProgressFn | None = None,
                  checkpoint: CheckpointFn | None = None,
-                 resume_from: TrainingState | Mapping[str, Any] | None = None) -> Result:
+                 resume_from: TrainingState | Mapping[str, Any] | None = None,
+                 frozen_reward: FrozenReward | None = None) -> Result:
     """Train `algo` (bc, npg, dapg, airl, gail) with its config on `task`; `resume_from` may
-    also be a stored state dict (`TrainingState.to_dict()`)."""
+    also be a stored state dict (`TrainingState.to_dict()`); `frozen_reward`: NPG from scratch
+    on that learned reward instead of the task's (the true return is still what the curves
+    report)."""
     if algo not in _TRAINERS:
         raise ValueError(f"unknown algorithm {algo!r}; expected one of {', '.join(ALGORITHMS)}")
     expected = config_class(algo)
     if type(cfg) is not expected:
         raise TypeError(f"algorithm {algo!r} needs a {expected.__name__}, got {type(cfg).__name__}")
     resume = None if resume_from is None else TrainingState.coerce(resume_from)
+    if frozen_reward is not None:
+        if algo != "npg":
+            raise ValueError(f"a frozen learned reward trains NPG from scratch, not {algo!r}")
+        assert isinstance(cfg, NPGConfig)
+        return npg.run_policy_gradient("npg", cfg, task, demos, sampler, progress=progress,
+                                       checkpoint=checkpoint, resume_from=resume,
+                                       frozen_reward=frozen_reward.reward_fn(task))
     return _TRAINERS[algo](cfg, task, demos, sampler, progress=progress, checkpoint=checkpoint,
                            resume_from=resume)
 
@@ -70,12 +84,7 @@ def discriminator_from_state(state: TrainingState | Mapping[str, Any],
         return None
     cfg = state.algo_config()
     assert isinstance(cfg, AIRLConfig)
-    start = 0
-    if cfg.state_masking:
-        start = cfg.mask_start if cfg.mask_start is not None else task.reward_mask_start
-    disc = airl.AIRLDiscriminator(task.obs_dim, cfg.disc_hidden, start)
-    disc.load_state_dict(reward_model["network"])
-    return disc
+    return airl_discriminator(cfg, task, reward_model["network"])
 
 
 def fixed_reward_evaluation(reward: airl.AIRLReward | Callable[[EpisodeBatch], np.ndarray],
