@@ -3,8 +3,9 @@ checkpoint to resume from → the backend's training, with the algorithm's progr
 callbacks adapted to the store.
 
 The algorithms know nothing of the store; `execute_run` is where their metrics, checkpoints
-(`TrainingState`, serialised once) and final state become fenced metric rows, checkpoint and
-policy artifacts and log lines, and where cancellation, lease loss, worker shutdown and
+(`TrainingState`, serialised once) and final state become fenced metric rows, checkpoint,
+policy and reward artifacts and log lines, where a fixed-reward run gets the frozen learned
+reward of its source run (copied into its own artifacts at its first start), and where cancellation, lease loss, worker shutdown and
 failures become the run's final status. The local backend (`execute_local`) trains in this
 process; the Ray backend (workers/ray_backend.py) trains on a cluster and feeds the same core.
 """
@@ -21,8 +22,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from backend.learn.fixed_reward import REWARD_ALGOS, FrozenReward
 from backend.learn.state import TrainingState
-from backend.store import LeaseLost, RunRecord, RunSpec, Store
+from backend.store import LeaseLost, NotFound, RunRecord, RunSpec, Store
 
 log = logging.getLogger(__name__)
 
@@ -148,7 +150,38 @@ class RunExecution:
         if run.checkpoint_iteration >= 0:
             self.resume, _, _ = ctx.store.runs.get_artifact(run.id, "checkpoint")
         self.publisher = ArtifactPublisher(ctx, self.task, self.demos)
+        self.frozen_reward = None if run.reward_of is None else self._frozen_reward(run)
         self.final: TrainingState | None = None
+
+    def _frozen_reward(self, run: RunRecord) -> FrozenReward:
+        """The learned reward a fixed-reward run trains on. The first start copies it from
+        the source run (its reward at the requested iteration, or its last) into this run's
+        own `fixed_reward` artifact: a resume then uses the same reward even after the
+        source was deleted, and the run record says what the reward is."""
+        store, ctx = self.ctx.store, self.ctx
+        if store.runs.artifact_iterations(run.id, "fixed_reward"):
+            data, _, _ = store.runs.get_artifact(run.id, "fixed_reward")
+            return FrozenReward.from_bytes(data)
+        source_id = int(run.reward_of["run_id"])
+        requested = run.reward_of.get("iteration")
+        try:
+            source = store.runs.get(source_id)
+            if requested is None and source.status != "succeeded":
+                raise ValueError(f"the reward's source run {source_id} {source.status} "
+                                 f"({source.error or 'no error recorded'}): it has no final "
+                                 "learned reward to train on")
+            kind, data, _ = store.runs.reward_source(source_id, requested)
+        except NotFound as exc:
+            raise ValueError(f"no learned reward to train on: {exc}") from exc
+        reward = FrozenReward.load(kind, data)
+        info = {"run_id": source_id, "requested_iteration": requested, **reward.summary(),
+                "source_name": source.name, "source_preset": source.preset,
+                "source_variant": source.variant}
+        self.publisher.put("fixed_reward", reward.iteration, reward.to_bytes(), info)
+        store.runs.set_reward_of(run.id, ctx.worker_id, info, ctx.lease_seconds)
+        self.hooks.log("info", f"training on the frozen reward of run {source_id}: "
+                               f"{info['reward']}")
+        return reward
 
     def metric(self, metrics: dict[str, Any]) -> None:
         self.hooks.progress(metrics)
@@ -238,7 +271,7 @@ def execute_local(ctx: RunContext) -> str:
         with ThreadedSampler(execution.task, n_threads=ctx.sampler_threads) as sampler:
             result = run_training(run.algo, cfg, execution.task, execution.demos, sampler,
                                   progress=execution.metric, checkpoint=execution.checkpoint,
-                                  resume_from=resume)
+                                  resume_from=resume, frozen_reward=execution.frozen_reward)
         execution.finish(result.state)
 
     return execute_run(ctx, train)
@@ -297,7 +330,7 @@ class ArtifactPublisher:
         self.task = task
         self.reference = reference_for_maps(task, demos)
 
-    def _put(self, kind: str, iteration: int, data: bytes, meta: dict[str, Any], *,
+    def put(self, kind: str, iteration: int, data: bytes, meta: dict[str, Any], *,
              replace_kind: bool = False) -> None:
         self.ctx.store.runs.put_artifact(self.ctx.run.id, self.ctx.worker_id, kind, iteration,
                                          data, meta, self.ctx.lease_seconds,
@@ -306,17 +339,22 @@ class ArtifactPublisher:
     def on_checkpoint(self, state: TrainingState) -> None:
         from workers.artifacts import policy_artifact, reward_map_artifact
 
-        self._put("policy_latest", state.iteration, *policy_artifact(state, self.task),
+        self.put("policy_latest", state.iteration, *policy_artifact(state, self.task),
                   replace_kind=True)
         reward_map = reward_map_artifact(state, self.task, self.reference)
         if reward_map is not None:
-            self._put("reward_map", state.iteration, *reward_map)
+            self.put("reward_map", state.iteration, *reward_map)
+        if state.algo in REWARD_ALGOS and state.parts.get("reward_model"):
+            # The learned reward at every checkpoint (only the latest checkpoint is kept), so
+            # a fixed-reward run can start from any of them.
+            self.put("reward_model", state.iteration,
+                      FrozenReward.from_state(state).to_bytes(), {"iteration": state.iteration})
 
     def on_finish(self, state: TrainingState) -> None:
         from workers.artifacts import best_policy_artifact, policy_artifact
 
-        self._put("policy_final", state.iteration, *policy_artifact(state, self.task),
+        self.put("policy_final", state.iteration, *policy_artifact(state, self.task),
                   replace_kind=True)
         best = best_policy_artifact(state, self.task)
         if best is not None:
-            self._put("policy_best", best[0], best[1], best[2], replace_kind=True)
+            self.put("policy_best", best[0], best[1], best[2], replace_kind=True)

@@ -53,11 +53,13 @@ class _StopRequested(Exception):
 
 
 def _train_remote(run: dict[str, Any], task_config: TaskConfig, demos: list[Trajectory],
-                  resume: bytes | None, channel: Any, sampler_threads: int) -> str:
+                  resume: bytes | None, channel: Any, sampler_threads: int,
+                  frozen_reward: bytes | None = None) -> str:
     """The training, on a Ray worker: metrics, checkpoint bytes and the result go to `channel`."""
     import ray
 
     from backend.learn.configs import make_config
+    from backend.learn.fixed_reward import FrozenReward
     from backend.learn.training import run_training
     cfg = make_config(run["algo"], run["config"])
     task = task_from_config(task_config)
@@ -77,7 +79,9 @@ def _train_remote(run: dict[str, Any], task_config: TaskConfig, demos: list[Traj
             result = run_training(
                 run["algo"], cfg, task, demos, sampler,
                 progress=lambda metrics: send("metric", metrics), checkpoint=checkpoint,
-                resume_from=None if resume is None else TrainingState.from_bytes(resume))
+                resume_from=None if resume is None else TrainingState.from_bytes(resume),
+                frozen_reward=None if frozen_reward is None
+                else FrozenReward.from_bytes(frozen_reward))
         except _StopRequested:
             return "stopped"
     # The final state is the last checkpoint (the learners checkpoint after the last
@@ -107,7 +111,8 @@ class RayJobBackend(JobBackend):
         def train(execution: RunExecution) -> None:
             future = self._train.options(num_cpus=ctx.sampler_threads).remote(
                 {"algo": run.algo, "config": run.config}, execution.task.config,
-                execution.demos, execution.resume, channel, ctx.sampler_threads)
+                execution.demos, execution.resume, channel, ctx.sampler_threads,
+                None if execution.frozen_reward is None else execution.frozen_reward.to_bytes())
             futures.append(future)
             last: TrainingState | None = None
             while True:
