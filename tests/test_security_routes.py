@@ -99,6 +99,12 @@ ROUTES: dict[tuple[str, str], Rule] = {
     ("GET", "/api/runs/{run_id}/logs"): api("researcher"),
     ("GET", "/api/runs/{run_id}/policy"): api("researcher"),
     ("GET", "/api/runs/{run_id}/reward-map"): api("researcher", 404),  # BC has no reward map
+    ("POST", "/api/runs/{run_id}/fixed-reward"): api("researcher", 422),  # BC learns no reward
+    ("POST", "/api/experiments"): api("researcher", 201),
+    ("GET", "/api/experiments"): api("researcher"),
+    ("GET", "/api/experiments/files"): api("researcher"),
+    ("GET", "/api/experiments/{experiment_id}"): api("researcher", 404),  # none exists
+    ("GET", "/api/experiments/{experiment_id}/report"): api("researcher", 404),
     ("GET", "/api/policies"): api("researcher"),
     ("GET", "/api/policies/{run_id}/download"): api("researcher"),
     ("GET", "/api/workers"): api("researcher"),
@@ -108,6 +114,8 @@ ROUTES: dict[tuple[str, str], Rule] = {
     ("GET", "/runs"): page("researcher"),
     ("GET", "/runs/{run_id}"): page("researcher"),
     ("GET", "/compare"): page("researcher"),
+    ("GET", "/experiments"): page("researcher"),
+    ("GET", "/experiments/{experiment_id}"): page("researcher"),
     ("GET", "/static/vendor/plotly.min.js"): public(),
     ("GET", "/favicon.ico"): public(),
     ("GET", "/static/{filename}"): public(),
@@ -200,7 +208,7 @@ def request_for(method: str, path: str, env: dict, role: str | None) -> tuple[st
     session = env["sessions"].get(role or "demonstrator")
     run_id = env["run_id"]
     values = {"demo_id": 2, "run_id": run_id, "session_id": session, "token_id": MISSING,
-              "filename": "app.css", "asset": "studio.js"}
+              "filename": "app.css", "asset": "studio.js", "experiment_id": MISSING}
     if (method, path) in (("DELETE", "/api/demos/{demo_id}"), ("DELETE", "/api/runs/{run_id}")):
         values.update(demo_id=MISSING, run_id=MISSING)
     if (method, path) == ("DELETE", S):
@@ -220,6 +228,10 @@ def request_for(method: str, path: str, env: dict, role: str | None) -> tuple[st
         ("POST", "/api/runs"): {"json": {"preset": "BC", "task": "door", "demos": "ids:1",
                                          "config": {"epochs": 1}, "seeds": [RANK[role] + 10]}},
         ("PATCH", "/api/runs/{run_id}"): {"json": {"notes": f"seen by {role}"}},
+        ("POST", "/api/runs/{run_id}/fixed-reward"): {"json": {"iterations": 1}},
+        ("POST", "/api/experiments"): {"json": {
+            "name": f"by {role}", "tasks": ["door"], "demos": "ids:1", "seeds": [RANK[role] + 20],
+            "iterations": 1, "variants": [{"name": "bc", "preset": "BC"}]}},
         ("POST", "/api/runs/record"): {"json": {"task": "door", "algo": "script", "iterations": 1}},
         ("POST", "/api/runs/{run_id}/record/metrics"): {
             "json": {"metrics": [{"iteration": 10**6}]}, "headers": {"X-Run-Key": "k" * 32}},

@@ -18,6 +18,7 @@ from backend.api.routes import (
     access,
     demos,
     docs,
+    experiments,
     health,
     pages,
     policies,
@@ -108,6 +109,7 @@ def create_app(settings: Settings | None = None, *, worker_pool: Any | None = No
     app.include_router(demos.router)
     app.include_router(run_records.router)
     app.include_router(runs.router)
+    app.include_router(experiments.router)
     app.include_router(policies.router)
     app.include_router(workers.router)
     app.include_router(pages.router)

@@ -84,6 +84,137 @@ class RunPublic(BaseModel):
     started_at: str | None
     finished_at: str | None
     updated_at: str | None
+    experiment_id: int | None = Field(None, description="the experiment that queued it "
+                                                        "(GET /api/experiments/{id})")
+    variant: str = Field("", description="its variant in that experiment")
+    reward_of: dict[str, Any] | None = Field(
+        None, description="fixed-reward runs (thesis 5.7): the AIRL/GAIL run whose frozen "
+                          "learned reward this NPG run trains on — `run_id`, "
+                          "`requested_iteration` (null: its last) and, once a worker started "
+                          "it, `iteration` used, `reward` (what the reward is), `algo`, "
+                          "`norm_mu`/`norm_sigma`. Its curves report the true task return "
+                          "and success.")
+
+
+class FixedRewardCreate(BaseModel):
+    """Train NPG from scratch on a run's frozen learned reward (thesis 5.7, Table 5.1)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"iterations": 10, "seeds": [0, 1]}, {"iteration": 40, "iterations": 10}]})
+
+    iteration: int | None = Field(None, ge=0, le=SQLITE_INT_MAX,
+                                  description="the source run's checkpoint iteration whose "
+                                              "reward to use (default: its last)")
+    iterations: int = Field(10, ge=1, le=100_000,
+                            description="NPG iterations (thesis Table 5.1: 10)")
+    seeds: list[int] = Field(default_factory=lambda: [0], min_length=1, max_length=32,
+                             description="one run per seed")
+    config: dict[str, Any] = Field(default_factory=dict,
+                                   description="overrides of the NPG config fields")
+    name: str = Field("", max_length=200)
+    tags: list[str] = Field(default_factory=list, max_length=32)
+
+
+class ExperimentVariant(BaseModel):
+    """One configuration of an experiment: a preset and/or algorithm with config overrides,
+    or a fixed-reward evaluation of another variant's learned reward."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(..., min_length=1, max_length=64, description="label of its curves and "
+                                                                     "table row")
+    preset: str | None = Field(None, description="named set-up (GET /api/algorithms)")
+    algo: str | None = Field(None, description="algorithm, if no preset")
+    config: dict[str, Any] = Field(default_factory=dict,
+                                   description="config overrides (on top of the experiment's)")
+    demos: str | None = Field(None, description="demo selector for this variant (default: "
+                                                "the experiment's)")
+    iterations: int | None = Field(None, ge=1, le=100_000,
+                                   description="iterations (BC: epochs); default the "
+                                               "experiment's, 10 for fixed-reward variants")
+    fixed_reward_of: str | None = Field(
+        None, description="name of an AIRL/GAIL variant of this experiment: each of its runs "
+                          "gets a run that trains NPG from scratch on its frozen learned "
+                          "reward (same task and seed), queued now and started when that run "
+                          "has finished (thesis 5.7, Table 5.1)")
+    reward_iteration: int | None = Field(None, ge=0, le=SQLITE_INT_MAX,
+                                         description="fixed-reward variants: the source "
+                                                     "run's checkpoint iteration (default: "
+                                                     "its last)")
+    thesis: dict[str, float] = Field(
+        default_factory=dict,
+        description="the thesis's value per task of this variant's headline figure (Table "
+                    "5.1's return for fixed-reward variants), shown beside ours")
+
+
+class ExperimentCreate(BaseModel):
+    """A named sweep: every variant on every task with every seed, as ordinary queued runs
+    (one group per variant and task)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+        "name": "masking vs vanilla", "tasks": ["relocate"], "seeds": [0, 1, 2],
+        "demos": "source:policy", "iterations": 100,
+        "variants": [{"name": "vanilla", "preset": "AIRL vanilla"},
+                     {"name": "masking", "preset": "AIRL + masking"}]}]})
+
+    name: str = Field(..., min_length=1, max_length=200)
+    description: str = Field("", max_length=10_000)
+    tasks: list[str] = Field(..., min_length=1, max_length=4,
+                             description="relocate, door, hammer, pen")
+    seeds: list[int] = Field(default_factory=lambda: [0], min_length=1, max_length=32)
+    demos: str | dict[str, str] = Field(
+        "all", description="demo selector, or one per task ({\"relocate\": \"source:policy\"})")
+    iterations: int | None = Field(None, ge=1, le=100_000,
+                                   description="iterations (BC: epochs) of every training "
+                                               "variant unless it says otherwise")
+    config: dict[str, Any] = Field(default_factory=dict,
+                                   description="config overrides of every training variant")
+    task_config: dict[str, dict[str, Any]] = Field(
+        default_factory=dict, description="config overrides per task for the training "
+                                          "variants, e.g. {\"pen\": {\"bc_epochs\": 1}}")
+    task_overrides: dict[str, Any] = Field(default_factory=dict,
+                                           description="MDP overrides (e.g. horizon)")
+    variants: list[ExperimentVariant] = Field(..., min_length=1, max_length=20)
+    backend: Literal["any", "local", "ray"] = "any"
+    tags: list[str] = Field(default_factory=list, max_length=16,
+                            description="tags of every run (the experiment adds its own)")
+
+
+class ExperimentPublic(BaseModel):
+    id: int
+    name: str
+    owner: str
+    created_at: str
+    spec: dict[str, Any] = Field(description="the experiment as launched")
+    status_counts: dict[str, int] = Field(description="its runs per status")
+    runs: int
+
+
+class ExperimentLaunched(ExperimentPublic):
+    run_ids: list[int]
+
+
+class PlannedRunPublic(BaseModel):
+    variant: str
+    task: str
+    seed: int
+    algo: str
+    preset: str | None
+    iterations: int
+    fixed_reward_of: str | None = Field(None, description="the variant whose reward it trains on")
+
+
+class ExperimentPlan(BaseModel):
+    dry_run: bool = True
+    count: int = Field(description="runs that launching it would queue")
+    runs: list[PlannedRunPublic]
+
+
+class ExperimentFile(BaseModel):
+    file: str = Field(description="file name under the shipped experiments/ folder")
+    name: str
+    description: str
+    spec: dict[str, Any]
 
 
 class RunLaunched(BaseModel):

@@ -32,6 +32,16 @@ def frontend_dir() -> Path:
     return Path(next(iter(spec.submodule_search_locations))).resolve()
 
 
+def experiments_dir() -> Path:
+    """Where the shipped experiment files are: `DEXSTUDIO_EXPERIMENTS` if set, else the
+    repository's `experiments/` folder beside the `backend` package (a checkout or an
+    editable install; an installed wheel has none unless the variable points at one)."""
+    override = os.environ.get("DEXSTUDIO_EXPERIMENTS")
+    if override:
+        return Path(override).resolve()
+    return Path(__file__).resolve().parents[2] / "experiments"
+
+
 class Settings(BaseSettings):
     """Process settings; one instance per process, built once at start-up."""
 

@@ -1,6 +1,7 @@
 """The experiment dashboard's HTML pages and its static assets.
 
-Pages (`/`, `/demos`, `/demos/{id}`, `/runs`, `/runs/{id}`, `/compare`) are static HTML shells
+Pages (`/`, `/demos`, `/demos/{id}`, `/runs`, `/runs/{id}`, `/compare`, `/experiments`,
+`/experiments/{id}`) are static HTML shells
 from `frontend/dashboard/`; their scripts in `frontend/static/` fetch everything from the REST
 API with the session cookie. A page needs a researcher session: without one the browser is
 sent to `/login?next=…`; a lower role gets a 403 page. `/static/vendor/plotly.min.js` is the
@@ -121,6 +122,18 @@ def run_page(request: Request, run_id: int) -> Response:
 def compare_page(request: Request) -> Response:
     """Several runs or groups overlaid (seeds as mean ± std), with config differences."""
     return _page(request, "compare")
+
+
+@router.get("/experiments", response_class=HTMLResponse)
+def experiments_page(request: Request) -> Response:
+    """The experiments list and the launch form (a file, pasted JSON or a shipped one)."""
+    return _page(request, "experiments")
+
+
+@router.get("/experiments/{experiment_id}", response_class=HTMLResponse)
+def experiment_page(request: Request, experiment_id: int) -> Response:
+    """One experiment's report: curves with bands per variant, the table, reward maps."""
+    return _page(request, "experiment")
 
 
 @router.get("/static/vendor/plotly.min.js")

@@ -1,5 +1,6 @@
-"""Training runs: launch, list, inspect, cancel, delete; metrics (JSON/CSV), live events
-(server-sent), logs, policies and reward maps."""
+"""Training runs: launch (also fixed-reward runs on another run's learned reward), list,
+inspect, cancel, delete; metrics (JSON/CSV), live events (server-sent), logs, policies and
+reward maps."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from backend.api.errors import config_error_loc, invalid
 from backend.api.schemas import (
     AlgorithmCatalogue,
     AlgorithmInfo,
+    FixedRewardCreate,
     LogLine,
     PresetInfo,
     RunCreate,
@@ -124,6 +126,16 @@ def build_specs(body: RunCreate, store: Any, owner: str = "") -> list[RunSpec]:
             for cfg in configs]
 
 
+def check_run_cap(store: Any, owner: str, adding: int, cap: int) -> None:
+    """422 `limit_exceeded` if queuing `adding` more runs would give `owner` more than `cap`
+    queued or running runs."""
+    active = store.runs.count_active(owner) if owner else 0
+    if owner and active + adding > cap:
+        raise invalid(["body", "seeds"], f"token {owner!r} may have at most {cap} queued or "
+                                         f"running runs ({active} now, {adding} more asked)",
+                      "limit_exceeded")
+
+
 @router.post("/api/runs", response_model=RunLaunched, status_code=status.HTTP_201_CREATED,
              operation_id="launch_runs", summary="Launch a run per seed")
 def launch_runs(body: RunCreate, store: StoreDep, request: Request) -> RunLaunched:
@@ -132,10 +144,53 @@ def launch_runs(body: RunCreate, store: StoreDep, request: Request) -> RunLaunch
     part is invalid (422 naming the field)."""
     owner = getattr(request.state, "principal_name", "")
     specs = build_specs(body, store, owner)
-    cap = request.app.state.settings.max_queued_runs_per_token
-    if owner and store.runs.count_active(owner) + len(specs) > cap:
-        raise invalid(["body", "seeds"], f"token {owner!r} may have at most {cap} queued or "
-                                         "running runs", "limit_exceeded")
+    check_run_cap(store, owner, len(specs), request.app.state.settings.max_queued_runs_per_token)
+    ids = store.runs.create_many(specs)
+    return RunLaunched(group_id=specs[0].group_id, runs=[public(store.runs.get(i)) for i in ids])
+
+
+def fixed_reward_specs(source: RunRecord, body: FixedRewardCreate, store: Any,
+                       owner: str = "") -> list[RunSpec]:
+    """Validate a fixed-reward launch from `source` (422 naming the bad value) into NPG run
+    specs that train on its frozen learned reward (thesis 5.7)."""
+    from backend.learn.fixed_reward import REWARD_ALGOS
+    from backend.store import NotFound
+
+    if source.algo not in REWARD_ALGOS:
+        raise invalid(["path", "run_id"], f"run {source.id} is {source.algo}, which learns no "
+                                          "reward; pick an AIRL or GAIL run")
+    if body.iteration is None and source.status != "succeeded":
+        raise invalid(["path", "run_id"], f"run {source.id} is {source.status}, so it has no "
+                                          "final learned reward; wait for it to finish or give "
+                                          "the iteration of one of its checkpoints")
+    try:
+        store.runs.reward_source(source.id, body.iteration)
+    except NotFound as exc:
+        raise invalid(["body", "iteration"], str(exc)) from exc
+    launch = RunCreate(algo="npg", task=source.task, task_overrides=dict(source.task_overrides),
+                       config={**body.config, "iterations": body.iterations}, seeds=body.seeds,
+                       demos=None, tags=list(body.tags),
+                       name=body.name or f"fixed reward of #{source.id}"
+                                         + (f" ({source.name})" if source.name else ""))
+    specs = build_specs(launch, store, owner)
+    for spec in specs:
+        spec.reward_of = {"run_id": source.id, "iteration": body.iteration}
+    return specs
+
+
+@router.post("/api/runs/{run_id}/fixed-reward", response_model=RunLaunched,
+             status_code=status.HTTP_201_CREATED, operation_id="launch_fixed_reward_runs",
+             summary="Train from scratch on this run's learned reward (thesis 5.7)")
+def launch_fixed_reward(run_id: RowId, body: FixedRewardCreate, store: StoreDep,
+                        request: Request) -> RunLaunched:
+    """Queue one NPG run per seed that trains a fresh policy from scratch on the frozen
+    learned reward of this AIRL or GAIL run — g(s′) (or f) with its normalisation for AIRL,
+    −log(1 − D) for GAIL — at its last checkpoint or `iteration`. The new runs' curves show
+    the true task return and success; `reward_of` on them says what reward they used. Table
+    5.1's figure is the maximum over the iterations of `return_mean`, averaged over seeds."""
+    owner = getattr(request.state, "principal_name", "")
+    specs = fixed_reward_specs(store.runs.get(run_id), body, store, owner)
+    check_run_cap(store, owner, len(specs), request.app.state.settings.max_queued_runs_per_token)
     ids = store.runs.create_many(specs)
     return RunLaunched(group_id=specs[0].group_id, runs=[public(store.runs.get(i)) for i in ids])
 
@@ -147,9 +202,12 @@ def list_runs(store: StoreDep, status_: Annotated[RunStatus | None, Query(alias=
               tag: Annotated[str | None, Query(max_length=64, description="runs with this tag")] = None,
               q: Annotated[str | None, Query(max_length=200,
                                              description="text in the run's name")] = None,
+              experiment: Annotated[int | None, Query(ge=0, le=SQLITE_INT_MAX,
+                                                      description="runs of this experiment")] = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 200,
               offset: QueryCount = 0) -> RunList:
-    """Newest first; filter by status, algorithm, task, group, ids, tag or name text."""
+    """Newest first; filter by status, algorithm, task, group, ids, tag, name text or
+    experiment."""
     id_list = None
     if ids:
         try:
@@ -157,7 +215,8 @@ def list_runs(store: StoreDep, status_: Annotated[RunStatus | None, Query(alias=
         except ValueError as exc:
             raise invalid(["query", "ids"], f"bad run ids {ids!r}") from exc
     runs = store.runs.list(status=status_, algo=algo, task=task, group_id=group, ids=id_list,
-                           tag=tag, search=q, limit=limit, offset=offset)
+                           tag=tag, search=q, experiment_id=experiment, limit=limit,
+                           offset=offset)
     return RunList(runs=[public(r) for r in runs], count=len(runs))
 
 

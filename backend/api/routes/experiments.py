@@ -1,0 +1,257 @@
+"""Experiments: launch a named sweep (tasks × variants × seeds) as ordinary queued runs, list
+them, read one, its report (curves mean ± std per variant, the table, CSV/JSON), and the
+experiment files shipped in the repository's `experiments/` folder.
+
+`plan_experiment` turns an experiment into the runs to queue with the same validation as
+`POST /api/runs` (`build_specs`), each error a 422 naming the field of the experiment that
+caused it; the CLI (`dexstudio experiments launch`) and `benchmarks/experiments.py` use it too.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
+from fastapi.responses import JSONResponse
+
+from backend.api.auth import require
+from backend.api.deps import QueryCount, RowId, StoreDep
+from backend.api.errors import invalid
+from backend.api.routes.runs import build_specs, check_run_cap
+from backend.api.schemas import (
+    ExperimentCreate,
+    ExperimentFile,
+    ExperimentLaunched,
+    ExperimentPlan,
+    ExperimentPublic,
+    ExperimentVariant,
+    PlannedRunPublic,
+    RunCreate,
+)
+from backend.core.config import experiments_dir
+from backend.store import ExperimentRecord, PlannedRun
+from backend.store.reports import experiment_report, table_csv
+
+router = APIRouter(tags=["experiments"], dependencies=[Depends(require("researcher"))])
+
+#: NPG iterations of a fixed-reward variant unless it says otherwise (thesis Table 5.1).
+FIXED_REWARD_ITERATIONS = 10
+
+
+def _variant_algo(variant: ExperimentVariant) -> str | None:
+    from backend.learn.configs import PRESETS
+
+    if variant.preset is not None and variant.preset in PRESETS:
+        return PRESETS[variant.preset][0]
+    return variant.algo
+
+
+def _relocate(exc: HTTPException, body: ExperimentCreate, index: int, task: str,
+              sources: dict[str, list[str | int]]) -> HTTPException:
+    """A 422 of `build_specs` for one variant × task, pointed at the experiment's field that
+    caused it (`sources`: the experiment's field each config key of the launch came from)."""
+    detail = exc.detail[0] if isinstance(exc.detail, list) and exc.detail else {}
+    loc = list(detail.get("loc", ["body"]))
+    field = loc[1] if len(loc) > 1 else None
+    variant = ["body", "variants", index]
+    if field == "config":
+        key = loc[2] if len(loc) > 2 else None
+        new = sources.get(str(key), [*variant, "config", *([key] if key else [])])
+    elif field in ("preset", "algo"):
+        new = [*variant, field]
+    elif field == "task":
+        new = ["body", "tasks", body.tasks.index(task)]
+    elif field == "demos":
+        new = ([*variant, "demos"] if body.variants[index].demos is not None else
+               ["body", "demos"] + ([task] if isinstance(body.demos, dict) else []))
+    elif field is not None:
+        new = ["body", *loc[1:]]
+    else:
+        new = loc
+    message = f"variant {body.variants[index].name!r} on {task}: {detail.get('msg', exc.detail)}"
+    return invalid(new, message, detail.get("type", "value_error"))
+
+
+def plan_experiment(body: ExperimentCreate, store: Any, owner: str = "") -> list[PlannedRun]:
+    """Every run of the experiment, validated (422s naming the experiment's field): the
+    training variants' runs first, then the fixed-reward runs, each naming its source."""
+    from backend.learn.fixed_reward import REWARD_ALGOS
+
+    names = [v.name for v in body.variants]
+    for i, name in enumerate(names):
+        if name in names[:i]:
+            raise invalid(["body", "variants", i, "name"], f"variant name {name!r} is used twice")
+    if len(set(body.tasks)) != len(body.tasks):
+        raise invalid(["body", "tasks"], f"duplicate tasks in {body.tasks}")
+    for task in body.task_config:
+        if task not in body.tasks:
+            raise invalid(["body", "task_config", task],
+                          f"task_config names {task!r}, which is not one of the tasks {body.tasks}")
+    if isinstance(body.demos, dict):
+        for task in body.tasks:
+            if task not in body.demos:
+                raise invalid(["body", "demos", task], f"no demo selector for task {task!r}")
+    training: list[PlannedRun] = []
+    fixed: list[tuple[PlannedRun, str]] = []
+    for i, variant in enumerate(body.variants):
+        algo = _variant_algo(variant)
+        if variant.fixed_reward_of is not None:
+            if variant.fixed_reward_of not in names:
+                raise invalid(["body", "variants", i, "fixed_reward_of"],
+                              f"no variant named {variant.fixed_reward_of!r}; variants: "
+                              f"{', '.join(names)}")
+            source = body.variants[names.index(variant.fixed_reward_of)]
+            if source.fixed_reward_of is not None or _variant_algo(source) not in REWARD_ALGOS:
+                raise invalid(["body", "variants", i, "fixed_reward_of"],
+                              f"variant {source.name!r} learns no reward to train on (an AIRL "
+                              "or GAIL variant is needed)")
+            if variant.preset is not None or (algo is not None and algo != "npg"):
+                raise invalid(["body", "variants", i, "algo"],
+                              "a fixed-reward variant trains NPG; give no preset or algo")
+        elif variant.reward_iteration is not None:
+            raise invalid(["body", "variants", i, "reward_iteration"],
+                          "reward_iteration is for fixed-reward variants (with fixed_reward_of)")
+        for task in body.tasks:
+            here = ["body", "variants", i]
+            if variant.fixed_reward_of is not None:
+                config = {**variant.config,
+                          "iterations": variant.iterations or FIXED_REWARD_ITERATIONS}
+                sources: dict[str, list[str | int]] = {
+                    "iterations": [*here, "iterations"],
+                    **{k: [*here, "config", k] for k in variant.config}}
+                run_body = dict(algo="npg", demos=None)
+            else:
+                length_key = "epochs" if algo == "bc" else "iterations"
+                iterations = variant.iterations or body.iterations
+                sources = {}
+                config = {}
+                if iterations is not None:
+                    config[length_key] = iterations
+                    sources[length_key] = [*here, "iterations"] if variant.iterations else [
+                        "body", "iterations"]
+                for layer, where in ((body.config, ["body", "config"]),
+                                     (body.task_config.get(task, {}),
+                                      ["body", "task_config", task]),
+                                     (variant.config, [*here, "config"])):
+                    config.update(layer)
+                    sources.update({k: [*where, k] for k in layer})
+                demos = variant.demos or (body.demos[task] if isinstance(body.demos, dict)
+                                          else body.demos)
+                run_body = dict(algo=variant.algo, preset=variant.preset, demos=demos)
+            launch = RunCreate(task=task, config=config, task_overrides=body.task_overrides,
+                               seeds=body.seeds, name=f"{body.name} · {variant.name}"[:200],
+                               backend=body.backend, tags=list(body.tags), **run_body)
+            try:
+                specs = build_specs(launch, store, owner)
+            except HTTPException as exc:
+                raise _relocate(exc, body, i, task, sources) from exc
+            for spec in specs:
+                spec.variant = variant.name
+                if variant.fixed_reward_of is not None:
+                    spec.reward_of = {"iteration": variant.reward_iteration}
+                    fixed.append((PlannedRun(spec), variant.fixed_reward_of))
+                else:
+                    training.append(PlannedRun(spec))
+    index = {(p.spec.variant, p.spec.task, p.spec.seed): k for k, p in enumerate(training)}
+    linked = [PlannedRun(p.spec, index[(source, p.spec.task, p.spec.seed)]) for p, source in fixed]
+    return training + linked
+
+
+def public_experiment(record: ExperimentRecord) -> ExperimentPublic:
+    return ExperimentPublic(**record.to_dict())
+
+
+def launch_experiment(body: ExperimentCreate, store: Any, owner: str, cap: int | None
+                      ) -> tuple[ExperimentRecord, list[int]]:
+    """Validate and queue the whole experiment in one transaction (nothing on any error)."""
+    planned = plan_experiment(body, store, owner)
+    if cap is not None:
+        check_run_cap(store, owner, len(planned), cap)
+    spec = body.model_dump()
+    experiment_id, ids = store.experiments.create(body.name, spec, owner, planned)
+    return store.experiments.get(experiment_id), ids
+
+
+def plan_public(planned: list[PlannedRun], body: ExperimentCreate) -> ExperimentPlan:
+    sources = {v.name: v.fixed_reward_of for v in body.variants}
+    return ExperimentPlan(count=len(planned), runs=[PlannedRunPublic(
+        variant=p.spec.variant, task=p.spec.task, seed=p.spec.seed, algo=p.spec.algo,
+        preset=p.spec.preset, iterations=p.spec.iterations,
+        fixed_reward_of=sources.get(p.spec.variant)) for p in planned])
+
+
+@router.post("/api/experiments", status_code=status.HTTP_201_CREATED,
+             response_model=ExperimentLaunched, operation_id="launch_experiment",
+             summary="Launch an experiment (or check it: dry_run)",
+             responses={200: {"model": ExperimentPlan,
+                              "description": "dry_run: the runs it would queue"}})
+def create_experiment(body: ExperimentCreate, store: StoreDep, request: Request,
+                      dry_run: Annotated[bool, Query(description="validate and list the runs "
+                                                                 "without queuing any")] = False
+                      ) -> Any:
+    """Every variant on every task with every seed becomes an ordinary queued run (one group
+    per variant and task; fixed-reward variants' runs wait for their source run to finish).
+    Everything is validated before anything is queued: a 422 names the experiment's field
+    (e.g. `variants.1.config.step_size`) and nothing is stored."""
+    owner = getattr(request.state, "principal_name", "")
+    if dry_run:
+        return JSONResponse(plan_public(plan_experiment(body, store, owner), body).model_dump())
+    record, ids = launch_experiment(body, store, owner,
+                                    request.app.state.settings.max_queued_runs_per_token)
+    return ExperimentLaunched(**record.to_dict(), run_ids=ids)
+
+
+@router.get("/api/experiments", response_model=list[ExperimentPublic],
+            operation_id="list_experiments", summary="List experiments")
+def list_experiments(store: StoreDep, limit: Annotated[int, Query(ge=1, le=1000)] = 200,
+                     offset: QueryCount = 0) -> list[ExperimentPublic]:
+    """Newest first, with their runs' status counts."""
+    return [public_experiment(r) for r in store.experiments.list(limit=limit, offset=offset)]
+
+
+def shipped_experiments() -> list[ExperimentFile]:
+    """The experiment files in the shipped experiments/ folder (thesis chapter 5)."""
+    folder = experiments_dir()
+    files = []
+    for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
+        spec = json.loads(path.read_text(encoding="utf-8"))
+        files.append(ExperimentFile(file=path.name, name=spec.get("name", path.stem),
+                                    description=spec.get("description", ""), spec=spec))
+    return files
+
+
+@router.get("/api/experiments/files", response_model=list[ExperimentFile],
+            operation_id="list_experiment_files", summary="The shipped experiment files")
+def list_experiment_files() -> list[ExperimentFile]:
+    """The thesis's experiments (figures 5.3–5.6, 5.9 and Table 5.1) as experiment files,
+    ready to launch (`POST /api/experiments` with a file's `spec`)."""
+    return shipped_experiments()
+
+
+@router.get("/api/experiments/{experiment_id}", response_model=ExperimentPublic,
+            operation_id="get_experiment", summary="One experiment")
+def get_experiment(experiment_id: RowId, store: StoreDep) -> ExperimentPublic:
+    """The experiment as launched and its runs' status counts (its runs:
+    `GET /api/runs?experiment={id}`)."""
+    return public_experiment(store.experiments.get(experiment_id))
+
+
+@router.get("/api/experiments/{experiment_id}/report", operation_id="get_experiment_report",
+            summary="The experiment's report (JSON) or its table (CSV)",
+            responses={200: {"content": {"application/json": {}, "text/csv": {}}}})
+def get_experiment_report(experiment_id: RowId, store: StoreDep,
+                          format: Literal["json", "csv"] = "json") -> Response:
+    """Per variant and task: the runs and their status counts, the curves (success rate and
+    true return, mean ± std over seeds per iteration, with n), and a table row — final
+    success mean ± std and n (finished runs), iterations to 80 % and 90 % success (median
+    and range over the runs that got there, `reached_80` = how many of those with metrics),
+    training wall-clock, and for fixed-reward variants Table 5.1's figure (mean over seeds
+    of each run's maximum per-iteration mean true return) beside `thesis_value`. Also the
+    configuration differences between variants and, for AIRL variants on relocate, one run
+    each and the latest iteration at which all have a reward map. `format=csv`: the table."""
+    report = experiment_report(store, experiment_id)
+    if format == "csv":
+        return Response(table_csv(report["table"]), media_type="text/csv", headers={
+            "Content-Disposition": f'attachment; filename="experiment-{experiment_id}.csv"'})
+    return Response(json.dumps(report), media_type="application/json")
