@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "backend.commands.serve",
     "backend.commands.demos",
     "backend.commands.train",
+    "backend.commands.experiments",
     "backend.commands.policies",
     "backend.commands.worker",
     "backend.commands.retarget",

@@ -31,6 +31,15 @@ def say(line: str) -> None:
     sys.stdout.flush()
 
 
+def fmt_value(value: Any, digits: int = 4) -> str:
+    """A metric for a command's plain lines: "-" for none, floats to `digits` significant."""
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return str(value)
+
+
 #: `--envs` help of every command that samples.
 ENVS_HELP = (f"simulations stepped together (default: {ENVS_PER_THREAD} per sampler thread, "
              "DEXSTUDIO_SAMPLER_THREADS, and no more than the episodes sampled at once)")

@@ -6,6 +6,8 @@ demonstrations from the store (`--demos SELECTOR`, default every demo of the tas
 pickle (`--demos-file`); writes a run folder (config.json, metrics.jsonl, checkpoint.pt,
 policy.pt, policy.ts); one line per iteration on stdout, a progress bar on stderr when it is a
 terminal, and last a JSON line with the final metrics. `--resume DIR` continues a run folder.
+`--fixed-reward-of RUN` trains NPG from scratch on the frozen learned reward of a stored
+AIRL/GAIL run instead (thesis 5.7), recorded in the database like a worker's fixed-reward run.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from backend.commands import (
     settings_from,
     threaded_sampler,
 )
+from backend.commands import fmt_value as _fmt
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +64,12 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                    help="tag of the run on the dashboard (repeatable)")
     p.add_argument("--no-record", action="store_true",
                    help="do not record the run in the database (the dashboard will not show it)")
+    p.add_argument("--fixed-reward-of", type=int, default=None, metavar="RUN_ID",
+                   help="train NPG from scratch on the frozen learned reward of this finished "
+                        "AIRL/GAIL run (thesis 5.7, Table 5.1; default 10 iterations)")
+    p.add_argument("--reward-iteration", type=int, default=None, metavar="K",
+                   help="with --fixed-reward-of: the source run's checkpoint iteration "
+                        "(default: its last)")
     p.set_defaults(func=cmd_train)
 
     e = subparsers.add_parser("eval", parents=[common], help="success rate of a policy",
@@ -81,14 +90,6 @@ def _json_value(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
-
-
-def _fmt(value: Any) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return str(value)
 
 
 def load_demos(args: argparse.Namespace, task: str, algo: str) -> tuple[list, dict[str, Any]]:
@@ -120,6 +121,10 @@ def load_demos(args: argparse.Namespace, task: str, algo: str) -> tuple[list, di
 
 # ============================================================================ train
 def cmd_train(args: argparse.Namespace) -> int:
+    if args.fixed_reward_of is not None:
+        return cmd_train_fixed_reward(args)
+    if args.reward_iteration is not None:
+        raise CommandError("--reward-iteration goes with --fixed-reward-of")
     from backend.learn.configs import ConfigError, config_class, make_config, preset
     from backend.learn.export import export_torchscript, save_policy
     from backend.learn.state import TrainingState
@@ -271,6 +276,86 @@ def _record(args: argparse.Namespace, algo: str, task_name: str, cfg: Any, task:
     print(f"recording as run {record.id} (see it on the dashboard; --no-record to skip)",
           file=sys.stderr, flush=True)
     return record
+
+
+# ============================================================================ fixed reward
+def cmd_train_fixed_reward(args: argparse.Namespace) -> int:
+    """NPG from scratch on a stored run's frozen learned reward, in the foreground, recorded
+    as a fixed-reward run (the same validation as `POST /api/runs/{id}/fixed-reward`)."""
+    from backend.api.routes.runs import fixed_reward_specs
+    from backend.api.schemas import FixedRewardCreate
+    from backend.commands.experiments import api_call
+    from backend.learn.configs import ConfigError, NPGConfig, make_config
+    from backend.learn.fixed_reward import FrozenReward
+    from backend.learn.training import run_training
+    from backend.sim import tasks
+    from backend.store import NotFound, Store
+    from workers.executor import ForegroundRecord, RunCancelled
+
+    if args.resume or args.preset or args.demos or args.demos_file or args.no_record or (
+            args.algo not in (None, "npg")):
+        raise CommandError("--fixed-reward-of trains NPG on a stored run's reward and records "
+                           "it; do not combine it with --resume, --preset, --algo (other than "
+                           "npg), --demos, --demos-file or --no-record")
+    try:
+        overrides = NPGConfig.parse_overrides(args.overrides)
+    except ConfigError as exc:
+        raise CommandError(str(exc)) from exc
+    store = Store.open(settings_from(args).db)
+    try:
+        source = store.runs.get(args.fixed_reward_of)
+        body = FixedRewardCreate(iteration=args.reward_iteration,
+                                 iterations=args.iterations or 10,
+                                 seeds=[args.seed or 0], config=overrides, name=args.name,
+                                 tags=list(args.tags))
+        (spec,) = api_call(fixed_reward_specs, source, body, store, "cli")
+        kind, data, _ = store.runs.reward_source(source.id, args.reward_iteration)
+    except NotFound as exc:
+        store.close()
+        raise CommandError(str(exc)) from exc
+    except BaseException:
+        store.close()
+        raise
+    reward = FrozenReward.load(kind, data)
+    spec.reward_of = {"run_id": source.id, "requested_iteration": args.reward_iteration,
+                      **reward.summary(), "source_name": source.name,
+                      "source_preset": source.preset, "source_variant": source.variant}
+    spec.notes = "dexstudio train --fixed-reward-of in the foreground"
+    cfg = make_config("npg", spec.config)
+    task = tasks.load(spec.task, **spec.task_overrides)
+    record = ForegroundRecord(store, spec, task, [], close_store=True)
+    record.publisher.put("fixed_reward", reward.iteration, reward.to_bytes(), spec.reward_of)
+    say(f"run {record.id}: NPG from scratch on {reward.describe()} of run {source.id}")
+    sampler = threaded_sampler(task, args, cfg.trajectories)
+
+    def progress(metrics: dict[str, Any]) -> None:
+        say(f"iter {metrics['iteration']:>4}  true return {_fmt(metrics['return_mean'])}  "
+            f"success {_fmt(metrics['success_rate'])}  learned {_fmt(metrics['learned_reward_mean'])}")
+        record.metric(metrics)
+
+    status, error, result = "failed", None, None
+    try:
+        result = run_training("npg", cfg, task, [], sampler, progress=progress,
+                              checkpoint=lambda state: record.checkpoint(state, state.to_bytes()),
+                              frozen_reward=reward)
+        status = "succeeded"
+    except RunCancelled:
+        status = "cancelled"
+        return 3
+    except BaseException as exc:
+        status = "cancelled" if isinstance(exc, KeyboardInterrupt) else "failed"
+        error = f"{type(exc).__name__}: {exc}"[:500]
+        raise
+    finally:
+        sampler.close()
+        record.end(status, None if result is None else result.state, error)
+    returns = [m["return_mean"] for m in result.history]
+    print(json.dumps({"run_id": record.id, "source_run_id": source.id,
+                      "reward_iteration": reward.iteration, "reward": reward.describe(),
+                      "seed": cfg.seed, "iterations": cfg.iterations,
+                      "true_return_max": max(returns), "true_return_last": returns[-1],
+                      "success_max": max(m["success_rate"] for m in result.history)}))
+    return 0
 
 
 # ============================================================================ eval

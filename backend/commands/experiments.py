@@ -1,0 +1,176 @@
+"""`dexstudio experiments launch FILE | list | report ID`: named sweeps (tasks × variants ×
+seeds) queued as ordinary runs for the workers, and their report table.
+
+An experiment file is JSON (or YAML, with PyYAML installed) in the shape of
+`POST /api/experiments` (README "Experiments"); the shipped ones are in `experiments/`.
+Validation is the REST API's own (`plan_experiment`), so a file the CLI accepts the server
+accepts, and an error names the field the same way (`variants.1.config.step_size`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from backend.commands import CommandError, fmt_value, settings_from
+
+
+def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
+    p = subparsers.add_parser("experiments", parents=[common],
+                              help="experiments: sweeps of queued runs and their reports")
+    sub = p.add_subparsers(dest="experiments_command", metavar="ACTION", required=True)
+    launch = sub.add_parser("launch", parents=[common], help="queue an experiment file's runs")
+    launch.add_argument("file", help="experiment file (.json, or .yaml/.yml with PyYAML)")
+    launch.add_argument("--dry-run", action="store_true",
+                        help="validate and list the runs without queuing anything")
+    launch.set_defaults(func=cmd_launch)
+    listing = sub.add_parser("list", parents=[common], help="experiments and their run counts")
+    listing.set_defaults(func=cmd_list)
+    report = sub.add_parser("report", parents=[common], help="an experiment's report table")
+    report.add_argument("experiment_id", type=int)
+    report.add_argument("--format", choices=("table", "json", "csv"), default="table",
+                        help="table: lines and the table as JSON last (default); json: the "
+                             "whole report as one JSON line; csv: the table as CSV")
+    report.set_defaults(func=cmd_report)
+
+
+def read_experiment_file(path: str | Path) -> dict[str, Any]:
+    """The experiment file's content as a dict (JSON, or YAML if PyYAML is installed)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise CommandError(f"cannot read experiment file {path}: {exc}") from exc
+    if path.suffix in (".yaml", ".yml"):
+        try:
+            import yaml
+        except ImportError as exc:
+            raise CommandError(f"{path} is YAML and PyYAML is not installed "
+                               "(pip install pyyaml, or write the file as JSON)") from exc
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise CommandError(f"{path} is not valid YAML: {exc}") from exc
+    else:
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise CommandError(f"{path} is not valid JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise CommandError(f"{path}: an experiment file holds one object, got "
+                           f"{type(data).__name__}")
+    return data
+
+
+def _where(loc: list[Any]) -> str:
+    return ".".join(str(p) for p in loc if p != "body")
+
+
+def parse_experiment(data: dict[str, Any], origin: str) -> Any:
+    """An `ExperimentCreate` from a file's dict; CommandError naming the bad field."""
+    from pydantic import ValidationError
+
+    from backend.api.schemas import ExperimentCreate
+
+    try:
+        return ExperimentCreate.model_validate(data)
+    except ValidationError as exc:
+        problems = "; ".join(f"{_where(list(e['loc']))}: {e['msg']}" for e in exc.errors())
+        raise CommandError(f"{origin}: {problems}") from exc
+
+
+def api_call(fn: Any, *args: Any) -> Any:
+    """Call an API function, its 422s turned into a CommandError naming the field."""
+    from fastapi import HTTPException
+
+    try:
+        return fn(*args)
+    except HTTPException as exc:
+        detail = exc.detail
+        if isinstance(detail, list):
+            detail = "; ".join(f"{_where(d.get('loc', []))}: {d.get('msg')}" for d in detail)
+        raise CommandError(str(detail)) from exc
+
+
+def open_store(args: argparse.Namespace) -> Any:
+    from backend.store import Store
+
+    return Store.open(settings_from(args).db)
+
+
+def cmd_launch(args: argparse.Namespace) -> int:
+    from backend.api.routes.experiments import launch_experiment, plan_experiment, plan_public
+
+    body = parse_experiment(read_experiment_file(args.file), args.file)
+    store = open_store(args)
+    try:
+        if args.dry_run:
+            plan = plan_public(api_call(plan_experiment, body, store, "cli"), body)
+            for run in plan.runs:
+                print(f"  {run.variant:<40} {run.task:<9} seed {run.seed:<3} {run.algo:<5} "
+                      f"{run.iterations} iterations"
+                      + (f"  (reward of {run.fixed_reward_of!r})" if run.fixed_reward_of else ""))
+            print(json.dumps({"dry_run": True, "name": body.name, "runs": plan.count}))
+            return 0
+        record, ids = api_call(launch_experiment, body, store, "cli", None)
+    finally:
+        store.close()
+    print(f"experiment {record.id} {record.name!r}: {len(ids)} runs queued "
+          f"(runs {ids[0]}–{ids[-1]}); start workers with `dexstudio worker` or `dexstudio serve`")
+    print(json.dumps({"experiment_id": record.id, "name": record.name, "runs": len(ids),
+                      "run_ids": ids}))
+    return 0
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    store = open_store(args)
+    try:
+        records = store.experiments.list()
+    finally:
+        store.close()
+    for r in records:
+        counts = ", ".join(f"{n} {s}" for s, n in sorted(r.status_counts.items()))
+        print(f"{r.id:>4}  {r.name}  [{counts or 'no runs'}]  {r.created_at}")
+    print(json.dumps([{"id": r.id, "name": r.name, "runs": r.runs,
+                       "status_counts": r.status_counts} for r in records]))
+    return 0
+
+
+def _cell(value: Any) -> str:
+    return fmt_value(value, 3)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from backend.store import NotFound
+    from backend.store.reports import experiment_report, table_csv
+
+    store = open_store(args)
+    try:
+        report = experiment_report(store, args.experiment_id)
+    except NotFound as exc:
+        raise CommandError(str(exc)) from exc
+    finally:
+        store.close()
+    if args.format == "csv":
+        print(table_csv(report["table"]), end="")
+        return 0
+    if args.format == "json":
+        print(json.dumps(report))
+        return 0
+    print(f"experiment {args.experiment_id}: {report['experiment']['name']}")
+    for row in report["table"]:
+        line = (f"  {row['variant']:<40} {row['task']:<9} {row['succeeded']}/{row['runs']} done"
+                f"  final success {_cell(row['final_success_mean'])} ± "
+                f"{_cell(row['final_success_std'])} (n={row['final_success_n']})"
+                f"  to 90 %: {_cell(row['iters_to_90_median'])} "
+                f"[{_cell(row['iters_to_90_min'])}–{_cell(row['iters_to_90_max'])}] "
+                f"({row['reached_90']})")
+        if row["kind"] == "fixed_reward":
+            line += (f"  Table 5.1 figure {_cell(row['fixed_reward_return_mean'])} ± "
+                     f"{_cell(row['fixed_reward_return_std'])} (thesis "
+                     f"{_cell(row['thesis_value'])})")
+        print(line)
+    print(json.dumps({"experiment_id": args.experiment_id, "table": report["table"]}))
+    return 0
