@@ -295,6 +295,30 @@ const Dex = (() => {
     return div;
   }
 
+  /**
+   * A group's curve as mean ± std over its seeds: a filled band (when n > 1) and the mean
+   * line, sharing a legend group. `group`: {id, label, index}; `points`: [{x, y, std, n,
+   * iteration}] (compare page and experiment report alike). `meta` adds to the mean's meta.
+   */
+  function bandTraces(group, points, n, yFmt = "%{y:.4g}", meta = {}) {
+    const xs = points.map((p) => p.x);
+    const out = [];
+    if (n > 1 && points.length) {
+      const upper = points.map((p) => p.y + (p.std || 0));
+      const lower = points.map((p) => p.y - (p.std || 0));
+      out.push({ name: `${plotText(group.label)} ± std`, uid: `band-${group.id}`, x: [...xs, ...xs.slice().reverse()],
+        y: [...upper, ...lower.reverse()], fill: "toself", fillcolor: color(group.index, 0.16), line: { width: 0 },
+        mode: "lines", hoverinfo: "skip", showlegend: false, legendgroup: group.id,
+        meta: { role: "band", group: group.id, n } });
+    }
+    out.push({ name: `${plotText(group.label)} (N=${n})`, uid: `mean-${group.id}`, x: xs, y: points.map((p) => p.y),
+      customdata: points.map((p) => [p.std, p.n, p.iteration]), mode: points.length < 40 ? "lines+markers" : "lines",
+      line: { color: color(group.index), width: 2.5 }, marker: { size: 5 }, legendgroup: group.id,
+      meta: { role: "mean", group: group.id, n, ...meta },
+      hovertemplate: `${plotText(group.label)}: ${yFmt}${n > 1 ? " ± %{customdata[0]:.3g} (n=%{customdata[1]})" : ""} · iteration %{customdata[2]}<extra></extra>` });
+    return out;
+  }
+
   function emptyPlot(name, div, title, message) {
     return plot(name, div, [], {
       title, xaxis: { visible: false }, yaxis: { visible: false },
@@ -355,7 +379,7 @@ const Dex = (() => {
   return {
     ApiError, api, el, append, clear, $, num, pct, when, duration, statusBadge, progressBar,
     plotText, flash, reportError, query, setQuery, download, downloadText, cookie, color,
-    merge, plot, emptyPlot, METRICS, X_AXES, metricLabel, yAxisFor, yHover,
+    merge, plot, emptyPlot, bandTraces, METRICS, X_AXES, metricLabel, yAxisFor, yHover,
   };
 })();
 

@@ -11,7 +11,7 @@
 
 (() => {
   const { api, el, clear, $, pct, statusBadge, plot, emptyPlot, color, plotText, flash, reportError,
-    METRICS, X_AXES, metricLabel, yAxisFor } = Dex;
+    METRICS, X_AXES, metricLabel, yAxisFor, bandTraces } = Dex;
   const TERMINAL = new Set(["succeeded", "failed", "cancelled"]);
   const MAX_STREAMS = 4; // browsers allow ~6 connections per host over HTTP/1.1
   const POLL_MS = 3000;
@@ -159,19 +159,7 @@
       const g = s.group;
       const xs = s.points.map((p) => p.x);
       if (s.role === "mean") {
-        if (s.n > 1 && s.points.length) {
-          const upper = s.points.map((p) => p.y + p.std);
-          const lower = s.points.map((p) => p.y - p.std);
-          out.push({ name: `${plotText(g.label)} ± std`, uid: `band-${g.id}`, x: [...xs, ...xs.slice().reverse()],
-            y: [...upper, ...lower.reverse()], fill: "toself", fillcolor: color(g.index, 0.16), line: { width: 0 },
-            mode: "lines", hoverinfo: "skip", showlegend: false, legendgroup: g.id,
-            meta: { role: "band", group: g.id, n: s.n } });
-        }
-        out.push({ name: `${plotText(g.label)} (N=${s.n})`, uid: `mean-${g.id}`, x: xs, y: s.points.map((p) => p.y),
-          customdata: s.points.map((p) => [p.std, p.n, p.iteration]), mode: s.points.length < 40 ? "lines+markers" : "lines",
-          line: { color: color(g.index), width: 2.5 }, marker: { size: 5 }, legendgroup: g.id,
-          meta: { role: "mean", group: g.id, n: s.n, runs: g.runs.map((r) => r.id) },
-          hovertemplate: `${plotText(g.label)}: ${yFmt}${s.n > 1 ? ` ± %{customdata[0]:.3g} (n=%{customdata[1]})` : ""} · iteration %{customdata[2]}<extra></extra>` });
+        out.push(...bandTraces(g, s.points, s.n, yFmt, { runs: g.runs.map((r) => r.id) }));
       } else {
         const r = s.run;
         out.push({ name: `#${r.id} seed ${r.seed} · ${plotText(g.label)}`, uid: `run-${r.id}`, x: xs, y: s.points.map((p) => p.y),

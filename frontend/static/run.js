@@ -1,8 +1,10 @@
 /* One run (/runs/{id}): live learning curves fed by the run's server-sent events, the
  * learned-reward heatmap over the xy plane around the target and the reward-vs-distance
  * curve (thesis fig. 6.1) for the latest or any checkpoint, configuration (differences from
- * the algorithm's defaults marked), logs, policy downloads, "watch in studio", cancel, and
- * the run's tags and notes (editable; PATCH /api/runs/{id}).
+ * the algorithm's defaults marked), logs, policy downloads, "watch in studio", cancel, the
+ * run's tags and notes (editable; PATCH /api/runs/{id}), and for a finished AIRL/GAIL run
+ * "Train from scratch on this learned reward" (POST /api/runs/{id}/fixed-reward, thesis 5.7);
+ * a fixed-reward run says which run's reward it trains on.
  *
  * New metric rows redraw the figures with Plotly.react and a fixed uirevision: zoom, pan and
  * legend toggles survive live updates. `window.__dexLive` reports the event stream's state
@@ -173,9 +175,17 @@
       item("Training time", duration(elapsed)), item("Attempts", String(run.attempts)),
       item("Created", when(run.created_at)), item("Finished", when(run.finished_at)),
       run.error ? item("Error", el("span", { class: "bad" }, run.error)) : null,
+      run.experiment_id !== null ? item("Experiment", el("a", { href: `/experiments/${run.experiment_id}` }, `#${run.experiment_id} · ${run.variant}`)) : null,
+      run.reward_of ? item("Trained on the reward of", el("span", { id: "reward-of" },
+        el("a", { href: `/runs/${run.reward_of.run_id}` }, `run #${run.reward_of.run_id}`),
+        run.reward_of.reward ? `: ${run.reward_of.reward}` : ` (${run.reward_of.iteration === null ? "its last" : `iteration ${run.reward_of.iteration}`} checkpoint, resolved when the run starts)`)) : null,
       el("div", { class: "toolbar" },
         el("a", { class: "button", href: `/studio?run=${run.id}` }, "▶ Watch in studio"),
         active ? el("button", { type: "button", class: "danger", id: "cancel-run", onclick: cancel }, run.cancel_requested ? "Cancelling…" : "Cancel run") : null,
+        LEARNED_REWARD_ALGOS.has(run.algo) && run.status === "succeeded"
+          ? el("button", { type: "button", id: "fixed-reward-run", onclick: fixedReward,
+            title: "thesis 5.7 / Table 5.1: NPG from scratch for 10 iterations on this run's frozen learned reward at its last checkpoint; its curves show the true return" },
+          "Train from scratch on this learned reward") : null,
         policyLinks()));
     live.status = run.status;
   }
@@ -205,6 +215,18 @@
       flash("Cancel requested: the run stops at its next iteration and keeps its metrics.", "ok");
     } catch (error) {
       reportError(error, "cancel");
+    }
+  }
+
+  async function fixedReward() {
+    const button = $("#fixed-reward-run");
+    button.disabled = true;
+    try {
+      const launched = await api(`/api/runs/${runId}/fixed-reward`, { method: "POST", json: { iterations: 10, seeds: [run.seed] } });
+      location.assign(`/runs/${launched.runs[0].id}`);
+    } catch (error) {
+      button.disabled = false;
+      reportError(error, "fixed-reward run");
     }
   }
 

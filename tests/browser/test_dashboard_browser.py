@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import json
 import math
 import os
 import signal
@@ -443,3 +444,71 @@ def test_upload_select_tag_download_and_delete(page, dash, tmp_path):
     page.click("#delete-selected")
     page.wait_for_function("() => document.querySelector('#demos-table').dataset.total === '0'")
     assert api(dash, "/api/demos")["total"] == 28
+
+
+# ====================================================================== experiments
+def test_launch_an_experiment_from_the_form_and_read_its_report(page, dash):
+    """A 2-variant × 2-seed BC experiment pasted into the Experiments page: a bad one is
+    refused naming the field; the good one's report fills its table and bands as the worker
+    runs it; the table downloads as CSV."""
+    spec = {"name": "browser sweep", "tasks": ["door"], "seeds": [0, 1], "demos": "ids:1,2",
+            "iterations": 2, "config": {"eval_episodes": 1},
+            "variants": [{"name": "lr 1e-3", "preset": "BC"},
+                         {"name": "lr 1e-2", "preset": "BC", "config": {"lr": 0.01}}]}
+    ready(page, "/experiments", dash)
+    page.expected_failures.append("/api/experiments")  # the refused launch's 422
+    bad = {**spec, "variants": [spec["variants"][0], {"name": "x", "preset": "BC", "config": {"lr": -1}}]}
+    page.fill("#experiment-spec", json.dumps(bad))
+    page.click("#experiment-submit")
+    page.wait_for_selector(".flash-error", timeout=30_000)
+    assert "variants.1.config.lr" in page.text_content(".flash-error")
+    assert api(dash, "/api/experiments") == []
+
+    page.fill("#experiment-spec", json.dumps(spec))
+    page.click("#experiment-check")
+    page.wait_for_function("() => document.querySelector('#experiment-plan').textContent.startsWith('valid: 4 runs')")
+    page.click("#experiment-submit")
+    page.wait_for_url("**/experiments/*", timeout=30_000)
+    experiment_id = int(page.url.rstrip("/").split("/")[-1])
+    page.wait_for_selector("body[data-finished='1']", timeout=240_000)
+    report = api(dash, f"/api/experiments/{experiment_id}/report")
+    assert report["experiment"]["status_counts"] == {"succeeded": 4}
+    cells = page.eval_on_selector_all("#experiment-table tbody tr td[data-col='runs']", "tds => tds.map(t => t.textContent)")
+    assert cells == ["2/2", "2/2"]
+    finals = page.eval_on_selector_all("#experiment-table tbody tr td[data-col='final']", "tds => tds.map(t => t.textContent)")
+    assert all(text.endswith("(n=2)") for text in finals)
+    plotted = traces(page, "experiment")
+    for group in report["groups"]:
+        mine = [t for t in plotted if t["meta"]["group"] == f"{group['variant']}|door"]
+        (mean,) = [t for t in mine if t["meta"]["role"] == "mean"]
+        (band,) = [t for t in mine if t["meta"]["role"] == "band"]
+        curve = group["curves"]
+        assert "(N=2)" in mean["name"] and band["fill"] == "toself"
+        assert mean["x"] == curve["iteration"] == [1, 2]
+        assert mean["y"] == pytest.approx(curve["success_rate_mean"])
+        upper = [m + s for m, s in zip(curve["success_rate_mean"], curve["success_rate_std"], strict=True)]
+        assert band["y"][:2] == pytest.approx(upper)
+    keys = page.eval_on_selector_all("#experiment-diff tbody tr[data-key]", "rows => rows.map(r => r.dataset.key)")
+    assert keys == ["lr"]
+    with page.expect_download() as download_info:
+        page.click("#download-csv")
+    rows = list(csv.DictReader(io.StringIO(Path(download_info.value.path()).read_text())))
+    assert [(r["variant"], r["succeeded"], r["final_success_n"]) for r in rows] == [
+        ("lr 1e-3", "2", "2"), ("lr 1e-2", "2", "2")]
+
+
+def test_train_from_scratch_on_a_learned_reward_from_the_run_page(page, dash):
+    assert wait_run(dash, dash.airl)["status"] == "succeeded"
+    ready(page, f"/runs/{dash.airl}", dash)
+    page.click("#fixed-reward-run")
+    page.wait_for_function(f"() => location.pathname !== '/runs/{dash.airl}'", timeout=30_000)
+    page.wait_for_selector("body[data-ready='1']", timeout=30_000)
+    new_id = int(page.url.rstrip("/").split("/")[-1])
+    assert new_id != dash.airl
+    page.wait_for_selector("#reward-of", timeout=30_000)
+    assert f"run #{dash.airl}" in page.text_content("#reward-of")
+    record = api(dash, f"/api/runs/{new_id}")
+    assert record["algo"] == "npg" and record["reward_of"]["run_id"] == dash.airl
+    assert record["task_overrides"] == {"horizon": 30} and record["iterations"] == 10
+    with dash.client(dash.researcher_token) as client:  # free the worker for later tests
+        assert client.post(f"/api/runs/{new_id}/cancel").status_code == 200
