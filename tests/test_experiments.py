@@ -1,0 +1,298 @@
+"""Experiments and the fixed-reward evaluation through the product's entry points: REST
+(TestClient on the real app), the CLI (`backend.cli.main`), a real in-process Worker
+executing the queued runs, and the shipped experiment files (validated by a dry run).
+
+Tiny configs throughout (BC 1-2 epochs, horizon 30, a few trajectories): these check the
+plumbing and the report's arithmetic, not learning quality (benchmarks/experiments.py)."""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+from pathlib import Path
+
+import pytest
+import torch
+from fastapi.testclient import TestClient
+
+from backend.api.app import create_app
+from backend.core.config import Settings, experiments_dir
+from backend.learn.fixed_reward import FrozenReward
+from backend.store import Store
+from backend.store.demos import DemoMeta
+from backend.store.transfer import import_demos
+from tests.conftest import DOOR_DEMOS, require_shared
+
+SHORT = {"horizon": 30}
+BC = {"eval_episodes": 1, "batch_size": 64}
+AIRL = {"iterations": 2, "trajectories": 3, "eval_episodes": 1, "checkpoint_every": 1,
+        "bc_epochs": 1, "disc_steps": 2, "disc_batch_size": 8, "disc_warmup_steps": 0,
+        "vf_epochs": 1, "cg_iters": 3}
+NPG = {"trajectories": 3, "eval_episodes": 1, "vf_epochs": 1, "cg_iters": 3,
+       "checkpoint_every": 1}
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    """A database with the first 5 door human demos, the app on it (auth off: a local
+    admin), and a function that runs every runnable queued run with a real Worker."""
+    from workers.worker import Worker
+
+    db = tmp_path_factory.mktemp("experiments") / "exp.sqlite"
+    settings = Settings(db=db, auth=False, workers=0, sampler_threads=1)
+    store = Store.open(db)
+    ids = import_demos(store, require_shared(DOOR_DEMOS).read_bytes(), "dapg", "door",
+                       demonstrator="dapg-human")
+    for demo_id in ids[5:]:
+        store.demos.delete(demo_id)
+
+    def work() -> list[str]:
+        worker = Worker(settings)
+        outcomes = []
+        while (outcome := worker.run_once()) is not None:
+            outcomes.append(outcome)
+        worker.store.close()
+        return outcomes
+
+    with TestClient(create_app(settings)) as client:
+        yield {"client": client, "store": store, "work": work, "db": db}
+    store.close()
+
+
+def bc_experiment(**extra) -> dict:
+    body = {"name": "bc lr sweep", "tasks": ["door"], "seeds": [0, 1], "iterations": 2,
+            "config": BC, "task_overrides": SHORT,
+            "variants": [{"name": "lr 1e-3", "preset": "BC"},
+                         {"name": "lr 1e-2", "preset": "BC", "config": {"lr": 0.01}}]}
+    body.update(extra)
+    return body
+
+
+def test_bad_experiments_name_the_field_and_store_nothing(env):
+    client = env["client"]
+    base = bc_experiment()
+    variants = base["variants"]
+    cases = [
+        ({"variants": [variants[0], {**variants[1], "name": "lr 1e-3"}]}, ["body", "variants", 1, "name"]),
+        ({"variants": [variants[0], {**variants[1], "config": {"lrate": 1}}]},
+         ["body", "variants", 1, "config", "lrate"]),
+        ({"variants": [variants[0], {**variants[1], "config": {"lr": -1}}]},
+         ["body", "variants", 1, "config", "lr"]),
+        ({"config": {**BC, "eval_episodes": -1}}, ["body", "config", "eval_episodes"]),
+        ({"iterations": 0}, ["body", "iterations"]),
+        ({"variants": [{"name": "x", "preset": "AIRL + nothing"}]}, ["body", "variants", 0, "preset"]),
+        ({"tasks": ["juggle"]}, ["body", "tasks", 0]),
+        ({"demos": "tag:nothing"}, ["body", "demos"]),
+        ({"demos": {"relocate": "all"}}, ["body", "demos", "door"]),
+        ({"task_config": {"pen": {"bc_epochs": 1}}}, ["body", "task_config", "pen"]),
+        ({"variants": [*variants, {"name": "fixed", "fixed_reward_of": "nobody"}]},
+         ["body", "variants", 2, "fixed_reward_of"]),
+        ({"variants": [*variants, {"name": "fixed", "fixed_reward_of": "lr 1e-3"}]},
+         ["body", "variants", 2, "fixed_reward_of"]),
+        ({"variants": [*variants, {"name": "x", "preset": "DAPG", "reward_iteration": 3}]},
+         ["body", "variants", 2, "reward_iteration"]),
+    ]
+    for change, loc in cases:
+        response = client.post("/api/experiments", json={**base, **change})
+        assert response.status_code == 422, (change, response.text)
+        assert response.json()["detail"][0]["loc"] == loc, (change, response.json())
+    assert client.get("/api/experiments").json() == []
+    assert client.get("/api/runs").json()["count"] == 0
+
+
+def test_launch_runs_and_report(env):
+    client, store = env["client"], env["store"]
+    plan = client.post("/api/experiments", params={"dry_run": True}, json=bc_experiment())
+    assert plan.status_code == 200, plan.text
+    assert plan.json()["count"] == 4 and client.get("/api/runs").json()["count"] == 0
+    launched = client.post("/api/experiments", json=bc_experiment())
+    assert launched.status_code == 201, launched.text
+    experiment = launched.json()
+    assert experiment["runs"] == 4 and experiment["status_counts"] == {"queued": 4}
+    runs = client.get("/api/runs", params={"experiment": experiment["id"]}).json()["runs"]
+    assert sorted((r["variant"], r["seed"]) for r in runs) == [
+        ("lr 1e-2", 0), ("lr 1e-2", 1), ("lr 1e-3", 0), ("lr 1e-3", 1)]
+    groups = {r["variant"]: r["group_id"] for r in runs}
+    assert len(set(groups.values())) == 2  # one group per variant
+    assert all(r["group_id"] == groups[r["variant"]] for r in runs)
+    assert {r["config"]["lr"] for r in runs if r["variant"] == "lr 1e-2"} == {0.01}
+    assert all(r["config"]["epochs"] == 2 and r["task_overrides"] == SHORT for r in runs)
+
+    queued = client.get(f"/api/experiments/{experiment['id']}/report").json()
+    assert [(row["variant"], row["queued"], row["final_success_n"]) for row in queued["table"]] == [
+        ("lr 1e-3", 2, 0), ("lr 1e-2", 2, 0)]
+
+    assert env["work"]() == ["succeeded"] * 4
+    report = client.get(f"/api/experiments/{experiment['id']}/report").json()
+    assert report["experiment"]["status_counts"] == {"succeeded": 4}
+    assert report["config_differences"]["keys"] == ["lr"]
+    for group, row in zip(report["groups"], report["table"], strict=True):
+        members = [r for r in runs if r["variant"] == group["variant"]]
+        per_run = [store.runs.metrics(r["id"]) for r in members]
+        assert group["curves"]["iteration"] == [1, 2] and group["curves"]["n"] == [2, 2]
+        for k, it in enumerate((1, 2)):
+            values = [rows[k]["success_rate"] for rows in per_run]
+            assert rows_iteration(per_run, k) == it
+            assert group["curves"]["success_rate_mean"][k] == pytest.approx(statistics.fmean(values))
+            assert group["curves"]["success_rate_std"][k] == pytest.approx(statistics.pstdev(values))
+        finals = [rows[-1]["success_rate"] for rows in per_run]
+        assert row["succeeded"] == 2 and row["final_success_n"] == 2
+        assert row["final_success_mean"] == pytest.approx(statistics.fmean(finals))
+        reached = [next((r["iteration"] for r in rows if r["success_rate"] >= 0.8), None)
+                   for rows in per_run]
+        hits = [x for x in reached if x is not None]
+        assert row["reached_80"] == f"{len(hits)}/2"
+        assert row["iters_to_80_median"] == (statistics.median(hits) if hits else None)
+        assert row["wall_clock_s_mean"] == pytest.approx(
+            statistics.fmean(rows[-1]["wall_time_s"] for rows in per_run))
+    csv_text = client.get(f"/api/experiments/{experiment['id']}/report",
+                          params={"format": "csv"}).text
+    lines = csv_text.splitlines()
+    assert lines[0].startswith("variant,task,kind,algo,preset,runs,") and len(lines) == 3
+    assert client.get("/api/experiments").json()[0]["id"] == experiment["id"]
+    assert client.get("/api/experiments/987654").status_code == 404
+
+
+def rows_iteration(per_run, k) -> int:
+    (iteration,) = {rows[k]["iteration"] for rows in per_run}
+    return iteration
+
+
+def test_fixed_reward_from_an_airl_run_rest_and_experiment(env):
+    """A finished AIRL run → POST fixed-reward → an NPG run on its frozen g; and the same
+    inside an experiment, whose fixed-reward run waits for its source."""
+    client, store = env["client"], env["store"]
+    body = {"name": "table 5.1 tiny", "tasks": ["door"], "seeds": [0], "config": AIRL,
+            "task_overrides": SHORT,
+            "variants": [{"name": "masking", "preset": "AIRL + masking"},
+                         {"name": "fixed: masking", "fixed_reward_of": "masking",
+                          "iterations": 2, "config": NPG, "thesis": {"door": 148.73}}]}
+    experiment = client.post("/api/experiments", json=body).json()
+    source_id, fixed_id = experiment["run_ids"]
+    assert store.runs.get(fixed_id).reward_of == {"run_id": source_id, "iteration": None}
+    # While the source is running, its fixed-reward run is not claimable.
+    claimed = store.runs.claim("probe", 30)
+    assert claimed.id == source_id and store.runs.claim("probe-2", 30) is None
+    store.runs.release(source_id, "probe")
+    assert env["work"]() == ["succeeded", "succeeded"]
+
+    fixed = client.get(f"/api/runs/{fixed_id}").json()
+    assert fixed["algo"] == "npg" and fixed["status"] == "succeeded"
+    reward_of = fixed["reward_of"]
+    assert reward_of["run_id"] == source_id and reward_of["iteration"] == 2
+    assert "masked" in reward_of["reward"] and reward_of["algo"] == "airl"
+    # Its copy of the reward is the source's reward at its last checkpoint.
+    copy = FrozenReward.from_bytes(store.runs.get_artifact(fixed_id, "fixed_reward")[0])
+    at_end = FrozenReward.from_bytes(store.runs.get_artifact(source_id, "reward_model", 2)[0])
+    for key, tensor in at_end.network.items():
+        assert torch.equal(copy.network[key], tensor), key
+    metrics = store.runs.metrics(fixed_id)
+    assert [m["iteration"] for m in metrics] == [1, 2]
+    assert all(m["return_mean"] is not None and m["learned_reward_mean"] is not None
+               for m in metrics)
+    report = client.get(f"/api/experiments/{experiment['id']}/report").json()
+    (row,) = [r for r in report["table"] if r["kind"] == "fixed_reward"]
+    assert row["fixed_reward_return_mean"] == pytest.approx(max(m["return_mean"] for m in metrics))
+    assert row["thesis_value"] == 148.73 and row["reward_of_variant"] == "masking"
+    assert report["reward_maps"] is None  # maps are drawn for relocate only
+
+    # From the run page's route: an earlier checkpoint, two seeds.
+    launched = client.post(f"/api/runs/{source_id}/fixed-reward",
+                           json={"iteration": 1, "iterations": 1, "seeds": [3, 4], "config": NPG})
+    assert launched.status_code == 201, launched.text
+    new_ids = [r["id"] for r in launched.json()["runs"]]
+    assert env["work"]() == ["succeeded", "succeeded"]
+    for run_id in new_ids:
+        record = store.runs.get(run_id)
+        assert record.reward_of["iteration"] == 1 and record.reward_of["requested_iteration"] == 1
+        assert record.seed in (3, 4) and len(store.runs.metrics(run_id)) == 1
+    missing = client.post(f"/api/runs/{source_id}/fixed-reward", json={"iteration": 99})
+    assert missing.status_code == 422 and missing.json()["detail"][0]["loc"] == ["body", "iteration"]
+    assert "1, 2" in missing.json()["detail"][0]["msg"]
+    not_irl = client.post(f"/api/runs/{fixed_id}/fixed-reward", json={})
+    assert not_irl.status_code == 422 and not_irl.json()["detail"][0]["loc"] == ["path", "run_id"]
+    env["fixed_source"] = source_id
+
+
+def test_cli_launch_list_report_and_fixed_reward(env, tmp_path, capsys):
+    from backend.cli import main
+
+    db = str(env["db"])
+    path = tmp_path / "sweep.json"
+    path.write_text(json.dumps(bc_experiment(name="cli sweep", seeds=[5])))
+    assert main(["experiments", "launch", str(path), "--dry-run", "--db", db]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1]) == {
+        "dry_run": True, "name": "cli sweep", "runs": 2}
+    assert main(["experiments", "launch", str(path), "--db", db]) == 0
+    launched = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert launched["runs"] == 2
+    assert env["work"]() == ["succeeded", "succeeded"]
+    assert main(["experiments", "list", "--db", db]) == 0
+    listed = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert {"id": launched["experiment_id"], "name": "cli sweep", "runs": 2,
+            "status_counts": {"succeeded": 2}} in listed
+    assert main(["experiments", "report", str(launched["experiment_id"]), "--db", db]) == 0
+    table = json.loads(capsys.readouterr().out.splitlines()[-1])["table"]
+    assert [(r["variant"], r["succeeded"], r["final_success_n"]) for r in table] == [
+        ("lr 1e-3", 1, 1), ("lr 1e-2", 1, 1)]
+
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(bc_experiment(variants=[{"name": "x", "preset": "BC",
+                                                       "config": {"lr": "fast"}}])))
+    assert main(["experiments", "launch", str(bad), "--db", db]) == 2
+    assert "variants.0.config.lr" in capsys.readouterr().err
+
+    source = env.get("fixed_source")
+    if source is None:
+        pytest.skip("needs the AIRL run of test_fixed_reward_from_an_airl_run_rest_and_experiment")
+    assert main(["train", "--fixed-reward-of", str(source), "--iterations", "1", "--seed", "2",
+                 "--envs", "3", *[f"--set={k}={v}" for k, v in NPG.items()], "--db", db]) == 0
+    out = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert out["source_run_id"] == source and out["reward_iteration"] == 2
+    assert math.isfinite(out["true_return_max"])
+    record = env["store"].runs.get(out["run_id"])
+    assert record.status == "succeeded" and record.reward_of["run_id"] == source
+    assert main(["train", "--fixed-reward-of", str(out["run_id"]), "--db", db]) == 2
+    assert "learns no reward" in capsys.readouterr().err
+
+
+def _add_demos(store: Store, task_name: str, source: str, n: int = 1) -> None:
+    from backend.learn.networks import GaussianMLPPolicy
+    from backend.sim import tasks
+    from backend.sim.sampler import SerialSampler
+
+    task = tasks.load(task_name, horizon=5)
+    policy = GaussianMLPPolicy(task.obs_dim, task.act_dim, seed=1)
+    for traj in SerialSampler(task).sample(policy.snapshot(), n, seed=3):
+        store.demos.add(traj, DemoMeta(task=task_name, source=source, demonstrator="test"))
+
+
+def test_shipped_experiment_files_validate(tmp_path):
+    """Every file in experiments/ is accepted by the API's dry run (nothing queued) on a
+    database with demos of each source they select."""
+    db = tmp_path / "shipped.sqlite"
+    store = Store.open(db)
+    for task_name in ("relocate", "hammer", "pen"):
+        _add_demos(store, task_name, "policy")
+    _add_demos(store, "door", "import")
+    _add_demos(store, "door", "replay")
+    files = sorted(experiments_dir().glob("*.json"))
+    assert len(files) >= 6
+    with TestClient(create_app(Settings(db=db, auth=False, workers=0))) as client:
+        listed = {f["file"]: f for f in client.get("/api/experiments/files").json()}
+        assert set(listed) == {p.name for p in files}
+        for path in files:
+            spec = json.loads(Path(path).read_text())
+            response = client.post("/api/experiments", params={"dry_run": True}, json=spec)
+            assert response.status_code == 200, (path.name, response.text)
+            plan = response.json()
+            assert plan["count"] == len(spec["tasks"]) * len(spec["seeds"]) * len(spec["variants"])
+            assert listed[path.name]["name"] == spec["name"]
+        table = json.loads((experiments_dir() / "table-5.1-fixed-reward.json").read_text())
+        thesis = {v["name"]: v["thesis"] for v in table["variants"] if "thesis" in v}
+        assert thesis["fixed reward: vanilla AIRL"] == {"relocate": -2.03, "hammer": -229.22}
+        assert thesis["fixed reward: ours with noise samples"] == {"relocate": 186.35,
+                                                                    "hammer": 6125.23}
+        assert client.get("/api/runs").json()["count"] == 0
+    store.close()
