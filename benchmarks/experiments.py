@@ -63,6 +63,14 @@ def find_or_launch(store: Store, body) -> tuple[int, bool]:
     return record.id, False
 
 
+def print_table(store: Store, experiment_id: int, name: str) -> int:
+    """The last line: the experiment's report table as JSON."""
+    report = experiment_report(store, experiment_id)
+    store.close()
+    print(json.dumps({"experiment_id": experiment_id, "name": name, "table": report["table"]}))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     settings = Settings(**({"db": args.db} if args.db else {}))
@@ -75,6 +83,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(f"experiment {experiment_id} {body.name!r} in {settings.db}"
           f"{' (reused: its runs continue)' if reused else ''}", flush=True)
+    runs = store.runs.list(experiment_id=experiment_id)
+    if all(r.status in TERMINAL for r in runs):  # reused and finished: nothing to execute
+        return print_table(store, experiment_id, body.name)
     worker = subprocess.Popen(
         [sys.executable, "-m", "backend.cli", "worker", "--db", str(settings.db),
          "--concurrency", str(args.workers)], cwd=REPO, start_new_session=True,
@@ -112,11 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             except subprocess.TimeoutExpired:
                 os.killpg(worker.pid, signal.SIGKILL)
                 worker.wait()
-    report = experiment_report(store, experiment_id)
-    store.close()
-    print(json.dumps({"experiment_id": experiment_id, "name": body.name,
-                      "table": report["table"]}))
-    return 0
+    return print_table(store, experiment_id, body.name)
 
 
 if __name__ == "__main__":

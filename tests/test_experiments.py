@@ -215,6 +215,21 @@ def test_fixed_reward_from_an_airl_run_rest_and_experiment(env):
     env["fixed_source"] = source_id
 
 
+def test_a_fixed_reward_run_whose_source_was_cancelled_fails_naming_it(env):
+    client, store = env["client"], env["store"]
+    gail = {k: v for k, v in AIRL.items() if k != "disc_warmup_steps"}
+    body = {"name": "cancelled source", "tasks": ["door"], "seeds": [7], "config": gail,
+            "task_overrides": SHORT,
+            "variants": [{"name": "gail", "preset": "GAIL"},
+                         {"name": "fixed", "fixed_reward_of": "gail", "config": NPG}]}
+    source_id, fixed_id = client.post("/api/experiments", json=body).json()["run_ids"]
+    assert client.post(f"/api/runs/{source_id}/cancel").json()["status"] == "cancelled"
+    assert env["work"]() == ["failed"]
+    record = store.runs.get(fixed_id)
+    assert record.status == "failed"
+    assert f"source run {source_id} cancelled" in record.error
+
+
 def test_cli_launch_list_report_and_fixed_reward(env, tmp_path, capsys):
     from backend.cli import main
 
@@ -296,3 +311,30 @@ def test_shipped_experiment_files_validate(tmp_path):
                                                                     "hammer": 6125.23}
         assert client.get("/api/runs").json()["count"] == 0
     store.close()
+
+
+@pytest.mark.server
+def test_benchmark_runs_an_experiment_to_the_end_and_reuses_it(env, tmp_path):
+    """benchmarks/experiments.py with its own worker process: the table is its last line;
+    a second call finds the same experiment finished and queues nothing."""
+    import subprocess
+    import sys
+
+    from tests.helpers.server import REPO
+
+    path = tmp_path / "bench.json"
+    path.write_text(json.dumps(bc_experiment(name="bench sweep", iterations=1)))
+
+    def bench() -> dict:
+        proc = subprocess.run([sys.executable, "benchmarks/experiments.py", str(path), "--db",
+                               str(env["db"]), "--every", "5"], cwd=REPO, capture_output=True,
+                              text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        return json.loads(proc.stdout.strip().splitlines()[-1])
+
+    first = bench()
+    assert [(r["variant"], r["succeeded"], r["final_success_n"]) for r in first["table"]] == [
+        ("lr 1e-3", 2, 2), ("lr 1e-2", 2, 2)]
+    runs_before = env["store"].runs.list()
+    second = bench()
+    assert second == first and len(env["store"].runs.list()) == len(runs_before)
