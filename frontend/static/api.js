@@ -9,6 +9,8 @@
  *   keep the user's zoom and legend choices; it records every figure's traces in
  *   `window.__dexPlots[name]` (plain arrays) for browser tests.
  * - Metric and x-axis descriptions shared by the run and compare pages.
+ * - Dex.runStream(): the one subscriber to a run's server-sent events (metric rows, status
+ *   changes, the end), resuming after the last iteration a page already has.
  */
 "use strict";
 
@@ -371,6 +373,40 @@ const Dex = (() => {
     return METRICS[key] && METRICS[key].percent ? "%{y:.1%}" : "%{y:.4g}";
   }
 
+  /**
+   * Follow a run live: `GET /api/runs/{id}/events?after=…` with `after()` the last iteration
+   * the page holds (asked again on each connect). Calls onOpen(), onMetric(row),
+   * onStatus(run), onEnd() when the run has reached a final status, and onBroken() when the
+   * connection failed (the stream is closed then; the page decides whether to reconnect with
+   * `stream.connect()`). Returns {connect, close, open}.
+   */
+  function runStream(runId, { after = () => -1, onOpen, onMetric, onStatus, onEnd, onBroken } = {}) {
+    let source = null;
+    const close = () => {
+      if (source) source.close();
+      source = null;
+    };
+    const connect = () => {
+      close();
+      const current = new EventSource(`/api/runs/${runId}/events?after=${after()}`);
+      source = current;
+      current.addEventListener("open", () => onOpen && onOpen());
+      current.addEventListener("metric", (event) => onMetric && onMetric(JSON.parse(event.data)));
+      current.addEventListener("status", (event) => onStatus && onStatus(JSON.parse(event.data)));
+      current.addEventListener("end", () => {
+        close();
+        if (onEnd) onEnd();
+      });
+      current.addEventListener("error", () => {
+        if (source !== current) return; // already closed on purpose
+        close();
+        if (onBroken) onBroken();
+      });
+    };
+    connect();
+    return { connect, close, get open() { return source !== null; } };
+  }
+
   document.addEventListener("DOMContentLoaded", () => {
     markNav();
     whoAmI();
@@ -379,7 +415,7 @@ const Dex = (() => {
   return {
     ApiError, api, el, append, clear, $, num, pct, when, duration, statusBadge, progressBar,
     plotText, flash, reportError, query, setQuery, download, downloadText, cookie, color,
-    merge, plot, emptyPlot, bandTraces, METRICS, X_AXES, metricLabel, yAxisFor, yHover,
+    merge, plot, emptyPlot, bandTraces, runStream, METRICS, X_AXES, metricLabel, yAxisFor, yHover,
   };
 })();
 

@@ -19,7 +19,7 @@
   const controls = () => $("#compare-controls").elements;
   let runs = []; // run records, grouped order
   const metrics = new Map(); // run id → metric rows
-  const streams = new Map(); // run id → EventSource
+  const streams = new Map(); // run id → Dex.runStream
   let groups = []; // [{id, label, runs: [run]}]
   let plotted = []; // series drawn last: for the CSV
   let pollTimer = null;
@@ -304,28 +304,28 @@
   }
 
   function stream(run) {
-    const source = new EventSource(`/api/runs/${run.id}/events?after=${lastIteration(run.id)}`);
-    streams.set(run.id, source);
-    live.streams = streams.size;
-    source.addEventListener("metric", (event) => {
-      live.metricEvents += 1;
-      addRows(run.id, [JSON.parse(event.data)]);
-      scheduleDraw();
-    });
-    source.addEventListener("status", (event) => {
-      replaceRun(JSON.parse(event.data));
-      renderRunsTable();
-    });
     const done = () => {
-      source.close();
       streams.delete(run.id);
       live.streams = streams.size;
     };
-    source.addEventListener("end", done);
-    source.addEventListener("error", () => {
-      done();
-      setTimeout(() => { if (!TERMINAL.has((runs.find((r) => r.id === run.id) || run).status)) poll(); }, 1500);
-    });
+    streams.set(run.id, Dex.runStream(run.id, {
+      after: () => lastIteration(run.id),
+      onMetric: (row) => {
+        live.metricEvents += 1;
+        addRows(run.id, [row]);
+        scheduleDraw();
+      },
+      onStatus: (fresh) => {
+        replaceRun(fresh);
+        renderRunsTable();
+      },
+      onEnd: done,
+      onBroken: () => {
+        done();
+        setTimeout(() => { if (!TERMINAL.has((runs.find((r) => r.id === run.id) || run).status)) poll(); }, 1500);
+      },
+    }));
+    live.streams = streams.size;
   }
 
   /** Runs without a stream are polled (and a broken stream falls back here). */

@@ -403,42 +403,41 @@
 
   function connect() {
     if (source) source.close();
-    source = new EventSource(`/api/runs/${runId}/events?after=${lastIteration()}`);
     $("#live-state").textContent = "live: connecting…";
-    source.addEventListener("open", () => {
-      live.connected = true;
-      $("#live-state").textContent = "● live";
-    });
-    source.addEventListener("metric", (event) => {
-      live.metricEvents += 1;
-      addRow(JSON.parse(event.data));
-    });
-    source.addEventListener("status", (event) => {
-      live.statusEvents += 1;
-      run = JSON.parse(event.data);
-      renderHead();
-    });
-    source.addEventListener("end", () => {
-      source.close();
-      source = null;
-      live.connected = false;
-      $("#live-state").textContent = `finished (${run.status})`;
-      finalRefresh();
-    });
-    source.addEventListener("error", () => {
-      if (!source) return;
-      source.close();
-      source = null;
-      live.connected = false;
-      live.reconnects += 1;
-      $("#live-state").textContent = "live: reconnecting…";
-      // Re-check the run (and the session: api() redirects to the login on a 401), then resume.
-      api(`/api/runs/${runId}`).then((fresh) => {
+    source = Dex.runStream(runId, {
+      after: lastIteration,
+      onOpen: () => {
+        live.connected = true;
+        $("#live-state").textContent = "● live";
+      },
+      onMetric: (row) => {
+        live.metricEvents += 1;
+        addRow(row);
+      },
+      onStatus: (fresh) => {
+        live.statusEvents += 1;
         run = fresh;
         renderHead();
-        if (TERMINAL.has(run.status)) finalRefresh();
-        else setTimeout(connect, 1500);
-      }, (error) => { reportError(error, "live updates"); setTimeout(connect, 5000); });
+      },
+      onEnd: () => {
+        source = null;
+        live.connected = false;
+        $("#live-state").textContent = `finished (${run.status})`;
+        finalRefresh();
+      },
+      onBroken: () => {
+        source = null;
+        live.connected = false;
+        live.reconnects += 1;
+        $("#live-state").textContent = "live: reconnecting…";
+        // Re-check the run (and the session: api() redirects to the login on a 401), then resume.
+        api(`/api/runs/${runId}`).then((fresh) => {
+          run = fresh;
+          renderHead();
+          if (TERMINAL.has(run.status)) finalRefresh();
+          else setTimeout(connect, 1500);
+        }, (error) => { reportError(error, "live updates"); setTimeout(connect, 5000); });
+      },
     });
   }
 
