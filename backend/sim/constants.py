@@ -37,6 +37,13 @@ FINGERTIP_SITES = ("S_fftip", "S_mftip", "S_rftip", "S_lftip", "S_thtip")
 # Geom groups: 0-2 visual, 3 markers, 4 collision meshes (hidden in the studio).
 COLLISION_GEOM_GROUP = 4
 
+# The studio's default view of the table from the demonstrator's side (viser's initial camera,
+# world frame, metres) and viser's vertical field of view (three.js' default). Videos rendered
+# from the "studio" camera use the same view, so they look like the studio.
+STUDIO_CAMERA_POSITION = (0.3, -1.05, 0.8)
+STUDIO_CAMERA_LOOK_AT = (0.0, -0.05, 0.12)
+STUDIO_CAMERA_FOVY_DEG = 75.0
+
 
 @cache
 def assets_dir() -> Path:

@@ -28,6 +28,7 @@ from typing import Any
 
 import viser
 
+from backend.sim import constants as C
 from backend.studio.session import StudioSession
 from backend.studio.settings import SessionError, SessionSettings
 
@@ -154,8 +155,8 @@ class StudioServer:
         self.viser = viser.ViserServer(host="127.0.0.1", port=self.requested_port, verbose=False)
         # A view of the table from the demonstrator's side; no share button (it would call
         # viser's public share service) and no logo.
-        self.viser.initial_camera.position = (0.3, -1.05, 0.8)
-        self.viser.initial_camera.look_at = (0.0, -0.05, 0.12)
+        self.viser.initial_camera.position = C.STUDIO_CAMERA_POSITION
+        self.viser.initial_camera.look_at = C.STUDIO_CAMERA_LOOK_AT
         self.viser.gui.configure_theme(dark_mode=True, control_width="small", show_logo=False,
                                        show_share_button=False)
         self.viser.on_client_connect(self._on_connect)
