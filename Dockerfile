@@ -3,7 +3,11 @@
 # data (the dexstudio_frontend package), so nothing reads the source tree at run time.
 FROM python:3.11-slim
 ENV PIP_NO_CACHE_DIR=1 PYTHONUNBUFFERED=1 MUJOCO_GL=egl
-RUN apt-get update && apt-get install -y --no-install-recommends nodejs npm libgl1 libegl1 \
+# EGL with Mesa's software driver: the workers render run videos and the API demo videos
+# offscreen without a GPU (the same packages as the Makefile's GL_PACKAGES; libgl1-mesa-dri
+# is only a recommendation of libegl-mesa0, so --no-install-recommends needs it named).
+RUN apt-get update && apt-get install -y --no-install-recommends nodejs npm \
+    libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 \
     && rm -rf /var/lib/apt/lists/*
 WORKDIR /src
 # The CPU build of the pinned torch (the default index would pull a CUDA build); its own

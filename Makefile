@@ -42,6 +42,19 @@ $(STAMPS)/npm: frontend/package.json frontend/package-lock.json | $(STAMPS)
 	cd frontend && npm ci --no-audit --no-fund --loglevel=error
 	touch $@
 
+# Offscreen rendering without a GPU (videos of demos and runs, render_mode="rgb_array"): EGL
+# with Mesa's software driver. These are the libraries a render loads (libegl-mesa0 comes with
+# libegl1, the swrast driver does not: --no-install-recommends machines lack it); libosmesa6
+# is not needed while EGL works (backend/core/gl.py falls back to it).
+GL_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0
+
+$(STAMPS)/gl: | $(STAMPS)
+	@if ! dpkg -s $(GL_PACKAGES) >/dev/null 2>&1; then \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo -n ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends $(GL_PACKAGES); \
+	fi
+	touch $@
+
 $(STAMPS)/chromium: | $(STAMPS)
 	@if ! command -v chromium >/dev/null 2>&1; then \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo -n ); \
@@ -49,7 +62,7 @@ $(STAMPS)/chromium: | $(STAMPS)
 	fi
 	touch $@
 
-install: $(STAMPS)/venv $(STAMPS)/npm
+install: $(STAMPS)/venv $(STAMPS)/npm $(STAMPS)/gl
 
 install-dev: install $(STAMPS)/venv-dev $(STAMPS)/chromium
 
@@ -60,7 +73,7 @@ test: install-dev
 	$(VENV)/bin/pytest -q
 
 # The edit loop: everything in-process (no Chromium, Ray head, server/worker/CLI subprocesses).
-test-fast: $(STAMPS)/venv-dev $(STAMPS)/npm
+test-fast: $(STAMPS)/venv-dev $(STAMPS)/npm $(STAMPS)/gl
 	$(VENV)/bin/pytest -q -m "not browser and not ray and not server and not slow"
 
 wheel: $(STAMPS)/venv $(STAMPS)/npm

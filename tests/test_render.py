@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 import os
+import re
+import shutil
 import subprocess
 import sys
 
@@ -182,3 +184,24 @@ def test_a_trajectory_without_initial_state_is_refused(tmp_path, relocate_episod
     with pytest.raises(RenderError, match="no initial state"):
         render_video(task, [bare], tmp_path / "x.webm")
     assert not (tmp_path / "x.webm").exists()
+
+
+def test_the_installed_gl_packages_are_the_ones_a_render_loads():
+    """make install / the Dockerfile install GL_PACKAGES; each is loaded by a real render
+    (their own dependencies come with them), and the Dockerfile names the same ones."""
+    makefile = (REPO / "Makefile").read_text()
+    packages = re.search(r"^GL_PACKAGES := (.+)$", makefile, flags=re.M).group(1).split()
+    dockerfile = (REPO / "Dockerfile").read_text()
+    assert all(f" {p} " in dockerfile.replace("\\\n", " ") for p in packages), packages
+    if shutil.which("dpkg") is None:
+        pytest.skip("not a Debian system")
+    proc = _python("import backend.sim.env as e\n"
+                   "env = e.AdroitEnv('door', render_mode='rgb_array', width=32, height=24)\n"
+                   "env.reset(seed=0); env.render()\n"
+                   "print('\\n'.join(sorted({l.split()[-1] for l in open('/proc/self/maps')"
+                   " if '.so' in l})))", {**os.environ, "MUJOCO_GL": "egl"})
+    assert proc.returncode == 0, proc.stderr
+    libraries = [os.path.realpath(p) for p in proc.stdout.split() if "site-packages" not in p]
+    owners = subprocess.run(["dpkg", "-S", *libraries], capture_output=True, text=True).stdout
+    loaded = {line.split(":")[0] for line in owners.splitlines()}
+    assert set(packages) <= loaded, set(packages) - loaded
