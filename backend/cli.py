@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "backend.commands.policies",
     "backend.commands.worker",
     "backend.commands.retarget",
+    "backend.commands.render",
     "backend.commands.tokens",
     "backend.commands.db",
 )

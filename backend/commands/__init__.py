@@ -36,6 +36,18 @@ def threaded_sampler(task: Any, args: argparse.Namespace, work: int | None) -> A
                         n_threads=threads)
 
 
+def load_policy_file(path: str, task: Any) -> Any:
+    """A policy file (.pt from DexStudio, or an mjrl/DAPG pickle) for `task`, or a
+    CommandError naming the file and what is wrong with it."""
+    from backend.learn.export import PolicyFileError, load_any_policy
+    from backend.learn.mjrl_import import MjrlImportError, UnsafePickleError
+
+    try:
+        return load_any_policy(path, obs_dim=task.obs_dim, act_dim=task.act_dim)
+    except (PolicyFileError, MjrlImportError, UnsafePickleError, OSError) as exc:
+        raise CommandError(f"cannot load policy {path}: {exc}") from exc
+
+
 def positive_int(text: str) -> int:
     """argparse type for counts: an integer >= 1 (argparse names the flag in its error)."""
     try:

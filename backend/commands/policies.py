@@ -11,9 +11,15 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
 
-from backend.commands import ENVS_HELP, CommandError, positive_int, settings_from, threaded_sampler
+from backend.commands import (
+    ENVS_HELP,
+    CommandError,
+    load_policy_file,
+    positive_int,
+    settings_from,
+    threaded_sampler,
+)
 
 
 def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
@@ -58,16 +64,6 @@ def register_generate(demos_subparsers: argparse._SubParsersAction,
     g.set_defaults(func=cmd_generate)
 
 
-def _load(path: str, task: Any):
-    from backend.learn.export import PolicyFileError, load_any_policy
-    from backend.learn.mjrl_import import MjrlImportError, UnsafePickleError
-
-    try:
-        return load_any_policy(path, obs_dim=task.obs_dim, act_dim=task.act_dim)
-    except (PolicyFileError, MjrlImportError, UnsafePickleError, OSError) as exc:
-        raise CommandError(f"cannot load policy {path}: {exc}") from exc
-
-
 def cmd_import_dapg(args: argparse.Namespace) -> int:
     from backend.learn.export import export_torchscript, save_policy
     from backend.learn.mjrl_import import MjrlImportError, UnsafePickleError, import_mjrl_policy
@@ -108,7 +104,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise CommandError(f"--episodes must be >= 1, got {args.episodes}")
     task = tasks.load(args.task)
-    policy = _load(args.policy, task)
+    policy = load_policy_file(args.policy, task)
     sampler = threaded_sampler(task, args, args.episodes)
     try:
         trajs = sampler.sample(policy.snapshot(), args.episodes, seed=args.seed,

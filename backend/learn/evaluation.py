@@ -3,16 +3,20 @@ states, with the mean action (deterministic) and with sampled actions.
 
 The initial states of episode i come from the sampler's seeding scheme (`SeedSequence([seed,
 i])`), so the same seed gives the same states in every sampler and for both modes.
+`evaluation_video` draws the first episodes of such an evaluation (mean action) into a video.
 Must not import FastAPI or the store.
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from backend.learn.networks import GaussianMLPPolicy
+from backend.sim.render import RenderOptions, render_video
 from backend.sim.sampler import BatchPolicy, Sampler
 from backend.sim.tasks import Task
 
@@ -60,3 +64,25 @@ def evaluate_both(policy: GaussianMLPPolicy | BatchPolicy, task: Task, sampler: 
     return {"success_rate": det.success_rate, "return_mean": det.return_mean,
             "success_rate_sampled": sto.success_rate, "return_mean_sampled": sto.return_mean,
             "episodes": episodes, "seed": seed}
+
+
+def evaluation_video(policy: GaussianMLPPolicy | BatchPolicy, task: Task, sampler: Sampler,
+                     path: str | Path, episodes: int, *, seed: int = 0,
+                     options: RenderOptions = RenderOptions()) -> dict[str, Any]:
+    """Roll out `episodes` evaluation episodes with the mean action from the seeded initial
+    states (the first episodes `evaluate` with this seed runs) and draw them one after
+    another into a video at `path`, each captioned with its number, success and return.
+    Returns the video's description (frames, fps, size, camera) with `successes`,
+    `returns` and `seed`."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    trajs = sampler.sample(_batch_policy(policy), episodes, seed=seed, deterministic=True,
+                           record_state=True)
+    successes = [bool(task.episode_success(t.goal_achieved)) for t in trajs]
+    returns = [t.score for t in trajs]
+    # OpenCV's Hershey fonts draw ASCII only.
+    captions = [f"episode {i + 1}/{episodes}  {'success' if ok else 'no success'}  "
+                f"return {score:.0f}" for i, (ok, score) in enumerate(zip(successes, returns,
+                                                                           strict=True))]
+    info = render_video(task, trajs, path, options, captions=captions)
+    return {**info.to_dict(), "successes": successes, "returns": returns, "seed": seed}

@@ -55,9 +55,14 @@ def policy_bytes(policy: GaussianMLPPolicy, task_name: str, meta: dict[str, Any]
     return buffer.getvalue()
 
 
+def policy_from_bytes(data: bytes) -> GaussianMLPPolicy:
+    """The policy in the bytes of a stored policy file (what a run stores, `policy_bytes`)."""
+    return policy_from_dict(torch.load(io.BytesIO(data), weights_only=True))
+
+
 def policy_to_torchscript(data: bytes) -> bytes:
     """TorchScript bytes (mean action incl. normalisation) of a stored policy file."""
-    policy = policy_from_dict(torch.load(io.BytesIO(data), weights_only=True))
+    policy = policy_from_bytes(data)
     scripted = torch.jit.script(MeanActionModule(policy).eval())
     buffer = io.BytesIO()
     torch.jit.save(scripted, buffer)
