@@ -15,6 +15,13 @@ POLICIES = SHARED / "data" / "dapg" / "policies"
 
 warnings.filterwarnings("ignore", message=".*environment's reward functions were updated.*")
 
+# Every finished run's worker renders an evaluation video. In tests (in-process workers and
+# the server/worker subprocesses, which inherit the environment) one small episode: ~1 s a
+# run instead of ~6 s at the product's 2 episodes of 320x240 at 50 fps. Video tests set theirs.
+os.environ.setdefault("DEXSTUDIO_RUN_VIDEO_EPISODES", "1")
+os.environ.setdefault("DEXSTUDIO_VIDEO_SIZE", "64x48")
+os.environ.setdefault("DEXSTUDIO_VIDEO_FPS", "25")
+
 
 def require_shared(path: Path) -> Path:
     if not path.exists():  # CI has ../shared beside the checkout: missing data is a failure

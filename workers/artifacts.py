@@ -1,15 +1,18 @@
-"""What a run leaves behind besides metrics: policy files and reward-map arrays.
+"""What a run leaves behind besides metrics: policy files, reward-map arrays, a video.
 
 Policies are stored as the bytes of a `torch.save`d plain dict (DexStudio's policy format,
 readable with `torch.load(weights_only=True)`); TorchScript is produced from it on download.
 Reward maps (AIRL on relocate) are JSON with the xy heatmap and the reward-vs-distance curve
-(thesis fig. 6.1), computed from the discriminator stored in a checkpoint.
+(thesis fig. 6.1), computed from the discriminator stored in a checkpoint. The video (WebM)
+shows the final policy's first evaluation episodes (mean action, the run's eval_seed).
 """
 
 from __future__ import annotations
 
 import json
+import tempfile
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -89,3 +92,25 @@ def reward_map_artifact(state: dict[str, Any], task: Any,
         "distance_curve": {k: np.asarray(v).tolist() for k, v in curve.items()},
     }
     return json.dumps(body).encode(), {"iteration": int(state["iteration"])}
+
+
+def evaluation_video_artifact(state: dict[str, Any], task: Any, *, episodes: int, camera: str,
+                              size: str, fps: float, sampler_threads: int = 1
+                              ) -> tuple[bytes, dict[str, Any]]:
+    """(WebM bytes, metadata) of `episodes` evaluation episodes of the state's policy, from
+    the initial states of the run's own evaluations (its eval_seed)."""
+    from backend.learn.evaluation import evaluation_video
+    from backend.learn.training import config_from_state, policy_from_state
+    from backend.sim.render import RenderOptions
+    from backend.sim.sampler import ThreadedSampler
+
+    options = RenderOptions.from_text(camera=camera, size=size, fps=fps)
+    _, cfg = config_from_state(state)
+    with tempfile.TemporaryDirectory(prefix="dexstudio-video-") as folder, \
+            ThreadedSampler(task, n_envs=episodes, n_threads=min(sampler_threads, episodes)) as sampler:
+        path = Path(folder) / "evaluation.webm"
+        info = evaluation_video(policy_from_state(state), task, sampler, path, episodes,
+                                seed=cfg.eval_seed, options=options)
+        data = path.read_bytes()
+    info.pop("path")
+    return data, {**info, "iteration": int(state["iteration"]), "bytes": len(data)}

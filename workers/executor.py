@@ -14,7 +14,7 @@ import math
 import threading
 import traceback
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
@@ -66,6 +66,9 @@ class RunContext:
     heartbeat_seconds: float
     sampler_threads: int
     stop_event: threading.Event
+    video: dict[str, Any] = field(default_factory=dict)
+    """Run video settings: episodes (0: none), camera, size, fps (Settings' run_video_episodes,
+    video_camera, video_size, video_fps)."""
 
 
 class StoreHooks:
@@ -226,3 +229,25 @@ class ArtifactPublisher:
         best = best_policy_artifact(result, self.task)
         if best is not None:
             self._put("policy_best", best[0], best[1], best[2], replace_kind=True)
+        self._put_video(result.state, iteration)
+
+    def _put_video(self, state: dict[str, Any], iteration: int) -> None:
+        """The final policy's evaluation video. Never fails the run: an error is stored in
+        its place (the run page shows why there is no video) and logged."""
+        from workers.artifacts import evaluation_video_artifact
+
+        settings = self.ctx.video
+        if not settings.get("episodes"):
+            return
+        try:
+            data, meta = evaluation_video_artifact(state, self.task, **settings,
+                                                   sampler_threads=self.ctx.sampler_threads)
+        except LeaseLost:
+            raise
+        except Exception as exc:
+            reason = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+            log.warning("run %s: no evaluation video: %s", self.ctx.run.id, reason)
+            self.ctx.store.runs.log(self.ctx.run.id, "warning",
+                                    f"evaluation video not rendered: {reason}")
+            data, meta = b"", {"error": reason}
+        self._put("video", iteration, data, meta, replace_kind=True)

@@ -85,7 +85,11 @@ class Worker:
                          lease_seconds=self.settings.lease_seconds,
                          heartbeat_seconds=self.settings.heartbeat_seconds,
                          sampler_threads=self.settings.sampler_threads,
-                         stop_event=self.stop_event)
+                         stop_event=self.stop_event,
+                         video={"episodes": self.settings.run_video_episodes,
+                                "camera": self.settings.video_camera,
+                                "size": self.settings.video_size,
+                                "fps": self.settings.video_fps})
         outcome = self.backend.execute(ctx)
         log.info("worker %s: run %s %s", self.worker_id, run.id, outcome)
         return outcome

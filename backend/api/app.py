@@ -27,6 +27,7 @@ from backend.api.routes import (
     workers,
 )
 from backend.api.routes import studio as studio_routes
+from backend.api.videos import DemoVideoCache
 from backend.core.config import Settings
 from backend.store import Store
 
@@ -97,6 +98,7 @@ def create_app(settings: Settings | None = None, *, worker_pool: Any | None = No
     app.openapi = lambda: _openapi_with_bearer(app)  # type: ignore[method-assign]
     app.state.settings = settings
     app.state.worker_pool = worker_pool
+    app.state.demo_videos = DemoVideoCache(settings.artifacts_dir / "videos")
     errors.install(app)
     # Oversize and unauthenticated uploads are refused before their body is read.
     app.add_middleware(BodyLimitMiddleware, max_bytes=int(settings.max_upload_mb * 1024 * 1024)

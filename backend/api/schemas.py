@@ -106,6 +106,33 @@ class LogLine(BaseModel):
     message: str
 
 
+class RunVideoInfo(BaseModel):
+    """Whether a run has its evaluation video, and what it shows (or why there is none)."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "run_id": 4, "available": True, "reason": None, "url": "/api/runs/4/video",
+        "iteration": 5, "episodes": 2, "successes": [True, False], "returns": [812.4, 95.1],
+        "seed": 1000000, "frames": 200, "fps": 50.0, "width": 320, "height": 240,
+        "camera": "studio"}]})
+
+    run_id: int
+    available: bool
+    reason: str | None = Field(None, description="why there is no video (not finished, "
+                                                 "failed or cancelled, rendering failed: how)")
+    url: str | None = Field(None, description="where the WebM is, when available")
+    iteration: int | None = Field(None, description="the final policy's iteration")
+    episodes: int | None = None
+    successes: list[bool] = Field(default_factory=list,
+                                  description="per episode, by the task's success rule")
+    returns: list[float] = Field(default_factory=list, description="per episode, true return")
+    seed: int | None = Field(None, description="the initial states' seed (the run's eval_seed)")
+    frames: int | None = None
+    fps: float | None = None
+    width: int | None = None
+    height: int | None = None
+    camera: str | None = None
+
+
 # ====================================================================== studio
 InputSource = Literal["webcam", "stream", "teleop"]
 TaskName = Literal["relocate", "door", "hammer", "pen"]

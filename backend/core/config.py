@@ -81,6 +81,20 @@ class Settings(BaseSettings):
         description="How long a database write waits for another process's write lock (it is "
                     "tried 4 times); then the API answers 503 naming the locked database.")
 
+    run_video_episodes: int = Field(
+        default=2, ge=0, le=20,
+        description="Evaluation episodes of a finished run's final policy that its worker "
+                    "renders into the run's video (0: no video).")
+    video_size: str = Field(default="320x240", pattern=r"^\d{2,4}x\d{2,4}$",
+                            description="Frame size (WIDTHxHEIGHT, even numbers) of run and "
+                                        "demo videos.")
+    video_fps: float = Field(default=50.0, gt=0, le=100,
+                             description="Frames per second of run and demo videos (a frame "
+                                         "every round(100 / fps) control steps, real time).")
+    video_camera: str = Field(default="studio",
+                              description="Camera of run and demo videos: studio (the studio's "
+                                          "default view) or a task camera (fixed, vil_camera).")
+
     @property
     def artifacts_dir(self) -> Path:
         return self.artifacts if self.artifacts is not None else self.db.parent / "artifacts"

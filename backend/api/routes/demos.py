@@ -1,11 +1,24 @@
 """Demonstrations: list/filter, metadata, download (DAPG pickle / NPZ / JSON), bulk export,
-upload (all-or-nothing import), tags/notes, delete, and per-demo trajectory series for plots."""
+upload (all-or-nothing import), tags/notes, delete, per-demo trajectory series for plots, and
+a video of the demo (rendered on first request, cached: backend/api/videos.py)."""
 
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, File, Form, Query, Request, Response, UploadFile, status
+from fastapi import (
+    APIRouter,
+    Depends,
+    File,
+    Form,
+    HTTPException,
+    Query,
+    Request,
+    Response,
+    UploadFile,
+    status,
+)
+from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from backend.api.auth import require
@@ -217,6 +230,54 @@ def demo_series(demo_id: RowId, store: StoreDep) -> dict[str, Any]:
     for name, values in task_class(record.task).demo_series(obs).items():
         series[name] = values.tolist()
     return {"id": demo_id, "task": record.task, "series": series}
+
+
+@router.get("/api/demos/{demo_id}/video", operation_id="demo_video", dependencies=READ,
+            summary="A video of the demo (WebM, rendered offscreen)",
+            response_class=FileResponse,
+            responses={200: {"content": {"video/webm": {}},
+                             "description": "WebM (VP8) video; `X-Video-Source` says whether "
+                                            "it shows the recorded states or a re-simulation"},
+                       422: {"description": "bad camera, size or fps (named)"},
+                       503: {"description": "this server cannot render (no OpenGL context)"}})
+def demo_video(demo_id: RowId, store: StoreDep, request: Request,
+               camera: Annotated[str | None, Query(
+                   description="studio (the studio's default view, default) or a camera of "
+                               "the task's MJCF: fixed, vil_camera (pen: view_1 ... view_5)")] = None,
+               size: Annotated[str | None, Query(description="WIDTHxHEIGHT, even numbers, "
+                                                           "default from DEXSTUDIO_VIDEO_SIZE")] = None,
+               fps: Annotated[float | None, Query(gt=0, le=100, description="frames per second "
+                                                                           "(default DEXSTUDIO_VIDEO_FPS)")] = None,
+               ) -> FileResponse:
+    """The demo drawn from its initial state and recorded joint positions, one frame every
+    round(100 / fps) control steps, played in real time. A demo stored without joint
+    positions (e.g. the DAPG human door pickle) is re-simulated from its recorded actions
+    first (`X-Video-Source: replayed`). The first request renders (a few seconds for 200
+    steps at 320×240 without a GPU); later ones read the cached file. Range requests work."""
+    from backend.sim.render import RenderError, RenderOptionError, RenderOptions
+
+    settings = request.app.state.settings
+    record = store.demos.get(demo_id)
+    try:
+        options = RenderOptions.from_text(camera=camera or settings.video_camera,
+                                          size=size or settings.video_size,
+                                          fps=fps or settings.video_fps)
+    except RenderOptionError as exc:
+        field = next((f for f in ("fps", "camera") if str(exc).startswith(f)), "size")
+        raise invalid(["query", field], str(exc)) from exc
+    try:
+        video = request.app.state.demo_videos.get(store, demo_id, options)
+    except RenderOptionError as exc:  # a camera this task does not have
+        raise invalid(["query", "camera"], str(exc)) from exc
+    except RenderError as exc:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE,
+                            f"cannot render demo {demo_id}: {exc}") from exc
+    info = video.info
+    return FileResponse(video.path, media_type="video/webm",
+                        filename=f"{record.task}-demo-{demo_id}.webm", content_disposition_type="inline",
+                        headers={"X-Video-Source": info["source"], "X-Video-Frames": str(info["frames"]),
+                                 "X-Video-Fps": f"{info['fps']:g}", "X-Video-Camera": info["camera"],
+                                 "Cache-Control": "private, max-age=3600"})
 
 
 @router.patch("/api/demos/{demo_id}", response_model=DemoPublic, operation_id="update_demo", dependencies=FULL,

@@ -1,5 +1,5 @@
 """Training runs: launch, list, inspect, cancel, delete; metrics (JSON/CSV), live events
-(server-sent), logs, policies and reward maps."""
+(server-sent), logs, policies, reward maps and the final policy's evaluation video."""
 
 from __future__ import annotations
 
@@ -27,8 +27,9 @@ from backend.api.schemas import (
     RunList,
     RunPublic,
     RunStatus,
+    RunVideoInfo,
 )
-from backend.store import RunRecord, RunSpec
+from backend.store import NotFound, RunRecord, RunSpec
 from backend.store.db import SQLITE_INT_MAX
 from backend.store.demos import DemoValidationError
 from backend.store.runs import TERMINAL
@@ -299,3 +300,53 @@ def get_reward_map(run_id: RowId, store: StoreDep,
     body.update(run_id=run_id, iteration=it,
                 iterations=store.runs.artifact_iterations(run_id, "reward_map"))
     return body
+
+
+def video_info(store: Any, run_id: int) -> tuple[RunVideoInfo, bytes]:
+    """(what the run's video is or why it is missing, its WebM bytes or b"")."""
+    run = store.runs.get(run_id)
+    try:
+        data, meta, iteration = store.runs.get_artifact(run_id, "video")
+    except NotFound:
+        if run.status not in TERMINAL:
+            reason = f"run {run_id} is {run.status}: its worker renders the video when it finishes"
+        elif run.status != "succeeded":
+            reason = f"run {run_id} {run.status}: videos are rendered for finished runs only"
+        else:
+            reason = (f"run {run_id} finished without a video: its worker had "
+                      "DEXSTUDIO_RUN_VIDEO_EPISODES=0, or predates run videos")
+        return RunVideoInfo(run_id=run_id, available=False, reason=reason), b""
+    if meta.get("error") or not data:
+        reason = f"rendering failed on the worker: {meta.get('error', 'empty video')}"
+        return RunVideoInfo(run_id=run_id, available=False, reason=reason, iteration=iteration), b""
+    fields = {k: meta[k] for k in RunVideoInfo.model_fields if k in meta}
+    return RunVideoInfo(**{**fields, "run_id": run_id, "available": True, "iteration": iteration,
+                           "url": f"/api/runs/{run_id}/video"}), data
+
+
+@router.get("/api/runs/{run_id}/video/info", response_model=RunVideoInfo,
+            operation_id="get_run_video_info", summary="Whether the run has its evaluation video")
+def get_video_info(run_id: RowId, store: StoreDep) -> RunVideoInfo:
+    """A finished run's worker renders the final policy's first evaluation episodes (mean
+    action, from the run's own evaluation initial states) into a video; rendering never
+    fails the run. `available` false: `reason` says why (not finished yet, failed or
+    cancelled, the worker could not render and how)."""
+    return video_info(store, run_id)[0]
+
+
+@router.get("/api/runs/{run_id}/video", operation_id="download_run_video",
+            summary="The final policy's evaluation episodes as a video (WebM)",
+            responses={200: {"content": {"video/webm": {}}},
+                       404: {"description": "no video; the detail says why"}})
+def download_video(run_id: RowId, store: StoreDep) -> Response:
+    """WebM (VP8) of the final policy's evaluation episodes, one after another, each
+    captioned with its number, success and return; `X-Video-Successes` lists each
+    episode's success (1/0). 404 naming the reason when there is none (see `/video/info`)."""
+    info, data = video_info(store, run_id)
+    if not info.available:
+        raise NotFound(info.reason or f"run {run_id} has no video")
+    return Response(data, media_type="video/webm", headers={
+        "Content-Disposition": f'inline; filename="run-{run_id}-evaluation.webm"',
+        "X-Video-Iteration": str(info.iteration), "X-Video-Episodes": str(info.episodes),
+        "X-Video-Successes": ",".join(str(int(s)) for s in info.successes),
+        "X-Video-Camera": str(info.camera)})
