@@ -352,8 +352,32 @@ const Dex = (() => {
     whoAmI();
   });
 
+  /** Fetch a video from the API and play it in `video` (muted, looping). Fetched as a blob
+   * rather than set as the element's src, so that when there is no video the page shows the
+   * server's reason (`status` gets "Video unavailable: …"); `video.dataset.state` becomes
+   * "loaded" or "unavailable" (browser tests wait on it). Returns the Response or null. */
+  async function loadVideo(video, status, path, rendering = "loading the video…") {
+    video.dataset.state = "loading";
+    video.classList.add("hidden");
+    status.textContent = rendering;
+    try {
+      const res = await api(path, { raw: true });
+      const blob = await res.blob();
+      if (video.src.startsWith("blob:")) URL.revokeObjectURL(video.src);
+      video.src = URL.createObjectURL(blob);
+      video.classList.remove("hidden");
+      status.textContent = "";
+      video.dataset.state = "loaded";
+      return res;
+    } catch (error) {
+      status.textContent = `Video unavailable: ${error.message}`;
+      video.dataset.state = "unavailable";
+      return null;
+    }
+  }
+
   return {
-    ApiError, api, el, append, clear, $, num, pct, when, duration, statusBadge, progressBar,
+    ApiError, api, el, append, clear, $, num, pct, when, duration, statusBadge, progressBar, loadVideo,
     plotText, flash, reportError, query, setQuery, download, downloadText, cookie, color,
     merge, plot, emptyPlot, METRICS, X_AXES, metricLabel, yAxisFor, yHover,
   };

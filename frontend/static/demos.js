@@ -356,6 +356,17 @@
         } }, "Delete"));
     }
 
+    /** The demo's video (rendered by the server on the first view, then cached). */
+    async function loadDemoVideo(demo) {
+      const res = await Dex.loadVideo($("#demo-video"), $("#demo-video-status"), `/api/demos/${demo.id}/video`,
+        "rendering the video (the first view of a demo takes a few seconds)…");
+      if (!res) return;
+      const replayed = res.headers.get("X-Video-Source") === "replayed";
+      $("#demo-video-status").textContent = `${res.headers.get("X-Video-Frames")} frames at ${res.headers.get("X-Video-Fps")} fps ` +
+        `(real time) from the ${res.headers.get("X-Video-Camera")} camera` +
+        (replayed ? "; this demo stores no joint positions, so the video re-simulates its recorded actions from its initial state" : "");
+    }
+
     function plots(demo, series) {
       const s = series.series;
       const t = s.step.map((i) => i * CONTROL_PERIOD_S);
@@ -447,6 +458,7 @@
         actions(demo);
         plots(demo, series);
         document.body.dataset.ready = "1";
+        loadDemoVideo(demo);
       } catch (error) {
         reportError(error, `loading demo ${demoId}`);
       }

@@ -1,7 +1,8 @@
 /* One run (/runs/{id}): live learning curves fed by the run's server-sent events, the
  * learned-reward heatmap over the xy plane around the target and the reward-vs-distance
- * curve (thesis fig. 6.1) for the latest or any checkpoint, configuration (differences from
- * the algorithm's defaults marked), logs, policy downloads, "watch in studio", cancel.
+ * curve (thesis fig. 6.1) for the latest or any checkpoint, the final policy's evaluation
+ * video (or why there is none), configuration (differences from the algorithm's defaults
+ * marked), logs, policy downloads, "watch in studio", cancel.
  *
  * New metric rows redraw the figures with Plotly.react and a fixed uirevision: zoom, pan and
  * legend toggles survive live updates. `window.__dexLive` reports the event stream's state
@@ -401,6 +402,32 @@
     });
   }
 
+  // ------------------------------------------------------------------ evaluation video
+  let videoShown = false;
+  /** The final policy's evaluation episodes, rendered by the worker when the run finished;
+   * otherwise the reason there is none (not finished, failed, rendering failed and why). */
+  async function loadRunVideo() {
+    if (videoShown) return;
+    const status = $("#run-video-status");
+    try {
+      const info = await api(`/api/runs/${runId}/video/info`);
+      if (!info.available) {
+        status.textContent = `Video unavailable: ${info.reason}`;
+        $("#run-video").dataset.state = "unavailable";
+        return;
+      }
+      videoShown = true;
+      const res = await Dex.loadVideo($("#run-video"), status, info.url);
+      if (res) {
+        const wins = info.successes.filter(Boolean).length;
+        status.textContent = `${info.episodes} evaluation episode(s) of the final policy (iteration ${info.iteration}, mean action): ` +
+          `${wins} successful; returns ${info.returns.map((r) => r.toFixed(0)).join(", ")}`;
+      }
+    } catch (error) {
+      reportError(error, "loading the video");
+    }
+  }
+
   async function finalRefresh() {
     try {
       const fresh = await api(`/api/runs/${runId}/metrics?after=${lastIteration()}`);
@@ -411,6 +438,7 @@
     drawCurves();
     loadLogs();
     loadRewardMap();
+    loadRunVideo();
   }
 
   function poll() {
@@ -439,7 +467,7 @@
     renderHead();
     renderConfig();
     drawCurves();
-    await Promise.all([loadLogs(), loadRewardMap()]);
+    await Promise.all([loadLogs(), loadRewardMap(), loadRunVideo()]);
     if (TERMINAL.has(run.status)) {
       $("#live-state").textContent = `finished (${run.status})`;
     } else {

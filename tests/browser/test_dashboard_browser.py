@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import DOOR_DEMOS, POLICIES, require_shared
-from tests.helpers.browser import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, require_chromium
+from tests.helpers.browser import ARTIFACTS, require_chromium
 from tests.helpers.server import Server, dexstudio, make_token, wait_for
 
 pytestmark = pytest.mark.browser
@@ -65,16 +65,6 @@ def dash(tmp_path_factory):
         yield server
     finally:
         stop_server(server)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 @pytest.fixture

@@ -55,16 +55,6 @@ def server(tmp_path_factory):
     srv.stop()  # by its own PID (SIGTERM, then SIGKILL of its process group)
 
 
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
-
-
 class Network:
     """Records every request of a browser context and aborts those not to 127.0.0.1."""
 

@@ -3,6 +3,7 @@ needs (no sandbox as root, no GPU, no background networking), and a server with 
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -24,3 +25,39 @@ def server_with_token(db: Path, role: str, name: str, workers: int = 0) -> tuple
     """A `dexstudio serve` on `db` (ready) and a fresh token of `role` on it."""
     token = make_token(db, role=role, name=name)
     return Server(db, workers=workers).wait_ready(), token
+
+
+@contextmanager
+def guarded_page(browser, *, name: str, viewport: dict | None = None,
+                 expected_failures: tuple[str, ...] = ()):
+    """A new context's page in which every request that does not go to 127.0.0.1 is aborted
+    and a page error or console error (outside URLs containing one of `expected_failures`)
+    fails the test on exit; a full-page screenshot goes to test-artifacts/{name}.png."""
+    context = browser.new_context(viewport=viewport or {"width": 1300, "height": 1000})
+    blocked: list[str] = []
+    errors: list[str] = []
+
+    def route(r):
+        if r.request.url.startswith("http://127.0.0.1:"):
+            r.continue_()
+        else:
+            blocked.append(r.request.url)
+            r.abort()
+
+    def console(msg):
+        url = (msg.location or {}).get("url", "")
+        if msg.type == "error" and not any(part in url for part in expected_failures):
+            errors.append(f"{msg.text} ({url})")
+
+    context.route("**/*", route)
+    tab = context.new_page()
+    tab.on("pageerror", lambda exc: errors.append(str(exc)))
+    tab.on("console", console)
+    try:
+        yield tab
+        ARTIFACTS.mkdir(exist_ok=True)
+        tab.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+    finally:
+        context.close()
+    assert not blocked, f"requests outside 127.0.0.1: {blocked}"
+    assert not errors, f"errors in the page: {errors}"

@@ -31,9 +31,11 @@ STATIC = frontend_dir() / "static"
 PAGE_ROLE = "researcher"
 
 #: Scripts and styles from this server only; plotly sets inline styles and renders
-#: downloads/images through data:/blob: URLs.
+#: downloads/images through data:/blob: URLs; videos play from blob: URLs of responses the
+#: page fetched from this server (Dex.loadVideo, so it can show why a video is missing).
 CONTENT_SECURITY_POLICY = ("default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
-                           "img-src 'self' data: blob:; connect-src 'self'; object-src 'none'; "
+                           "img-src 'self' data: blob:; media-src 'self' blob:; "
+                           "connect-src 'self'; object-src 'none'; "
                            "base-uri 'none'; form-action 'self'; frame-ancestors 'none'")
 PAGE_HEADERS = {"Content-Security-Policy": CONTENT_SECURITY_POLICY,
                 "X-Content-Type-Options": "nosniff", "Referrer-Policy": "same-origin",
