@@ -101,6 +101,7 @@ def test_demo_without_joint_positions_is_replayed(env, tmp_path):
 
 @pytest.mark.parametrize(("params", "field", "text"), [
     ({"camera": "overhead"}, "camera", "'overhead'"),
+    ({"camera": "../../../etc/x"}, "camera", "'../../../etc/x'"),  # never part of a path
     ({"size": "64by48"}, "size", "'64by48'"),
     ({"size": "63x48"}, "size", "width"),
     ({"fps": 0}, "fps", "greater than 0"),

@@ -57,17 +57,22 @@ class DemoVideoCache:
     def get(self, store: Store, demo_id: int, options: RenderOptions) -> DemoVideo:
         """The demo's video, rendered now if it is not cached (NotFound for a missing demo,
         RenderError/RenderOptionError if it cannot be drawn)."""
-        from backend.sim.render import render_video
+        from backend.sim.render import RenderOptionError, camera_names, render_video
         from backend.sim.tasks import load
 
         record = store.demos.get(demo_id)
+        task = load(record.task)
+        # Checked before the camera goes into a file name.
+        if options.camera not in camera_names(task.model):
+            raise RenderOptionError(f"unknown camera {options.camera!r}; this task has "
+                                    f"{', '.join(camera_names(task.model))}")
         digest = store.demos.digests([demo_id])[demo_id]
         path = self.path(demo_id, digest, options)
         described = path.with_suffix(".json")
         with self._lock(path.name):
             if path.is_file() and described.is_file():
                 return DemoVideo(path, json.loads(described.read_text()))
-            video = render_video(load(record.task), [store.demos.load(demo_id)], path, options)
+            video = render_video(task, [store.demos.load(demo_id)], path, options)
             info = {**video.to_dict(), "demo_id": demo_id, "source": video.sources[0]}
             info.pop("path")
             tmp = described.with_suffix(f".json.{os.getpid()}.tmp")
