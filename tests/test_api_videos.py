@@ -86,8 +86,8 @@ def test_demo_video_shows_the_recorded_states_and_is_cached(env, tmp_path):
     assert second.content == first.content and cached[0].stat().st_mtime_ns == mtime
     partial = client.get(url, headers={**auth(tokens), "Range": "bytes=0-99"})
     assert partial.status_code == 206 and len(partial.content) == 100
-    other = client.get(url, headers=auth(tokens), params={"camera": "fixed", "size": "32x24"})
-    assert other.status_code == 200 and frames_of(other.content, tmp_path)[0].shape == (24, 32, 3)
+    other = client.get(url, headers=auth(tokens), params={"camera": "fixed", "size": "160x120"})
+    assert other.status_code == 200 and frames_of(other.content, tmp_path)[0].shape == (120, 160, 3)
 
 
 def test_demo_without_joint_positions_is_replayed(env, tmp_path):
@@ -103,7 +103,8 @@ def test_demo_without_joint_positions_is_replayed(env, tmp_path):
     ({"camera": "overhead"}, "camera", "'overhead'"),
     ({"camera": "../../../etc/x"}, "camera", "'../../../etc/x'"),  # never part of a path
     ({"size": "64by48"}, "size", "'64by48'"),
-    ({"size": "63x48"}, "size", "width"),
+    ({"size": "62x48"}, "size", "'62x48' is not offered; expected one of 160x120"),
+    ({"fps": 30}, "fps", "fps 30 is not offered; expected one of 25, 50"),
     ({"fps": 0}, "fps", "greater than 0"),
 ])
 def test_bad_video_options_are_named(env, params, field, text):

@@ -80,6 +80,7 @@ ROUTES: dict[tuple[str, str], Rule] = {
     ("GET", "/api/demos/{demo_id}"): api("demonstrator"),
     ("GET", "/api/demos/{demo_id}/download"): api("researcher"),
     ("GET", "/api/demos/{demo_id}/series"): api("demonstrator"),
+    ("GET", "/api/demos/{demo_id}/video"): api("demonstrator"),  # a view, like the series
     ("PATCH", "/api/demos/{demo_id}"): api("researcher"),
     ("DELETE", "/api/demos/{demo_id}"): api("researcher", 404),
     ("GET", "/api/algorithms"): api("researcher"),
@@ -93,6 +94,8 @@ ROUTES: dict[tuple[str, str], Rule] = {
     ("GET", "/api/runs/{run_id}/logs"): api("researcher"),
     ("GET", "/api/runs/{run_id}/policy"): api("researcher"),
     ("GET", "/api/runs/{run_id}/reward-map"): api("researcher", 404),  # BC has no reward map
+    ("GET", "/api/runs/{run_id}/video/info"): api("researcher"),
+    ("GET", "/api/runs/{run_id}/video"): api("researcher"),  # the finished run's worker rendered it
     ("GET", "/api/policies"): api("researcher"),
     ("GET", "/api/policies/{run_id}/download"): api("researcher"),
     ("GET", "/api/workers"): api("researcher"),

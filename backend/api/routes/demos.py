@@ -33,6 +33,9 @@ READ = [Depends(require("demonstrator"))]  # demo metadata: everyone who records
 FULL = [Depends(require("researcher"))]  # downloads and changes
 
 Format = Literal["dapg", "npz", "json"]
+#: What GET /api/demos/{id}/video offers besides the configured default size and rate.
+VIDEO_SIZES = ("160x120", "320x240", "640x480")
+VIDEO_FPS = (25.0, 50.0)
 
 
 class DemoPublic(BaseModel):
@@ -244,10 +247,10 @@ def demo_video(demo_id: RowId, store: StoreDep, request: Request,
                camera: Annotated[str | None, Query(
                    description="studio (the studio's default view, default) or a camera of "
                                "the task's MJCF: fixed, vil_camera (pen: view_1 ... view_5)")] = None,
-               size: Annotated[str | None, Query(description="WIDTHxHEIGHT, even numbers, "
-                                                           "default from DEXSTUDIO_VIDEO_SIZE")] = None,
-               fps: Annotated[float | None, Query(gt=0, le=100, description="frames per second "
-                                                                           "(default DEXSTUDIO_VIDEO_FPS)")] = None,
+               size: Annotated[str | None, Query(description=(
+                   f"{', '.join(VIDEO_SIZES)} or DEXSTUDIO_VIDEO_SIZE (the default)"))] = None,
+               fps: Annotated[float | None, Query(gt=0, le=100, description=(
+                   "frames per second: 25, 50 or DEXSTUDIO_VIDEO_FPS (the default)"))] = None,
                ) -> FileResponse:
     """The demo drawn from its initial state and recorded joint positions, one frame every
     round(100 / fps) control steps, played in real time. A demo stored without joint
@@ -257,14 +260,23 @@ def demo_video(demo_id: RowId, store: StoreDep, request: Request,
     from backend.sim.render import RenderError, RenderOptionError, RenderOptions
 
     settings = request.app.state.settings
-    record = store.demos.get(demo_id)
+    record = store.demos.get(demo_id)  # 404 first
+    # A few sizes and rates only: every combination is a render of seconds and a cached file.
+    sizes = sorted({*VIDEO_SIZES, settings.video_size})
+    rates = sorted({*VIDEO_FPS, settings.video_fps})
+    if size is not None and size not in sizes:
+        raise invalid(["query", "size"], f"size {size!r} is not offered; expected one of "
+                                         f"{', '.join(sizes)}")
+    if fps is not None and fps not in rates:
+        raise invalid(["query", "fps"], f"fps {fps:g} is not offered; expected one of "
+                                        f"{', '.join(f'{r:g}' for r in rates)}")
     try:
         options = RenderOptions.from_text(camera=camera or settings.video_camera,
                                           size=size or settings.video_size,
                                           fps=fps or settings.video_fps)
-    except RenderOptionError as exc:
-        field = next((f for f in ("fps", "camera") if str(exc).startswith(f)), "size")
-        raise invalid(["query", field], str(exc)) from exc
+    except RenderOptionError as exc:  # only the server's own DEXSTUDIO_VIDEO_* can be bad here
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE,
+                            f"the server's video settings are invalid: {exc}") from exc
     try:
         video = request.app.state.demo_videos.get(store, demo_id, options)
     except RenderOptionError as exc:  # a camera this task does not have
