@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "backend.commands.policies",
     "backend.commands.worker",
     "backend.commands.retarget",
+    "backend.commands.render",
     "backend.commands.tokens",
     "backend.commands.db",
 )

@@ -12,9 +12,15 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
 
-from backend.commands import ENVS_HELP, CommandError, positive_int, settings_from, threaded_sampler
+from backend.commands import (
+    ENVS_HELP,
+    CommandError,
+    load_policy_file,
+    positive_int,
+    settings_from,
+    threaded_sampler,
+)
 
 # `policies export` flags: PORTABLE_FORMATS key → (flag, help). Not read from PORTABLE_FORMATS
 # itself: that would import torch to build the parser of every command.
@@ -77,19 +83,6 @@ def register_generate(demos_subparsers: argparse._SubParsersAction,
     g.set_defaults(func=cmd_generate)
 
 
-def _load(path: str, task: Any | None):
-    """The policy in `path`, checked against `task`'s dimensions when one is given."""
-    from backend.learn.export import PolicyFileError, load_any_policy
-    from backend.learn.mjrl_import import MjrlImportError, UnsafePickleError
-
-    try:
-        if task is None:
-            return load_any_policy(path)
-        return load_any_policy(path, obs_dim=task.obs_dim, act_dim=task.act_dim)
-    except (PolicyFileError, MjrlImportError, UnsafePickleError, OSError) as exc:
-        raise CommandError(f"cannot load policy {path}: {exc}") from exc
-
-
 def cmd_import_dapg(args: argparse.Namespace) -> int:
     from backend.learn.export import export_torchscript, save_policy
     from backend.learn.mjrl_import import MjrlImportError, UnsafePickleError, import_mjrl_policy
@@ -118,7 +111,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     if not outputs:
         raise CommandError("nothing to write: give at least one of "
                            + ", ".join(f"{flag} FILE" for flag, _ in EXPORT_FLAGS.values()))
-    policy = _load(args.policy, tasks.task_class(args.task) if args.task else None)
+    policy = load_policy_file(args.policy, tasks.task_class(args.task) if args.task else None)
     result = {fmt: str(export_policy(policy, path, fmt, task=args.task))
               for fmt, path in outputs.items()}
     print(json.dumps(result))
@@ -132,7 +125,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise CommandError(f"--episodes must be >= 1, got {args.episodes}")
     task = tasks.load(args.task)
-    policy = _load(args.policy, task)
+    policy = load_policy_file(args.policy, task)
     sampler = threaded_sampler(task, args, args.episodes)
     try:
         trajs = sampler.sample(policy.snapshot(), args.episodes, seed=args.seed,

@@ -1,10 +1,11 @@
 /* One run (/runs/{id}): live learning curves fed by the run's server-sent events, the
  * learned-reward heatmap over the xy plane around the target and the reward-vs-distance
- * curve (thesis fig. 6.1) for the latest or any checkpoint, configuration (differences from
- * the algorithm's defaults marked), logs, policy downloads, "watch in studio", cancel, the
- * run's tags and notes (editable; PATCH /api/runs/{id}), and for a finished AIRL/GAIL run
- * "Train from scratch on this learned reward" (POST /api/runs/{id}/fixed-reward, thesis 5.7);
- * a fixed-reward run says which run's reward it trains on.
+ * curve (thesis fig. 6.1) for the latest or any checkpoint, the final policy's evaluation
+ * video (or why there is none), configuration (differences from the algorithm's defaults
+ * marked), logs, policy downloads, "watch in studio", cancel, the run's tags and notes
+ * (editable; PATCH /api/runs/{id}), and for a finished AIRL/GAIL run "Train from scratch on
+ * this learned reward" (POST /api/runs/{id}/fixed-reward, thesis 5.7); a fixed-reward run
+ * says which run's reward it trains on.
  *
  * New metric rows redraw the figures with Plotly.react and a fixed uirevision: zoom, pan and
  * legend toggles survive live updates. `window.__dexLive` reports the event stream's state
@@ -441,6 +442,32 @@
     });
   }
 
+  // ------------------------------------------------------------------ evaluation video
+  let videoShown = false;
+  /** The final policy's evaluation episodes, rendered by the worker when the run finished;
+   * otherwise the reason there is none (not finished, failed, rendering failed and why). */
+  async function loadRunVideo() {
+    if (videoShown) return;
+    const status = $("#run-video-status");
+    try {
+      const info = await api(`/api/runs/${runId}/video/info`);
+      if (!info.available) {
+        status.textContent = `Video unavailable: ${info.reason}`;
+        $("#run-video").dataset.state = "unavailable";
+        return;
+      }
+      videoShown = true;
+      const res = await Dex.loadVideo($("#run-video"), status, info.url);
+      if (res) {
+        const wins = info.successes.filter(Boolean).length;
+        status.textContent = `${info.episodes} evaluation episode(s) of the final policy (iteration ${info.iteration}, mean action): ` +
+          `${wins} successful; returns ${info.returns.map((r) => r.toFixed(0)).join(", ")}`;
+      }
+    } catch (error) {
+      reportError(error, "loading the video");
+    }
+  }
+
   async function finalRefresh() {
     try {
       const fresh = await api(`/api/runs/${runId}/metrics?after=${lastIteration()}`);
@@ -451,6 +478,7 @@
     drawCurves();
     loadLogs();
     loadRewardMap();
+    loadRunVideo();
   }
 
   function poll() {
@@ -481,7 +509,7 @@
     $("#run-info").addEventListener("submit", saveInfo);
     renderConfig();
     drawCurves();
-    await Promise.all([loadLogs(), loadRewardMap()]);
+    await Promise.all([loadLogs(), loadRewardMap(), loadRunVideo()]);
     if (TERMINAL.has(run.status)) {
       $("#live-state").textContent = `finished (${run.status})`;
     } else {

@@ -1,12 +1,24 @@
 """Demonstrations: list/filter, metadata, download (DAPG pickle / NPZ / JSON / Minari dataset),
-bulk export, upload (all-or-nothing import), tags/notes, delete, and per-demo trajectory series
-for plots."""
+bulk export, upload (all-or-nothing import), tags/notes, delete, per-demo trajectory series
+for plots, and a video of the demo (rendered on first request, cached: backend/api/videos.py)."""
 
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, File, Form, Query, Request, Response, UploadFile, status
+from fastapi import (
+    APIRouter,
+    Depends,
+    File,
+    Form,
+    HTTPException,
+    Query,
+    Request,
+    Response,
+    UploadFile,
+    status,
+)
+from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from backend.api.auth import require
@@ -30,6 +42,9 @@ ExportFormat = Annotated[Literal["dapg", "npz", "json", "minari"], Query(descrip
 DatasetId = Annotated[str | None, Query(
     max_length=200, description="format=minari: the dataset id, `(namespace/)name-v<version>` "
                                 "(default `dexstudio/<task>/demos-v0`)")]
+#: What GET /api/demos/{id}/video offers besides the configured default size and rate.
+VIDEO_SIZES = ("160x120", "320x240", "640x480")
+VIDEO_FPS = (25.0, 50.0)
 
 
 class DemoPublic(BaseModel):
@@ -248,6 +263,63 @@ def demo_series(demo_id: RowId, store: StoreDep) -> dict[str, Any]:
     for name, values in task_class(record.task).demo_series(obs).items():
         series[name] = values.tolist()
     return {"id": demo_id, "task": record.task, "series": series}
+
+
+@router.get("/api/demos/{demo_id}/video", operation_id="demo_video", dependencies=READ,
+            summary="A video of the demo (WebM, rendered offscreen)",
+            response_class=FileResponse,
+            responses={200: {"content": {"video/webm": {}},
+                             "description": "WebM (VP8) video; `X-Video-Source` says whether "
+                                            "it shows the recorded states or a re-simulation"},
+                       422: {"description": "bad camera, size or fps (named)"},
+                       503: {"description": "this server cannot render (no OpenGL context)"}})
+def demo_video(demo_id: RowId, store: StoreDep, request: Request,
+               camera: Annotated[str | None, Query(
+                   description="studio (the studio's default view, default) or a camera of "
+                               "the task's MJCF: fixed, vil_camera (pen: view_1 ... view_5)")] = None,
+               size: Annotated[str | None, Query(description=(
+                   f"{', '.join(VIDEO_SIZES)} or DEXSTUDIO_VIDEO_SIZE (the default)"))] = None,
+               fps: Annotated[float | None, Query(gt=0, le=100, description=(
+                   "frames per second: 25, 50 or DEXSTUDIO_VIDEO_FPS (the default)"))] = None,
+               ) -> FileResponse:
+    """The demo drawn from its initial state and recorded joint positions, one frame every
+    round(100 / fps) control steps, played in real time. A demo stored without joint
+    positions (e.g. the DAPG human door pickle) is re-simulated from its recorded actions
+    first (`X-Video-Source: replayed`). The first request renders (a few seconds for 200
+    steps at 320×240 without a GPU); later ones read the cached file. Range requests work."""
+    from backend.sim.render import RenderError, RenderOptionError, RenderOptions
+
+    settings = request.app.state.settings
+    record = store.demos.get(demo_id)  # 404 first
+    # A few sizes and rates only: every combination is a render of seconds and a cached file.
+    sizes = sorted({*VIDEO_SIZES, settings.video_size})
+    rates = sorted({*VIDEO_FPS, settings.video_fps})
+    if size is not None and size not in sizes:
+        raise invalid(["query", "size"], f"size {size!r} is not offered; expected one of "
+                                         f"{', '.join(sizes)}")
+    if fps is not None and fps not in rates:
+        raise invalid(["query", "fps"], f"fps {fps:g} is not offered; expected one of "
+                                        f"{', '.join(f'{r:g}' for r in rates)}")
+    try:
+        options = RenderOptions.from_text(camera=camera or settings.video_camera,
+                                          size=size or settings.video_size,
+                                          fps=fps or settings.video_fps)
+    except RenderOptionError as exc:  # only the server's own DEXSTUDIO_VIDEO_* can be bad here
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE,
+                            f"the server's video settings are invalid: {exc}") from exc
+    try:
+        video = request.app.state.demo_videos.get(store, demo_id, options)
+    except RenderOptionError as exc:  # a camera this task does not have
+        raise invalid(["query", "camera"], str(exc)) from exc
+    except RenderError as exc:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE,
+                            f"cannot render demo {demo_id}: {exc}") from exc
+    info = video.info
+    return FileResponse(video.path, media_type="video/webm",
+                        filename=f"{record.task}-demo-{demo_id}.webm", content_disposition_type="inline",
+                        headers={"X-Video-Source": info["source"], "X-Video-Frames": str(info["frames"]),
+                                 "X-Video-Fps": f"{info['fps']:g}", "X-Video-Camera": info["camera"],
+                                 "Cache-Control": "private, max-age=3600"})
 
 
 @router.patch("/api/demos/{demo_id}", response_model=DemoPublic, operation_id="update_demo", dependencies=FULL,
