@@ -1,5 +1,6 @@
 /* DexStudio dashboard — shared helpers for every page (no build step, no dependencies but
- * plotly.js served by our own server).
+ * plotly.js served by our own server). A native ES module: pages and the studio
+ * `import { Dex } from "/static/api.js"` (window.Dex too, for the console and tests).
  *
  * - Dex.api(): fetch wrapper for the REST API (session cookie; X-CSRF-Token on changes;
  *   errors become Dex.ApiError with the server's detail, naming the offending field).
@@ -444,3 +445,6 @@ const Dex = (() => {
 })();
 
 window.Dex = Dex;
+
+export { Dex };
+export default Dex;

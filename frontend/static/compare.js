@@ -7,7 +7,7 @@
  *
  * Seeds are aligned by iteration: with samples or wall time on the x-axis, a group's point
  * sits at the mean x of its runs at that iteration. */
-"use strict";
+import { Dex } from "/static/api.js";
 
 (() => {
   const { api, el, clear, $, pct, statusBadge, plot, emptyPlot, color, plotText, flash, reportError,

@@ -2,7 +2,7 @@
  * upload) on /demos, and one demo's detail with its trajectory plots on /demos/{id}.
  * Filters, sorting and paging live in the URL, so a reload or a shared link shows the same
  * rows. */
-"use strict";
+import { Dex } from "/static/api.js";
 
 (() => {
   const { api, el, clear, $, num, pct, when, plot, emptyPlot, color, plotText, flash, reportError } = Dex;

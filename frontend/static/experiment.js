@@ -4,7 +4,7 @@
  * to 80/90 %, wall-clock, Table 5.1's figure beside the thesis's), CSV/JSON downloads, the
  * learned reward maps of the AIRL variants side by side at one common iteration, and the
  * configuration differences. Refreshed every few seconds while runs are queued or running. */
-"use strict";
+import { Dex } from "/static/api.js";
 
 (() => {
   const { api, el, clear, $, num, pct, duration, plot, emptyPlot, plotText, reportError, bandTraces, yAxisFor, metricLabel } = Dex;

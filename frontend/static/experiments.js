@@ -3,7 +3,7 @@
  * shipped thesis experiments (GET /api/experiments/files); "Check" is a dry run that lists
  * the runs it would queue, "Launch" queues them (POST /api/experiments) and opens the
  * report. A 422 names the field of the experiment (e.g. variants.1.config.step_size). */
-"use strict";
+import { Dex } from "/static/api.js";
 
 (() => {
   const { api, el, clear, $, when, flash, reportError } = Dex;

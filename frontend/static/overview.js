@@ -1,6 +1,6 @@
 /* Overview page: demo counts per task and source, demo success ratio, active and recent runs
  * (active runs refresh every few seconds). */
-"use strict";
+import { Dex } from "/static/api.js";
 
 (() => {
   const { api, el, clear, $, num, pct, when, statusBadge, progressBar, plot, emptyPlot, color, plotText } = Dex;

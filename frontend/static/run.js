@@ -10,7 +10,7 @@
  * New metric rows redraw the figures with Plotly.react and a fixed uirevision: zoom, pan and
  * legend toggles survive live updates. `window.__dexLive` reports the event stream's state
  * for browser tests. */
-"use strict";
+import { Dex } from "/static/api.js";
 
 (() => {
   const { api, el, clear, $, pct, when, duration, statusBadge, progressBar, plot, emptyPlot,

@@ -2,7 +2,7 @@
  * compare) and the launch form, generated from GET /api/algorithms: presets, every config
  * field of the chosen algorithm with its default, description and range, the demo
  * selector (with a live count of the demos it selects), task settings and seeds. */
-"use strict";
+import { Dex } from "/static/api.js";
 
 (() => {
   const { api, el, clear, $, pct, when, statusBadge, progressBar, flash, reportError } = Dex;

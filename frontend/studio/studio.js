@@ -2,7 +2,7 @@
 // origin, socket relayed by our server), webcam hand tracking with MediaPipe Hands served by
 // our server, landmarks streamed to the session's keypoint WebSocket, and controls that call
 // the session's REST routes. Protocol: README "Keypoint stream protocol".
-"use strict";
+import { Dex } from "/static/api.js";
 
 (() => {
   const $ = (id) => document.getElementById(id);
