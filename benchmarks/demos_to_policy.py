@@ -82,6 +82,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--iterations", type=positive_int, default=100)
     p.add_argument("--pso", choices=("on", "off"), default="on")
     p.add_argument("--noise-mm", type=float, default=6.0)
+    p.add_argument("--target-rate-cutoff-hz", type=float, default=None, metavar="HZ",
+                   help="`dexstudio demonstrate --target-rate-cutoff-hz` (default: the "
+                        "retargeter's; 0: the command before the low-pass)")
     p.add_argument("--synthetic", action="append", default=[], metavar="KEY=VALUE",
                    help="demonstrator setting override, passed to `dexstudio demonstrate`")
     p.add_argument("--demos", choices=("all", "success"), default="all",
@@ -116,6 +119,8 @@ def record(args: argparse.Namespace, db: Path) -> list[int]:
             "--seed", str(args.demonstrator_seed)]
     for pair in args.synthetic:
         argv += ["--synthetic", pair]
+    if args.target_rate_cutoff_hz is not None:
+        argv += ["--target-rate-cutoff-hz", str(args.target_rate_cutoff_hz)]
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         code = dexstudio(argv)

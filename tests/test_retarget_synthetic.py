@@ -84,6 +84,23 @@ def test_demonstrate_refuses_an_unknown_synthetic_setting_by_name(tmp_path, caps
     assert "grip=3" in capsys.readouterr().err
 
 
+def test_demonstrate_takes_the_target_rate_cutoff_and_refuses_a_negative_one(tmp_path, capsys):
+    db = tmp_path / "d.sqlite"
+    assert main(["demonstrate", "--db", str(db), "--episodes", "1", "--pso", "off",
+                 "--steps", "20", "--target-rate-cutoff-hz", "0"]) == 0
+    from backend.store import Store
+
+    store = Store.open(db)
+    try:
+        [record] = store.demos.list()
+        assert record.extra["retarget"]["target_rate_cutoff_hz"] == 0.0
+    finally:
+        store.close()
+    assert main(["demonstrate", "--db", str(db), "--episodes", "1",
+                 "--target-rate-cutoff-hz", "-1"]) == 2
+    assert "-1" in capsys.readouterr().err
+
+
 def test_low_passed_target_rates_make_the_recorded_command_steadier(task):
     from backend.retarget.calibration import calibrate
     from backend.retarget.ik import HandKinematics

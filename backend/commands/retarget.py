@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -52,6 +53,9 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                         "carry_s=0.35 (see backend/retarget/synthetic.py and "
                         "docs/demonstrating.md)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--target-rate-cutoff-hz", type=float, default=None, metavar="HZ",
+                   help="low-pass of the retargeted joint-target rates in the servo command "
+                        "(default: RetargetConfig's 3 Hz; 0: raw frame differences)")
     p.add_argument("--demonstrator", default=None,
                    help="name stored with the demos and its calibration (default synthetic-SEED)")
     p.add_argument("--steps", type=int, default=None, help="steps per episode (default: horizon)")
@@ -170,7 +174,12 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
         store.demonstrators.set_calibration(name, calibration.to_dict())
         print(f"calibrated {name}: scale {calibration.scale:.3f}")
     pso = PSOConfig(seed=args.seed)
-    config = RetargetConfig(control=args.control, pso_enabled=args.pso, pso=pso)
+    cutoff = {} if args.target_rate_cutoff_hz is None else {
+        "target_rate_cutoff_hz": args.target_rate_cutoff_hz}
+    if cutoff and not (math.isfinite(args.target_rate_cutoff_hz)
+                       and args.target_rate_cutoff_hz >= 0):
+        raise CommandError(f"--target-rate-cutoff-hz must be >= 0, got {args.target_rate_cutoff_hz}")
+    config = RetargetConfig(control=args.control, pso_enabled=args.pso, pso=pso, **cutoff)
     sim = Simulation(task)
     retargeter = OnlineRetargeter(task, sim, config=config, calibration=calibration,
                                   workspace=demonstrator.workspace)
@@ -196,6 +205,8 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
                 tags=["synthetic", *args.tag], success=stats.success,
                 extra=_jsonable({"synthetic": asdict(synthetic), "stats": asdict(stats),
                                  "retarget": {"control": retargeter.control.to_dict(),
+                                              "target_rate_cutoff_hz":
+                                                  config.target_rate_cutoff_hz,
                                               "calibration": calibration.to_dict(),
                                               "workspace": retargeter.workspace.to_dict()},
                                  "seed": args.seed, "episode": episode}))

@@ -46,6 +46,8 @@ class SessionRecording:
             extra={"studio_session": self.id, "seed": s.seed,
                    "control_rate_hz": s.control_rate_hz,
                    "retarget": {"control": self.control.to_dict(),
+                                "target_rate_cutoff_hz":
+                                    self.retargeter.config.target_rate_cutoff_hz,
                                 "calibration": self.retargeter.calibration.to_dict(),
                                 "workspace": self.retargeter.workspace.to_dict()}})
 
