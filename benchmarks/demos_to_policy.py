@@ -84,7 +84,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--noise-mm", type=float, default=6.0)
     p.add_argument("--target-rate-cutoff-hz", type=float, default=None, metavar="HZ",
                    help="`dexstudio demonstrate --target-rate-cutoff-hz` (default: the "
-                        "retargeter's; 0: the command before the low-pass)")
+                        "retargeter's, 0: unfiltered; e.g. 3 for the low-passed command)")
     p.add_argument("--synthetic", action="append", default=[], metavar="KEY=VALUE",
                    help="demonstrator setting override, passed to `dexstudio demonstrate`")
     p.add_argument("--demos", choices=("all", "success"), default="all",

@@ -87,13 +87,13 @@ def test_demonstrate_refuses_an_unknown_synthetic_setting_by_name(tmp_path, caps
 def test_demonstrate_takes_the_target_rate_cutoff_and_refuses_a_negative_one(tmp_path, capsys):
     db = tmp_path / "d.sqlite"
     assert main(["demonstrate", "--db", str(db), "--episodes", "1", "--pso", "off",
-                 "--steps", "20", "--target-rate-cutoff-hz", "0"]) == 0
+                 "--steps", "20", "--target-rate-cutoff-hz", "3"]) == 0
     from backend.store import Store
 
     store = Store.open(db)
     try:
         [record] = store.demos.list()
-        assert record.extra["retarget"]["target_rate_cutoff_hz"] == 0.0
+        assert record.extra["retarget"]["target_rate_cutoff_hz"] == 3.0
     finally:
         store.close()
     assert main(["demonstrate", "--db", str(db), "--episodes", "1",

@@ -55,7 +55,8 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--target-rate-cutoff-hz", type=float, default=None, metavar="HZ",
                    help="low-pass of the retargeted joint-target rates in the servo command "
-                        "(default: RetargetConfig's 3 Hz; 0: raw frame differences)")
+                        "(default 0: raw frame differences; e.g. 3 for smoother, but for DAPG "
+                        "slower-to-learn, labels)")
     p.add_argument("--demonstrator", default=None,
                    help="name stored with the demos and its calibration (default synthetic-SEED)")
     p.add_argument("--steps", type=int, default=None, help="steps per episode (default: horizon)")

@@ -120,15 +120,17 @@ class RetargetConfig:
     """Landmarks below this confidence keep their last value."""
     max_joint_rate: float = 20.0
     """Clip of the target rates fed forward (rad/s or m/s), against tracking spikes."""
-    target_rate_cutoff_hz: float = 3.0
+    target_rate_cutoff_hz: float = 0.0
     """Low-pass cut-off of the joint-target rates q̇* the control mode feeds forward (first
-    order, per joint; 0: the raw frame-to-frame difference). The rate terms (the finger
-    servos' damping feed-forward, the base's velocity feedback on q̇* − q̇) turn millimetres
-    of tracking noise differenced at 100 Hz into the recorded action's jitter: measured on
-    the synthetic demonstrator (6 mm noise, PSO off), they carried 0.095 of the base's 0.100
-    and 0.109 of the fingers' 0.111 mean |a_t − a_t−1|, the targets themselves 0.003 and
-    0.030. A policy cannot predict that noise from its observation, so BC and DAPG's demo
-    term learn from labels that are mostly noise."""
+    order, per joint; 0, the default: the raw frame-to-frame difference). The rate terms
+    (the finger servos' damping feed-forward, the base's velocity feedback on q̇* − q̇) turn
+    millimetres of tracking noise differenced at 100 Hz into the recorded action's jitter
+    (synthetic demonstrator, 6 mm noise: 0.10 of the base's mean |a_t − a_t−1|), and 3 Hz
+    cuts that jitter to 0.04. It is off by default because what the demos are for got worse
+    with it: DAPG on 25 demos of `dexstudio demonstrate --seed 7` reached 90 % within 100
+    iterations on 3 of 3 training seeds without it (iterations 61, 68, 84) and on 0 of 2
+    with 3 Hz (0.76 and 0.72 at best), while BC stays at 0 % either way
+    (docs/demonstrating.md)."""
     first_frame_ik_iterations: int = 30
     """IK iterations for the first frame (no warm start yet)."""
     bone_limits: K.BoneLimits = field(default_factory=K.BoneLimits)
