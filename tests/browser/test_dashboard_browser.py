@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import DOOR_DEMOS, POLICIES, require_shared
-from tests.helpers.browser import ARTIFACTS, require_chromium
+from tests.helpers.browser import ARTIFACTS, guarded_page, require_chromium
 from tests.helpers.server import Server, dexstudio, make_token, wait_for
 
 pytestmark = pytest.mark.browser
@@ -70,37 +70,13 @@ def dash(tmp_path_factory):
 
 @pytest.fixture
 def page(browser, dash, request):
-    context = browser.new_context(viewport={"width": 1400, "height": 1000}, accept_downloads=True)
-    blocked: list[str] = []
-    errors: list[str] = []
-
-    def route(r):
-        if r.request.url.startswith("http://127.0.0.1:"):
-            r.continue_()
-        else:
-            blocked.append(r.request.url)
-            r.abort()
-
-    context.route("**/*", route)
-    tab = context.new_page()
-    tab.on("pageerror", lambda exc: errors.append(str(exc)))
-    # URLs whose error status a test expects: a reward map asked for before the run's
-    # first checkpoint is a normal 404; tests add what they provoke.
-    tab.expected_failures = ["/reward-map"]
-
-    def console(msg):
-        url = (msg.location or {}).get("url", "")
-        if msg.type == "error" and not any(part in url for part in tab.expected_failures):
-            errors.append(f"{msg.text} ({url})")
-
-    tab.on("console", console)
-    tab.goto(f"{dash.url}/login?token={dash.researcher_token}&next=/api/me")
-    yield tab
-    ARTIFACTS.mkdir(exist_ok=True)
-    tab.screenshot(path=str(ARTIFACTS / f"dashboard-{request.node.name}.png"), full_page=True)
-    context.close()
-    assert not blocked, f"requests outside 127.0.0.1: {blocked}"
-    assert not errors, f"errors in the page: {errors}"
+    # A reward map asked for before the run's first checkpoint is a normal 404; tests add
+    # what they provoke to page.expected_failures.
+    with guarded_page(browser, name=f"dashboard-{request.node.name}",
+                      viewport={"width": 1400, "height": 1000}, accept_downloads=True,
+                      expected_failures=("/reward-map",)) as tab:
+        tab.goto(f"{dash.url}/login?token={dash.researcher_token}&next=/api/me")
+        yield tab
 
 
 def api(dash, path: str, **params):

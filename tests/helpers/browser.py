@@ -29,11 +29,13 @@ def server_with_token(db: Path, role: str, name: str, workers: int = 0) -> tuple
 
 @contextmanager
 def guarded_page(browser, *, name: str, viewport: dict | None = None,
-                 expected_failures: tuple[str, ...] = ()):
+                 expected_failures: tuple[str, ...] = (), **context_options):
     """A new context's page in which every request that does not go to 127.0.0.1 is aborted
-    and a page error or console error (outside URLs containing one of `expected_failures`)
-    fails the test on exit; a full-page screenshot goes to test-artifacts/{name}.png."""
-    context = browser.new_context(viewport=viewport or {"width": 1300, "height": 1000})
+    and a page error or console error (outside URLs containing one of `expected_failures`,
+    or of `tab.expected_failures`, which a test may extend with what it provokes) fails the
+    test on exit; a full-page screenshot goes to test-artifacts/{name}.png."""
+    context = browser.new_context(viewport=viewport or {"width": 1300, "height": 1000},
+                                  **context_options)
     blocked: list[str] = []
     errors: list[str] = []
 
@@ -46,11 +48,12 @@ def guarded_page(browser, *, name: str, viewport: dict | None = None,
 
     def console(msg):
         url = (msg.location or {}).get("url", "")
-        if msg.type == "error" and not any(part in url for part in expected_failures):
+        if msg.type == "error" and not any(part in url for part in tab.expected_failures):
             errors.append(f"{msg.text} ({url})")
 
     context.route("**/*", route)
     tab = context.new_page()
+    tab.expected_failures = list(expected_failures)
     tab.on("pageerror", lambda exc: errors.append(str(exc)))
     tab.on("console", console)
     try:
