@@ -22,7 +22,9 @@ studio page in headless Chromium (software WebGL, `?fixedDpr=0.4`) of the time f
 of the page load to the hand's bodies in the viser scene tree, as the page records it
 (`window.dexStudio.sceneReadyMs`, on the page's own clock from navigation start); measured
 quiet and again with an NPG training run going on the server's local worker
-(`scene_ready_s_training`).
+(`scene_ready_s_training`). `scene_settled_s` (and `_training`) is the time until the page
+answers a call within 100 ms three times in a row: drawing the new scene on software WebGL
+keeps the page's main thread busy for a while after the hand appears.
 
 Targets (issue 6): ≥ 60 Hz per session without PSO with 4 sessions, ≥ 30 Hz with PSO with 1;
 (issue 24) scene ready ≤ 3 s.
@@ -210,11 +212,27 @@ def scenario(server: Server, sessions: int, pso: bool, seconds: float, rate_hz: 
         http.close()
 
 
-def scene_ready_times(server: Server, loads: int) -> list[float]:
-    """Seconds from page load to the hand in the scene, for `loads` fresh studio pages."""
+def _settled_at(page, budget_s: float = 120.0) -> float:
+    """The page's clock (s from navigation) once it answers a call within 100 ms three
+    times in a row: the scene is drawn and the page reacts to the demonstrator again."""
+    deadline = time.monotonic() + budget_s
+    quick = 0
+    while time.monotonic() < deadline:
+        sent = time.monotonic()
+        now_ms = page.evaluate("() => performance.now()")
+        quick = quick + 1 if time.monotonic() - sent < 0.1 else 0
+        if quick == 3:
+            return now_ms / 1000.0
+        time.sleep(0.05)
+    raise TimeoutError(f"the studio page stayed busy for {budget_s:.0f} s")
+
+
+def scene_ready_times(server: Server, loads: int) -> tuple[list[float], list[float]]:
+    """For `loads` fresh studio pages: seconds from page load to the hand in the scene, and
+    to the page being responsive again (`_settled_at`)."""
     from playwright.sync_api import sync_playwright
 
-    times = []
+    ready, settled = [], []
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
@@ -225,14 +243,15 @@ def scene_ready_times(server: Server, loads: int) -> list[float]:
                 page.goto(f"{server.url}/studio?fixedDpr=0.4")
                 page.wait_for_function("() => window.dexStudio && window.dexStudio.sceneReadyMs",
                                        timeout=120_000)
-                times.append(page.evaluate("() => window.dexStudio.sceneReadyMs") / 1000.0)
+                ready.append(page.evaluate("() => window.dexStudio.sceneReadyMs") / 1000.0)
+                settled.append(_settled_at(page))
                 context.close()
         finally:
             browser.close()
-    return times
+    return ready, settled
 
 
-def scene_ready_while_training(server: Server, loads: int) -> list[float]:
+def scene_ready_while_training(server: Server, loads: int) -> tuple[list[float], list[float]]:
     """scene_ready_times with an NPG run (no demos needed) going on the local worker."""
     with server.client() as client:
         launched = client.post("/api/runs", json={"algo": "npg", "task": "relocate",
@@ -276,8 +295,8 @@ def main() -> int:
             one = scenario(server, 1, False, args.seconds, args.rate)
             four = scenario(server, 4, False, args.seconds, args.rate)
             pso = scenario(server, 1, True, args.seconds, args.rate)
-            scene_quiet = scene_ready_times(server, args.scene_loads)
-            scene_training = scene_ready_while_training(server, args.scene_loads)
+            scene_quiet, settled_quiet = scene_ready_times(server, args.scene_loads)
+            scene_training, settled_training = scene_ready_while_training(server, args.scene_loads)
         except BaseException:
             print(server.log_path.read_text()[-4000:], file=sys.stderr)
             raise
@@ -298,10 +317,14 @@ def main() -> int:
           f"{_pct(pose_pso, 50):.1f} ms p99 {_pct(pose_pso, 99):.1f} ms")
     print(f"scene ready: {', '.join(f'{t:.2f}' for t in scene_quiet)} s quiet; "
           f"{', '.join(f'{t:.2f}' for t in scene_training)} s with a training run")
+    print(f"page settled: {', '.join(f'{t:.2f}' for t in settled_quiet)} s quiet; "
+          f"{', '.join(f'{t:.2f}' for t in settled_training)} s with a training run")
     result = {
         "scene_ready_s": round(float(np.median(scene_quiet)), 2),
         "scene_ready_s_training": round(float(np.median(scene_training)), 2),
         "scene_ready_s_max": round(max(scene_quiet + scene_training), 2),
+        "scene_settled_s": round(float(np.median(settled_quiet)), 2),
+        "scene_settled_s_training": round(float(np.median(settled_training)), 2),
         "hz_1_session": round(one[0]["control_hz"], 1),
         "hz_4_sessions": round(min(hz4), 1),
         "hz_pso_1_session": round(hz_pso, 1),

@@ -305,6 +305,7 @@ class StudioScene:
                 node = scene.add_mesh_simple(
                     f"{self.root}/bodies/{mesh.name}", mesh.vertices, mesh.faces,
                     color=mesh.color, opacity=mesh.opacity, flat_shading=False,
+                    cast_shadow=False, receive_shadow=False,
                     side="double" if mesh.body_id == 0 else "front", **kwargs)
                 self.body_nodes[mesh.body_id] = node
                 if not mesh.static:

@@ -159,6 +159,12 @@ class StudioServer:
         self.viser.initial_camera.look_at = C.STUDIO_CAMERA_LOOK_AT
         self.viser.gui.configure_theme(dark_mode=True, control_width="small", show_logo=False,
                                        show_share_button=False)
+        # No shadow maps and no image-based lighting: on software WebGL (no GPU, as on the
+        # 2-core reference machine) the page's main thread was busy for ~14 s after the
+        # hand appeared (shadow passes and the HDRI's prefiltering); without them ~4 s.
+        # The default lights alone still shade the meshes (docs/benchmarks.md, studio).
+        self.viser.scene.configure_default_lights(cast_shadow=False)
+        self.viser.scene.configure_environment_map(hdri=None)
         self.viser.on_client_connect(self._on_connect)
         self.viser.on_client_disconnect(self._on_disconnect)
         self.sessions.start_reaper(reap_period_s)
