@@ -129,19 +129,17 @@ def test_studio_records_a_demo_driven_over_the_websocket(browser, server):
         print(f"[{time.monotonic() - started:6.1f} s] {name}")
 
     api = server.client(server.demonstrator_token)
-    context, network, page, session_id = _open_studio(browser, server)
+    # No MediaPipe (an external tracker drives the hand; the webcam test loads it) and no
+    # countdown (the hands-free test covers it): the page's CPU goes to the scene.
+    context, network, page, session_id = _open_studio(
+        browser, server, "?mediapipe=0&countdown=0&fixedDpr=0.4")
     phase("page has a session")
     try:
         bodies = _wait_for_bodies(page, 28)
         phase("scene holds the hand")
         palm_before = bodies["/studio/bodies/palm"]
-
-        # MediaPipe Hands came from this server, and nothing else was even attempted.
-        _wait_js(page, "() => window.dexStudio.handsReady === true", 90, "MediaPipe Hands")
-        phase("MediaPipe ready")
-        fetched = {url.rsplit("/", 1)[-1] for url in network.requests if "/static/mediapipe/" in url}
-        assert set(MEDIAPIPE_FILES) <= fetched, fetched
-        assert any(f.endswith(".wasm") for f in fetched)
+        # viser's client came from this server, and nothing else was even attempted.
+        assert any("/viser/" in url for url in network.requests)
         assert all(url.startswith(("http://127.0.0.1:", "ws://127.0.0.1:"))
                    for url in network.requests), network.requests
         assert network.blocked == []
@@ -420,6 +418,7 @@ def test_the_webcam_path_runs_on_camera_frames(browser, server, tmp_path):
     try:
         context = camera_browser.new_context(viewport={"width": 1100, "height": 700},
                                              permissions=["camera"])
+        network = Network(context)
         page = context.new_page()
         errors: list[str] = []
         page.on("pageerror", lambda exc: errors.append(str(exc)))
@@ -427,6 +426,14 @@ def test_the_webcam_path_runs_on_camera_frames(browser, server, tmp_path):
                   "&next=/studio?fixedDpr=0.4")
         _wait_js(page, "() => window.dexStudio && window.dexStudio.handsReady === true", 180,
                  "MediaPipe Hands")
+        # MediaPipe Hands (script, wasm, models) came from this server, nothing else was
+        # even attempted.
+        fetched = {url.rsplit("/", 1)[-1] for url in network.requests if "/static/mediapipe/" in url}
+        assert set(MEDIAPIPE_FILES) <= fetched, fetched
+        assert any(f.endswith(".wasm") for f in fetched)
+        assert all(url.startswith(("http://127.0.0.1:", "ws://127.0.0.1:"))
+                   for url in network.requests), network.requests
+        assert network.blocked == []
         page.click("#camera-start")
         _wait_js(page, "() => document.querySelector('#video').readyState >= 2 && "
                  "document.querySelector('#video').videoWidth === 320", 30,
