@@ -13,12 +13,13 @@ TORCH := torch==2.13.0
 # build-time ones (setuptools in pip's isolated build) included.
 PIN := -c constraints.txt --build-constraint constraints.txt
 
-.PHONY: run test test-fast wheel lint bench install install-dev clean-venv help constraints
+.PHONY: run test test-fast fuzz wheel lint bench install install-dev clean-venv help constraints
 
 help:
 	@echo "make run    - install what is missing, then serve http://127.0.0.1:8000 with local workers"
 	@echo "make test   - install what is missing (incl. dev tools, Ray, Chromium), then run all tests"
 	@echo "make test-fast - the tests without browser, Ray, server subprocesses or slow ones (edit loop)"
+	@echo "make fuzz   - the REST fuzzer (schemathesis) with 100 examples per operation"
 	@echo "make wheel  - build dist/dexstudio-*.whl (pages, studio and npm assets inside)"
 	@echo "make lint   - ruff"
 	@echo "make bench  - run the benchmarks (slow; prints one JSON line each)"
@@ -75,6 +76,10 @@ test: install-dev
 # The edit loop: everything in-process (no Chromium, Ray head, server/worker/CLI subprocesses).
 test-fast: $(STAMPS)/venv-dev $(STAMPS)/npm $(STAMPS)/gl
 	$(VENV)/bin/pytest -q -m "not browser and not ray and not server and not slow"
+
+# The REST fuzzer at depth (make test runs it with 8 examples per operation).
+fuzz: install-dev
+	DEXSTUDIO_FUZZ_EXAMPLES=100 $(VENV)/bin/pytest -q tests/test_security_fuzz.py
 
 wheel: $(STAMPS)/venv $(STAMPS)/npm
 	rm -rf build  # setuptools' staging folder: stale files in it would go into the wheel

@@ -7,7 +7,8 @@ handlers instead of stopping at 404. The admin token gets an id the fuzzer will 
 `DELETE /api/tokens/{id}` cannot revoke the token under test. The server-sent events route is
 left out (a stream stays open until its run ends); the role test covers it.
 
-Bounded: `--max-examples` per operation and a subprocess timeout (about a minute here). The
+Bounded: `--max-examples` per operation (8 in `make test`, about 25 s here; `make fuzz` runs
+100, and `DEXSTUDIO_FUZZ_EXAMPLES` sets any other number) and a subprocess timeout. The
 seed is new on every run (printed in the failure message, and `DEXSTUDIO_FUZZ_SEED` replays
 it), so repeated runs explore more of the input space than one fixed seed would.
 Findings fixed at their source: ints beyond SQLite's 64 bits in ids/offsets/iterations
@@ -79,6 +80,7 @@ def test_schemathesis_finds_no_server_errors(tmp_path):
             keeper.start()
             keepers.append(keeper)
         seed = os.environ.get("DEXSTUDIO_FUZZ_SEED") or str(random.randrange(2**31))
+        examples = os.environ.get("DEXSTUDIO_FUZZ_EXAMPLES") or "8"
         config = tmp_path / "schemathesis.toml"
         config.write_text(
             f"[dictionaries.sessions]\nvalues = {json.dumps(sessions)}\n"
@@ -93,12 +95,13 @@ def test_schemathesis_finds_no_server_errors(tmp_path):
         # mismatch"), an occasional crash of the fuzzer itself, not of our server.
         command = [sys.executable, "-m", "schemathesis.cli", "--config-file", str(config), "run",
                    f"{server.url}/openapi.json", "-H", f"Authorization: Bearer {token}",
-                   "--checks", "not_a_server_error", "--max-examples", "20", "--seed", seed,
+                   "--checks", "not_a_server_error", "--max-examples", examples, "--seed", seed,
                    "--phases", "examples,coverage,fuzzing,stateful", "--workers", "1",
                    "--request-timeout", "30", "--no-shrink"]
         for operation in EXCLUDED:
             command += ["--exclude-operation-id", operation]
-        proc = subprocess.run(command, capture_output=True, text=True, timeout=420,
+        proc = subprocess.run(command, capture_output=True, text=True,
+                              timeout=420 + 30 * int(examples),
                               cwd=tmp_path)
     finally:
         stop.set()
