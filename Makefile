@@ -70,8 +70,12 @@ install-dev: install $(STAMPS)/venv-dev $(STAMPS)/chromium
 run: install
 	$(VENV)/bin/dexstudio serve
 
+# Two pytest processes, one test file each at a time (module-scoped servers and browsers are
+# set up once per file): the suite is CPU-bound in one process, and on the 2-core reference
+# machine two use both cores (times in docs/benchmarks.md). TEST_WORKERS=0: one process.
+TEST_WORKERS ?= 2
 test: install-dev
-	$(VENV)/bin/pytest -q
+	$(VENV)/bin/pytest -q $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
 
 # The edit loop: everything in-process (no Chromium, Ray head, server/worker/CLI subprocesses).
 test-fast: $(STAMPS)/venv-dev $(STAMPS)/npm $(STAMPS)/gl
