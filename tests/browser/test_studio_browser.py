@@ -84,6 +84,12 @@ def _wait_js(page, expression: str, timeout_s: float, what: str) -> None:
     raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
 
 
+def _shot(page, name: str) -> None:
+    """A screenshot of the state the test has just checked, in test-artifacts/."""
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / f"studio-{name}.png"))
+
+
 def _viser_frame(page):
     for frame in page.frames:
         if "/viser/" in frame.url:
@@ -163,6 +169,7 @@ def test_studio_records_a_demo_driven_over_the_websocket(browser, server):
                  15, "the page to show the recording")
         assert recording_state() == "recording"
         phase("recording")
+        _shot(page, "recording")
         states = stream_keypoints(server.url, server.demonstrator_token, session_id, frames)
         phase("streamed")
         assert states and states[-1]["recording"]
@@ -173,6 +180,7 @@ def test_studio_records_a_demo_driven_over_the_websocket(browser, server):
                  "/hand lost/.test(document.querySelector('#tracking-badge').textContent)", 30,
                  "the page to report the lost hand")
         assert re.fullmatch(r"\d+ mm", page.text_content("#tracking-error"))
+        _shot(page, "hand-lost")
         # The control loop records every tick, frames or not: wait for the steps instead of
         # assuming the 1.2 s of streaming gave 100 ticks (a loaded machine ticks slower).
         deadline = time.monotonic() + 120
@@ -206,8 +214,7 @@ def test_studio_records_a_demo_driven_over_the_websocket(browser, server):
         assert moved >= 0.02, f"palm moved only {moved:.3f} m in the browser's scene"
 
         phase("the browser's palm moved")
-        ARTIFACTS.mkdir(exist_ok=True)
-        page.screenshot(path=str(ARTIFACTS / "studio-scene.png"))
+        _shot(page, "scene")
 
         # A second page gets a session of its own.
         context2, network2, page2, session2 = _open_studio(browser, server, "?mediapipe=0&fixedDpr=0.4")
@@ -257,10 +264,12 @@ def test_hands_free_recording_with_keys_countdown_and_the_auto_loop(browser, ser
         page.evaluate(unfocus)  # keys go to the page, not a field (as after a click on the scene)
         page.keyboard.press("Space")
         _wait_js(page, "() => !document.querySelector('#countdown').hidden", 10, "the countdown")
+        _shot(page, "countdown")
         _wait_js(page, "() => document.querySelector('#scene').classList.contains('recording')",
                  30, "the recording frame")
         _wait_js(page, "() => /REC .* steps left/.test(document.querySelector('#rec-indicator')"
                  ".textContent)", 10, "the recording timer")
+        _shot(page, "rec-indicator")
         assert recording()["state"] == "recording"
         page.keyboard.press("Space")
         deadline = time.monotonic() + 30
@@ -295,8 +304,7 @@ def test_hands_free_recording_with_keys_countdown_and_the_auto_loop(browser, ser
         # (Its 0.3 s recordings can start and stop between two status polls of this test.)
         _wait_js(page, f"() => /reset with seed {seed + 3}/.test(document.querySelector('#log').textContent)",
                  90, "the loop's second round")
-        ARTIFACTS.mkdir(exist_ok=True)
-        page.screenshot(path=str(ARTIFACTS / "studio-hands-free.png"))
+        _shot(page, "hands-free")
         page.uncheck("#auto-loop")
     finally:
         context.close()
@@ -340,6 +348,7 @@ def test_calibration_flow_in_the_page(browser, server):
                  ".textContent)", 60, "the calibration result")
         text = page.text_content("#calibration")
         assert text.startswith("calibrated ") and name in text and "palm" in text, text
+        _shot(page, "calibrated")
         stop.set()
         streamer.join(timeout=60)
         store = Store.open(server.db)
@@ -446,8 +455,7 @@ def test_the_webcam_path_runs_on_camera_frames(browser, server, tmp_path):
                  "document.querySelector('#tracking-badge').textContent)", 30,
                  "the page to say it sees no hand")
         assert page.is_enabled("#camera-stop") and not page.is_enabled("#camera-start")
-        ARTIFACTS.mkdir(exist_ok=True)
-        page.screenshot(path=str(ARTIFACTS / "studio-fake-camera.png"))
+        _shot(page, "fake-camera")
         assert not errors, errors
     finally:
         camera_browser.close()
