@@ -1,9 +1,8 @@
 """Policy networks, the batch-invariant snapshot, policy files (state dict, TorchScript) and the
-config dataclasses (validation, (de)serialisation, JSON schema, presets)."""
+config classes (validation, (de)serialisation, JSON schema, presets)."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import subprocess
 import sys
@@ -129,7 +128,7 @@ ALL_CONFIGS = (BCConfig, NPGConfig, DAPGConfig, AIRLConfig, GAILConfig)
 @pytest.mark.parametrize("cls", ALL_CONFIGS, ids=lambda c: c.__name__)
 def test_every_field_has_a_docstring_and_schema_entry(cls) -> None:
     docs = cls.field_docs()
-    names = [f.name for f in dataclasses.fields(cls)]
+    names = list(cls.model_fields)
     assert set(docs) == set(names)
     assert all(docs[n] for n in names), [n for n in names if not docs[n]]
     schema = cls.json_schema()
