@@ -10,7 +10,6 @@ Must not import torch, FastAPI or the store.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
@@ -31,7 +30,7 @@ def _ray():
 
 def task_from_config(config: TaskConfig) -> Task:
     """The task a `TaskConfig` describes (how a config crosses to a Ray process)."""
-    values = dataclasses.asdict(config)
+    values = config.to_dict()
     return load(values.pop("name"), **values)
 
 

@@ -335,12 +335,11 @@ class ThreadedSampler(Sampler):
 
 def _process_main(conn: Any, config: Any, n_envs: int) -> None:
     """Body of a ProcessSampler worker: a one-thread batched sampler serving requests."""
-    import dataclasses
     import traceback
 
     from backend.sim.tasks import load
 
-    values = dataclasses.asdict(config)
+    values = config.to_dict()
     sampler = ThreadedSampler(load(values.pop("name"), **values), n_envs=n_envs, n_threads=1)
     while True:
         try:

@@ -23,15 +23,16 @@ Must not import torch, FastAPI or the store.
 from __future__ import annotations
 
 import copy
-import dataclasses
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from functools import cache
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import mujoco
 import numpy as np
+from pydantic import Field
 
+from backend.core.settings_model import SettingsModel
 from backend.sim import constants as C
 
 
@@ -39,33 +40,20 @@ class StateError(ValueError):
     """An init_state_dict that this task cannot accept (missing/unknown key, bad shape)."""
 
 
-@dataclass(frozen=True)
-class TaskConfig:
+class TaskConfig(SettingsModel):
     """Settings of a task's MDP; the defaults are the DAPG / thesis values."""
 
-    name: str
+    name: Literal[C.TASK_NAMES]
     """Task name: relocate, door, hammer or pen."""
-    horizon: int = 200
+    horizon: int = Field(200, ge=1, le=10_000)
     """Control steps per episode (DAPG: 200; pen 100)."""
-    frame_skip: int = C.FRAME_SKIP
+    frame_skip: int = Field(C.FRAME_SKIP, ge=1, le=100)
     """Physics steps per control step (timestep 0.002 s → 100 Hz control)."""
-    success_steps: int = 25
-    """An episode succeeds when the goal holds on more than this many steps."""
-    reward_type: str = "dense"
+    # Not bounded by the horizon: short smoke-test episodes then simply never succeed.
+    success_steps: int = Field(25, ge=0, le=10_000)
+    """An episode succeeds when the goal holds on more than this many steps (DAPG: 25; pen 20)."""
+    reward_type: Literal["dense", "sparse"] = "dense"
     """`dense`: the original DAPG shaped reward; `sparse`: +10 on goal steps, −0.1 otherwise."""
-
-    def __post_init__(self) -> None:
-        if self.name not in C.TASK_NAMES:
-            raise ValueError(f"unknown task {self.name!r}; expected one of {', '.join(C.TASK_NAMES)}")
-        if not 1 <= self.horizon <= 10_000:
-            raise ValueError(f"horizon must be in [1, 10000], got {self.horizon}")
-        if not 1 <= self.frame_skip <= 100:
-            raise ValueError(f"frame_skip must be in [1, 100], got {self.frame_skip}")
-        # success_steps >= horizon is allowed (short smoke-test episodes then never succeed).
-        if not 0 <= self.success_steps <= 10_000:
-            raise ValueError(f"success_steps must be in [0, 10000], got {self.success_steps}")
-        if self.reward_type not in ("dense", "sparse"):
-            raise ValueError(f"reward_type must be 'dense' or 'sparse', got {self.reward_type!r}")
 
     def succeeded(self, goal_steps: int) -> bool:
         """DESIGN's episode rule, the one place it is written: the goal held on more than
@@ -675,8 +663,8 @@ def default_config(name: str) -> TaskConfig:
 def load(name: str, **overrides: Any) -> Task:
     """Build a task from its default config with field overrides (unknown fields raise)."""
     config = default_config(name)
-    allowed = {f.name for f in dataclasses.fields(TaskConfig)} - {"name"}
+    allowed = set(TaskConfig.model_fields) - {"name"}
     bad = set(overrides) - allowed
     if bad:
         raise KeyError(f"unknown task setting(s) {sorted(bad)}; allowed: {sorted(allowed)}")
-    return _TASKS[name](dataclasses.replace(config, **overrides))
+    return _TASKS[name](config.replace(**overrides))
