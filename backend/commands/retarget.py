@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -135,6 +134,7 @@ def _load_task(name: str):
 
 
 def cmd_demonstrate(args: argparse.Namespace) -> int:
+    from backend.core.settings_model import ConfigError
     from backend.retarget.calibration import HandCalibration, calibrate
     from backend.retarget.pso import PSOConfig
     from backend.retarget.retargeter import OnlineRetargeter, RetargetConfig, run_episode
@@ -174,13 +174,13 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
                                 HandKinematics(task).rest)
         store.demonstrators.set_calibration(name, calibration.to_dict())
         print(f"calibrated {name}: scale {calibration.scale:.3f}")
-    pso = PSOConfig(seed=args.seed)
     cutoff = {} if args.target_rate_cutoff_hz is None else {
         "target_rate_cutoff_hz": args.target_rate_cutoff_hz}
-    if cutoff and not (math.isfinite(args.target_rate_cutoff_hz)
-                       and args.target_rate_cutoff_hz >= 0):
-        raise CommandError(f"--target-rate-cutoff-hz must be >= 0, got {args.target_rate_cutoff_hz}")
-    config = RetargetConfig(control=args.control, pso_enabled=args.pso, pso=pso, **cutoff)
+    try:
+        pso = PSOConfig(seed=args.seed)
+        config = RetargetConfig(control=args.control, pso_enabled=args.pso, pso=pso, **cutoff)
+    except ConfigError as exc:
+        raise CommandError(str(exc)) from exc
     sim = Simulation(task)
     retargeter = OnlineRetargeter(task, sim, config=config, calibration=calibration,
                                   workspace=demonstrator.workspace)
@@ -202,7 +202,7 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
             meta = DemoMeta(
                 task=task.name, demonstrator=name, source="synthetic",
                 control_mode=args.control, pso_enabled=args.pso,
-                pso_settings=_jsonable(asdict(pso)) if args.pso else {},
+                pso_settings=pso.to_dict() if args.pso else {},
                 tags=["synthetic", *args.tag], success=stats.success,
                 extra=_jsonable({"synthetic": asdict(synthetic), "stats": asdict(stats),
                                  "retarget": {"control": retargeter.control.to_dict(),
@@ -232,6 +232,7 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
 
 
 def cmd_retarget(args: argparse.Namespace) -> int:
+    from backend.core.settings_model import ConfigError
     from backend.retarget.calibration import HandCalibration
     from backend.retarget.keypoints import KeypointError
     from backend.retarget.pso import PSOConfig
@@ -256,8 +257,11 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     store = _open_store(args)
     stored = store.demonstrators.get_calibration(args.demonstrator)
     calibration = HandCalibration.from_dict(stored) if stored else HandCalibration()
-    config = RetargetConfig(control=args.control, pso_enabled=args.pso,
-                            pso=PSOConfig(seed=args.seed))
+    try:
+        config = RetargetConfig(control=args.control, pso_enabled=args.pso,
+                                pso=PSOConfig(seed=args.seed))
+    except ConfigError as exc:
+        raise CommandError(str(exc)) from exc
     try:
         traj, stats = retarget_frames(task, recording.frames, state, config=config,
                                       calibration=calibration)
@@ -265,7 +269,7 @@ def cmd_retarget(args: argparse.Namespace) -> int:
         raise CommandError(f"{args.file}: {exc}") from exc
     meta = DemoMeta(task=task.name, demonstrator=args.demonstrator, source="retarget",
                     control_mode=args.control, pso_enabled=args.pso,
-                    pso_settings=_jsonable(asdict(config.pso)) if args.pso else {},
+                    pso_settings=config.pso.to_dict() if args.pso else {},
                     tags=list(args.tag), success=stats.success,
                     extra=_jsonable({"file": str(args.file), "stats": asdict(stats),
                                      "calibration": calibration.to_dict()}))

@@ -20,12 +20,13 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import mink
 import mujoco
 import numpy as np
+from pydantic import Field
 
+from backend.core.settings_model import SettingsModel
 from backend.retarget import keypoints as K
 from backend.sim import constants as C
 from backend.sim.tasks import Task
@@ -61,28 +62,21 @@ class IKError(ValueError):
     """The IK solver found no step for these targets (the solver state is unchanged)."""
 
 
-@dataclass(frozen=True)
-class IKConfig:
+class IKConfig(SettingsModel):
     """Settings of the finger IK."""
 
-    tip_cost: float = 1.0
+    tip_cost: float = Field(1.0, gt=0.0, le=1000.0)
     """Weight of fingertip position targets."""
-    joint_cost: float = 0.4
+    joint_cost: float = Field(0.4, gt=0.0, le=1000.0)
     """Weight of intermediate-joint (PIP, DIP, thumb MCP/IP, little knuckle) targets."""
-    posture_cost: float = 2e-5
+    posture_cost: float = Field(2e-5, ge=0.0, le=1000.0)
     """Pull towards the previous solution's neighbourhood (regularises redundant fingers)."""
-    damping: float = 1e-5
+    damping: float = Field(1e-5, ge=0.0, le=1000.0)
     """Levenberg-Marquardt damping of the QP."""
-    iterations: int = 1
+    iterations: int = Field(1, ge=1, le=1000)
     """QP iterations per frame (warm start makes one enough at 100 Hz)."""
-    solver: str = "daqp"
+    solver: str = Field("daqp", min_length=1, max_length=64)
     """qpsolvers backend used by mink."""
-
-    def __post_init__(self) -> None:
-        if self.iterations < 1:
-            raise ValueError(f"IK iterations must be ≥ 1, got {self.iterations}")
-        if min(self.tip_cost, self.joint_cost) <= 0:
-            raise ValueError("IK target costs must be positive")
 
 
 def _hand_only_spec(task: Task) -> mujoco.MjSpec:

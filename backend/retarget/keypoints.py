@@ -14,7 +14,8 @@ JSON form of one frame (one line of a `.jsonl` recording, one WebSocket message)
 
 `confidence` (default all 1.0) and `handedness` (default "right") are optional.
 
-Must not import MuJoCo, torch, FastAPI or the store (pure numpy; used by the API layer too).
+Must not import MuJoCo, torch, FastAPI or the store (numpy and the settings base only; used
+by the API layer too).
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from pydantic import Field, model_validator
+
+from backend.core.settings_model import ConfigError, SettingsModel
 
 NUM_LANDMARKS = 21
 
@@ -72,8 +76,7 @@ class KeypointError(ValueError):
     """A keypoint frame (or recording) that cannot be retargeted; the message names the value."""
 
 
-@dataclass(frozen=True)
-class BoneLimits:
+class BoneLimits(SettingsModel):
     """Plausible bone lengths of a human hand seen by a tracker, metres.
 
     Adult bones run from ~15 mm (distal phalanges) to ~100 mm (wrist to knuckles); the bounds
@@ -81,12 +84,19 @@ class BoneLimits:
     bone, collapsed points).
     """
 
-    min_m: float = 0.001
+    min_m: float = Field(0.001, gt=0.0, le=0.1)
     """Shortest accepted bone (collapsed landmarks below this)."""
-    max_m: float = 0.25
+    max_m: float = Field(0.25, gt=0.0, le=10.0)
     """Longest accepted bone."""
-    max_abs_coordinate_m: float = 100.0
+    max_abs_coordinate_m: float = Field(100.0, gt=0.0, le=1e6)
     """Largest accepted |coordinate| (a tracker reporting kilometres is broken)."""
+
+    @model_validator(mode="after")
+    def _shortest_below_longest(self) -> BoneLimits:
+        if self.min_m >= self.max_m:
+            raise ConfigError(f"BoneLimits.min_m ({self.min_m}) must be below max_m "
+                              f"({self.max_m})", "min_m")
+        return self
 
 
 DEFAULT_LIMITS = BoneLimits()

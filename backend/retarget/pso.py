@@ -56,11 +56,13 @@ import threading
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import mujoco
 import numpy as np
+from pydantic import Field
 
+from backend.core.settings_model import SettingsModel
 from backend.retarget.control import ControlMode
 from backend.sim import constants as C
 from backend.sim.env import Simulation
@@ -72,92 +74,84 @@ log = logging.getLogger(__name__)
 _GLOBAL_RNG = threading.Lock()
 
 
-@dataclass(frozen=True)
-class PSOConfig:
-    """Settings of the PSO grasp refinement (stored with every demo recorded with it)."""
+#: Search radii, grasp-ramp distances: a swarm searches near the IK solution, not the room.
+_Radius = Annotated[float, Field(ge=0.0, le=1.0)]
 
-    n_particles: int = 16
+
+class PSOConfig(SettingsModel):
+    """Settings of the PSO grasp refinement (stored with every demo recorded with it).
+
+    The bounds also hold for what a studio session may ask for: a swarm of a million
+    particles would take the server down, not help a demonstrator."""
+
+    n_particles: int = Field(16, ge=2, le=256)
     """Swarm size (thesis: 16)."""
-    iterations: int = 5
+    iterations: int = Field(5, ge=1, le=100)
     """Optimisation steps per control step (thesis: 5)."""
-    w: float = 0.7298
+    w: float = Field(0.7298, ge=0.0, le=2.0)
     """Inertia weight (constriction factor χ of the thesis's c1 2.8 / c2 1.3)."""
-    c1: float = 2.044
+    c1: float = Field(2.044, ge=0.0, le=5.0)
     """Cognitive coefficient, χ · 2.8."""
-    c2: float = 0.949
+    c2: float = Field(0.949, ge=0.0, le=5.0)
     """Social coefficient, χ · 1.3."""
-    ftol: float = 5e-5
+    ftol: float = Field(5e-5, ge=0.0, le=1.0)
     """Stop early when the best energy improves by less than this (relative; thesis 5e-5)."""
-    ftol_iter: int = 1
+    ftol_iter: int = Field(1, ge=1, le=100)
     """Iterations the ftol criterion must hold before stopping."""
-    activation_distance: float = 0.075
+    activation_distance: float = Field(0.075, ge=0.005, le=0.5)
     """PSO runs while ‖palm − object‖ is below this, metres (thesis: 0.075)."""
-    radius_base_m: float = 0.0
+    radius_base_m: _Radius = 0.0
     """Search radius of the base slide targets, metres. 0 by default: moving the arm to
     chase a one-step energy displaced the hand and lost more grasps than it saved."""
-    radius_base_rad: float = 0.0
+    radius_base_rad: _Radius = 0.0
     """Search radius of the base rotation targets, radians (0: see radius_base_m; a
     hundredth of a radian moves the hand 5 mm)."""
-    radius_wrist_rad: float = 0.0
+    radius_wrist_rad: _Radius = 0.0
     """Search radius of the wrist targets, radians (0: see radius_base_m)."""
-    radius_finger_rad: float = 0.3
+    radius_finger_rad: _Radius = 0.3
     """Search radius of the finger targets, radians."""
-    grasp_ramp_m: tuple[float, float] = (0.06, 0.035)
+    grasp_ramp_m: tuple[_Radius, _Radius] = (0.06, 0.035)
     """Palm–object distances over which the grasp terms of E_task fade in (see
     `GraspEnergy.components`)."""
-    init_spread: float = 0.3
+    init_spread: float = Field(0.3, ge=0.0, le=10.0)
     """Std of the initial particles around the IK seed, in units of the radius."""
-    synergy_range: tuple[float, float] = (-0.2, 0.8)
+    synergy_range: tuple[Annotated[float, Field(ge=-10.0, le=10.0)],
+                         Annotated[float, Field(ge=-10.0, le=10.0)]] = (-0.2, 0.8)
     """Initial particles are also moved along the hand's closing synergy by an amount drawn
     from this range (units of the radius): closing more or less is the likeliest fix."""
-    velocity_clamp: float = 0.5
+    velocity_clamp: float = Field(0.5, gt=0.0, le=10.0)
     """Particle speeds are clamped to ±this (units of the radius); initial speeds uniform in it."""
-    w_pose: float = 0.15
+    w_pose: float = Field(0.15, ge=0.0, le=1000.0)
     """Weight of E_pose's first part: stay close to the IK targets (what was shown)."""
-    w_smooth: float = 1.0
+    w_smooth: float = Field(1.0, ge=0.0, le=1000.0)
     """Weight of E_pose's second part: stay close to the previous step's refinement, so a
     refinement persists instead of flickering from one random particle to the next."""
-    w_task: float = 1.0
+    w_task: float = Field(1.0, ge=0.0, le=1000.0)
     """Weight of E_task (secure grasp)."""
-    w_gap: float = 1.0
+    w_gap: float = Field(1.0, ge=0.0, le=1000.0)
     """E_task: finger–surface gap term."""
-    w_contact: float = 1.0
+    w_contact: float = Field(1.0, ge=0.0, le=1000.0)
     """E_task: missing-contact term."""
-    w_force: float = 1.0
+    w_force: float = Field(1.0, ge=0.0, le=1000.0)
     """E_task: grip-force term."""
-    w_slip: float = 0.25
+    w_slip: float = Field(0.25, ge=0.0, le=1000.0)
     """E_task: object motion relative to the palm (push-away, slip)."""
-    slip_speed_weight: float = 1.0
+    slip_speed_weight: float = Field(1.0, ge=0.0, le=1000.0)
     """Within the slip term, weight of the relative speed itself against its change."""
-    gap_of: str = "state"
+    gap_of: Literal["state", "targets"] = "state"
     """Finger gaps of E_task measured on the simulated hand after the step ("state") or on
     forward kinematics of the particle's joint targets ("targets"; fewer successes when
     measured: 15 vs 20 of 30 episodes)."""
-    squeeze_depth_m: float = 0.01
+    squeeze_depth_m: float = Field(0.01, ge=0.0, le=0.1)
     """How far inside the object surface a finger target may lie before it counts as
     over-squeezing (the position servos press with ≈ kp × the depth's joint angle)."""
-    grip_force_n: float = 12.0
+    grip_force_n: float = Field(12.0, gt=0.0, le=1000.0)
     """Total hand–object normal force that counts as a firm grip, newtons (the ball weighs
     1.8 N; with friction 1 this holds it through the carry's accelerations with margin)."""
-    threads: int = 2
+    threads: int = Field(2, ge=1, le=8)
     """Threads simulating particles, the calling thread included (one simulation each)."""
-    seed: int | None = None
+    seed: int | None = Field(None, ge=0, le=2**63 - 1)
     """Seed of the swarm's randomness (None: fresh entropy)."""
-
-    def __post_init__(self) -> None:
-        if self.n_particles < 2:
-            raise ValueError(f"PSO needs at least 2 particles, got {self.n_particles}")
-        if self.iterations < 1:
-            raise ValueError(f"PSO iterations must be ≥ 1, got {self.iterations}")
-        if self.threads < 1:
-            raise ValueError(f"PSO threads must be ≥ 1, got {self.threads}")
-        if self.activation_distance <= 0:
-            raise ValueError("activation_distance must be positive")
-        if self.gap_of not in ("state", "targets"):
-            raise ValueError(f"gap_of must be 'state' or 'targets', got {self.gap_of!r}")
-        if min(self.radius_base_m, self.radius_base_rad, self.radius_wrist_rad,
-               self.radius_finger_rad) < 0:
-            raise ValueError("PSO search radii must be non-negative")
 
 
 @dataclass(frozen=True)

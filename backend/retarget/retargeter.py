@@ -32,11 +32,13 @@ import logging
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import Field
 
+from backend.core.settings_model import SettingsModel
 from backend.core.trajectory import Trajectory
 from backend.retarget import keypoints as K
 from backend.retarget.alignment import (
@@ -49,7 +51,7 @@ from backend.retarget.alignment import (
     rotation_log,
 )
 from backend.retarget.calibration import HandCalibration
-from backend.retarget.control import ControlMode, make_control
+from backend.retarget.control import CONTROL_MODES, ControlMode, make_control
 from backend.retarget.ik import IK_TARGETS, FingerIK, HandKinematics, IKConfig, IKError
 from backend.retarget.pso import GraspPSO, PSOConfig
 from backend.sim.env import Simulation
@@ -62,65 +64,68 @@ log = logging.getLogger(__name__)
 _COUPLING = (0.00705, 0.00805, 0.001)
 
 
-@dataclass(frozen=True)
-class FilterConfig:
+#: A filter cut-off frequency, Hz (the filters divide by it; the control loop runs at 100 Hz).
+_CutoffHz = Annotated[float, Field(gt=0.0, le=1000.0)]
+#: How much a one-euro filter's cut-off grows with speed.
+_Beta = Annotated[float, Field(ge=0.0, le=1000.0)]
+
+
+class FilterConfig(SettingsModel):
     """One-euro filter on the landmarks (Casiez et al. 2012)."""
 
-    min_cutoff_hz: float = 3.0
+    min_cutoff_hz: _CutoffHz = 3.0
     """Cut-off at rest: lower removes more jitter from a still hand."""
-    beta: float = 2.0
+    beta: _Beta = 2.0
     """Cut-off increase per m/s of landmark speed: higher lags less in fast motion."""
-    d_cutoff_hz: float = 5.0
+    d_cutoff_hz: _CutoffHz = 5.0
     """Cut-off of the speed estimate."""
     enabled: bool = True
     """Switch the filter off for already-smooth input."""
 
 
-@dataclass(frozen=True)
-class PoseFilterConfig:
+class PoseFilterConfig(SettingsModel):
     """One-euro filter on the fitted palm pose. Orientation gets its own, stronger one: the
     base pivots 0.5 m behind the palm, so every milliradian of orientation jitter moves the
     base slides by half a millimetre."""
 
-    position_min_cutoff_hz: float = 4.0
+    position_min_cutoff_hz: _CutoffHz = 4.0
     """Cut-off of the palm position at rest."""
-    position_beta: float = 10.0
+    position_beta: _Beta = 10.0
     """Cut-off increase per m/s of palm speed."""
-    rotation_min_cutoff_hz: float = 0.5
+    rotation_min_cutoff_hz: _CutoffHz = 0.5
     """Cut-off of the palm orientation at rest."""
-    rotation_beta: float = 0.3
+    rotation_beta: _Beta = 0.3
     """Cut-off increase per rad/s of palm rotation."""
-    d_cutoff_hz: float = 5.0
+    d_cutoff_hz: _CutoffHz = 5.0
     """Cut-off of the speed estimates."""
     enabled: bool = True
     """Switch the pose filter off."""
 
 
-@dataclass(frozen=True)
-class RetargetConfig:
+class RetargetConfig(SettingsModel):
     """Everything that decides how a session's keypoints become actions (stored with demos)."""
 
-    control: str = "position"
+    control: Literal[CONTROL_MODES] = "position"
     """Control mode: position (default) or velocity (thesis 5.1)."""
     pso_enabled: bool = True
     """Refine grasps with PSO while the palm is near the object."""
-    pso: PSOConfig = field(default_factory=PSOConfig)
+    pso: PSOConfig = Field(default_factory=PSOConfig)
     """PSO settings."""
-    ik: IKConfig = field(default_factory=IKConfig)
+    ik: IKConfig = Field(default_factory=IKConfig)
     """Finger IK settings."""
-    filter: FilterConfig = field(default_factory=FilterConfig)
+    filter: FilterConfig = Field(default_factory=FilterConfig)
     """Landmark smoothing."""
-    pose_filter: PoseFilterConfig = field(default_factory=PoseFilterConfig)
+    pose_filter: PoseFilterConfig = Field(default_factory=PoseFilterConfig)
     """Palm pose smoothing (drives the base)."""
-    joint_filter: FilterConfig = field(default_factory=lambda: FilterConfig(
+    joint_filter: FilterConfig = Field(default_factory=lambda: FilterConfig(
         min_cutoff_hz=2.0, beta=0.5, d_cutoff_hz=5.0))
     """One-euro smoothing of the finger joint targets after IK (rad, rad/s): the IK follows
     its targets exactly, so tracker jitter would otherwise shake the fingers."""
-    min_confidence: float = 0.3
+    min_confidence: float = Field(0.3, ge=0.0, le=1.0)
     """Landmarks below this confidence keep their last value."""
-    max_joint_rate: float = 20.0
+    max_joint_rate: float = Field(20.0, gt=0.0, le=1000.0)
     """Clip of the target rates fed forward (rad/s or m/s), against tracking spikes."""
-    target_rate_cutoff_hz: float = 0.0
+    target_rate_cutoff_hz: float = Field(0.0, ge=0.0, le=1000.0)
     """Low-pass cut-off of the joint-target rates q̇* the control mode feeds forward (first
     order, per joint; 0, the default: the raw frame-to-frame difference). The rate terms
     (the finger servos' damping feed-forward, the base's velocity feedback on q̇* − q̇) turn
@@ -131,13 +136,10 @@ class RetargetConfig:
     iterations on 3 of 3 training seeds without it (iterations 61, 68, 84) and on 0 of 2
     with 3 Hz (0.76 and 0.72 at best), while BC stays at 0 % either way
     (docs/demonstrating.md)."""
-    first_frame_ik_iterations: int = 30
+    first_frame_ik_iterations: int = Field(30, ge=1, le=1000)
     """IK iterations for the first frame (no warm start yet)."""
-    bone_limits: K.BoneLimits = field(default_factory=K.BoneLimits)
+    bone_limits: K.BoneLimits = Field(default_factory=K.BoneLimits)
     """Plausible bone lengths for validation."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 @dataclass

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import threading
-from dataclasses import asdict
 from typing import Any
 
 from backend.sim.env import Simulation
@@ -42,7 +41,7 @@ class SessionRecording:
         return RecordingMeta(
             task=s.task, demonstrator=s.demonstrator, input_source=s.input_source,
             control_mode=s.control_mode, pso_enabled=s.pso_enabled,
-            pso_settings=asdict(s.pso_config()) if s.pso_enabled else {},
+            pso_settings=s.pso_config().to_dict() if s.pso_enabled else {},
             extra={"studio_session": self.id, "seed": s.seed,
                    "control_rate_hz": s.control_rate_hz,
                    "retarget": {"control": self.control.to_dict(),

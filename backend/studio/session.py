@@ -30,7 +30,6 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, replace
 from typing import Any
 
 import mujoco
@@ -64,7 +63,6 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
 
     def __init__(self, session_id: str, settings: SessionSettings, *, store: Any = None,
                  owner: str = "local") -> None:
-        settings.validate()
         self.id = session_id
         self.owner = owner  # the principal that created it; only it (or an admin) may use it
         self.settings = settings
@@ -227,9 +225,7 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
                 raise SessionError("stop the recording before resetting")
             if seed is None:
                 seed = self.settings.seed + 1
-            if not 0 <= int(seed) < 2**63:
-                raise SettingsError(f"seed must be a non-negative integer, got {seed}")
-            self.settings = replace(self.settings, seed=int(seed))
+            self.settings = self.settings.replace(seed=int(seed))
             state = initial_state(self.task, int(seed))  # the scene seed N names everywhere
             self.sim.reset(state)
             if self.retargeter is not None:
@@ -268,14 +264,7 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
         with self._lock:
             if self.recorder.state == "recording":
                 raise SessionError("stop the recording before changing settings")
-            unknown = set(changes) - set(SessionSettings.__dataclass_fields__)
-            if unknown:
-                raise SettingsError(f"unknown session setting(s) {sorted(unknown)}")
-            try:
-                new = replace(self.settings, **changes)
-            except TypeError as exc:
-                raise SettingsError(str(exc)) from exc
-            new.validate()
+            new = self.settings.replace(**changes)
             rebuild_keys = ("task", "control_mode", "pso_enabled", "pso", "max_record_steps")
             rebuild = any(getattr(new, k) != getattr(self.settings, k) for k in rebuild_keys)
             if rebuild and self.recorder.state == "stopped":
@@ -494,7 +483,7 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
             palm = self.task.palm_position(sim.data)
             obj = self.task.object_position(sim.model, sim.data)
             out = {
-                "id": self.id, "mode": self.mode, "settings": asdict(self.settings),
+                "id": self.id, "mode": self.mode, "settings": self.settings.to_dict(),
                 "step": self.step_count, "goal": self.goal, "goal_steps": self.goal_steps,
                 "success": self.success,
                 "palm_object_m": float(np.linalg.norm(palm - obj)),

@@ -129,8 +129,8 @@ def create_session(body: SessionCreate, request: Request, principal: Demonstrato
     from backend.studio.server import SessionLimitError
     from backend.studio.settings import SessionError, SessionSettings
 
-    settings = SessionSettings(**body.model_dump())
     try:
+        settings = SessionSettings(**body.model_dump())
         session = _studio(request.app).sessions.create(settings, owner=principal.name)
     except SessionLimitError as exc:
         raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS, str(exc)) from exc
