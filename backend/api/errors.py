@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import logging
 import math
-import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -17,6 +16,7 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
+from backend.core.settings_model import ConfigError
 from backend.store import NotFound, RunStateError, StoreError
 from backend.store.demos import DemoValidationError
 from backend.store.formats import FormatError
@@ -29,14 +29,10 @@ def invalid(loc: Sequence[str | int], message: str, kind: str = "value_error") -
     return HTTPException(status_code=422, detail=[{"loc": list(loc), "msg": message, "type": kind}])
 
 
-_CONFIG_FIELD = re.compile(r"^\w+Config\.(\w+)")
-_UNKNOWN_FIELD = re.compile(r"setting(?:\(s\))?:? '(\w+)'")
-
-
-def config_error_loc(message: str, prefix: Sequence[str]) -> list[str]:
-    """Where a ConfigError points: the field it names, else the config object itself."""
-    match = _CONFIG_FIELD.match(message) or _UNKNOWN_FIELD.search(message)
-    return [*prefix, match.group(1)] if match else list(prefix)
+def config_error_loc(exc: ConfigError, prefix: Sequence[str]) -> list[str]:
+    """Where a ConfigError points: the field it names (dotted into nested settings), else the
+    settings object itself."""
+    return [*prefix, *exc.field.split(".")] if exc.field else list(prefix)
 
 
 _MAX_ECHO_CHARS = 200

@@ -106,7 +106,7 @@ def build_specs(body: RunCreate, store: Any, owner: str = "") -> list[RunSpec]:
         try:
             configs.append(make_config(algo, {**preset_overrides, **body.config, "seed": seed}))
         except ConfigError as exc:
-            loc = config_error_loc(str(exc), ["body", "config"])
+            loc = config_error_loc(exc, ["body", "config"])
             if loc[-1] == "seed":
                 loc = ["body", "seeds"]
             raise invalid(loc, str(exc)) from exc
