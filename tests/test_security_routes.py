@@ -108,6 +108,7 @@ ROUTES: dict[tuple[str, str], Rule] = {
     ("GET", "/api/policies"): api("researcher"),
     ("GET", "/api/policies/{run_id}/download"): api("researcher"),
     ("GET", "/api/workers"): api("researcher"),
+    ("GET", "/api/settings"): api("demonstrator"),  # what the runs and studio forms are built from
     ("GET", "/"): page("researcher"),
     ("GET", "/demos"): page("researcher"),
     ("GET", "/demos/{demo_id}"): page("researcher"),

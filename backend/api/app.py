@@ -28,6 +28,7 @@ from backend.api.routes import (
     studio_sockets,
     workers,
 )
+from backend.api.routes import settings as settings_routes
 from backend.api.routes import studio as studio_routes
 from backend.api.videos import DemoVideoCache
 from backend.core.config import Settings
@@ -39,6 +40,12 @@ API_DESCRIPTION = """
 DexStudio serves demonstrations of dexterous manipulation with the Adroit hand (relocate,
 door, hammer, pen), runs training jobs on them (BC, DAPG, AIRL with the thesis's extensions,
 GAIL) and serves the results.
+
+Every group of settings has one JSON schema (type, default, description, range or choices per
+field), served for the forms that take it: `GET /api/algorithms` the algorithms' configs (a
+run's `config`), `GET /api/settings` a task's settings (a run's `task_overrides`, with each
+task's defaults) and the PSO settings (a studio session's `pso`). A value outside them is
+refused with a 422 naming the field and the value.
 """
 
 
@@ -114,6 +121,7 @@ def create_app(settings: Settings | None = None, *, worker_pool: Any | None = No
     app.include_router(experiments.router)
     app.include_router(policies.router)
     app.include_router(workers.router)
+    app.include_router(settings_routes.router)
     app.include_router(pages.router)
     app.include_router(studio_routes.router)
     app.include_router(studio_assets.router)
