@@ -1,19 +1,15 @@
 /* Runs page: the runs table (filters in the URL, refreshed while runs are active, select →
  * compare) and the launch form, generated from GET /api/algorithms: presets, every config
  * field of the chosen algorithm with its default, description and range, the demo
- * selector (with a live count of the demos it selects), task settings and seeds. */
+ * selector (with a live count of the demos it selects), seeds, and the task settings from
+ * TaskConfig's schema (GET /api/settings). */
 import { Dex } from "/static/api.js";
 
 (() => {
   const { api, el, clear, $, pct, when, statusBadge, progressBar, flash, reportError } = Dex;
   const REFRESH_MS = 3000;
-  const TASK_FIELDS = [
-    { name: "horizon", type: "integer", min: 1, max: 10000, help: "control steps per episode (default 200; pen 100)" },
-    { name: "success_steps", type: "integer", min: 0, max: 10000, help: "an episode succeeds when the goal holds on more than this many steps (default 25; pen 20)" },
-    { name: "reward_type", type: "string", enum: ["dense", "sparse"], help: "dense: the original DAPG shaped reward; sparse: +10 on goal steps, −0.1 otherwise" },
-  ];
-
   let catalogue = null;
+  let settings = null; // GET /api/settings: the task settings' schema and each task's defaults
   const selected = new Set();
 
   // ================================================================== runs table
@@ -196,14 +192,32 @@ import { Dex } from "/static/api.js";
     summary();
   }
 
+  // Task settings: every TaskConfig field but the task's name (the task select). Left empty,
+  // a field keeps the chosen task's own default, which the placeholder shows.
+  const taskFields = () => Object.entries(settings.task.properties).filter(([name]) => name !== "name");
+
   function buildTaskFields() {
-    clear($("#task-fields"), TASK_FIELDS.map((f) => {
-      const input = f.enum
-        ? el("select", { name: `task_${f.name}`, id: `task-${f.name}` }, el("option", { value: "" }, "task default"),
-          f.enum.map((v) => el("option", { value: v }, v)))
-        : el("input", { name: `task_${f.name}`, id: `task-${f.name}`, type: "number", min: f.min, max: f.max, step: "1", placeholder: "task default" });
-      return el("label", { for: input.id, dataset: { field: `task_overrides.${f.name}` } }, f.name, input, el("small", { class: "muted" }, f.help));
+    clear($("#task-fields"), taskFields().map(([name, prop]) => {
+      const id = `task-${name}`;
+      const input = prop.enum
+        ? el("select", { name: `task_${name}`, id }, el("option", { value: "" }, "task default"),
+          prop.enum.map((v) => el("option", { value: v }, v)))
+        : el("input", { name: `task_${name}`, id, type: "number", min: prop.minimum, max: prop.maximum,
+          step: baseType(prop) === "integer" ? "1" : "any" });
+      return el("label", { for: id, dataset: { field: `task_overrides.${name}` } }, name, input,
+        el("small", { class: "muted" }, prop.description || ""));
     }));
+    showTaskDefaults();
+  }
+
+  function showTaskDefaults() {
+    const defaults = settings.task_defaults[form().elements.task.value] || {};
+    for (const [name, prop] of taskFields()) {
+      const input = $(`#task-${CSS.escape(name)}`);
+      const value = defaults[name] ?? prop.default;
+      if (prop.enum) input.options[0].textContent = `task default (${value})`;
+      else input.placeholder = `task default: ${value}`;
+    }
   }
 
   function demoSelector() {
@@ -278,9 +292,10 @@ import { Dex } from "/static/api.js";
       if (value !== undefined) config[input.name] = value;
     }
     const taskOverrides = {};
-    for (const t of TASK_FIELDS) {
-      const raw = f[`task_${t.name}`].value.trim();
-      if (raw !== "") taskOverrides[t.name] = t.type === "integer" ? Number(raw) : raw;
+    for (const [name, prop] of taskFields()) {
+      const raw = f[`task_${name}`].value.trim();
+      const numeric = ["integer", "number"].includes(baseType(prop));
+      if (raw !== "") taskOverrides[name] = numeric ? Number(raw) : raw;
     }
     const out = { algo: f.algo.value, task: f.task.value, config, task_overrides: taskOverrides,
       seeds: parseSeeds(f.seeds.value), name: f.name.value.trim(), backend: f.backend.value };
@@ -364,7 +379,7 @@ import { Dex } from "/static/api.js";
       buildConfigFields();
       updateDemoCount();
     });
-    f.task.addEventListener("change", updateDemoCount);
+    f.task.addEventListener("change", () => { showTaskDefaults(); updateDemoCount(); });
     f.seeds.addEventListener("input", summary);
     for (const id of ["#demo-kind", "#demo-value", "#demo-success-only"]) {
       $(id).addEventListener("input", updateDemoCount);
@@ -379,9 +394,9 @@ import { Dex } from "/static/api.js";
     const ff = filterForm();
     const q = Dex.query();
     try {
-      catalogue = await api("/api/algorithms");
+      [catalogue, settings] = await Promise.all([api("/api/algorithms"), api("/api/settings")]);
     } catch (error) {
-      reportError(error, "loading the algorithm catalogue");
+      reportError(error, "loading the algorithm catalogue and task settings");
       return;
     }
     clear(ff.elements.algo, [...ff.elements.algo.options].slice(0, 1), catalogue.algorithms.map((a) => el("option", { value: a.algo }, a.algo)));

@@ -71,6 +71,19 @@ import { Dex } from "/static/api.js";
     openSocket();
   }
 
+  // The swarm inputs (PSOConfig field → input id) take PSOConfig's defaults and bounds
+  // (GET /api/settings), the ones a session's settings are checked against: the page repeats
+  // none of them.
+  const PSO_INPUTS = { n_particles: "pso-particles", iterations: "pso-iterations" };
+  async function applyPsoLimits() {
+    const pso = (await api("GET", "/api/settings")).pso.properties;
+    for (const [name, id] of Object.entries(PSO_INPUTS)) {
+      const prop = pso[name];
+      Object.assign($(id), { min: prop.minimum, max: prop.maximum, step: 1, value: prop.default,
+        title: prop.description });
+    }
+  }
+
   function syncControls(s) {
     const st = s.settings;
     $("task").value = st.task;
@@ -348,7 +361,8 @@ import { Dex } from "/static/api.js";
     $("control").onchange = () => patch({ control_mode: $("control").value });
     $("pso").onchange = () => patch({
       pso_enabled: $("pso").checked,
-      pso: { n_particles: Number($("pso-particles").value), iterations: Number($("pso-iterations").value) },
+      pso: Object.fromEntries(Object.entries(PSO_INPUTS).filter(([, id]) => $(id).value !== "")
+        .map(([name, id]) => [name, Number($(id).value)])),
     });
     $("demonstrator").onchange = () => {
       const name = $("demonstrator").value.trim();
@@ -560,6 +574,7 @@ import { Dex } from "/static/api.js";
 
   async function main() {
     bind();
+    const psoLimits = command(applyPsoLimits); // alongside the session's start
     try {
       await createSession();
     } catch (err) {
@@ -567,6 +582,7 @@ import { Dex } from "/static/api.js";
       log(err.message, "error");
       return;
     }
+    await psoLimits;
     setInterval(pollStatus, 500);
     // MediaPipe's start (≈10 MB of wasm and models to compile) competes with viser's client
     // for the CPU: started together, the scene took 8–11 s to appear here (software WebGL,
