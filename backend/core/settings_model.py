@@ -11,9 +11,11 @@ pages build their forms from) and `field_docs()`.
 
 Validation is strict — "5" is not an integer, 1 is not true, NaN is no number — except where
 JSON has no other spelling: an integer field takes 3.0 as 3, and a tuple field (lists of
-settings are tuples: the models are immutable) takes a list. Every
-failure is a `ConfigError` (a ValueError) whose message names the class, the field and the
-bad value, and whose `.field` names the field for the API's error locations.
+settings are tuples: the models are immutable) takes a list. Every failure is a
+`ConfigError` (a ValueError) whose message names the class, the field and the bad value, and
+whose `.field` names the field for the API's error locations. Build settings with the
+constructor or `from_dict` (pydantic's `model_validate` would wrap that error in its own
+ValidationError).
 
 The bottom layer: must not import anything of DexStudio's.
 """

@@ -51,7 +51,7 @@ def _v2_runs(db: sqlite_utils.Database) -> None:
         "algo": str,
         "task": str,
         "preset": str,
-        "config": str,  # JSON of the algorithm's config dataclass
+        "config": str,  # JSON of the algorithm's config (its to_dict)
         "task_overrides": str,  # JSON of TaskConfig overrides (e.g. horizon)
         "demo_selector": str,
         "demo_ids": str,  # JSON list, resolved at launch
