@@ -115,6 +115,15 @@ def test_launch_from_form_and_watch_the_curve_grow_live(page, dash):
     assert float(page.get_attribute("#cfg-step_size", "max")) == schema["properties"]["step_size"]["maximum"]
     help_text = page.text_content("[data-field='lambda0'] .help")
     assert help_text == schema["properties"]["lambda0"]["description"]
+    # The task settings come from TaskConfig's schema, their placeholders from the task's defaults.
+    task_schema = api(dash, "/api/settings")["task"]["properties"]
+    task_fields = page.eval_on_selector_all("#task-fields [data-field]", "els => els.map(e => e.dataset.field)")
+    assert task_fields == [f"task_overrides.{name}" for name in task_schema if name != "name"]
+    assert float(page.get_attribute("#task-horizon", "max")) == task_schema["horizon"]["maximum"]
+    assert page.get_attribute("#task-horizon", "placeholder") == "task default: 200"
+    page.select_option("#launch-task", "pen")
+    assert page.get_attribute("#task-horizon", "placeholder") == "task default: 100"
+    page.select_option("#launch-task", "door")
 
     # A selector that selects nothing is refused by the server, naming the field.
     page.expected_failures.append(f"{dash.url}/api/runs")

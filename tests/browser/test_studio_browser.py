@@ -391,6 +391,25 @@ def test_studio_controls_are_labelled_and_tab_in_reading_order(browser, server):
         context.close()
 
 
+def test_pso_inputs_take_the_bounds_and_defaults_of_psoconfig(browser, server):
+    """The swarm inputs repeat no limits: they come from PSOConfig's schema (GET /api/settings),
+    the bounds a session's PSO settings are checked against."""
+    from backend.retarget.pso import PSOConfig
+
+    schema = PSOConfig.json_schema()["properties"]
+    context, _network, page, _sid = _open_studio(browser, server, "?mediapipe=0&fixedDpr=0.4")
+    try:
+        _wait_js(page, "() => document.getElementById('pso-iterations').max !== ''", 30,
+                 "the PSO inputs' bounds")
+        for element, name in (("#pso-particles", "n_particles"), ("#pso-iterations", "iterations")):
+            prop = schema[name]
+            assert (page.get_attribute(element, "min"), page.get_attribute(element, "max"),
+                    page.input_value(element)) == (str(prop["minimum"]), str(prop["maximum"]),
+                                                   str(prop["default"])), name
+    finally:
+        context.close()
+
+
 def _write_y4m(path: Path, frames: int = 60, width: int = 320, height: int = 240) -> None:
     """A small Y4M video (what Chromium's fake capture device reads): a bright blob moving
     over a dark background. Not a hand: no hand video comes with any package here."""
