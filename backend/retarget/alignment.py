@@ -19,7 +19,10 @@ Three steps, each a small function or class:
 2. `umeyama` — the least-squares similarity transform between two point sets.
 3. `BaseKinematics` converts the aligned pose into the six base joint targets (ARTx, ARTy,
    ARTz slides then ARRx, ARRy, ARRz hinges of the `forearm` body) and clamps them to their
-   ranges.
+   ranges. A task whose arm lacks some of them (door: ARTz, ARRx, ARRy, ARRz only; hammer:
+   ARRx, ARRy) keeps the six-vector with the missing joints fixed at 0; its pose is then
+   fitted by least squares (`BaseKinematics.inverse` with an anchor), the palm's position
+   before its orientation: the hand must get to the handle, its attitude may differ.
 
 Must not import torch, FastAPI or the store.
 """
@@ -158,40 +161,99 @@ class BasePose:
 
 
 class BaseKinematics:
-    """Forward and inverse kinematics of the Adroit base (the `forearm` body's six joints).
+    """Forward and inverse kinematics of the Adroit base (the `forearm` body's joints).
 
     MuJoCo applies a body's joints in order in the body frame: the three slides move the body
     along its zero-pose axes, then the hinges compose intrinsically, so the forearm pose is
-    p = p0 + R0 @ q[:3], R = R0 @ Rx(q3) @ Ry(q4) @ Rz(q5). Both directions are closed form.
+    p = p0 + R0 @ q[:3], R = R0 @ Rx(q3) @ Ry(q4) @ Rz(q5). With all six joints both
+    directions are closed form. Joints a task's arm lacks (`present` False) stay at 0 (their
+    range is [0, 0]); `actuated(q)` picks the present ones in model (actuator) order.
     """
+
+    #: Position tolerance against orientation tolerance of the partial-base fit: 1 cm of palm
+    #: position weighs as much as 0.3 rad of hand orientation (reaching the handle first).
+    FIT_POSITION_M = 0.01
+    FIT_ROTATION_RAD = 0.3
+    FIT_ITERATIONS = 4
 
     def __init__(self, model: mujoco.MjModel) -> None:
         body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "forearm")
         if body < 0:
-            raise ValueError("model has no 'forearm' body: not an Adroit relocate-style model")
+            raise ValueError("model has no 'forearm' body: not an Adroit arm-mounted hand")
         if model.body_parentid[body] != 0:
             raise ValueError("the forearm body must be a child of the world")
         self.p0 = model.body_pos[body].copy()
         rot0 = np.zeros(9)
         mujoco.mju_quat2Mat(rot0, model.body_quat[body])
         self.R0 = rot0.reshape(3, 3)
-        ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n) for n in C.BASE_JOINTS]
-        if min(ids) < 0:
-            raise ValueError(f"model lacks base joints {C.BASE_JOINTS}")
-        axes = model.jnt_axis[ids]
-        if not np.allclose(axes, np.vstack([np.eye(3), np.eye(3)])):
+        ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)
+                        for n in C.BASE_JOINTS])
+        self.present = ids >= 0
+        if not self.present.any():
+            raise ValueError(f"model has none of the base joints {C.BASE_JOINTS}")
+        found = ids[self.present]
+        if np.any(model.jnt_bodyid[found] != body):
+            raise ValueError("base joints must belong to the forearm body")
+        axes = np.vstack([np.eye(3), np.eye(3)])[self.present]
+        if not np.allclose(model.jnt_axis[found], axes):
             raise ValueError("base joints must be slides then hinges along the body's x, y, z")
-        self.qpos_index = model.jnt_qposadr[ids].copy()
-        self.lower = model.jnt_range[ids, 0].copy()
-        self.upper = model.jnt_range[ids, 1].copy()
+        self.qpos_index = model.jnt_qposadr[found].copy()
+        self.lower = np.zeros(6)
+        self.upper = np.zeros(6)
+        self.lower[self.present] = model.jnt_range[found, 0]
+        self.upper[self.present] = model.jnt_range[found, 1]
+        self.complete = bool(self.present.all())
+
+    @property
+    def n_joints(self) -> int:
+        """How many base joints (and base actuators) the arm has."""
+        return int(self.present.sum())
+
+    def actuated(self, q: np.ndarray) -> np.ndarray:
+        """The present joints' values of a six-vector, in model order."""
+        return q[self.present]
 
     def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """q (6,) → forearm (R (3, 3), p (3,)) in world."""
         return self.R0 @ rot_xyz(q[3:]), self.p0 + self.R0 @ q[:3]
 
-    def inverse(self, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
-        """Forearm world pose → unclamped base joints (6,)."""
-        return np.concatenate([self.R0.T @ (pos - self.p0), euler_xyz(self.R0.T @ rot)])
+    def inverse(self, rot: np.ndarray, pos: np.ndarray, anchor: np.ndarray | None = None
+                ) -> np.ndarray:
+        """Forearm world pose → unclamped base joints (6,).
+
+        Closed form with all six joints. A partial base cannot reach every pose: then the
+        joints it has are fitted (Gauss-Newton from the closed form's values, `FIT_*`) so
+        that the point `anchor` (world, base zero; e.g. the palm centroid) lands where the
+        pose puts it, and the orientation as near as that allows.
+        """
+        q = np.concatenate([self.R0.T @ (pos - self.p0), euler_xyz(self.R0.T @ rot)])
+        if self.complete:
+            return q
+        if anchor is None:
+            raise ValueError("a base without all six joints needs an anchor point to fit")
+        local = self.R0.T @ (np.asarray(anchor) - self.p0)
+        target_point = pos + rot @ local
+        q = np.where(self.present, q, 0.0)
+        cols = np.flatnonzero(self.present)
+
+        def residual(qq: np.ndarray) -> np.ndarray:
+            r, p = self.forward(qq)
+            return np.concatenate([(p + r @ local - target_point) / self.FIT_POSITION_M,
+                                   rotation_log(rot.T @ r) / self.FIT_ROTATION_RAD])
+
+        eps = 1e-6
+        for _ in range(self.FIT_ITERATIONS):
+            r0 = residual(q)
+            jac = np.empty((6, len(cols)))
+            for k, c in enumerate(cols.tolist()):
+                step = q.copy()
+                step[c] += eps
+                jac[:, k] = (residual(step) - r0) / eps
+            delta = np.linalg.lstsq(jac, -r0, rcond=None)[0]
+            q[cols] += delta
+            if float(np.max(np.abs(delta))) < 1e-6:
+                break
+        return q
 
     def clamp(self, q: np.ndarray) -> BasePose:
         clamped = np.minimum(np.maximum(q, self.lower), self.upper)  # np.clip, cheaper
@@ -246,8 +308,10 @@ def base_target(rotation: np.ndarray, centroid: np.ndarray, robot_palm: np.ndarr
                 base: BaseKinematics, *, scale: float = 1.0, rms_m: float = 0.0) -> Alignment:
     """The base joints that put the robot's palm pattern (base-zero, (N, 3)) at `centroid`
     with `rotation`, clamped to the base ranges."""
-    trans = centroid - rotation @ robot_palm.mean(axis=0)
-    q = base.inverse(rotation @ base.R0, rotation @ base.p0 + trans)
+    anchor = robot_palm.mean(axis=0)
+    trans = centroid - rotation @ anchor
+    q = base.inverse(rotation @ base.R0, rotation @ base.p0 + trans,
+                     anchor=None if base.complete else anchor)
     return Alignment(base=base.clamp(q), rotation=rotation, translation=trans, scale=scale,
                      rms_m=rms_m)
 

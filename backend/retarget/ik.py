@@ -88,10 +88,14 @@ class IKConfig:
 def _hand_only_spec(task: Task) -> mujoco.MjSpec:
     spec = mujoco.MjSpec.from_file(str(C.task_xml(task.name)))
     for name in (*C.BASE_JOINTS, "WRJ1", "WRJ0"):
-        spec.delete(spec.joint(name))
-    obj = spec.body("Object")
-    if obj is not None:
-        spec.delete(obj)
+        joint = spec.joint(name)
+        if joint is not None:  # door's and hammer's arms lack some base joints
+            spec.delete(joint)
+    # Everything but the arm (ball, door, hammer, nail board, table) goes: its joints would
+    # be taken for the hand's.
+    for body in list(spec.worldbody.bodies):
+        if body.name != "forearm":
+            spec.delete(body)
     for sensor in list(spec.sensors):
         spec.delete(sensor)
     for tendon in list(spec.tendons):  # joint-coupling tendons reference the deleted wrist
