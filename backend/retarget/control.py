@@ -1,6 +1,7 @@
 """Control modes: how retargeted joint targets become actuator commands (thesis 2.2.2, 5.1).
 
-Both modes take the 30 joint targets q* (actuator order: 6 base, 2 wrist, 22 fingers) and
+Both modes take the joint targets q* (actuator order: the arm's base joints — relocate 6,
+door 4 — then 2 wrist, 22 fingers; `arm_actuators` tells them apart) and
 their rate q̇* from the retargeter, and turn them into an action in [−1, 1] and the actuator
 `ctrl` it stands for.
 
@@ -42,9 +43,20 @@ from typing import Any, ClassVar
 import mujoco
 import numpy as np
 
+from backend.sim import constants as C
 from backend.sim.env import Simulation
 
 CONTROL_MODES = ("position", "velocity")
+
+
+def arm_actuators(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(base slides, base hinges, wrist) boolean masks over the actuators: the joints that
+    carry the hand, whichever of the six base joints the task's arm has."""
+    joints = model.actuator_trnid[:, 0]
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) or "" for j in joints]
+    base = np.isin(names, C.BASE_JOINTS)
+    slides = base & (model.jnt_type[joints] == mujoco.mjtJoint.mjJNT_SLIDE)
+    return slides, base & ~slides, np.isin(names, ("WRJ1", "WRJ0"))
 
 
 class ControlMode(ABC):
@@ -129,16 +141,17 @@ class PositionControl(ControlMode):
         self.act_mean = sim.task.act_mean
         self.act_rng = sim.task.act_rng
         self.dt = m.opt.timestep * sim.frame_skip
-        # Feedback and integral on base + wrist (first 8 actuators): they carry the hand and
+        # Feedback and integral on base + wrist: they carry the hand and
         # the load; fingers keep the servo's own compliance (see the module docstring).
-        self._integrated = np.zeros(m.nu, dtype=bool)
-        self._integrated[:8] = True
+        slides, hinges, wrist = arm_actuators(m)
+        rotations = hinges | wrist
+        self._integrated = slides | rotations
         mass = np.zeros((m.nv, m.nv))
         mujoco.mj_fullM(m, sim.data, mass)
         inertia = np.diag(mass)[self._dof]
         stiffness = np.zeros(m.nu)
-        stiffness[:3] = self.config.base_stiffness
-        stiffness[3:8] = self.config.rotation_stiffness
+        stiffness[slides] = self.config.base_stiffness
+        stiffness[rotations] = self.config.rotation_stiffness
         self.k_fb = stiffness * self.kp
         total_k = self.kp + self.k_fb
         critical = 2.0 * np.sqrt(total_k * inertia)
@@ -226,7 +239,9 @@ class VelocityControl(ControlMode):
         kv = np.maximum(np.diag(mass)[self._dof] / cfg.time_constant, 2.0 * damping)
         self._damping_factor = 1.0 + damping / kv
         v_max = np.full(m.nu, cfg.v_max_hand)
-        v_max[:6] = cfg.v_max_base
+        slides, hinges, _ = arm_actuators(m)
+        base = slides | hinges
+        v_max[base] = cfg.v_max_base
         # Velocity servo: force = kv·ctrl − kv·q̇ (MuJoCo affine bias on the joint velocity).
         m.actuator_gainprm[:, :3] = 0.0
         m.actuator_gainprm[:, 0] = kv
@@ -241,7 +256,7 @@ class VelocityControl(ControlMode):
         # MDP, like its actuators; position control keeps the task's own integrator.
         m.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
         self.kv, self.v_max = kv, v_max
-        self._hand_dofs = np.arange(6, m.nu)
+        self._hand_dofs = self._dof[~base]
 
     def command(self, sim: Simulation, q_target: np.ndarray, qd_target: np.ndarray
                 ) -> np.ndarray:
