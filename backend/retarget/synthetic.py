@@ -31,6 +31,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -93,8 +94,8 @@ def open_posture() -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class SyntheticConfig:
-    """How imperfect the synthetic demonstrator is."""
+class DemonstratorConfig:
+    """How imperfect a synthetic demonstrator is (every task's: tracker and person)."""
 
     noise_mm: float = 6.0
     """Tracking noise, std per coordinate per frame, millimetres (white)."""
@@ -123,6 +124,20 @@ class SyntheticConfig:
     nothing tells the demonstrator how firmly the ball is held)."""
     finger_margin_std_mm: float = 3.0
     """Std of each finger's own closure error on top of it, mm."""
+    rate_hz: float = 100.0
+    """Tracker frame rate."""
+
+    def __post_init__(self) -> None:
+        if self.noise_mm < 0 or self.latency_s < 0:
+            raise ValueError("noise_mm and latency_s must be non-negative")
+        if self.rate_hz <= 0:
+            raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
+
+
+@dataclass(frozen=True)
+class SyntheticConfig(DemonstratorConfig):
+    """relocate's synthetic demonstrator: its imperfections and the phases of its motion."""
+
     reach_s: float = 0.4
     """Mean duration of the reach from the start pose to above the ball, seconds."""
     descend_s: float = 0.2
@@ -140,14 +155,6 @@ class SyntheticConfig:
     episode's (noisy) margins: people raise their grip force in anticipation of an object's
     weight before lifting it (anticipatory grip-force scaling). 0 keeps the visual-contact
     grasp through the carry."""
-    rate_hz: float = 100.0
-    """Tracker frame rate."""
-
-    def __post_init__(self) -> None:
-        if self.noise_mm < 0 or self.latency_s < 0:
-            raise ValueError("noise_mm and latency_s must be non-negative")
-        if self.rate_hz <= 0:
-            raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
 
 
 def _min_jerk(s: np.ndarray | float) -> np.ndarray | float:
@@ -169,45 +176,57 @@ class EpisodePlan:
     lift_times: tuple[float, float] = (math.inf, math.inf)  # the lift's start and end
 
 
-class SyntheticDemonstrator:
-    """A person with a hand of their own who demonstrates relocate in front of a tracker."""
+class TrackedDemonstrator:
+    """A person with a hand of their own in front of a tracker (every task's part).
 
-    def __init__(self, task: Task, *, config: SyntheticConfig | None = None, seed: int = 0,
+    Subclasses know their task: `plan(init_state, rng)` what the person means to do in an
+    episode, `intent(plan, t)` the (base joints placing the hand, finger joints) meant at
+    time t; `touch_posture`/`squeeze` the grasp they close (visual contact, the direction of
+    closing past it). This class turns that into tracker frames with the imperfections of
+    `DemonstratorConfig`, the same for every task.
+    """
+
+    task_name: str = "relocate"
+    config_class: type = DemonstratorConfig
+    touch_posture: np.ndarray = TOUCH_POSTURE
+    squeeze: np.ndarray = SQUEEZE
+
+    def __init__(self, task: Task, *, config: DemonstratorConfig | None = None, seed: int = 0,
                  workspace: WorkspaceMapping | None = None) -> None:
-        if task.name != "relocate":
-            raise ValueError(f"the synthetic demonstrator knows relocate only, not {task.name!r}")
+        if task.name != self.task_name:
+            raise ValueError(f"{type(self).__name__} demonstrates {self.task_name}, "
+                             f"not {task.name!r}")
         self.task = task
-        self.config = cfg = config or SyntheticConfig()
+        self.config = cfg = config or self.config_class()
         rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
         self.hand_size = float(rng.uniform(*cfg.hand_size_range))
         bone_scale = {name: float(np.clip(rng.normal(1.0, cfg.bone_jitter), 0.85, 1.15))
                       for name in _BONES}
         self.hand = HandKinematics(task, bone_scale)
         self.workspace = workspace or WorkspaceMapping()
-        model = task.model
-        self.base = BaseKinematics(model)
-        data = mujoco.MjData(model)
-        mujoco.mj_kinematics(model, data)
-        site = data.site_xpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, C.GRASP_SITE)]
-        palm = data.xmat[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "palm")]
-        # Where a held ball's centre sits, in the forearm frame (wrist straight).
-        held = site + palm.reshape(3, 3) @ BALL_IN_PALM
-        self._ball_local = self.base.R0.T @ (held - self.base.p0)
-        self.ball_radius = 0.035
+        self.base = BaseKinematics(task.model)
         self._q_open = open_posture()
         self._squeeze_per_m = self._squeeze_directions()
+
+    def plan(self, init_state: dict[str, np.ndarray], rng: np.random.Generator) -> Any:
+        """The episode as this demonstrator intends it (subclasses)."""
+        raise NotImplementedError
+
+    def intent(self, plan: Any, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(base joints (6,) placing the hand, finger joints (22,)) meant at time t."""
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ the hand
     def _squeeze_directions(self) -> np.ndarray:
         """(5, 22): per finger, the SQUEEZE joint motion that moves its tip by one metre."""
         robot = HandKinematics(self.task)  # the hand the demonstrator watches on screen
-        rest = robot.landmarks(TOUCH_POSTURE)
+        rest = robot.landmarks(self.touch_posture)
         out = np.zeros((len(K.FINGERS), len(FINGER_JOINTS)))
         for row, (finger, chain) in enumerate(K.FINGERS.items()):
             joints = [i for i, name in enumerate(FINGER_JOINTS) if name.startswith(_PREFIX[finger])]
             direction = np.zeros(len(FINGER_JOINTS))
-            direction[joints] = SQUEEZE[joints]
-            moved = robot.landmarks(TOUCH_POSTURE + 0.1 * direction)
+            direction[joints] = self.squeeze[joints]
+            moved = robot.landmarks(self.touch_posture + 0.1 * direction)
             travel = float(np.linalg.norm(moved[chain[-1]] - rest[chain[-1]])) / 0.1
             out[row] = direction / max(travel, 1e-6)
         return out
@@ -215,7 +234,7 @@ class SyntheticDemonstrator:
     def posture(self, closure: float, margins_mm: np.ndarray | None = None) -> np.ndarray:
         """Finger joints: closure 0 open … 1 the grasp, the visual-contact posture with each
         fingertip closed `margins_mm` further (negative: stopping short of the ball)."""
-        grasp = TOUCH_POSTURE.copy()
+        grasp = self.touch_posture.copy()
         if margins_mm is not None:
             grasp += (np.asarray(margins_mm) * 1e-3) @ self._squeeze_per_m
         q = self._q_open + closure * (grasp - self._q_open)
@@ -235,6 +254,55 @@ class SyntheticDemonstrator:
         still = self.keypoints(np.zeros(6), self.posture(0.0))
         noise = rng.normal(0.0, self.config.noise_mm * 1e-3, (frames, *still.shape))
         return still[None] + noise
+
+    # ------------------------------------------------------------------ frames
+    def episode(self, init_state: dict[str, np.ndarray], *, steps: int, seed: int = 0
+                ) -> list[K.KeypointFrame]:
+        """`steps` tracker frames of one demonstration from `init_state`."""
+        cfg = self.config
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 13]))
+        plan = self.plan(init_state, rng)
+        frames = []
+        drift = rng.normal(0.0, 1.0, (len(_FINGER_LANDMARKS), 3))
+        for k in range(steps):
+            t = k / cfg.rate_hz
+            base_q, fingers = self.intent(plan, max(0.0, t - cfg.latency_s))
+            kp = self.keypoints(base_q, fingers)
+            if cfg.occlusion_error_mm > 0:
+                # Ornstein-Uhlenbeck bias per finger landmark: an estimator's error under
+                # self-occlusion persists for a while and grows as the fingers curl in.
+                a = math.exp(-1.0 / (cfg.rate_hz * cfg.occlusion_time_s))
+                drift = a * drift + math.sqrt(1.0 - a * a) * rng.normal(0.0, 1.0, drift.shape)
+                closed = float(np.clip(np.mean(np.abs(fingers - self._q_open))
+                                       / np.mean(np.abs(self.touch_posture - self._q_open)),
+                                       0, 1))
+                scale = cfg.occlusion_error_mm * 1e-3 * (0.2 + 0.8 * closed)
+                kp = kp.copy()
+                kp[_FINGER_LANDMARKS] += scale * drift
+            if cfg.noise_mm > 0:
+                kp = kp + rng.normal(0.0, cfg.noise_mm * 1e-3, kp.shape)
+            frames.append(K.KeypointFrame(keypoints=kp, t=t))
+        return frames
+
+
+class SyntheticDemonstrator(TrackedDemonstrator):
+    """A person with a hand of their own who demonstrates relocate in front of a tracker."""
+
+    task_name = "relocate"
+    config_class = SyntheticConfig
+
+    def __init__(self, task: Task, *, config: SyntheticConfig | None = None, seed: int = 0,
+                 workspace: WorkspaceMapping | None = None) -> None:
+        super().__init__(task, config=config, seed=seed, workspace=workspace)
+        model = task.model
+        data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data)
+        site = data.site_xpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, C.GRASP_SITE)]
+        palm = data.xmat[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "palm")]
+        # Where a held ball's centre sits, in the forearm frame (wrist straight).
+        held = site + palm.reshape(3, 3) @ BALL_IN_PALM
+        self._ball_local = self.base.R0.T @ (held - self.base.p0)
+        self.ball_radius = 0.035
 
     # ------------------------------------------------------------------ planning
     def base_for_ball(self, ball: np.ndarray, pitch_pref: float = 0.28) -> np.ndarray:
@@ -313,31 +381,3 @@ class SyntheticDemonstrator:
                 s = _min_jerk((t - lift) / max(lifted - lift, 1e-6))
                 fingers = fingers + s * (plan.held - plan.grasp)
         return pose, fingers
-
-    # ------------------------------------------------------------------ frames
-    def episode(self, init_state: dict[str, np.ndarray], *, steps: int, seed: int = 0
-                ) -> list[K.KeypointFrame]:
-        """`steps` tracker frames of one demonstration from `init_state`."""
-        cfg = self.config
-        rng = np.random.default_rng(np.random.SeedSequence([seed, 13]))
-        plan = self.plan(init_state, rng)
-        frames = []
-        drift = rng.normal(0.0, 1.0, (len(_FINGER_LANDMARKS), 3))
-        for k in range(steps):
-            t = k / cfg.rate_hz
-            base_q, fingers = self.intent(plan, max(0.0, t - cfg.latency_s))
-            kp = self.keypoints(base_q, fingers)
-            if cfg.occlusion_error_mm > 0:
-                # Ornstein-Uhlenbeck bias per finger landmark: an estimator's error under
-                # self-occlusion persists for a while and grows as the fingers curl in.
-                a = math.exp(-1.0 / (cfg.rate_hz * cfg.occlusion_time_s))
-                drift = a * drift + math.sqrt(1.0 - a * a) * rng.normal(0.0, 1.0, drift.shape)
-                closed = float(np.clip(np.mean(np.abs(fingers - self._q_open))
-                                       / np.mean(np.abs(TOUCH_POSTURE - self._q_open)), 0, 1))
-                scale = cfg.occlusion_error_mm * 1e-3 * (0.2 + 0.8 * closed)
-                kp = kp.copy()
-                kp[_FINGER_LANDMARKS] += scale * drift
-            if cfg.noise_mm > 0:
-                kp = kp + rng.normal(0.0, cfg.noise_mm * 1e-3, kp.shape)
-            frames.append(K.KeypointFrame(keypoints=kp, t=t))
-        return frames
