@@ -11,12 +11,15 @@ saved), normalised by the radius to [-1, 1]. Its energy is
 E_pose: mean squared normalised deviation from the IK targets, plus (w_smooth) from the
 previous step's refinement so that a correction persists rather than flickers.
 E_task: measured by *simulating* the particle's action for one control step from the current
-state (a fork of the session's simulation: gravity, contacts and the servos' sag included) —
-fingers far from the object surface (thumb double), missing contacts (thumb, fingers, palm:
-opposition is what holds), grip force short of a firm grip, and the object moving relative
-to the palm (pushed away, slipping, dropping); the grasp terms fade in as the palm arrives,
-so the swarm does not close the hand on a ball it has not reached. See
-`GraspEnergy.components`.
+state (a fork of the session's simulation: gravity, contacts and the servos' sag included),
+by the task's energy (backend.retarget.energies, chosen by backend.retarget.task_registry),
+which also decides when PSO runs (its proximity rule). relocate's: fingers far from the
+object surface (thumb double), missing contacts (thumb, fingers, palm: opposition is what
+holds), grip force short of a firm grip, and the object moving relative to the palm (pushed
+away, slipping, dropping); the grasp terms fade in as the palm arrives, so the swarm does not
+close the hand on a ball it has not reached (`energies.GraspEnergy.components`). door's: the
+same grip terms on the lever handle plus the latch turned and the door opened over the step
+(`energies.DoorEnergy`).
 
 The swarm is `pyswarms.single.GlobalBestPSO` in inertia form; the thesis's constriction-form
 coefficients (c1 2.8, c2 1.3, χ from φ = 4.1) are w 0.7298, c1 2.044, c2 0.949; 16 particles,
@@ -49,7 +52,6 @@ from __future__ import annotations
 import atexit
 import contextlib
 import logging
-import math
 import os
 import tempfile
 import threading
@@ -61,8 +63,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from backend.retarget.control import ControlMode
-from backend.sim import constants as C
+from backend.retarget.control import ControlMode, arm_actuators
+from backend.retarget.task_registry import make_energy
 from backend.sim.env import Simulation
 from backend.sim.tasks import Task
 
@@ -104,7 +106,7 @@ class PSOConfig:
     """Search radius of the finger targets, radians."""
     grasp_ramp_m: tuple[float, float] = (0.06, 0.035)
     """Palm–object distances over which the grasp terms of E_task fade in (see
-    `GraspEnergy.components`)."""
+    `energies.GraspEnergy.components`)."""
     init_spread: float = 0.3
     """Std of the initial particles around the IK seed, in units of the radius."""
     synergy_range: tuple[float, float] = (-0.2, 0.8)
@@ -247,153 +249,6 @@ def make_optimizer(dimensions: int, config: PSOConfig) -> Any:
             init_pos=np.zeros((config.n_particles, dimensions)))
 
 
-# ---------------------------------------------------------------------- energy
-class GraspEnergy:
-    """E_task of a particle (see `components`); ids cached per model."""
-
-    # Finger groups of hand geoms: 0 palm/back of hand, 1 thumb, 2..5 index..little.
-    _GROUP_PREFIX = (("th", 1), ("ff", 2), ("mf", 3), ("rf", 4), ("lfk", 5), ("lfp", 5),
-                     ("lfm", 5), ("lfd", 5))
-    # Points along each finger (thumb, index, middle, ring, little) that can touch the ball.
-    _FINGER_POINTS = (("thmiddle", "thdistal", "S_thtip"), ("ffmiddle", "ffdistal", "S_fftip"),
-                      ("mfmiddle", "mfdistal", "S_mftip"), ("rfmiddle", "rfdistal", "S_rftip"),
-                      ("lfmiddle", "lfdistal", "S_lftip"))
-    _FINGER_WEIGHTS = np.array([2.0, 1.0, 1.0, 1.0, 0.5])  # the thumb opposes all the others
-    _FINGER_RADIUS = 0.009  # bone axis to finger surface, metres
-
-    def __init__(self, task: Task, model: mujoco.MjModel, config: PSOConfig) -> None:
-        self.config = config
-        self.obj_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "Object")
-        if self.obj_body < 0:
-            raise ValueError(f"task {task.name!r} has no 'Object' body for the grasp energy")
-        self.palm_site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, C.GRASP_SITE)
-        bodies, sites = [], []
-        for finger, names in enumerate(self._FINGER_POINTS):
-            for name in names:
-                site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)
-                if site >= 0:
-                    sites.append((finger, site))
-                else:
-                    bodies.append((finger, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)))
-        self._point_bodies = np.array([b for _, b in bodies], dtype=int)
-        self._point_sites = np.array([s for _, s in sites], dtype=int)
-        point_finger = np.array([f for f, _ in bodies] + [f for f, _ in sites], dtype=int)
-        # Points sorted by finger, so the nearest per finger is one minimum.reduceat.
-        self._point_order = np.argsort(point_finger, kind="stable")
-        fingers = point_finger[self._point_order]
-        if set(fingers.tolist()) != set(range(len(self._FINGER_POINTS))):
-            raise ValueError(f"task {task.name!r}: a finger of the hand has no points")
-        self._finger_starts = np.flatnonzero(np.r_[True, fingers[1:] != fingers[:-1]])
-        obj_geoms = np.flatnonzero(model.geom_bodyid == self.obj_body)
-        self.is_object = np.zeros(model.ngeom, dtype=bool)
-        self.is_object[obj_geoms] = True
-        self.radius = float(model.geom_size[obj_geoms[0], 0]) if len(obj_geoms) else 0.035
-        forearm = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "forearm")
-        self.group = np.full(model.ngeom, -1)
-        for g in range(model.ngeom):
-            body = model.geom_bodyid[g]
-            if body < forearm or body == self.obj_body:
-                continue
-            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body) or ""
-            group = 0
-            for prefix, value in self._GROUP_PREFIX:
-                if name.startswith(prefix):
-                    group = value
-            self.group[g] = group
-
-    # ------------------------------------------------------------------ pieces
-    def finger_gaps(self, data: mujoco.MjData, obj: np.ndarray) -> np.ndarray:
-        """(5,) signed gap between each finger's nearest segment and the object surface, m
-        (negative: the finger is inside the object, i.e. it would press on it)."""
-        points = np.concatenate([data.xpos[self._point_bodies], data.site_xpos[self._point_sites]])
-        delta = points[self._point_order] - obj
-        distance = np.sqrt(np.einsum("ij,ij->i", delta, delta))
-        nearest = np.minimum.reduceat(distance, self._finger_starts)
-        return nearest - (self.radius + self._FINGER_RADIUS)
-
-    def relative_velocity(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
-        """Linear velocity of the object relative to the palm's grasp site, world frame (3,)."""
-        # Local buffers: the particle threads share this object (a shared scratch array was
-        # a data race that made PSO results differ between runs with the same seed).
-        obj, palm = np.empty(6), np.empty(6)
-        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_BODY, self.obj_body, obj, 0)
-        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, self.palm_site, palm, 0)
-        return obj[3:] - palm[3:]
-
-    def snapshot(self, model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, ...]:
-        """What `components` compares against: (object, palm, relative velocity) now."""
-        return (data.xpos[self.obj_body].copy(), data.site_xpos[self.palm_site].copy(),
-                self.relative_velocity(model, data))
-
-    def components(self, model: mujoco.MjModel, data: mujoco.MjData,
-                   target_gaps: np.ndarray, before: tuple[np.ndarray, ...]) -> dict[str, float]:
-        """The E_task terms of a particle.
-
-        `target_gaps` (5,) are `finger_gaps` of the particle's joint *targets* (forward
-        kinematics: where the fingers are sent; one control step of simulation moves a finger
-        only a fraction of the way, so the targets are what tells a grasp from an open hand);
-        `data` is the simulation one control step after applying the particle; `before` is
-        `snapshot` of the state it started from.
-
-        gap: per finger, the target's gap to the object surface plus any pressing deeper
-        than `squeeze_depth_m`, per cm, weighted mean (thumb double, little finger half);
-        contact: −(0.4 thumb + 0.15 per finger + 0.1 palm touching) / 1.1 after the step;
-        force: shortfall of the hand–object normal force from `grip_force_n`, as a fraction
-        of it (a firm grip is enough; squeezing harder only risks pushing the ball out);
-        slip: the object's velocity relative to the palm after the step once the hand is at
-        it (× readiness: a held ball moves with the palm; fingers pushing it along the palm
-        show here), plus the change of that velocity over the step (a squeeze accelerating
-        it out of the hand, a knock before the grasp), both per 10 cm/s, plus its receding
-        from the palm, per 5 mm;
-        readiness: 0 beyond `grasp_ramp_m[0]` … 1 within `grasp_ramp_m[1]` (about where a
-        held ball sits): the grasp terms (gap, contact, force) only count as the palm
-        arrives, so the swarm does not close the fingers on a ball the hand has not reached
-        yet (that pushes it away).
-        """
-        cfg = self.config
-        obj = data.xpos[self.obj_body]
-        palm = data.site_xpos[self.palm_site]
-        error = np.maximum(target_gaps, 0.0) + np.maximum(-target_gaps - cfg.squeeze_depth_m, 0.0)
-        gap = float(np.minimum(error, 0.05) @ self._FINGER_WEIGHTS) / (
-            0.01 * float(self._FINGER_WEIGHTS.sum()))
-        touched: set[int] = set()
-        force = 0.0
-        wrench = np.empty(6)  # per call: particle threads share this object
-        ncon = data.ncon
-        if ncon:
-            pairs = data.contact.geom[:ncon]
-            first_obj = self.is_object[pairs[:, 0]]
-            second_obj = self.is_object[pairs[:, 1]]
-            other = np.where(first_obj, pairs[:, 1], pairs[:, 0])
-            groups = self.group[other]
-            for i in np.flatnonzero((first_obj ^ second_obj) & (groups >= 0)).tolist():
-                touched.add(int(groups[i]))
-                mujoco.mj_contactForce(model, data, i, wrench)
-                force += abs(float(wrench[0]))
-        fingers_touching = sum(1 for g in touched if g >= 2)
-        contact = -(0.4 * (1 in touched) + 0.15 * fingers_touching + 0.1 * (0 in touched)) / 1.1
-        obj0, palm0, relative0 = before
-        # math on 3-vectors: numpy's per-call overhead is most of the cost of this function.
-        distance = math.dist(palm.tolist(), obj.tolist())
-        recede = max(0.0, distance - math.dist(palm0.tolist(), obj0.tolist()))
-        start, full = cfg.grasp_ramp_m
-        readiness = min(max((start - distance) / max(start - full, 1e-6), 0.0), 1.0)
-        relative = self.relative_velocity(model, data).tolist()
-        slip = (cfg.slip_speed_weight * readiness * math.hypot(*relative)
-                + math.dist(relative, relative0.tolist())) / 0.1
-        return {"gap": gap, "contact": contact,
-                "force": max(0.0, cfg.grip_force_n - force) / cfg.grip_force_n,
-                "slip": slip + recede / 0.005, "readiness": readiness}
-
-    def task_energy(self, model: mujoco.MjModel, data: mujoco.MjData,
-                    target_gaps: np.ndarray, before: tuple[np.ndarray, ...]) -> float:
-        """E_task of a particle (see `components`)."""
-        cfg = self.config
-        c = self.components(model, data, target_gaps, before)
-        grasp = cfg.w_gap * c["gap"] + cfg.w_contact * c["contact"] + cfg.w_force * c["force"]
-        return c["readiness"] * grasp + cfg.w_slip * c["slip"]
-
-
 # ---------------------------------------------------------------------- the swarm
 # Everything mj_step's result depends on (physics state, controls, applied forces, mocap,
 # warm start): a particle restored from it steps exactly as a full mjData copy would.
@@ -423,15 +278,16 @@ class GraspPSO:
         self.control = control
         nu = sim.model.nu
         radius = np.full(nu, cfg.radius_finger_rad)
-        radius[:3], radius[3:6] = cfg.radius_base_m, cfg.radius_base_rad
-        radius[6:8] = cfg.radius_wrist_rad
+        slides, hinges, wrist = arm_actuators(sim.model)
+        radius[slides], radius[hinges] = cfg.radius_base_m, cfg.radius_base_rad
+        radius[wrist] = cfg.radius_wrist_rad
         self.searched = np.flatnonzero(radius > 0)
         if len(self.searched) == 0:
             raise ValueError("every PSO search radius is 0: nothing to optimise")
         self.radius = radius[self.searched]
         joints = sim.model.actuator_trnid[self.searched, 0]
         self._target_qpos = sim.model.jnt_qposadr[joints]
-        self.energy = GraspEnergy(task, sim.model, cfg)
+        self.energy = make_energy(task, sim.model, cfg)
         self.synergy = closing_synergy(sim.model)[self.searched]
         self._workers = [_Worker(task, control)
                          for _ in range(min(cfg.threads, cfg.n_particles))]
@@ -444,10 +300,9 @@ class GraspPSO:
 
     # ------------------------------------------------------------------ API
     def active(self, sim: Simulation) -> bool:
-        """Whether the palm is close enough to the object for PSO to run."""
-        palm = sim.data.site_xpos[self.energy.palm_site]
-        obj = sim.data.xpos[self.energy.obj_body]
-        return bool(np.linalg.norm(palm - obj) < self.config.activation_distance)
+        """Whether the task's proximity rule lets PSO run (relocate: palm within
+        `activation_distance` of the ball; door: palm at the handle)."""
+        return self.energy.active(sim.data)
 
     def idle(self) -> None:
         """PSO not active this step: the previous best offset no longer applies."""
@@ -478,7 +333,7 @@ class GraspPSO:
         before = self.energy.snapshot(sim.model, sim.data)
         actions = self.actions_for(action, offsets)
         targets = q_target[self.searched] + offsets * self.radius
-        obj = sim.data.xpos[self.energy.obj_body].copy()
+        obj = self.energy.anchor(sim.data).copy()
         # The state every particle starts from, taken once: restoring it (mj_setState, all
         # that mj_step depends on) costs a tenth of copying the whole mjData per particle.
         state = np.empty(mujoco.mj_stateSize(sim.model, _STATE))
@@ -499,7 +354,7 @@ class GraspPSO:
                 mujoco.mj_setState(model, data, state, _STATE)
                 self.control.apply(worker.sim, actions[row])
                 if self.config.gap_of != "targets":
-                    gaps = self.energy.finger_gaps(data, data.xpos[self.energy.obj_body])
+                    gaps = self.energy.finger_gaps(data, self.energy.anchor(data))
                 task_energy[row] = self.energy.task_energy(model, data, gaps, before)
 
         # The calling thread simulates the first chunk itself (it would only wait), the

@@ -247,7 +247,10 @@ class OnlineRetargeter:
         self._ik_targets = list(IK_TARGETS)
         self._palm_rows = list(K.PALM_POINTS)
         self.dt = sim.model.opt.timestep * sim.frame_skip
-        self._finger_cols = np.arange(8, 30)  # actuator order: 6 base, 2 wrist, 22 fingers
+        # Actuator order: the arm's base joints (relocate 6, door 4), 2 wrist, 22 fingers.
+        n_base = self.base.n_joints
+        self._base_cols = np.arange(n_base)
+        self._finger_cols = np.arange(n_base + 2, sim.model.nu)
         self.pso: GraspPSO | None = None
         if self.config.pso_enabled:
             self.pso = GraspPSO(task, sim, self.control, self.config.pso)
@@ -281,7 +284,8 @@ class OnlineRetargeter:
 
     @property
     def q_target(self) -> np.ndarray | None:
-        """The current 30 joint targets (actuator order), None before the first frame."""
+        """The current joint targets (actuator order, one per actuator: relocate 30, door
+        28), None before the first frame."""
         return None if self._q_target is None else self._q_target.copy()
 
     # ------------------------------------------------------------------ per frame
@@ -349,7 +353,7 @@ class OnlineRetargeter:
             q_fingers, q_fingers_rate = self._joint_filter.peek(q_fingers, dt)
             timings.ik_ms = (time.perf_counter() - t_align) * 1e3
             q_target = np.zeros(self.sim.model.nu)
-            q_target[:6] = alignment.base.q
+            q_target[self._base_cols] = self.base.actuated(alignment.base.q)
             q_target[self._finger_cols] = q_fingers
             if first:
                 qd_target = np.zeros_like(q_target)

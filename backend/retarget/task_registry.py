@@ -1,0 +1,60 @@
+"""Which tasks can be demonstrated through the retargeter, and with what (keyed by task name).
+
+A task's retargeting facts live here in one place, not as `if task == …` chains: its PSO
+energy and proximity rule (backend.retarget.energies), its synthetic demonstrator and that
+demonstrator's settings class (backend.retarget.synthetic, backend.retarget.synthetic_door).
+The hand's embodiment needs no entry: the base alignment reads the arm's joints from the
+model (relocate six, door four; backend.retarget.alignment).
+
+Must not import torch, FastAPI or the store.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+
+from backend.retarget.energies import DoorEnergy, GraspEnergy
+from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator
+from backend.retarget.synthetic_door import DoorDemonstrator, DoorSyntheticConfig
+from backend.sim.tasks import Task
+
+
+@dataclass(frozen=True)
+class RetargetTask:
+    """What demonstrating one task through the retargeter needs."""
+
+    energy: Callable[..., Any]
+    """(task, model, pso_config) → the PSO energy object (see backend.retarget.energies)."""
+    demonstrator: Callable[..., Any]
+    """(task, *, config, seed, workspace) → the synthetic demonstrator."""
+    synthetic_config: type
+    """The demonstrator's settings dataclass (its numeric fields are CLI overrides)."""
+
+
+RETARGET_TASKS: dict[str, RetargetTask] = {
+    "relocate": RetargetTask(GraspEnergy, SyntheticDemonstrator, SyntheticConfig),
+    "door": RetargetTask(DoorEnergy, DoorDemonstrator, DoorSyntheticConfig),
+}
+
+
+def retarget_task(name: str) -> RetargetTask:
+    """The entry of a task (KeyError naming the tasks that have one)."""
+    try:
+        return RETARGET_TASKS[name]
+    except KeyError:
+        raise KeyError(f"task {name!r} cannot be demonstrated through the retargeter yet; "
+                       f"supported: {', '.join(RETARGET_TASKS)}") from None
+
+
+def make_energy(task: Task, model: mujoco.MjModel, config: Any) -> Any:
+    """The PSO energy object of `task` (see backend.retarget.energies)."""
+    return retarget_task(task.name).energy(task, model, config)
+
+
+def make_demonstrator(task: Task, **kwargs: Any) -> Any:
+    """The synthetic demonstrator of `task` (keyword arguments as its class takes them)."""
+    return retarget_task(task.name).demonstrator(task, **kwargs)
