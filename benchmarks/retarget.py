@@ -1,4 +1,4 @@
-"""Retargeting speed and the success uplift PSO gives the synthetic demonstrator (relocate).
+"""Retargeting speed and the success uplift PSO gives the synthetic demonstrator (relocate, door).
 
 Every episode is one demonstration of the synthetic demonstrator (backend.retarget.synthetic)
 with its default imperfections (tracking noise, slowly varying finger errors under
@@ -14,10 +14,14 @@ Rates are control steps per second including the simulation step: `hz_no_pso` ov
 step of the no-PSO runs, `hz_pso` over the PSO runs' steps where PSO was active and the hand
 touched the object. `uplift` = successes_pso / successes_no_pso (null when no-PSO had none).
 
-    python benchmarks/retarget.py [--episodes 50] [--noise-mm 6] [--seed 0] [--demonstrators 10]
+    python benchmarks/retarget.py [--task relocate|door] [--episodes 50] [--noise-mm 6]
+                                  [--seed 0] [--demonstrators 10]
 
-Last line JSON: {"hz_no_pso", "hz_pso", "episodes", "successes_no_pso", "successes_pso",
-"uplift", "successes_velocity", ...}.
+The task's synthetic demonstrator and PSO energy come from backend.retarget.task_registry;
+"touched the object" is the ball for relocate, the latch and handle for door.
+
+Last line JSON: {"task", "hz_no_pso", "hz_pso", "episodes", "successes_no_pso",
+"successes_pso", "uplift", "successes_velocity", ...}.
 """
 
 from __future__ import annotations
@@ -45,7 +49,7 @@ from backend.retarget.retargeter import (  # noqa: E402
     RetargetConfig,
     run_episode,
 )
-from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator  # noqa: E402
+from backend.retarget.task_registry import retarget_task  # noqa: E402
 from backend.sim.env import Simulation  # noqa: E402
 from backend.sim.rollout import initial_state  # noqa: E402
 from backend.sim.tasks import load  # noqa: E402
@@ -58,17 +62,24 @@ def touching(model: mujoco.MjModel, data: mujoco.MjData, obj_body: int) -> bool:
     bodies = model.geom_bodyid[data.contact.geom[:data.ncon]]
     with_obj = (bodies == obj_body).any(axis=1)
     other = np.where(bodies[:, 0] == obj_body, bodies[:, 1], bodies[:, 0])
-    return bool(np.any(with_obj & (other >= 3)))  # bodies 3… are the arm and hand
+    # The arm and hand: the forearm's subtree (door's latch also touches the door itself).
+    forearm = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "forearm")
+    return bool(np.any(with_obj & (model.body_rootid[other] == forearm)))
+
+
+#: The body a task's hand must touch for a PSO step to count as "under contact".
+CONTACT_BODY = {"relocate": "Object", "door": "latch"}
 
 
 def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_enabled):
     """Success flags and timing of one mode over all episodes."""
-    obj_body = mujoco.mj_name2id(task.model, mujoco.mjtObj.mjOBJ_BODY, "Object")
+    obj_body = mujoco.mj_name2id(task.model, mujoco.mjtObj.mjOBJ_BODY, CONTACT_BODY[task.name])
+    make_demonstrator = retarget_task(task.name).demonstrator
     hand_rest = HandKinematics(task).rest
     successes, step_ms, pso_ms, pso_iterations = [], [], [], []
     sim = Simulation(task)
     for d in range(demonstrators):
-        demo = SyntheticDemonstrator(task, config=synthetic, seed=seed * 1000 + d)
+        demo = make_demonstrator(task, config=synthetic, seed=seed * 1000 + d)
         calibration = calibrate(demo.neutral_capture(seed=d), hand_rest)
         config = RetargetConfig(control=control, pso_enabled=pso_enabled,
                                 pso=PSOConfig(seed=seed * 1000 + d))
@@ -114,6 +125,7 @@ def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_ena
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="relocate", choices=sorted(CONTACT_BODY))
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--demonstrators", type=int, default=10,
                         help="distinct synthetic demonstrators (hand sizes) the episodes cycle")
@@ -123,9 +135,10 @@ def main() -> None:
     parser.add_argument("--skip-velocity", action="store_true")
     args = parser.parse_args()
     logging.basicConfig(level=logging.ERROR)
-    task = load("relocate")
-    synthetic = (SyntheticConfig() if args.noise_mm is None
-                 else SyntheticConfig(noise_mm=args.noise_mm))
+    task = load(args.task)
+    config_class = retarget_task(task.name).synthetic_config
+    synthetic = (config_class() if args.noise_mm is None
+                 else config_class(noise_mm=args.noise_mm))
     demonstrators = max(1, min(args.demonstrators, args.episodes))
     started = time.perf_counter()
     modes = {"no_pso": ("position", False), "pso": ("position", True)}
@@ -145,6 +158,7 @@ def main() -> None:
                  if "hz_pso_contact" in r else "") + f"  [{r['wall_s']} s]", flush=True)
     no_pso, pso = results["no_pso"]["successes"], results["pso"]["successes"]
     out = {
+        "task": task.name,
         "hz_no_pso": round(results["no_pso"]["hz"], 1),
         "hz_pso": round(results["pso"].get("hz_pso_contact", float("nan")), 1),
         "episodes": args.episodes,

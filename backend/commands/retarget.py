@@ -40,8 +40,8 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p = subparsers.add_parser(
         "demonstrate", parents=[common],
         help="record synthetic-demonstrator episodes through the retargeter into the store")
-    p.add_argument("--task", default="relocate", help="task (the synthetic demonstrator "
-                   "knows relocate)")
+    p.add_argument("--task", default="relocate", help="task: relocate or door (the tasks "
+                   "with a synthetic demonstrator, backend.retarget.task_registry)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--pso", type=_on_off, default=True, metavar="on|off")
     p.add_argument("--control", choices=("position", "velocity"), default="position")
@@ -49,9 +49,10 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                    help="tracking noise std per coordinate, mm (default: SyntheticConfig's)")
     p.add_argument("--synthetic", dest="synthetic_overrides", action="append", default=[],
                    metavar="KEY=VALUE",
-                   help="SyntheticConfig field override (repeatable), e.g. --synthetic "
-                        "carry_s=0.35 (see backend/retarget/synthetic.py and "
-                        "docs/demonstrating.md)")
+                   help="synthetic-demonstrator setting override (repeatable), e.g. "
+                        "--synthetic carry_s=0.35 (relocate: SyntheticConfig in "
+                        "backend/retarget/synthetic.py; door: DoorSyntheticConfig in "
+                        "backend/retarget/synthetic_door.py; docs/demonstrating.md)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--target-rate-cutoff-hz", type=float, default=None, metavar="HZ",
                    help="low-pass of the retargeted joint-target rates in the servo command "
@@ -70,7 +71,8 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p = subparsers.add_parser("retarget", parents=[common],
                               help="retarget a keypoint recording (.jsonl/.npz) into a demo")
     p.add_argument("file", type=Path)
-    p.add_argument("--task", default="relocate")
+    p.add_argument("--task", default="relocate",
+                   help="task the recording demonstrates: relocate or door")
     p.add_argument("--pso", type=_on_off, default=False, metavar="on|off")
     p.add_argument("--control", choices=("position", "velocity"), default="position")
     p.add_argument("--demonstrator", default="unknown",
@@ -96,14 +98,16 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
-def synthetic_overrides(pairs: list[str]) -> dict[str, float]:
-    """`KEY=VALUE` strings → SyntheticConfig numeric field overrides (ValueError naming a
-    bad key or value)."""
+def synthetic_overrides(pairs: list[str], config_class: type | None = None) -> dict[str, float]:
+    """`KEY=VALUE` strings → numeric field overrides of a synthetic demonstrator's settings
+    (`config_class`, default relocate's SyntheticConfig; ValueError naming a bad key or
+    value)."""
     from dataclasses import fields
 
     from backend.retarget.synthetic import SyntheticConfig
 
-    numeric = {f.name for f in fields(SyntheticConfig) if f.type in ("float", float)}
+    numeric = {f.name for f in fields(config_class or SyntheticConfig)
+               if f.type in ("float", float)}
     out: dict[str, float] = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
@@ -139,7 +143,7 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
     from backend.retarget.pso import PSOConfig
     from backend.retarget.retargeter import OnlineRetargeter, RetargetConfig, run_episode
     from backend.retarget.sources import write_jsonl
-    from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator
+    from backend.retarget.task_registry import retarget_task
     from backend.sim.env import Simulation
     from backend.sim.rollout import initial_state
     from backend.store import DemoMeta
@@ -147,12 +151,14 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise CommandError(f"--episodes must be at least 1, got {args.episodes}")
     task = _load_task(args.task)
-    if task.name != "relocate":
-        raise CommandError(f"the synthetic demonstrator knows relocate only, not {task.name!r}")
+    try:
+        entry = retarget_task(task.name)
+    except KeyError as exc:
+        raise CommandError(str(exc.args[0])) from exc
     overrides: dict[str, Any] = {} if args.noise_mm is None else {"noise_mm": args.noise_mm}
     try:
-        overrides.update(synthetic_overrides(args.synthetic_overrides))
-        synthetic = SyntheticConfig(**overrides)
+        overrides.update(synthetic_overrides(args.synthetic_overrides, entry.synthetic_config))
+        synthetic = entry.synthetic_config(**overrides)
     except ValueError as exc:
         raise CommandError(str(exc)) from exc
     name = args.demonstrator or f"synthetic-{args.seed}"
@@ -162,7 +168,7 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
             args.keypoints_out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise CommandError(f"--keypoints-out {args.keypoints_out}: {exc}") from exc
-    demonstrator = SyntheticDemonstrator(task, config=synthetic, seed=args.seed)
+    demonstrator = entry.demonstrator(task, config=synthetic, seed=args.seed)
     store = _open_store(args)
     stored = store.demonstrators.get_calibration(name)
     if stored is not None:
@@ -237,6 +243,7 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     from backend.retarget.pso import PSOConfig
     from backend.retarget.retargeter import RetargetConfig, retarget_frames
     from backend.retarget.sources import RecordingSource
+    from backend.retarget.task_registry import retarget_task
     from backend.sim.rollout import initial_state
     from backend.sim.tasks import StateError
     from backend.store import DemoMeta
@@ -244,6 +251,10 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     if not args.file.is_file():
         raise CommandError(f"no such file: {args.file}")
     task = _load_task(args.task)
+    try:
+        retarget_task(task.name)
+    except KeyError as exc:
+        raise CommandError(str(exc.args[0])) from exc
     try:
         recording = RecordingSource(args.file, rate_hz=args.rate_hz)
     except (KeypointError, OSError, ValueError) as exc:
