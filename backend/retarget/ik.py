@@ -189,7 +189,9 @@ class LandmarkTask(mink.Task):
         self._jacp = np.zeros((3, model.nv))
 
     def positions(self, data: mujoco.MjData) -> np.ndarray:
-        out = data.xpos[self._ids].copy()
+        out = np.empty((len(self._ids), 3))
+        # Bodies and sites are indexed separately: a site id may exceed the body count.
+        out[~self._is_site] = data.xpos[self._ids[~self._is_site]]
         out[self._is_site] = data.site_xpos[self._ids[self._is_site]]
         return out
 
