@@ -98,6 +98,10 @@ def test_the_settings_route_serves_the_task_and_pso_schemas(tmp_path) -> None:
     with TestClient(create_app(Settings(db=tmp_path / "s.sqlite", auth=False, workers=0))) as client:
         body = client.get("/api/settings").json()
     assert body["task"] == TaskConfig.json_schema() and body["pso"] == PSOConfig.json_schema()
+    from backend.studio.settings import SessionSettings
+
+    assert body["session"] == SessionSettings.json_schema()
+    assert body["session"]["properties"]["task"]["enum"] == list(task_names())
     assert body["task_defaults"] == {name: default_config(name).to_dict() for name in task_names()}
     assert body["task_defaults"]["pen"]["horizon"] == 100
 

@@ -44,7 +44,8 @@ GAIL) and serves the results.
 Every group of settings has one JSON schema (type, default, description, range or choices per
 field), served for the forms that take it: `GET /api/algorithms` the algorithms' configs (a
 run's `config`), `GET /api/settings` a task's settings (a run's `task_overrides`, with each
-task's defaults) and the PSO settings (a studio session's `pso`). A value outside them is
+task's defaults), the PSO settings (a studio session's `pso`) and a studio session's own
+settings (its task, input and control-mode choices). A value outside them is
 refused with a 422 naming the field and the value.
 """
 

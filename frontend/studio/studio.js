@@ -71,12 +71,22 @@ import { Dex } from "/static/api.js";
     openSocket();
   }
 
-  // The swarm inputs (PSOConfig field → input id) take PSOConfig's defaults and bounds
-  // (GET /api/settings), the ones a session's settings are checked against: the page repeats
-  // none of them.
+  // The session's choices (task, input, control mode: SessionSettings' enums) and the swarm
+  // inputs (PSOConfig's defaults and bounds) come from GET /api/settings, what a session's
+  // settings are checked against: the page repeats none of that vocabulary.
   const PSO_INPUTS = { n_particles: "pso-particles", iterations: "pso-iterations" };
-  async function applyPsoLimits() {
-    const pso = (await api("GET", "/api/settings")).pso.properties;
+  const SESSION_SELECTS = { task: "task", input_source: "source", control_mode: "control" };
+  const LABELS = { stream: "keypoint stream", teleop: "teleoperation" }; // display names only
+  async function applySettings() {
+    const settings = await api("GET", "/api/settings");
+    for (const [name, id] of Object.entries(SESSION_SELECTS)) {
+      const select = $(id);
+      select.replaceChildren(...settings.session.properties[name].enum.map((value) =>
+        new Option(LABELS[value] || value, value)));
+      // The session may have answered first: show its value, not the first option.
+      if (state.session) select.value = state.session.settings[name];
+    }
+    const pso = settings.pso.properties;
     for (const [name, id] of Object.entries(PSO_INPUTS)) {
       const prop = pso[name];
       Object.assign($(id), { min: prop.minimum, max: prop.maximum, step: 1, value: prop.default,
@@ -574,7 +584,7 @@ import { Dex } from "/static/api.js";
 
   async function main() {
     bind();
-    const psoLimits = command(applyPsoLimits); // alongside the session's start
+    const settingsLoaded = command(applySettings); // alongside the session's start
     try {
       await createSession();
     } catch (err) {
@@ -582,7 +592,7 @@ import { Dex } from "/static/api.js";
       log(err.message, "error");
       return;
     }
-    await psoLimits;
+    await settingsLoaded;
     setInterval(pollStatus, 500);
     // MediaPipe's start (≈10 MB of wasm and models to compile) competes with viser's client
     // for the CPU: started together, the scene took 8–11 s to appear here (software WebGL,

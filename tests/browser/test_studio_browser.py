@@ -12,6 +12,7 @@ from __future__ import annotations
 import re
 import time
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 import pytest
@@ -118,7 +119,10 @@ def _open_studio(browser, server, query: str = "?fixedDpr=0.4"):
     context = browser.new_context(viewport={"width": 1100, "height": 700})
     network = Network(context)
     page = context.new_page()
-    page.goto(f"{server.url}/login?token={server.demonstrator_token}&next=/studio{query}")
+    # `next` is encoded: unencoded, every parameter after the first `&` would be the login
+    # route's, not the studio's.
+    page.goto(f"{server.url}/login?token={server.demonstrator_token}"
+              f"&next={quote('/studio' + query, safe='/')}")
     _wait_js(page, "() => Boolean(window.dexStudio && window.dexStudio.session)", 30,
              "the page's studio session")
     session_id = page.evaluate("window.dexStudio.session.id")
@@ -249,7 +253,7 @@ def test_hands_free_recording_with_keys_countdown_and_the_auto_loop(browser, ser
     hands-free loop on, a recording that stops at its step limit is discarded (the idle hand
     did not succeed), the next layout is set and the next countdown starts, mouse-free."""
     api = server.client(server.demonstrator_token)
-    context, _network, page, sid = _open_studio(browser, server, "?mediapipe=0&countdown=1&fixedDpr=0.4")
+    context, _network, page, sid = _open_studio(browser, server, "?mediapipe=0&fixedDpr=0.4")
     try:
         _wait_for_bodies(page, 28)
         path = f"/api/studio/sessions/{sid}"
@@ -398,13 +402,17 @@ def test_studio_controls_are_labelled_and_tab_in_reading_order(browser, server):
         context.close()
 
 
-def test_pso_inputs_take_the_bounds_and_defaults_of_psoconfig(browser, server):
+def test_session_controls_take_their_choices_and_bounds_from_the_settings(browser, server):
     """The swarm inputs repeat no limits: they come from PSOConfig's schema (GET /api/settings),
-    the bounds a session's PSO settings are checked against."""
+    the bounds a session's PSO settings are checked against; the task, input and control
+    selectors offer exactly SessionSettings' choices and show the session's own values."""
     from backend.retarget.pso import PSOConfig
+    from backend.studio.settings import SessionSettings
 
     schema = PSOConfig.json_schema()["properties"]
-    context, _network, page, _sid = _open_studio(browser, server, "?mediapipe=0&fixedDpr=0.4")
+    session_schema = SessionSettings.json_schema()["properties"]
+    context, _network, page, _sid = _open_studio(browser, server,
+                                                 "?mediapipe=0&source=stream&fixedDpr=0.4")
     try:
         _wait_js(page, "() => document.getElementById('pso-iterations').max !== ''", 30,
                  "the PSO inputs' bounds")
@@ -413,6 +421,12 @@ def test_pso_inputs_take_the_bounds_and_defaults_of_psoconfig(browser, server):
             assert (page.get_attribute(element, "min"), page.get_attribute(element, "max"),
                     page.input_value(element)) == (str(prop["minimum"]), str(prop["maximum"]),
                                                    str(prop["default"])), name
+        options = "(id) => [...document.getElementById(id).options].map((o) => o.value)"
+        for element, name in (("task", "task"), ("source", "input_source"),
+                              ("control", "control_mode")):
+            assert page.evaluate(options, element) == session_schema[name]["enum"], name
+        # ?source=stream: the session's value is shown, not the first choice.
+        assert page.input_value("#source") == "stream" and page.input_value("#task") == "relocate"
     finally:
         context.close()
 

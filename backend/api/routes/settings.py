@@ -23,16 +23,20 @@ class SettingsSchemas(BaseModel):
         description="each task's own default settings (pen: horizon 100, success_steps 20)")
     pso: dict[str, Any] = Field(description="JSON schema of PSOConfig (a studio session's `pso` "
                                             "overrides), the bounds a session accepts")
+    session: dict[str, Any] = Field(description="JSON schema of a studio session's settings "
+                                                "(its task, input source and control mode "
+                                                "choices, seed and rate bounds)")
 
 
 @router.get("/api/settings", response_model=SettingsSchemas, operation_id="settings_schemas",
-            summary="JSON schemas of the task and PSO settings")
+            summary="JSON schemas of the task, PSO and studio session settings")
 def settings_schemas() -> SettingsSchemas:
-    """What the Runs page's task settings and the studio's PSO inputs are built from."""
+    """What the Runs page's task settings and the studio's session controls are built from."""
     from backend.retarget.pso import PSOConfig  # MuJoCo: not at app import
     from backend.sim.tasks import TaskConfig, default_config, task_names
+    from backend.studio.settings import SessionSettings
 
     return SettingsSchemas(task=TaskConfig.json_schema(),
                            task_defaults={name: default_config(name).to_dict()
                                           for name in task_names()},
-                           pso=PSOConfig.json_schema())
+                           pso=PSOConfig.json_schema(), session=SessionSettings.json_schema())
