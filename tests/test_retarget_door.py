@@ -1,5 +1,6 @@
-"""door through the retargeter: the synthetic demonstrator's frames, an episode with PSO, the
-door PSO energy, the studio's live keypoint stream and `dexstudio demonstrate --task door`."""
+"""door through the retargeter: the synthetic demonstrator's frames (its episode with PSO is
+in test_retarget_episode.py), the door PSO energy, the studio's live keypoint stream and
+`dexstudio demonstrate --task door`."""
 
 from __future__ import annotations
 
@@ -11,10 +12,9 @@ import pytest
 from backend.cli import main
 from backend.retarget import keypoints as K
 from backend.retarget.alignment import BaseKinematics
-from backend.retarget.calibration import calibrate
 from backend.retarget.ik import HandKinematics
 from backend.retarget.pso import GraspPSO, PSOConfig
-from backend.retarget.retargeter import OnlineRetargeter, RetargetConfig, run_episode
+from backend.retarget.retargeter import OnlineRetargeter, RetargetConfig
 from backend.retarget.synthetic_door import DoorDemonstrator, DoorSyntheticConfig
 from backend.retarget.task_registry import make_demonstrator, retarget_task
 from backend.sim.env import Simulation
@@ -50,26 +50,6 @@ def test_partial_base_fit_recovers_a_reachable_door_pose(door):
     np.testing.assert_allclose(base.inverse(rot, pos, anchor=palm.mean(axis=0)), q, atol=1e-6)
     with pytest.raises(ValueError, match="anchor"):
         base.inverse(rot, pos)
-
-
-def test_a_short_door_episode_with_pso_runs_end_to_end(door):
-    demo = DoorDemonstrator(door, seed=2)
-    calibration = calibrate(demo.neutral_capture(), HandKinematics(door).rest)
-    state = door.sample_initial_state(np.random.default_rng(5))
-    sim = Simulation(door)
-    rt = OnlineRetargeter(door, sim, calibration=calibration,
-                          config=RetargetConfig(pso=PSOConfig(seed=1)))
-    try:
-        traj, stats = run_episode(rt, demo.episode(state, steps=100, seed=2), state)
-    finally:
-        rt.close()
-    assert traj.length == 100 and traj.obs_dim == 39 and traj.act_dim == 28
-    assert np.all(np.abs(traj.actions) <= 1.0)
-    assert 0 < stats.pso_steps == int(traj.pso_active.sum())
-    # The hand got to the handle: PSO only runs within 7 cm of it.
-    palm_to_handle = np.linalg.norm(traj.observations[:, door.obs_fields["palm_to_handle"]],
-                                    axis=1)
-    assert palm_to_handle.min() < 0.08 < palm_to_handle[0]
 
 
 def test_door_energy_prefers_a_grip_on_the_handle_to_an_open_hand_away(door):

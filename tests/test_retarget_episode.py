@@ -1,10 +1,12 @@
-"""Synthetic episodes end to end (position with PSO, velocity) and the two CLI commands."""
+"""Synthetic episodes end to end (position with PSO for each demonstrable task, velocity) and
+the two CLI commands."""
 
 from __future__ import annotations
 
 import json
 
 import numpy as np
+import pytest
 
 from backend.cli import main
 from backend.retarget.calibration import calibrate
@@ -19,29 +21,39 @@ from backend.retarget.retargeter import (
 )
 from backend.retarget.sources import write_jsonl
 from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator
+from backend.retarget.task_registry import make_demonstrator
 from backend.sim.env import Simulation
+from backend.sim.tasks import load
+
+# Per task: episode steps, action dims, the observation field of the palm's offset to what the
+# hand grasps, and how near the hand must come (PSO only runs near it: 7.5 cm ball, 7 cm handle).
+EPISODES = {"relocate": (110, 30, "palm_to_object", 0.05),
+            "door": (100, 28, "palm_to_handle", 0.08)}
 
 
-def test_a_short_synthetic_episode_with_pso_runs_end_to_end(task):
-    demo = SyntheticDemonstrator(task, seed=2)
+@pytest.mark.parametrize("name", sorted(EPISODES))
+def test_a_short_synthetic_episode_with_pso_runs_end_to_end(name):
+    steps, act_dim, field, near = EPISODES[name]
+    task = load(name)
+    demo = make_demonstrator(task, seed=2)
     calibration = calibrate(demo.neutral_capture(), HandKinematics(task).rest)
     state = task.sample_initial_state(np.random.default_rng(5))
     sim = Simulation(task)
     rt = OnlineRetargeter(task, sim, calibration=calibration,
                           config=RetargetConfig(pso=PSOConfig(seed=1)))
     try:
-        traj, stats = run_episode(rt, demo.episode(state, steps=110, seed=2), state)
+        traj, stats = run_episode(rt, demo.episode(state, steps=steps, seed=2), state)
     finally:
         rt.close()
-    assert traj.length == 110 and traj.obs_dim == 39 and traj.act_dim == 30
-    assert traj.keypoints.shape == (110, 21, 3)
+    assert traj.length == steps and traj.obs_dim == 39 and traj.act_dim == act_dim
+    assert traj.keypoints.shape == (steps, 21, 3)
     assert traj.pso_active.dtype == bool and 0 < stats.pso_steps == int(traj.pso_active.sum())
     assert np.all(np.abs(traj.actions) <= 1.0)
-    assert traj.init_state["obj_pos"].shape == (3,)
-    # The hand got to the ball: PSO only runs within 7.5 cm of it.
-    palm_to_object = np.linalg.norm(traj.observations[:, 30:33], axis=1)
-    assert palm_to_object.min() < 0.05
+    palm_to = np.linalg.norm(traj.observations[:, task.obs_fields[field]], axis=1)
+    assert palm_to.min() < near < palm_to[0]  # the hand started away and got there
     assert stats.mean_step_ms > 0 and stats.control_hz > 0
+    if name == "relocate":
+        assert traj.init_state["obj_pos"].shape == (3,)
 
 
 def test_velocity_control_records_joint_velocities(task):
