@@ -427,6 +427,15 @@ def test_pages_and_static_assets(env):
     page = client.get("/runs?status=running", follow_redirects=False)
     assert page.status_code == 303
     assert page.headers["location"] == "/login?next=%2Fruns%3Fstatus%3Drunning"
+    # The studio and the API docs come back with every parameter of their link too.
+    studio = client.get("/studio?task=door&fixedDpr=0.5", follow_redirects=False)
+    assert studio.headers["location"] == "/login?next=%2Fstudio%3Ftask%3Ddoor%26fixedDpr%3D0.5"
+    assert client.get("/docs", follow_redirects=False).headers["location"] == "/login?next=%2Fdocs"
+    login = client.get("/login", params={"token": tokens["demonstrator"],
+                                         "next": "/studio?task=door&fixedDpr=0.5"},
+                       follow_redirects=False)
+    assert login.headers["location"] == "/studio?task=door&fixedDpr=0.5"
+    client.cookies.clear()  # the rest of this test asks without a session
     plotly = client.get("/static/vendor/plotly.min.js")
     assert plotly.status_code == 200 and len(plotly.content) > 1_000_000
     assert client.get("/static/api.js").headers["content-type"].startswith("text/javascript")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import html
 import secrets
 from typing import Literal
+from urllib.parse import quote
 
 from fastapi import APIRouter, Depends, Query, Request, Response, status
 from fastapi.responses import HTMLResponse, RedirectResponse
@@ -114,6 +115,14 @@ def create_token(body: TokenCreate, store: StoreDep) -> TokenCreated:
                summary="Revoke a token", dependencies=admin_only)
 def revoke_token(token_id: RowId, store: StoreDep) -> TokenPublic:
     return TokenPublic(**store.tokens.revoke(token_id).to_dict())
+
+
+def login_redirect(request: Request) -> RedirectResponse:
+    """To /login, back to this page afterwards with its query (encoded: a `next` holding its
+    own `&` would otherwise lose every parameter after the first, e.g. the studio's `?task=`)."""
+    target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
+    return RedirectResponse(f"/login?next={quote(target, safe='')}",
+                            status_code=status.HTTP_303_SEE_OTHER)
 
 
 def page_principal(request: Request, role: str) -> Principal | None:

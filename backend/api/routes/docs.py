@@ -8,10 +8,10 @@ from pathlib import Path
 
 from fastapi import APIRouter, Depends, HTTPException, Request, Response
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import FileResponse, JSONResponse, RedirectResponse
+from fastapi.responses import FileResponse, JSONResponse
 
 from backend.api.auth import require
-from backend.api.routes.access import page_principal
+from backend.api.routes.access import login_redirect, page_principal
 from backend.core.config import frontend_dir
 
 router = APIRouter(include_in_schema=False)
@@ -28,7 +28,7 @@ def openapi_schema(request: Request) -> JSONResponse:
 @router.get("/docs")
 def swagger_ui(request: Request) -> Response:
     if page_principal(request, "demonstrator") is None:
-        return RedirectResponse("/login?next=/docs", status_code=303)
+        return login_redirect(request)
     return get_swagger_ui_html(openapi_url="/openapi.json", title="DexStudio API",
                                swagger_js_url="/static/swagger/swagger-ui-bundle.js",
                                swagger_css_url="/static/swagger/swagger-ui.css",

@@ -18,12 +18,12 @@ import functools
 import html
 import re
 from pathlib import Path
-from urllib.parse import quote
 
 from fastapi import APIRouter, HTTPException, Request, Response, status
-from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
+from fastapi.responses import FileResponse, HTMLResponse
 
 from backend.api.auth import resolve
+from backend.api.routes.access import login_redirect
 from backend.core.config import frontend_dir
 from backend.store.tokens import role_rank
 
@@ -81,9 +81,7 @@ def _page_html(name: str) -> str:
 def _page(request: Request, name: str) -> Response:
     principal = resolve(request.app, request.headers, request.cookies)
     if principal is None:
-        target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
-        return RedirectResponse(f"/login?next={quote(target, safe='')}",
-                                status_code=status.HTTP_303_SEE_OTHER)
+        return login_redirect(request)
     if role_rank(principal.role) < role_rank(PAGE_ROLE):
         return HTMLResponse(_FORBIDDEN.format(role=principal.role), status_code=403,
                             headers=PAGE_HEADERS)

@@ -33,10 +33,10 @@ VISER_HEADERS = {"Content-Security-Policy": "frame-ancestors 'self'",
 
 @router.get("/studio", response_class=HTMLResponse, include_in_schema=False)
 def studio_page(request: Request) -> Response:
-    from backend.api.routes.access import page_principal
+    from backend.api.routes.access import login_redirect, page_principal
 
     if page_principal(request, "demonstrator") is None:
-        return RedirectResponse("/login?next=/studio", status_code=status.HTTP_303_SEE_OTHER)
+        return login_redirect(request)
     return FileResponse(FRONTEND / "index.html", media_type="text/html", headers=STUDIO_HEADERS)
 
 
