@@ -76,7 +76,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--demonstrator-seed", type=int, required=True,
                    help="`dexstudio demonstrate --seed`: the demonstrator's hand and the scenes")
     p.add_argument("--seeds", type=seed_list, default=[0, 1, 2, 3], help="training seeds, e.g. 0,1,2,3")
-    p.add_argument("--control", choices=("position", "velocity"), default="position")
+    p.add_argument("--control", choices=("position", "velocity"), default="position",
+                   help="the recording's control mode and the MDP trained in (thesis 5.1: "
+                        "velocity servos, the observation adds the hand's joint velocities)")
     p.add_argument("--algo", choices=list(ALGOS), default="dapg")
     p.add_argument("--episodes", type=positive_int, default=25, help="demos to record")
     p.add_argument("--iterations", type=positive_int, default=100)
@@ -103,12 +105,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         synthetic_overrides(args.synthetic)
     except ValueError as exc:
         p.error(str(exc))
-    if args.control == "velocity":
-        # The learners and samplers step the task's position actuators with its 39-d
-        # observation; a velocity-control demo (63-d, velocity servos) has no MDP to train in.
-        p.error("argument --control velocity: recording works, but no velocity-control task "
-                "exists to train and evaluate a policy in yet (backend.sim steps position "
-                "actuators with 39-d observations; velocity demos are 63-d)")
     return args
 
 
@@ -154,7 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     args = parse_args(argv)
-    task = tasks.load(args.task)
+    # Velocity control: demos, training and evaluation all in the velocity-control MDP.
+    task = tasks.load(args.task, control=args.control)
     with tempfile.TemporaryDirectory() as tmp:
         db = Path(args.db) if args.db else Path(tmp) / "demos.sqlite"
         ids = record(args, db)

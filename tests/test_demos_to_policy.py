@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from backend.store import Store
+
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "demos_to_policy.py"
 
 
@@ -38,7 +40,7 @@ def test_defaults_and_seed_list(bench):
     (["--noise-mm", "-1"], "--noise-mm"),
     (["--synthetic", "grip=2"], "grip=2"),
     (["--synthetic", "carry_s=fast"], "carry_s=fast"),
-    (["--control", "velocity"], "--control velocity"),
+    (["--control", "torque"], "--control"),
 ])
 def test_bad_values_are_refused_by_name(bench, capsys, argv, named):
     with pytest.raises(SystemExit) as exc:
@@ -56,9 +58,11 @@ def test_task_and_demonstrator_seed_are_required(bench, capsys):
     assert "--demonstrator-seed" in capsys.readouterr().err
 
 
-def test_a_tiny_run_prints_the_summary_keys_last(bench, capsys, tmp_path):
+@pytest.mark.parametrize("control", ["position", "velocity"])
+def test_a_tiny_run_prints_the_summary_keys_last(bench, capsys, tmp_path, control):
     out = tmp_path / "result.json"
     code = bench.main(["--task", "relocate", "--demonstrator-seed", "3", "--seeds", "0",
+                       "--control", control,
                        "--episodes", "2", "--pso", "off", "--iterations", "1",
                        "--set", "trajectories=2", "--set", "eval_episodes=1",
                        "--final-episodes", "2", "--envs", "2", "--db", str(tmp_path / "d.sqlite"),
@@ -67,10 +71,20 @@ def test_a_tiny_run_prints_the_summary_keys_last(bench, capsys, tmp_path):
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert list(summary) == ["task", "control", "demonstrator_seed", "demos", "successful_demos",
                              "replay_successes", "bc_success", "runs", "seeds_at_90"]
-    assert summary["demos"] == 2 and summary["control"] == "position"
+    assert summary["demos"] == 2 and summary["control"] == control
     # Replaying the stored actions reproduces every recording, failures included.
     assert summary["replay_successes"] == summary["successful_demos"]
     (run,) = summary["runs"]
     assert list(run) == ["algo", "seed", "iterations_to_90", "final_success", "minutes"]
     assert run["algo"] == "dapg" and run["seed"] == 0 and 0.0 <= run["final_success"] <= 1.0
     assert json.loads(out.read_text())["histories"]["0"][0]["iteration"] == 1
+    store = Store.open(tmp_path / "d.sqlite")
+    try:
+        (record, _) = store.demos.list()
+        demo = store.demos.load(record.id)
+    finally:
+        store.close()
+    # Velocity control records and trains in its own MDP: the hand's 24 joint velocities
+    # follow the 39 observations of relocate.
+    assert record.control_mode == control
+    assert demo.obs_dim == {"position": 39, "velocity": 63}[control]

@@ -56,7 +56,8 @@ def test_a_short_synthetic_episode_with_pso_runs_end_to_end(name):
         assert traj.init_state["obj_pos"].shape == (3,)
 
 
-def test_velocity_control_records_joint_velocities(task):
+def test_velocity_control_records_joint_velocities():
+    task = load("relocate", control="velocity")
     demo = SyntheticDemonstrator(task, config=SyntheticConfig(noise_mm=1.0), seed=4)
     state = task.sample_initial_state(np.random.default_rng(6))
     traj, _ = retarget_frames(task, demo.episode(state, steps=40, seed=4), state,

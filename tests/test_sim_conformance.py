@@ -82,12 +82,13 @@ def test_observations_and_rewards_match_reference(task):
 
 
 @pytest.mark.parametrize("task", task_names())
-@pytest.mark.parametrize("reward_type", ["dense", "sparse"])
-def test_batched_rows_equal_single_simulation_values(task, reward_type):
+@pytest.mark.parametrize(("reward_type", "control"),
+                         [("dense", "position"), ("sparse", "position"), ("dense", "velocity")])
+def test_batched_rows_equal_single_simulation_values(task, reward_type, control):
     """The batched samplers compute observations and rewards from MDP rows of many
     simulations at once; each row gives bitwise what observe()/reward() give for its own
     simulation, whatever the batch (the same-seed guarantee of the samplers rests on it)."""
-    envs = [AdroitEnv(task, reward_type=reward_type) for _ in range(9)]  # > 8 per thread
+    envs = [AdroitEnv(task, reward_type=reward_type, control=control) for _ in range(9)]
     rng = np.random.default_rng(4)
     for k, env in enumerate(envs):
         env.reset(seed=k)

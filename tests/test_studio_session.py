@@ -5,6 +5,8 @@ The control loop is driven by calling `tick()` directly (no thread), so the test
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -59,6 +61,32 @@ def test_record_and_save_stores_everything(session, store):
         assert np.allclose(traj.init_state[key], value), key
     assert np.allclose(traj.qpos[0], init["qpos"])  # first step starts at the init state
     assert session.recorder.state == "idle"
+
+
+def test_a_velocity_control_session_records_in_the_velocity_mdp(store, tmp_path, capsys):
+    """The studio's velocity control drives the velocity-control MDP: its demos carry the
+    hand's joint velocities, and `dexstudio demos replay` replays them in that MDP (in the
+    position MDP the same actions would mean positions)."""
+    from backend.cli import main as dexstudio
+
+    session = StudioSession("velocity", SessionSettings(
+        input_source="stream", demonstrator="tester", seed=3, control_mode="velocity"),
+        store=store)
+    try:
+        assert session.task.config.control == "velocity"
+        session.record_start()
+        _drive(session, _frames(session, 30))
+        demo_id = session.record_save()["demo_id"]
+    finally:
+        session.close()
+    record, traj = store.demos.get(demo_id), store.demos.load(demo_id)
+    assert record.control_mode == "velocity" and traj.observations.shape == (30, 63)
+    assert dexstudio(["demos", "replay", "--db", str(store.path), "--task", "relocate",
+                      "--demos", f"ids:{demo_id}", "--save"]) == 0
+    (copy_id,) = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["saved_ids"]
+    assert store.demos.get(copy_id).control_mode == "velocity"
+    replayed = store.demos.load(copy_id)
+    np.testing.assert_allclose(replayed.qpos, traj.qpos, atol=1e-6)  # the same motion
 
 
 def test_discard_and_close_store_nothing(session, store):

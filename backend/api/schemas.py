@@ -27,9 +27,12 @@ class RunCreate(BaseModel):
     config: dict[str, Any] = Field(default_factory=dict,
                                    description="overrides of the algorithm's config fields")
     task_overrides: dict[str, Any] = Field(default_factory=dict,
-                                           description="overrides of the task's MDP settings (e.g. horizon)")
+                                           description="overrides of the task's MDP settings (e.g. "
+                                                       "horizon; control: position or velocity, "
+                                                       "GET /api/settings)")
     demos: str | None = Field("all", description="demo selector: all, ids:1,2, tag:NAME, source:NAME, "
-                                                  "demonstrator:NAME, success (join with +)")
+                                                  "demonstrator:NAME, success (join with +); only "
+                                                  "demos of the run's control mode are selected")
     seeds: list[int] = Field(default_factory=lambda: [0], min_length=1, max_length=32,
                              description="one run per seed")
     name: str = Field("", max_length=200, description="free-text label")

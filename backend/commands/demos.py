@@ -195,7 +195,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     store = open_store(args)
     try:
-        task = load(args.task)
+        tasks = {"position": load(args.task)}
         ids = store.demos.select(args.task, args.demos)
     except (KeyError, ValueError, StoreError) as exc:
         raise CommandError(str(exc)) from exc
@@ -205,9 +205,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
         tags = check_tags([t.strip() for t in args.tag])
     except DemoValidationError as exc:
         raise CommandError(str(exc)) from exc
-    # The originals' metadata for the saved copies, in one query.
-    records = {r.id: r for r in store.demos.list(task=args.task, ids=ids)} if args.save else {}
-    sim = Simulation(task)
+    # The originals' metadata (their control mode; the saved copies'), in one query.
+    records = {r.id: r for r in store.demos.list(task=args.task, ids=ids)}
+    sims = {"position": Simulation(tasks["position"])}
     successes = 0
     replayed = 0
     to_save = []
@@ -218,7 +218,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
         if not demo.init_state:
             print(f"demo {demo_id}: no initial state, skipped", file=sys.stderr)
             continue
-        result = replay(task, demo, sim)
+        # A demo replays in the MDP it was recorded in (velocity control: velocity servos).
+        control = records[demo_id].control_mode
+        if control not in sims:
+            tasks[control] = load(args.task, control=control)
+            sims[control] = Simulation(tasks[control])
+        task = tasks[control]
+        result = replay(task, demo, sims[control])
         ok = task.episode_success(result.goal_achieved)
         successes += int(ok)
         replayed += 1

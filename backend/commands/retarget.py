@@ -128,11 +128,13 @@ def _open_store(args: argparse.Namespace):
     return Store.open(settings.db)
 
 
-def _load_task(name: str):
+def _load_task(name: str, control: str):
+    """The task's MDP of the recording's control mode (velocity control: velocity servos,
+    the hand's joint velocities in the observation)."""
     from backend.sim.tasks import load
 
     try:
-        return load(name)
+        return load(name, control=control)
     except KeyError as exc:
         raise CommandError(str(exc.args[0])) from exc
 
@@ -150,7 +152,7 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise CommandError(f"--episodes must be at least 1, got {args.episodes}")
-    task = _load_task(args.task)
+    task = _load_task(args.task, args.control)
     try:
         entry = retarget_task(task.name)
     except KeyError as exc:
@@ -251,7 +253,7 @@ def cmd_retarget(args: argparse.Namespace) -> int:
 
     if not args.file.is_file():
         raise CommandError(f"no such file: {args.file}")
-    task = _load_task(args.task)
+    task = _load_task(args.task, args.control)
     try:
         retarget_task(task.name)
     except KeyError as exc:

@@ -51,6 +51,10 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                    help="read demos from a DAPG demo pickle instead of the store")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="config override (repeatable), e.g. --set step_size=0.05")
+    p.add_argument("--task-set", dest="task_overrides", action="append", default=[],
+                   metavar="KEY=VALUE",
+                   help="task setting (repeatable; a run's task_overrides), e.g. --task-set "
+                        "control=velocity to train on velocity-control demos")
     p.add_argument("--seed", type=int, default=None, help="run seed (default: the config's, 0)")
     p.add_argument("--iterations", type=int, default=None,
                    help="iterations (epochs for bc)")
@@ -81,19 +85,45 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     e.add_argument("--seed", type=int, default=0, help="seed of the initial states")
     e.add_argument("--sampled", action="store_true",
                    help="also evaluate with sampled actions (default: mean action only)")
+    e.add_argument("--task-set", dest="task_overrides", action="append", default=[],
+                   metavar="KEY=VALUE",
+                   help="task setting the policy was trained with, e.g. control=velocity")
     e.add_argument("--envs", type=positive_int, default=None, help=ENVS_HELP)
     e.set_defaults(func=cmd_eval)
 
 
 # ============================================================================ helpers
+def task_settings(assignments: list[str]) -> dict[str, Any]:
+    """`--task-set KEY=VALUE` assignments → a run's task_overrides (typed by TaskConfig)."""
+    from backend.core.settings_model import ConfigError
+    from backend.sim.tasks import TaskConfig
+
+    try:
+        return TaskConfig.parse_overrides(assignments)
+    except ConfigError as exc:
+        raise CommandError(f"--task-set: {exc}") from exc
+
+
+def load_task(name: str, overrides: dict[str, Any]) -> Any:
+    """The task with a run's task_overrides, or a CommandError naming the bad setting."""
+    from backend.sim import tasks
+
+    try:
+        return tasks.load(name, **overrides)
+    except (ValueError, KeyError) as exc:  # ConfigError is a ValueError
+        raise CommandError(f"--task-set: {exc.args[0] if exc.args else exc}") from exc
+
+
 def _json_value(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
 
 
-def load_demos(args: argparse.Namespace, task: str, algo: str) -> tuple[list, dict[str, Any]]:
-    """Demonstrations for a run: (trajectories, description for config.json)."""
+def load_demos(args: argparse.Namespace, task: str, algo: str, control: str = "position"
+               ) -> tuple[list, dict[str, Any]]:
+    """Demonstrations for a run on the `control`-control MDP of `task`: (trajectories,
+    description for config.json)."""
     if args.demos_file:
         from backend.store.formats import FormatError, read_dapg
 
@@ -110,12 +140,13 @@ def load_demos(args: argparse.Namespace, task: str, algo: str) -> tuple[list, di
         raise CommandError(f"the demo store is not available ({exc}); use --demos-file") from exc
     store = Store.open(settings_from(args).db)
     try:
-        ids = store.demos.select(task, args.demos)
+        ids = store.demos.select(task, args.demos, control=control)
     except ValueError as exc:
         raise CommandError(f"--demos {args.demos!r}: {exc}") from exc
     if not ids:
-        raise CommandError(f"no stored demos of task {task!r} match {args.demos or 'all'!r}; "
-                           "record some, `dexstudio demos generate`, or use --demos-file")
+        raise CommandError(f"no stored {control}-control demos of task {task!r} match "
+                           f"{args.demos or 'all'!r}; record some, `dexstudio demos generate`, "
+                           "or use --demos-file")
     return store.demos.load_many(ids), {"selector": args.demos, "ids": list(ids)}
 
 
@@ -129,15 +160,15 @@ def cmd_train(args: argparse.Namespace) -> int:
     from backend.learn.export import export_torchscript, save_policy
     from backend.learn.state import TrainingState
     from backend.learn.training import run_training
-    from backend.sim import tasks
     from backend.sim.sampler import make_sampler
     from workers.executor import RunCancelled
 
     resume_state = None
     if args.resume:
-        if args.overrides or args.algo or args.preset or args.iterations is not None:
-            raise CommandError("--resume continues a run with its stored config; "
-                               "do not combine it with --algo, --preset, --set or --iterations")
+        if (args.overrides or args.algo or args.preset or args.iterations is not None
+                or args.task_overrides):
+            raise CommandError("--resume continues a run with its stored config; do not combine "
+                               "it with --algo, --preset, --set, --task-set or --iterations")
         run_dir = Path(args.resume)
         ckpt = run_dir / "checkpoint.pt"
         if not ckpt.is_file():
@@ -148,6 +179,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise CommandError(f"--resume: {ckpt} is not a training checkpoint ({exc})") from exc
         algo, cfg, task_name = resume_state.algo, resume_state.algo_config(), resume_state.task
         meta = json.loads((run_dir / "config.json").read_text())
+        task_overrides = dict(meta.get("task_overrides", {}))
         demo_args = argparse.Namespace(**{**vars(args), "demos": meta["demos"].get("selector"),
                                           "demos_file": meta["demos"].get("file")})
         if "ids" in meta["demos"]:
@@ -156,6 +188,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         if not args.task:
             raise CommandError("--task is required")
         task_name = args.task
+        task_overrides = task_settings(args.task_overrides)
         try:
             if args.preset:
                 algo, cfg = preset(args.preset)
@@ -178,13 +211,13 @@ def cmd_train(args: argparse.Namespace) -> int:
             / f"{algo}-{task_name}-seed{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
         demo_args = args
 
-    task = tasks.load(task_name)
-    demos, demo_info = load_demos(demo_args, task_name, algo)
+    task = load_task(task_name, task_overrides)
+    demos, demo_info = load_demos(demo_args, task_name, algo, task.config.control)
     run_dir.mkdir(parents=True, exist_ok=True)
     if resume_state is None:
         (run_dir / "config.json").write_text(json.dumps(
-            {"algo": algo, "task": task_name, "config": cfg.to_dict(), "demos": demo_info},
-            indent=2))
+            {"algo": algo, "task": task_name, "task_overrides": task_overrides,
+             "config": cfg.to_dict(), "demos": demo_info}, indent=2))
     total = cfg.epochs if algo == "bc" else cfg.iterations
     bar = progress_bar(total, f"{algo} {task_name}", "iteration" if algo != "bc" else "epoch")
     metrics_file = (run_dir / "metrics.jsonl").open("a")
@@ -199,8 +232,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         bar.update(int(metrics["iteration"]) - bar.n)
         bar.set_postfix_str(f"success {_fmt(metrics['success_rate'])}")
 
-    record = None if args.no_record else _record(args, algo, task_name, cfg, task, demos,
-                                                    demo_info, run_dir, resume_state)
+    record = None if args.no_record else _record(args, algo, task_name, task_overrides, cfg,
+                                                    task, demos, demo_info, run_dir,
+                                                    resume_state)
 
     def recorded_progress(metrics: dict[str, Any]) -> None:
         progress(metrics)
@@ -250,9 +284,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _record(args: argparse.Namespace, algo: str, task_name: str, cfg: Any, task: Any,
-            demos: list[Any], demo_info: dict[str, Any], run_dir: Path,
-            resume_state: Any) -> Any:
+def _record(args: argparse.Namespace, algo: str, task_name: str,
+            task_overrides: dict[str, Any], cfg: Any, task: Any, demos: list[Any],
+            demo_info: dict[str, Any], run_dir: Path, resume_state: Any) -> Any:
     """The run's record in the database (`--no-record` skips it): on the dashboard at once,
     with its curves, policies and status, like a worker's run."""
     from backend.store import RunSpec, Store
@@ -263,7 +297,7 @@ def _record(args: argparse.Namespace, algo: str, task_name: str, cfg: Any, task:
                    demo_ids=list(demo_info.get("ids", [])),
                    iterations=int(cfg.epochs if algo == "bc" else cfg.iterations),
                    group_id=f"cli-{run_dir.name}"[:64], demo_selector=demo_info.get("selector"),
-                   name=args.name or run_dir.name, owner="cli", tags=list(args.tags),
+                   task_overrides=dict(task_overrides), name=args.name or run_dir.name, owner="cli", tags=list(args.tags),
                    notes=f"dexstudio train in the foreground; run folder {run_dir}")
     store = Store.open(settings_from(args).db)
     try:
@@ -363,11 +397,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from backend.learn.evaluation import evaluate
     from backend.learn.export import PolicyFileError, load_any_policy
     from backend.learn.mjrl_import import MjrlImportError, UnsafePickleError
-    from backend.sim import tasks
 
     if args.episodes < 1:
         raise CommandError(f"--episodes must be >= 1, got {args.episodes}")
-    task = tasks.load(args.task)
+    task = load_task(args.task, task_settings(args.task_overrides))
     try:
         policy = load_any_policy(args.policy, obs_dim=task.obs_dim, act_dim=task.act_dim)
     except (PolicyFileError, MjrlImportError, UnsafePickleError, OSError) as exc:

@@ -20,14 +20,14 @@ tracking error, which absorbs loads the model does not know (the held ball). The
 neither: a finger blocked by the object should press as hard as the demonstrator's target
 says (the servo's own compliance), not wind up.
 
-**Velocity** (thesis 5.1: the demonstrator's motion applied as joint-velocity targets). The
-simulation's actuators are switched to velocity servos, force = kv·(ctrl − q̇), and the
-command is the demonstrator's joint velocity plus a position-error term that keeps it from
-drifting, with gravity feed-forward::
+**Velocity** (thesis 5.1: the demonstrator's motion applied as joint-velocity targets). It
+drives the task's velocity-control MDP (`TaskConfig.control = "velocity"`, backend.sim.tasks:
+velocity servos, force = kv·(ctrl − q̇)); the command is the demonstrator's joint velocity
+plus a position-error term that keeps it from drifting, with gravity feed-forward::
 
     ctrl = clip(q̇* + k·(q* − q) + g(q)/kv, ±v_max),   action = ctrl / v_max
 
-The observation then also carries the hand's joint velocities (what the actuators act on):
+That MDP's observation also carries the hand's joint velocities (what the actuators act on):
 `obs = [task observation (39 for relocate), qvel of the 24 hand joints WRJ1…THJ0]` → 63
 for relocate, as in the thesis.
 
@@ -65,7 +65,13 @@ class ControlMode(ABC):
     name: ClassVar[str]
 
     def configure(self, sim: Simulation) -> None:
-        """Adapt a simulation to this mode (called once per simulation, PSO forks included)."""
+        """Read the simulation's actuators (called once per simulation, PSO forks included).
+        Each mode drives the task's MDP of the same name (`TaskConfig.control`)."""
+        task = sim.task
+        if task.config.control != self.name:
+            raise ValueError(f"{self.name} control drives the {self.name}-control MDP: load "
+                             f"task {task.name!r} with control={self.name!r} (it has "
+                             f"control={task.config.control!r})")
         self._dof = sim.model.jnt_dofadr[sim.model.actuator_trnid[:, 0]].copy()
         self._qpos = sim.model.jnt_qposadr[sim.model.actuator_trnid[:, 0]].copy()
 
@@ -81,9 +87,6 @@ class ControlMode(ABC):
     @abstractmethod
     def target_gain(self) -> np.ndarray:
         """d action / d joint target (nu,): how PSO turns target offsets into actions."""
-
-    def observe(self, sim: Simulation) -> np.ndarray:
-        return sim.observe()
 
     def reset(self) -> None:  # noqa: B027 - a mode without episode state keeps this no-op
         """Forget per-episode state (integrators)."""
@@ -202,22 +205,13 @@ class PositionControl(ControlMode):
 
 @dataclass(frozen=True)
 class VelocityControlConfig:
-    """Settings of velocity control (velocity servos on every actuated joint)."""
+    """Settings of velocity control's command (the servos themselves are the MDP's:
+    backend.sim.tasks.VELOCITY_SERVOS)."""
 
-    time_constant: float = 0.01
-    """Velocity-servo time constant, s: kv = joint inertia (diagonal of M) / time_constant."""
     position_gain: float = 20.0
     """k in ctrl = q̇* + k (q* − q), 1/s: keeps the integrated motion on the targets."""
-    v_max_base: float = 2.0
-    """Largest base velocity target, m/s or rad/s (action ±1)."""
-    v_max_hand: float = 8.0
-    """Largest wrist/finger velocity target, rad/s (action ±1)."""
     gravity_feedforward: bool = True
     """Add g(q)/kv so the velocity servos hold their weight."""
-
-    def __post_init__(self) -> None:
-        if self.time_constant < 0.002:
-            raise ValueError(f"time_constant {self.time_constant} s is below one timestep")
 
 
 class VelocityControl(ControlMode):
@@ -230,38 +224,14 @@ class VelocityControl(ControlMode):
 
     def configure(self, sim: Simulation) -> None:
         super().configure(sim)
-        m, cfg = sim.model, self.config
-        mass = np.zeros((m.nv, m.nv))
-        mujoco.mj_fullM(m, sim.data, mass)
-        damping = m.dof_damping[self._dof]
-        # kv from the inertia, but never below twice the joint's passive damping: a servo
-        # weaker than the damping (the base hinges: 20 N·m·s against kv ≈ 1) hardly moves.
-        kv = np.maximum(np.diag(mass)[self._dof] / cfg.time_constant, 2.0 * damping)
-        self._damping_factor = 1.0 + damping / kv
-        v_max = np.full(m.nu, cfg.v_max_hand)
-        slides, hinges, _ = arm_actuators(m)
-        base = slides | hinges
-        v_max[base] = cfg.v_max_base
-        # Velocity servo: force = kv·ctrl − kv·q̇ (MuJoCo affine bias on the joint velocity).
-        m.actuator_gainprm[:, :3] = 0.0
-        m.actuator_gainprm[:, 0] = kv
-        m.actuator_biasprm[:, :3] = 0.0
-        m.actuator_biasprm[:, 2] = -kv
-        m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1] = -v_max, v_max
-        m.actuator_ctrllimited[:] = 1
-        m.actuator_forcelimited[:] = 0
-        # Stiff velocity servos on a coupled arm are unstable under explicit Euler (the
-        # effective inertia along some directions is far below the diagonal); implicitfast
-        # integrates the servo's velocity feedback implicitly. This is part of the velocity
-        # MDP, like its actuators; position control keeps the task's own integrator.
-        m.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-        self.kv, self.v_max = kv, v_max
-        self._hand_dofs = self._dof[~base]
+        self.kv = sim.task.velocity_kv
+        self.v_max = sim.task.act_rng  # symmetric ranges ±v_max: act_mean is 0
+        # Steady state of kv·(ctrl − v) = damping·v: scale the wanted velocity up by this.
+        self._damping_factor = 1.0 + sim.model.dof_damping[self._dof] / self.kv
 
     def command(self, sim: Simulation, q_target: np.ndarray, qd_target: np.ndarray
                 ) -> np.ndarray:
         data = sim.data
-        # Steady state of kv·(ctrl − v) = damping·v: scale the wanted velocity up accordingly.
         wanted = qd_target + self.config.position_gain * (q_target - data.qpos[self._qpos])
         ctrl = wanted * self._damping_factor
         if self.config.gravity_feedforward:
@@ -273,9 +243,6 @@ class VelocityControl(ControlMode):
 
     def target_gain(self) -> np.ndarray:
         return self.config.position_gain * self._damping_factor / self.v_max
-
-    def observe(self, sim: Simulation) -> np.ndarray:
-        return np.concatenate([sim.observe(), sim.data.qvel[self._hand_dofs]])
 
     def to_dict(self) -> dict[str, Any]:
         return {"mode": self.name, **asdict(self.config)}

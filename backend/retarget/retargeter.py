@@ -441,7 +441,7 @@ def run_episode(retargeter: OnlineRetargeter, frames: Iterable[K.KeypointFrame |
     (step_ms: retargeting + simulation), with the simulation in its new state.
     """
     sim, task, control = retargeter.sim, retargeter.task, retargeter.control
-    episode = Rollout(sim, init_state, observe=control.observe, apply=control.apply)
+    episode = Rollout(sim, init_state, apply=control.apply)
     retargeter.reset()
     kps, pso_flags = [], []
     step_ms, pso_ms, rejected = [], [], 0

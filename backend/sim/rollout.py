@@ -39,20 +39,18 @@ class Rollout:
     """One episode being stepped: reset to `init_state`, then `step(action)` per control step.
 
     `record=False` keeps only the counters (goal steps, return) for loops that show an
-    episode rather than store it. `observe` / `apply` replace the simulator's own (a control
-    mode with its own observation and actuators, e.g. velocity control)."""
+    episode rather than store it. `apply` replaces the simulator's own action step (a control
+    mode's, which clips and scales the same way with fewer numpy calls)."""
 
     def __init__(self, sim: Simulation, init_state: dict[str, Any], *, record: bool = True,
                  record_state: bool = True,
-                 observe: Callable[[Simulation], np.ndarray] | None = None,
                  apply: Callable[[Simulation, np.ndarray], None] | None = None) -> None:
         self.sim, self.task = sim, sim.task
         self.init_state = dict(init_state)
-        self._observe = observe or (lambda s: s.observe())
         self._apply = apply or (lambda s, a: s.apply(a))
         self.record, self.record_state = record, record_state
         sim.reset(self.init_state)
-        self.observation = self._observe(sim)
+        self.observation = sim.observe()
         self.t = 0
         self.goal = False
         self.goal_steps = 0
@@ -72,7 +70,7 @@ class Rollout:
                 rows["qvel"].append(sim.data.qvel.copy())
         self._apply(sim, action)
         reward, goal = self.task.reward(sim.model, sim.data)
-        self.observation = self._observe(sim)
+        self.observation = sim.observe()
         if self.record:
             self._rows["rewards"].append(reward)
             self._rows["goals"].append(goal)

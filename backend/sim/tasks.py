@@ -6,6 +6,12 @@ Each task = MJCF (from gymnasium-robotics) + actuator set-up + observation + the
 v1; the reward is mj_envs' (gymnasium-robotics 1.4.2 flips the sign of the palm-distance term
 in relocate, door and hammer: not inherited here).
 
+Each task also has a velocity-control variant (`TaskConfig.control = "velocity"`, thesis 5.1):
+the same scene, reward and success rule, but every actuator is a velocity servo (force =
+kv·(ctrl − q̇), an action of ±1 asks for ±v_max) and the observation adds the joint velocities
+of the 24 hand actuators (wrist and fingers) after the v1 observation: relocate 39 → 63, as in
+the thesis. Demos recorded with the retargeter's velocity control are episodes of this MDP.
+
 A task object is stateless apart from cached ids: the per-episode randomisation lives in the
 MjModel (body/site positions, as in mj_envs), so every simulation owns its own model copy
 (`Task.new_model()`). Registry: `default_config(name)`, `load(name, **overrides)`.
@@ -54,11 +60,60 @@ class TaskConfig(SettingsModel):
     """An episode succeeds when the goal holds on more than this many steps (DAPG: 25; pen 20)."""
     reward_type: Literal["dense", "sparse"] = "dense"
     """`dense`: the original DAPG shaped reward; `sparse`: +10 on goal steps, −0.1 otherwise."""
+    control: Literal["position", "velocity"] = "position"
+    """Actuators: `position` servos (the Adroit MDP of DAPG and gymnasium-robotics) or
+    `velocity` servos (thesis 5.1; the observation adds the 24 hand joint velocities, relocate
+    63-d). Demos train only on the MDP they were recorded in (their `control_mode`)."""
 
     def succeeded(self, goal_steps: int) -> bool:
         """DESIGN's episode rule, the one place it is written: the goal held on more than
         `success_steps` steps of the episode."""
         return int(goal_steps) > self.success_steps
+
+
+@dataclass(frozen=True)
+class VelocityServos:
+    """The velocity-control MDP's actuators (thesis 5.1), fixed so that recordings and
+    policies of the same task meet the same servos."""
+
+    time_constant_s: float = 0.01
+    """kv = the joint's inertia at the model's rest pose (diagonal of M) / time constant."""
+    v_max_base: float = 2.0
+    """Velocity target of action ±1 on the arm's base joints, m/s or rad/s."""
+    v_max_hand: float = 8.0
+    """Velocity target of action ±1 on the wrist and finger joints, rad/s."""
+
+
+VELOCITY_SERVOS = VelocityServos()
+
+
+def _use_velocity_servos(model: mujoco.MjModel, servos: VelocityServos) -> np.ndarray:
+    """Turn every actuator of `model` into a velocity servo in place; returns kv (nu,)."""
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    mass = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, mass)
+    dof = model.jnt_dofadr[model.actuator_trnid[:, 0]]
+    damping = model.dof_damping[dof]
+    # kv from the inertia, but never below twice the joint's passive damping: a servo weaker
+    # than the damping (the base hinges: 20 N·m·s against kv ≈ 1) hardly moves.
+    kv = np.maximum(np.diag(mass)[dof] / servos.time_constant_s, 2.0 * damping)
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) or ""
+             for j in model.actuator_trnid[:, 0]]
+    v_max = np.where(np.isin(names, C.BASE_JOINTS), servos.v_max_base, servos.v_max_hand)
+    # force = kv·ctrl − kv·q̇: MuJoCo's affine actuator with a bias on the joint velocity.
+    model.actuator_gainprm[:, :3] = 0.0
+    model.actuator_gainprm[:, 0] = kv
+    model.actuator_biasprm[:, :3] = 0.0
+    model.actuator_biasprm[:, 2] = -kv
+    model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1] = -v_max, v_max
+    model.actuator_ctrllimited[:] = 1
+    model.actuator_forcelimited[:] = 0
+    # Stiff velocity servos on the coupled arm are unstable under explicit Euler (the
+    # effective inertia along some directions is far below the diagonal); implicitfast
+    # integrates the servos' velocity feedback implicitly.
+    model.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    return kv
 
 
 def _euler2quat(euler: np.ndarray) -> np.ndarray:
@@ -151,6 +206,21 @@ class Task(ABC):
     def __init__(self, config: TaskConfig) -> None:
         self.config = config
         self._base_model = self._load_model()
+        joints = self._base_model.actuator_trnid[:, 0]
+        names = [mujoco.mj_id2name(self._base_model, mujoco.mjtObj.mjOBJ_JOINT, j) or ""
+                 for j in joints]
+        #: dofs of the wrist and finger actuators (the arm's base joints excluded)
+        self.hand_dofs = self._base_model.jnt_dofadr[joints[~np.isin(names, C.BASE_JOINTS)]]
+        #: velocity servo gains (nu,), None under position control
+        self.velocity_kv: np.ndarray | None = None
+        if config.control == "velocity":
+            self.velocity_kv = _use_velocity_servos(self._base_model, VELOCITY_SERVOS)
+            # The instance's observation grows by the hand's joint velocities (the class
+            # attributes stay the v1 observation's).
+            base_dim = type(self).obs_dim
+            self.obs_dim = base_dim + self.hand_dofs.size
+            self.obs_fields = {**type(self).obs_fields,
+                               "hand_qvel": slice(base_dim, self.obs_dim)}
         self.act_mean = np.mean(self._base_model.actuator_ctrlrange, axis=1)
         self.act_rng = 0.5 * (self._base_model.actuator_ctrlrange[:, 1]
                               - self._base_model.actuator_ctrlrange[:, 0])
@@ -158,7 +228,7 @@ class Task(ABC):
         self.init_qvel = np.zeros(self._base_model.nv)
         self._cache_ids(self._base_model)
         # Where each MDP field lives in a row (`mdp_views` order), and the row length.
-        fields = self._mdp_fields(self._base_model, mujoco.MjData(self._base_model))
+        fields = self._all_mdp_fields(self._base_model, mujoco.MjData(self._base_model))
         self._mdp_layout: dict[str, slice] = {}
         start = 0
         for name, view in fields.items():
@@ -275,11 +345,20 @@ class Task(ABC):
     def _mdp_fields(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
         """The MjData quantities the observation and reward read, as named 1-D views."""
 
+    def _all_mdp_fields(self, model: mujoco.MjModel, data: mujoco.MjData
+                        ) -> dict[str, np.ndarray]:
+        fields = self._mdp_fields(model, data)
+        if self.velocity_kv is not None:
+            # A view of all of qvel (fancy indexing would copy); the observation picks the
+            # hand's dofs. Door, hammer and pen already read qvel for their reward.
+            fields.setdefault("qvel", data.qvel)
+        return fields
+
     def mdp_views(self, model: mujoco.MjModel, data: mujoco.MjData) -> list[np.ndarray]:
         """Views into `data` whose concatenation is the simulation's MDP row. They stay valid
         as long as `data` lives (MuJoCo never reallocates its arrays), so a sampler takes
         them once and copies them after every step."""
-        return list(self._mdp_fields(model, data).values())
+        return list(self._all_mdp_fields(model, data).values())
 
     def mdp_row(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
         """The simulation's current MDP row, shape (mdp_size,)."""
@@ -289,9 +368,18 @@ class Task(ABC):
         """The named fields of (B, mdp_size) rows, each (B, size)."""
         return {name: rows[:, where] for name, where in self._mdp_layout.items()}
 
-    @abstractmethod
     def observe_rows(self, rows: np.ndarray) -> np.ndarray:
-        """Observations (B, obs_dim) of MDP rows (B, mdp_size), identical to gymnasium-robotics v1."""
+        """Observations (B, obs_dim) of MDP rows (B, mdp_size): gymnasium-robotics v1's, then
+        under velocity control the hand's joint velocities."""
+        obs = self._observe_rows(rows)
+        if self.velocity_kv is None:
+            return obs
+        qvel = rows[:, self._mdp_layout["qvel"]]
+        return np.concatenate([obs, qvel[:, self.hand_dofs]], axis=1)
+
+    @abstractmethod
+    def _observe_rows(self, rows: np.ndarray) -> np.ndarray:
+        """gymnasium-robotics v1's observations (B, v1 obs_dim) of MDP rows (B, mdp_size)."""
 
     @abstractmethod
     def dense_reward_rows(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -386,7 +474,7 @@ class Relocate(Task):
         return {"qpos": data.qpos, "obj": data.xpos[self.obj_body],
                 "palm": data.site_xpos[self.grasp_site], "target": data.site_xpos[self.target_site]}
 
-    def observe_rows(self, rows):
+    def _observe_rows(self, rows):
         c = self._columns(rows)
         obj, palm, target = c["obj"], c["palm"], c["target"]
         return np.concatenate([c["qpos"][:, :-6], palm - obj, palm - target, obj - target], axis=1)
@@ -454,7 +542,7 @@ class Door(Task):
         return {"qpos": data.qpos, "qvel": data.qvel, "handle": data.site_xpos[self.handle_site],
                 "palm": data.site_xpos[self.grasp_site]}
 
-    def observe_rows(self, rows):
+    def _observe_rows(self, rows):
         c = self._columns(rows)
         qpos, handle, palm = c["qpos"], c["handle"], c["palm"]
         door = qpos[:, self.hinge_qpos:self.hinge_qpos + 1]
@@ -526,7 +614,7 @@ class Hammer(Task):
                 "nail": data.site_xpos[self.target_site], "head": data.site_xpos[self.tool_site],
                 "goal": data.site_xpos[self.goal_site], "impact": data.sensordata[adr:adr + 1]}
 
-    def observe_rows(self, rows):
+    def _observe_rows(self, rows):
         c = self._columns(rows)
         return np.concatenate([c["qpos"][:, :-6], np.clip(c["qvel"][:, -6:], -1.0, 1.0),
                                c["palm"], c["hammer"], _mat2euler_rows(c["hammer_mat"]),
@@ -600,7 +688,7 @@ class Pen(Task):
         desired = (c["tar_top"] - c["tar_bottom"]) / self.tar_length
         return obj_orien, desired
 
-    def observe_rows(self, rows):
+    def _observe_rows(self, rows):
         c = self._columns(rows)
         obj_orien, desired = self._orientations(c)
         return np.concatenate([c["qpos"][:, :-6], c["obj"], c["qvel"][:, -6:], obj_orien, desired,

@@ -227,12 +227,14 @@ class DemoRepository:
         return [self.load(i) for i in ids]
 
     def _where(self, *, task: str | None = None, demonstrator: str | None = None,
-               source: str | None = None, pso: bool | None = None, success: bool | None = None,
+               source: str | None = None, control_mode: str | None = None,
+               pso: bool | None = None, success: bool | None = None,
                tag: str | None = None, created_after: str | None = None,
                created_before: str | None = None, ids: Sequence[int] | None = None,
                ) -> tuple[str, list[Any]]:
         clauses, params = [], []
-        for column, value in (("task", task), ("demonstrator", demonstrator), ("source", source)):
+        for column, value in (("task", task), ("demonstrator", demonstrator), ("source", source),
+                              ("control_mode", control_mode)):
             if value is not None:
                 clauses.append(f"{column} = ?")
                 params.append(value)
@@ -282,14 +284,21 @@ class DemoRepository:
             "SELECT task, source, COUNT(*) AS demos, SUM(success = 1) AS successes, "
             "SUM(success IS NULL) AS unknown FROM demos GROUP BY task, source ORDER BY task, source")
 
-    def select(self, task: str, selector: str | None = None) -> list[int]:
+    def select(self, task: str, selector: str | None = None, *,
+               control: str | None = None) -> list[int]:
         """Resolve a demo selector to ids (in id order) for `task`.
 
         Selectors: None or "all" (every demo of the task), "ids:1,2,3", "tag:NAME",
         "source:NAME", "demonstrator:NAME", "success" (successful demos only). Several may be
         joined with "+" (all must hold), e.g. "source:policy+success".
+
+        `control` (a training run's `TaskConfig.control`): only demos recorded in that MDP
+        (their `control_mode`) are selected — a velocity-control demo's observations and
+        actions mean nothing to a position-control policy — and ids of the other kind raise.
         """
         filters: dict[str, Any] = {"task": task}
+        if control is not None:
+            filters["control_mode"] = control
         if selector and selector.strip() not in ("", "all"):
             for part in selector.split("+"):
                 kind, _, value = part.strip().partition(":")
@@ -309,6 +318,13 @@ class DemoRepository:
         ids = [r.id for r in self.list(**filters)]
         if "ids" in filters:
             missing = sorted(set(filters["ids"]) - set(ids))
+            other = [r.id for r in self.list(task=task, ids=missing)] if control else []
+            if other:
+                modes = sorted({r.control_mode for r in self.list(ids=other)})
+                raise DemoValidationError(
+                    f"demo(s) {other} were recorded with {' and '.join(modes)} control; a run "
+                    f"on the {control}-control MDP trains on {control}-control demos (set "
+                    f"the task's control to match)")
             if missing:
                 raise DemoValidationError(
                     f"demo(s) {missing} do not exist or are not {task} demos")

@@ -76,9 +76,9 @@ class SessionModes:
         with self._lock:
             if self.recorder.state == "recording":
                 raise SessionError("stop the recording before watching a run")
-            task_name, policy = load_run_policy(self.store, run_id, which)
-            if task_name != self.settings.task:
-                self.configure(task=task_name)
+            task_name, control, policy = load_run_policy(self.store, run_id, which)
+            if (task_name, control) != (self.settings.task, self.settings.control_mode):
+                self.configure(task=task_name, control_mode=control)
             watch = PolicyWatch(self.task, policy, run_id=run_id, which=which,
                                 seed=self.settings.seed if seed is None else seed)
             self._end_watch()

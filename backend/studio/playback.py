@@ -158,8 +158,10 @@ class PolicyWatch:
 _POLICY_KINDS = {"final": "policy_final", "best": "policy_best", "latest": "policy_latest"}
 
 
-def load_run_policy(store: Any, run_id: int, which: str = "final") -> tuple[str, PolicyFn]:
-    """(task name, mean-action function) of a run's stored policy.
+def load_run_policy(store: Any, run_id: int, which: str = "final"
+                    ) -> tuple[str, str, PolicyFn]:
+    """(task name, control mode, mean-action function) of a run's stored policy: the policy
+    acts in the MDP of the run's task settings (position or velocity actuators).
 
     The policy artifact goes through the same TorchScript conversion as
     `GET /api/runs/{id}/policy?format=torchscript`, and the scripted module is called on
@@ -181,7 +183,7 @@ def load_run_policy(store: Any, run_id: int, which: str = "final") -> tuple[str,
             obs = torch.as_tensor(np.asarray(observation, dtype=np.float32)[None])
             return module(obs)[0].double().numpy()
 
-    return run.task, policy
+    return run.task, str(run.task_overrides.get("control", "position")), policy
 
 
 def _grid_offsets(extent_xy: float, extent_z: float, n_xy: int, n_z: int) -> np.ndarray:

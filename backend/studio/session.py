@@ -112,7 +112,7 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
         """(Re)build task, simulation, retargeter, recorder from the settings; reset."""
         s = self.settings
         old = getattr(self, "retargeter", None)
-        self.task = task_registry.load(s.task)
+        self.task = task_registry.load(s.task, control=s.control_mode)
         self.sim = Simulation(self.task)
         self.retargeter: OnlineRetargeter | None = None
         self.live_error: str | None = None
@@ -414,7 +414,7 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
         self.last_timings = timings
         recording = self.recorder.state == "recording"
         if recording:  # what the step starts from (observations are only needed for demos)
-            observation = self.control.observe(self.sim)
+            observation = self.sim.observe()
             qpos, qvel = self.sim.data.qpos.copy(), self.sim.data.qvel.copy()
         self.control.apply(self.sim, action)
         if self.ghost is not None and frame is not None:
@@ -430,7 +430,7 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
             stopped = self.recorder.record_step(
                 observation, action, reward, goal, qpos, qvel,
                 None if self.settings.input_source == "teleop" else self.last_keypoints,
-                timings.pso_active, self.control.observe(self.sim))
+                timings.pso_active, self.sim.observe())
             if stopped:
                 messages.append({"type": "recording", **self.recording_status(),
                                  "reason": "max_steps"})

@@ -92,7 +92,7 @@ def build_specs(body: RunCreate, store: Any, owner: str = "") -> list[RunSpec]:
     if body.task not in task_names():
         raise invalid(["body", "task"], f"unknown task {body.task!r}; expected one of {', '.join(task_names())}")
     try:
-        load(body.task, **body.task_overrides)
+        task = load(body.task, **body.task_overrides)
     except (KeyError, ValueError, TypeError) as exc:
         raise invalid(["body", "task_overrides"], str(exc).strip('"')) from exc
     try:
@@ -111,12 +111,13 @@ def build_specs(body: RunCreate, store: Any, owner: str = "") -> list[RunSpec]:
                 loc = ["body", "seeds"]
             raise invalid(loc, str(exc)) from exc
     try:
-        demo_ids = store.demos.select(body.task, body.demos)
+        demo_ids = store.demos.select(body.task, body.demos, control=task.config.control)
     except DemoValidationError as exc:
         raise invalid(["body", "demos"], str(exc)) from exc
     if not demo_ids and algo not in DEMO_FREE:
-        raise invalid(["body", "demos"], f"selector {body.demos!r} selects no {body.task} demos; "
-                                         f"{algo} needs demonstrations")
+        raise invalid(["body", "demos"], f"selector {body.demos!r} selects no {body.task} demos "
+                                         f"of {task.config.control} control; {algo} needs "
+                                         f"demonstrations")
     group_id = uuid.uuid4().hex[:12]
     return [RunSpec(algo=algo, task=body.task, config=cfg.to_dict(), seed=cfg.seed,
                     demo_ids=demo_ids, iterations=int(getattr(cfg, "iterations", None)

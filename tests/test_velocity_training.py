@@ -1,0 +1,87 @@
+"""Velocity-control demos train in the velocity-control MDP, through the CLI and REST; a run
+never mixes demos of the two MDPs, and saying so names the demos."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from fastapi.testclient import TestClient
+
+from backend.api.app import create_app
+from backend.cli import main as dexstudio
+from backend.core.config import Settings
+from backend.store import Store
+from backend.store.demos import DemoValidationError
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A database with one position-control and one velocity-control relocate demo, both
+    recorded by `dexstudio demonstrate`: (db, position id, velocity id)."""
+    db = tmp_path_factory.mktemp("velocity") / "demos.sqlite"
+    ids = {}
+    for control in ("position", "velocity"):
+        argv = ["demonstrate", "--db", str(db), "--episodes", "1", "--pso", "off",
+                "--steps", "30", "--seed", "3", "--control", control]
+        assert dexstudio(argv) == 0
+        store = Store.open(db)
+        (ids[control],) = store.demos.select("relocate", None, control=control)
+        store.close()
+    return db, ids["position"], ids["velocity"]
+
+
+def test_selection_keeps_to_the_runs_mdp(recorded):
+    db, position, velocity = recorded
+    store = Store.open(db)
+    try:
+        assert store.demos.select("relocate") == [position, velocity]  # no control: every demo
+        assert store.demos.select("relocate", "all", control="velocity") == [velocity]
+        with pytest.raises(DemoValidationError, match=rf"\[{position}\] were recorded with "
+                                                      "position control"):
+            store.demos.select("relocate", f"ids:{position},{velocity}", control="velocity")
+    finally:
+        store.close()
+
+
+def test_cli_trains_on_velocity_demos_with_task_set(recorded, tmp_path, capsys):
+    db, _, velocity = recorded
+    argv = ["train", "--algo", "bc", "--task", "relocate", "--db", str(db),
+            "--set", "eval_episodes=1", "--iterations", "1", "--sampler", "serial"]
+    assert dexstudio([*argv, "--task-set", "control=velocity", "--out", str(tmp_path / "v")]) == 0
+    final = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    store = Store.open(db)
+    try:
+        run = store.runs.get(final["run_id"])
+        assert run.task_overrides == {"control": "velocity"} and run.demo_ids == [velocity]
+        _, meta, _ = store.runs.get_artifact(run.id, "policy_final")
+        assert (meta["obs_dim"], meta["act_dim"]) == (63, 30)
+    finally:
+        store.close()
+    config = json.loads((tmp_path / "v" / "config.json").read_text())
+    assert config["task_overrides"] == {"control": "velocity"}
+    # The policy evaluates in the MDP it was trained in; in the position MDP it is refused.
+    policy = str(tmp_path / "v" / "policy.pt")
+    assert dexstudio(["eval", policy, "--task", "relocate", "--task-set", "control=velocity",
+                      "--episodes", "2", "--envs", "2"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["episodes"] == 2
+    assert dexstudio(["eval", policy, "--task", "relocate", "--episodes", "2"]) == 2
+    assert "63" in capsys.readouterr().err
+    # A bad task setting is named, and nothing is trained.
+    assert dexstudio([*argv, "--task-set", "control=torque", "--out", str(tmp_path / "x")]) == 2
+    assert "control" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
+def test_rest_refuses_demos_of_the_other_mdp_by_name(recorded):
+    db, position, velocity = recorded
+    app = create_app(Settings(db=db, auth=False, workers=0))
+    with TestClient(app) as client:
+        body = {"algo": "bc", "task": "relocate", "task_overrides": {"control": "velocity"}}
+        refused = client.post("/api/runs", json={**body, "demos": f"ids:{position}"})
+        assert refused.status_code == 422, refused.text
+        detail = refused.json()["detail"][0]
+        assert detail["loc"] == ["body", "demos"] and "position control" in detail["msg"]
+        queued = client.post("/api/runs", json={**body, "demos": "all"})
+        assert queued.status_code == 201, queued.text
+        (run,) = queued.json()["runs"]
+        assert run["demo_ids"] == [velocity]
