@@ -196,8 +196,17 @@ import { Dex } from "/static/api.js";
         flash(`Seeds must be whole numbers ≥ 0 separated by commas, got “${text}”.`, "error");
         return;
       }
+      // A run trains in the MDP its demos were recorded in (position or velocity control).
+      const controls = new Set([...selected.values()].map((d) => d.control_mode));
+      if (controls.size > 1) {
+        flash("Training needs demos of one control mode; the selection mixes " +
+          `${[...controls].join(" and ")} control.`, "error");
+        return;
+      }
       const ids = [...selected.keys()].sort((a, b) => a - b).join(",");
       const request = { preset: $("#train-preset").value, task, demos: `ids:${ids}`, seeds };
+      const [control] = controls;
+      if (control !== "position") request.task_overrides = { control };
       const name = $("#train-name").value.trim();
       if (name) request.name = name;
       const button = $("#train-selected");

@@ -2,7 +2,8 @@
 keypoints streamed into a studio session (like any external tracker), recorded and saved
 through REST, then on the Demos page the researcher selects exactly those demos and clicks
 "Train on selected"; the run page of the launched run shows its first metric, computed by the
-server's own local worker."""
+server's own local worker. A velocity-control recording launches a run in the velocity MDP,
+and a selection that mixes the two control modes is refused on the page."""
 
 from __future__ import annotations
 
@@ -45,6 +46,9 @@ def _record_in_the_studio(server, client) -> list[int]:
     demonstrator = SyntheticDemonstrator(tasks.load("relocate"), seed=3)
     ids = []
     for episode in range(EPISODES):
+        if episode == EPISODES - 1:  # the last one with velocity control
+            patched = client.patch(f"/api/studio/sessions/{sid}", json={"control_mode": "velocity"})
+            assert patched.status_code == 200, patched.text
         reset = client.post(f"/api/studio/sessions/{sid}/reset", json={"seed": 40 + episode})
         init = {k: np.asarray(v) for k, v in reset.json()["init_state"].items()}
         frames = [f.to_json() for f in demonstrator.episode(init, steps=60, seed=episode)]
@@ -91,7 +95,23 @@ def test_recorded_demos_are_selected_and_trained_from_the_demos_page(server):
                 assert (run["algo"], run["task"], run["seed"], run["name"]) == (
                     "bc", "relocate", 4, "from the studio")
                 assert run["demo_ids"] == [ids[0]]  # exactly the selection
-                link.click()
+                assert run["task_overrides"] == {}
+                first_href = link.get_attribute("href")
+                # Position and velocity demos together: refused, naming both.
+                page.check(f"input[aria-label='select demo {ids[-1]}']")
+                page.click("#train-selected")
+                page.wait_for_selector(".flash-error", timeout=30_000)
+                assert "position and velocity" in page.text_content(".flash-error")
+                # The velocity recording alone: a run in the velocity-control MDP.
+                page.uncheck(f"input[aria-label='select demo {ids[0]}']")
+                page.click("#train-selected")
+                page.wait_for_function(
+                    "first => [...document.querySelectorAll('a.launched-run')].some("
+                    "a => a.getAttribute('href') !== first)", arg=first_href, timeout=60_000)
+                velocity_run = client.get(f"/api/runs/{run_id + 1}").json()
+                assert velocity_run["demo_ids"] == [ids[-1]]
+                assert velocity_run["task_overrides"] == {"control": "velocity"}
+                page.goto(f"{server.url}{first_href}")
                 page.wait_for_url(f"**/runs/{run_id}", timeout=60_000)
                 # The first metric, from the local worker, drawn on the run page.
                 page.wait_for_function(
