@@ -226,8 +226,10 @@ def test_configs_stored_by_the_previous_version_load_unchanged(store) -> None:
     assert make_config("airl", {**older, "iterations": 100.0}) == cfg.replace(
         disc_input_norm=True, disc_warmup_steps=300)
     assert PSOConfig.from_dict(json.loads(OLD_PSO_SETTINGS)) == PSOConfig()
+    # (control came later: a run stored before it trains in the position MDP, as it did)
     assert load("pen", **{"horizon": 50}).config.to_dict() == {
-        "name": "pen", "horizon": 50, "frame_skip": 5, "success_steps": 20, "reward_type": "dense"}
+        "name": "pen", "horizon": 50, "frame_skip": 5, "success_steps": 20, "reward_type": "dense",
+        "control": "position"}
     # Through the store, the way a worker reads a queued run.
     [run_id] = store.runs.create_many([RunSpec(algo="airl", task="relocate", config=old, seed=0,
                                                demo_ids=[], iterations=100, group_id="old",
