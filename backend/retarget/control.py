@@ -37,12 +37,13 @@ Must not import torch, FastAPI or the store.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import asdict, dataclass
 from typing import Any, ClassVar
 
 import mujoco
 import numpy as np
+from pydantic import Field
 
+from backend.core.settings_model import SettingsModel
 from backend.sim import constants as C
 from backend.sim.env import Simulation
 
@@ -99,29 +100,28 @@ class ControlMode(ABC):
         return {"mode": self.name}
 
 
-@dataclass(frozen=True)
-class PositionControlConfig:
+class PositionControlConfig(SettingsModel):
     """Settings of position control's servo compensation."""
 
     gravity_feedforward: bool = True
     """Add MuJoCo's bias force g(q) so the servos do not sag."""
     damping_feedforward: bool = True
     """Add joint damping × target rate so moving targets are not tracked late."""
-    base_stiffness: float = 4.0
+    base_stiffness: float = Field(4.0, ge=0.0, le=50.0)
     """Extra stiffness of the base slides as a multiple of the servo's own kp (0 disables);
     the servos alone lag a moving hand by centimetres (stable up to ≥ 8 when measured)."""
-    rotation_stiffness: float = 0.5
+    rotation_stiffness: float = Field(0.5, ge=0.0, le=50.0)
     """The same for the base hinges and the wrist. Lower: with ~0.5 kg·m² about a pivot half
     a metre behind the palm, a stiffer hinge oscillates at the 100 Hz control rate (2.5 did)."""
-    base_damping_ratio: float = 0.9
+    base_damping_ratio: float = Field(0.9, ge=0.0, le=10.0)
     """Damping ratio of the stiffened base/wrist servo (sets the velocity-error gain)."""
     inertia_feedforward: bool = False
     """Add the base/wrist inertia × target acceleration. Off by default: differencing tracker
     targets twice turns millimetres of tracking noise into large force noise (measured:
     grasp-site error 7 → 42 mm at 3 mm tracking noise)."""
-    integral_gain: float = 1.0
+    integral_gain: float = Field(1.0, ge=0.0, le=100.0)
     """Integral gain on base and wrist tracking error, 1/s (0 disables)."""
-    integral_limit: float = 0.1
+    integral_limit: float = Field(0.1, ge=0.0, le=1.0)
     """Bound of the integral term as a fraction of each actuator's force range."""
 
 
@@ -200,15 +200,14 @@ class PositionControl(ControlMode):
         return (self.kp + self.k_fb) / self.gain / self.act_rng
 
     def to_dict(self) -> dict[str, Any]:
-        return {"mode": self.name, **asdict(self.config)}
+        return {"mode": self.name, **self.config.to_dict()}
 
 
-@dataclass(frozen=True)
-class VelocityControlConfig:
+class VelocityControlConfig(SettingsModel):
     """Settings of velocity control's command (the servos themselves are the MDP's:
     backend.sim.tasks.VELOCITY_SERVOS)."""
 
-    position_gain: float = 20.0
+    position_gain: float = Field(20.0, ge=0.0, le=1000.0)
     """k in ctrl = q̇* + k (q* − q), 1/s: keeps the integrated motion on the targets."""
     gravity_feedforward: bool = True
     """Add g(q)/kv so the velocity servos hold their weight."""
@@ -245,15 +244,15 @@ class VelocityControl(ControlMode):
         return self.config.position_gain * self._damping_factor / self.v_max
 
     def to_dict(self) -> dict[str, Any]:
-        return {"mode": self.name, **asdict(self.config)}
+        return {"mode": self.name, **self.config.to_dict()}
 
 
 def make_control(mode: str, **settings: Any) -> ControlMode:
     """A control mode by name ('position' or 'velocity'), with config overrides."""
     if mode == "position":
-        return PositionControl(PositionControlConfig(**settings))
+        return PositionControl(PositionControlConfig.from_dict(settings))
     if mode == "velocity":
-        return VelocityControl(VelocityControlConfig(**settings))
+        return VelocityControl(VelocityControlConfig.from_dict(settings))
     raise ValueError(f"unknown control mode {mode!r}; expected one of {', '.join(CONTROL_MODES)}")
 
 
