@@ -6,7 +6,9 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from backend.core.settings_model import request_model
 from backend.store.db import SQLITE_INT_MAX
+from backend.studio.settings import SessionSettings
 
 RunStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 
@@ -285,45 +287,22 @@ class RunVideoInfo(BaseModel):
 
 
 # ====================================================================== studio
-InputSource = Literal["webcam", "stream", "teleop"]
-TaskName = Literal["relocate", "door", "hammer", "pen"]
-ControlModeName = Literal["position", "velocity"]
 
 
-class SessionCreate(BaseModel):
-    """A new studio session (each browser page gets its own)."""
-
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
-        {"task": "relocate", "demonstrator": "alice", "input_source": "webcam",
-         "pso_enabled": True, "seed": 3}]})
-
-    task: TaskName = "relocate"
-    demonstrator: str = Field("anonymous", min_length=1, max_length=128,
-                              description="stored with every demo; selects the calibration")
-    input_source: InputSource = "webcam"
-    control_mode: ControlModeName = "position"
-    pso_enabled: bool = False
-    pso: dict[str, Any] = Field(default_factory=dict,
-                                description="PSOConfig overrides, e.g. n_particles, iterations")
-    seed: int = Field(0, ge=0, le=2**63 - 1, description="seed of the initial-state draw")
-    max_record_steps: int = Field(0, ge=0, le=20_000,
-                                  description="a recording stops itself after this many steps "
-                                              "(0: the task's horizon)")
-
-
-class SessionUpdate(BaseModel):
-    """Settings to change (omitted fields keep their value); refused while recording."""
-
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
-        {"input_source": "teleop"}, {"pso_enabled": True, "pso": {"n_particles": 16}}]})
-
-    task: TaskName | None = None
-    demonstrator: str | None = Field(None, min_length=1, max_length=128)
-    input_source: InputSource | None = None
-    control_mode: ControlModeName | None = None
-    pso_enabled: bool | None = None
-    pso: dict[str, Any] | None = None
-    max_record_steps: int | None = Field(None, ge=0, le=20_000)
+# The studio's request bodies are made of SessionSettings' fields (types, ranges, docs
+# declared once there); control_rate_hz and scene_rate_hz are server settings.
+_SESSION_FIELDS = ("task", "demonstrator", "input_source", "control_mode", "pso_enabled", "pso",
+                   "seed", "max_record_steps")
+SessionCreate = request_model(
+    SessionSettings, "SessionCreate", _SESSION_FIELDS,
+    doc="A new studio session (each browser page gets its own).",
+    examples=[{"task": "relocate", "demonstrator": "alice", "input_source": "webcam",
+               "pso_enabled": True, "seed": 3}])
+SessionUpdate = request_model(
+    SessionSettings, "SessionUpdate", [f for f in _SESSION_FIELDS if f != "seed"], partial=True,
+    doc="Settings to change (omitted fields keep their value); refused while recording. "
+        "A new seed comes with a reset (POST …/reset).",
+    examples=[{"input_source": "teleop"}, {"pso_enabled": True, "pso": {"n_particles": 16}}])
 
 
 class SessionPublic(BaseModel):

@@ -28,7 +28,7 @@ from collections.abc import Iterable, Mapping
 from functools import cache
 from typing import Any, ClassVar, Self
 
-from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, ValidationError, create_model, model_validator
 from pydantic_core import to_jsonable_python
 
 
@@ -131,6 +131,26 @@ class SettingsModel(BaseModel):
 
 
 # ============================================================================ schema
+def request_model(source: type[SettingsModel], name: str, fields: Iterable[str], *,
+                  doc: str, partial: bool = False,
+                  examples: list[dict[str, Any]] | None = None) -> type[BaseModel]:
+    """A REST request body made of some of `source`'s fields — the same types, ranges,
+    defaults and descriptions, declared once on the settings class. `partial` (a PATCH body):
+    every field optional with default None, meaning "keep the current value"."""
+    definitions: dict[str, Any] = {}
+    for field in fields:
+        info = source.model_fields[field]
+        if partial:
+            info = copy.copy(info)
+            info.default, info.default_factory = None, None
+            definitions[field] = (info.annotation | None, info)
+        else:
+            definitions[field] = (info.annotation, info)
+    config = ConfigDict(extra="forbid", json_schema_extra={"examples": examples or []})
+    return create_model(name, __config__=config, __doc__=doc, __module__=source.__module__,
+                        **definitions)
+
+
 def _one_line(text: str | None) -> str:
     return " ".join((text or "").split())
 
