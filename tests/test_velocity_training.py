@@ -85,3 +85,26 @@ def test_rest_refuses_demos_of_the_other_mdp_by_name(recorded):
         assert queued.status_code == 201, queued.text
         (run,) = queued.json()["runs"]
         assert run["demo_ids"] == [velocity]
+
+
+def test_velocity_demos_round_trip_through_our_formats_only(recorded, tmp_path, capsys):
+    db, _, velocity = recorded
+    for fmt in ("npz", "json"):
+        out = tmp_path / f"both.{fmt}"
+        assert dexstudio(["demos", "export", "--db", str(db), "--task", "relocate", "--format",
+                          fmt, "-o", str(out)]) == 0
+        target = tmp_path / f"{fmt}.sqlite"
+        assert dexstudio(["demos", "import", str(out), "--db", str(target),
+                          "--task", "relocate"]) == 0
+        store = Store.open(target)
+        try:
+            modes = [(r.control_mode, r.obs_dim) for r in store.demos.list()]
+        finally:
+            store.close()
+        assert modes == [("position", 39), ("velocity", 63)]
+    capsys.readouterr()
+    # DAPG pickles and Minari datasets name the position-control MDP: refused by id.
+    assert dexstudio(["demos", "export", "--db", str(db), "--task", "relocate", "--format",
+                      "dapg", "-o", str(tmp_path / "x.pkl")]) == 2
+    assert f"demo(s) [{velocity}] were recorded with velocity control" in capsys.readouterr().err
+    assert not (tmp_path / "x.pkl").exists()

@@ -39,7 +39,11 @@ def import_demos(store: Store, data: bytes, fmt: str, task: str, *,
     allows it (relocate, door, pen), so their success is known.
     """
     spec = _task(task)
-    parsed = read_demos(data, fmt, task, obs_dim=spec.obs_dim, act_dim=spec.act_dim)
+    # Our own formats carry each demo's control mode (its MDP: velocity-control demos have
+    # the hand's joint velocities in their observations), checked per demo below.
+    own = fmt in ("npz", "json")
+    parsed = read_demos(data, fmt, task, obs_dim=None if own else spec.obs_dim,
+                        act_dim=spec.act_dim)
     return _store_parsed(store, parsed, spec, keep_source=fmt != "dapg",
                          demonstrator=demonstrator, source=source, tags=tags)
 
@@ -70,9 +74,19 @@ def _store_parsed(store: Store, parsed: Sequence[ParsedDemo], spec: Any, *, keep
     """Validate parsed demos of the task `spec` (initial states, metadata; goals recomputed
     where missing) and store them in one transaction. `keep_source`: a demo's recorded source
     (our own formats) wins over `source`."""
+    from backend.sim.tasks import load
+
     batch = []
+    specs = {"position": spec}
     for i, demo in enumerate(parsed):
         traj = demo.trajectory
+        control = demo.meta.get("control_mode", "position")
+        if control not in specs and control in ("position", "velocity"):
+            specs[control] = load(spec.name, control=control)
+        mdp = specs.get(control, spec)  # an unknown control_mode is named by meta.validate()
+        if traj.obs_dim != mdp.obs_dim:
+            raise FormatError(f"demo {i}: observations have {traj.obs_dim} dims; a {spec.name} "
+                              f"demo of {control} control has {mdp.obs_dim}")
         if traj.goal_achieved is None:
             traj = traj.with_arrays(goal_achieved=spec.goals_from_observations(traj.observations))
         if traj.init_state:
@@ -168,6 +182,13 @@ def _records(store: Store, ids: Sequence[int], fmt: str) -> list[Any]:
     if len(tasks) > 1 and fmt in ("dapg", "minari"):
         kind = "DAPG file" if fmt == "dapg" else "Minari dataset"
         raise DemoValidationError(f"a {kind} holds one task; selection spans {tasks}")
+    velocity = [r.id for r in records if r.control_mode != "position"]
+    if velocity and fmt in ("dapg", "minari"):
+        # Both name the gymnasium-robotics v1 MDP (position servos, its observation); a
+        # velocity-control demo's 63-d observations and velocity actions are not episodes of it.
+        raise DemoValidationError(
+            f"demo(s) {velocity} were recorded with velocity control; {fmt} files hold episodes "
+            "of the position-control MDP (export them as npz or json)")
     return records
 
 
