@@ -363,7 +363,12 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
         if pending is not None:
             messages.append({"type": "error", "code": "not_supported", "seq": pending.seq,
                              "message": self.live_error})
-        self.sim.apply(self.task.unscale_ctrl(self._hold_target))
+        if self.task.velocity_kv is None:
+            self.sim.apply(self.task.unscale_ctrl(self._hold_target))
+        else:  # velocity servos: no velocity, plus gravity's share (g(q)/kv) so it holds
+            model, data = self.sim.model, self.sim.data
+            dofs = model.jnt_dofadr[model.actuator_trnid[:, 0]]
+            self.sim.apply(data.qfrc_bias[dofs] / self.task.velocity_kv / self.task.act_rng)
         _reward, goal = self.task.reward(self.sim.model, self.sim.data)
         self.step_count += 1
         self.goal = bool(goal)
