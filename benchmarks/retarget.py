@@ -73,6 +73,8 @@ CONTACT_BODY = {"relocate": "Object", "door": "latch"}
 
 def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_enabled):
     """Success flags and timing of one mode over all episodes."""
+    if task.config.control != control:  # velocity control runs in the velocity-control MDP
+        task = load(task.name, control=control)
     obj_body = mujoco.mj_name2id(task.model, mujoco.mjtObj.mjOBJ_BODY, CONTACT_BODY[task.name])
     make_demonstrator = retarget_task(task.name).demonstrator
     hand_rest = HandKinematics(task).rest
