@@ -50,6 +50,7 @@ from backend.learn.configs import make_config, preset  # noqa: E402
 from backend.learn.evaluation import evaluate  # noqa: E402
 from backend.learn.training import run_training  # noqa: E402
 from backend.sim import tasks  # noqa: E402
+from backend.sim.constants import CONTROL_MODES  # noqa: E402
 from backend.sim.env import Simulation  # noqa: E402
 from backend.sim.replay import replay  # noqa: E402
 from backend.sim.sampler import batch_envs, make_sampler  # noqa: E402
@@ -76,7 +77,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--demonstrator-seed", type=int, required=True,
                    help="`dexstudio demonstrate --seed`: the demonstrator's hand and the scenes")
     p.add_argument("--seeds", type=seed_list, default=[0, 1, 2, 3], help="training seeds, e.g. 0,1,2,3")
-    p.add_argument("--control", choices=("position", "velocity"), default="position",
+    p.add_argument("--control", choices=CONTROL_MODES, default="position",
                    help="the recording's control mode and the MDP trained in (thesis 5.1: "
                         "velocity servos, the observation adds the hand's joint velocities)")
     p.add_argument("--algo", choices=list(ALGOS), default="dapg")

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from backend.commands import CommandError, progress_bar, say, settings_from
+from backend.sim.constants import CONTROL_MODES
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                    "with a synthetic demonstrator, backend.retarget.task_registry)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--pso", type=_on_off, default=True, metavar="on|off")
-    p.add_argument("--control", choices=("position", "velocity"), default="position")
+    p.add_argument("--control", choices=CONTROL_MODES, default="position")
     p.add_argument("--noise-mm", type=float, default=None,
                    help="tracking noise std per coordinate, mm (default: SyntheticConfig's)")
     p.add_argument("--synthetic", dest="synthetic_overrides", action="append", default=[],
@@ -73,7 +74,7 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p.add_argument("--task", default="relocate",
                    help="task the recording demonstrates: relocate or door")
     p.add_argument("--pso", type=_on_off, default=False, metavar="on|off")
-    p.add_argument("--control", choices=("position", "velocity"), default="position")
+    p.add_argument("--control", choices=CONTROL_MODES, default="position")
     p.add_argument("--demonstrator", default="unknown",
                    help="whose recording (uses that demonstrator's stored calibration)")
     p.add_argument("--seed", type=int, default=0,

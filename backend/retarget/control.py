@@ -47,7 +47,7 @@ from backend.core.settings_model import SettingsModel
 from backend.sim import constants as C
 from backend.sim.env import Simulation
 
-CONTROL_MODES = ("position", "velocity")
+CONTROL_MODES = C.CONTROL_MODES
 
 
 def arm_actuators(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -12,6 +12,10 @@ from pathlib import Path
 
 TASK_NAMES = ("relocate", "door", "hammer", "pen")
 
+# The two MDPs of each task (backend.sim.tasks.TaskConfig.control): the Adroit position
+# servos, or velocity servos with the hand's joint velocities observed (thesis 5.1).
+CONTROL_MODES = ("position", "velocity")
+
 # Physics: the MDP of mj_envs / gymnasium-robotics v1 (solver settings live in the MJCF).
 TIMESTEP = 0.002
 FRAME_SKIP = 5

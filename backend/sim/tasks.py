@@ -60,7 +60,7 @@ class TaskConfig(SettingsModel):
     """An episode succeeds when the goal holds on more than this many steps (DAPG: 25; pen 20)."""
     reward_type: Literal["dense", "sparse"] = "dense"
     """`dense`: the original DAPG shaped reward; `sparse`: +10 on goal steps, −0.1 otherwise."""
-    control: Literal["position", "velocity"] = "position"
+    control: Literal[C.CONTROL_MODES] = "position"
     """Actuators: `position` servos (the Adroit MDP of DAPG and gymnasium-robotics) or
     `velocity` servos (thesis 5.1; the observation adds the 24 hand joint velocities, relocate
     63-d). Demos train only on the MDP they were recorded in (their `control_mode`)."""

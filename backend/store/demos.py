@@ -16,13 +16,13 @@ from typing import Any
 import numpy as np
 
 from backend.core.trajectory import Trajectory
+from backend.sim.constants import CONTROL_MODES
 from backend.store.db import SQLITE_INT_MAX, Database, NotFound, StoreError
 from backend.store.formats import decode_arrays, encode_arrays
 
 # "replay": a stored demo's actions re-simulated open-loop from its initial state (demos replay --save)
 SOURCES = ("import", "studio", "stream", "webcam", "teleop", "synthetic", "retarget", "policy",
            "replay")
-CONTROL_MODES = ("position", "velocity")
 ORDER_COLUMNS = ("id", "created_at", "task", "demonstrator", "source", "length", "score",
                  "success", "success_steps")
 TAG_MAX = 64

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from backend.sim.constants import CONTROL_MODES
 from backend.store import Store
 from backend.store.demos import DemoMeta, DemoValidationError
 from backend.store.formats import FormatError, ParsedDemo, read_demos, write_demos
@@ -81,7 +82,7 @@ def _store_parsed(store: Store, parsed: Sequence[ParsedDemo], spec: Any, *, keep
     for i, demo in enumerate(parsed):
         traj = demo.trajectory
         control = demo.meta.get("control_mode", "position")
-        if control not in specs and control in ("position", "velocity"):
+        if control not in specs and control in CONTROL_MODES:
             specs[control] = load(spec.name, control=control)
         mdp = specs.get(control, spec)  # an unknown control_mode is named by meta.validate()
         if traj.obs_dim != mdp.obs_dim:
