@@ -9,6 +9,12 @@ from pathlib import Path
 
 import pytest
 
+# `import backend` picks MuJoCo's headless OpenGL back-end (MUJOCO_GL), which MuJoCo reads
+# once, at its own import. A test module that imports mujoco before anything of ours (e.g.
+# test_learn_maths.py, collected first when a subset is run) would otherwise bind rendering
+# to GLFW, and the first video a worker renders in that process aborts the interpreter.
+import backend  # noqa: F401
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("DEXSTUDIO_SHARED", REPO.parent / "shared"))
 DOOR_DEMOS = SHARED / "data" / "dapg" / "door-v0_demos.pickle"

@@ -108,3 +108,32 @@ def test_velocity_demos_round_trip_through_our_formats_only(recorded, tmp_path, 
                       "dapg", "-o", str(tmp_path / "x.pkl")]) == 2
     assert f"demo(s) [{velocity}] were recorded with velocity control" in capsys.readouterr().err
     assert not (tmp_path / "x.pkl").exists()
+
+
+def test_masking_and_augmentation_in_the_velocity_mdp():
+    """AIRL's masked reward sees the task's columns, not the hand's joint velocities after
+    them; rotating a velocity-control sample keeps its yaw rate (a position target's yaw
+    gets +θ)."""
+    import numpy as np
+
+    from backend.learn.airl import AIRLDiscriminator, reward_inputs
+    from backend.learn.configs import make_config
+    from backend.learn.maths import rotate_z, rotation_frame
+    from backend.sim.tasks import load
+
+    masked = make_config("airl", {"state_masking": True})
+    for control, stop in (("position", 39), ("velocity", 39)):
+        task = load("relocate", control=control)
+        assert reward_inputs(masked, task) == (30, stop)
+        disc = AIRLDiscriminator(task.obs_dim, (8,), *reward_inputs(masked, task))
+        assert disc.in_shift.numel() == 9
+    velocity = load("relocate", control="velocity")
+    assert reward_inputs(make_config("airl"), velocity) == (0, None)  # unmasked: all 63
+    angle = np.array([0.4])
+    for control in ("position", "velocity"):
+        task = load("relocate", control=control)
+        frame = rotation_frame(task)
+        obs, act = rotate_z(frame, np.zeros((1, task.obs_dim)), np.zeros((1, task.act_dim)), angle)
+        yaw = task.augmentation.base_yaw[1]
+        assert (act[0, yaw] != 0.0) == (control == "position")
+        assert obs[0, task.augmentation.base_yaw[0]] != 0.0  # the yaw joint itself turns

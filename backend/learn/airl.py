@@ -37,18 +37,30 @@ from backend.sim.tasks import Task
 ModuleT = TypeVar("ModuleT", bound=nn.Module)
 
 
+def reward_inputs(cfg: Any, task: Task) -> tuple[int, int | None]:
+    """(start, stop) of the observation columns the learned reward sees: all of them, or
+    with state masking (thesis 4.4) the task-specific ones, obs[mask_start:v1 obs_dim] — a
+    velocity-control task's joint velocities after them are the hand's, not the task's."""
+    if not cfg.state_masking:
+        return 0, None
+    start = cfg.mask_start if cfg.mask_start is not None else task.reward_mask_start
+    return start, type(task).obs_dim
+
+
 class AIRLDiscriminator(nn.Module):
-    """g(s) and h(s) on (obs[mask_start:] − in_shift) / in_scale (mask_start 0: the whole
-    observation). The input shift/scale buffers are the identity unless
+    """g(s) and h(s) on (obs[mask_start:mask_stop] − in_shift) / in_scale (0, None: the
+    whole observation). The input shift/scale buffers are the identity unless
     `set_input_normalisation` sets them (AIRLConfig.disc_input_norm)."""
 
-    def __init__(self, obs_dim: int, hidden: Sequence[int], mask_start: int = 0, *,
-                 seed: int | None = None) -> None:
+    def __init__(self, obs_dim: int, hidden: Sequence[int], mask_start: int = 0,
+                 mask_stop: int | None = None, *, seed: int | None = None) -> None:
         super().__init__()
-        if not 0 <= mask_start < obs_dim:
-            raise ValueError(f"mask_start must be in [0, {obs_dim}), got {mask_start}")
-        self.mask_start = int(mask_start)
-        width = obs_dim - self.mask_start
+        stop = obs_dim if mask_stop is None else int(mask_stop)
+        if not 0 <= mask_start < stop <= obs_dim:
+            raise ValueError(f"mask_start must be in [0, {stop}) and mask_stop in "
+                             f"({mask_start}, {obs_dim}], got {mask_start} and {mask_stop}")
+        self.mask_start, self.mask_stop = int(mask_start), stop
+        width = stop - self.mask_start
         with torch.random.fork_rng():
             if seed is not None:
                 torch.manual_seed(seed)
@@ -60,7 +72,7 @@ class AIRLDiscriminator(nn.Module):
     def set_input_normalisation(self, observations: np.ndarray) -> None:
         """Standardise the reward's inputs with the mean/std of `observations` (N, obs_dim),
         the expert's; a dimension that is constant there keeps scale 1."""
-        x = np.asarray(observations, dtype=np.float64)[:, self.mask_start:]
+        x = np.asarray(observations, dtype=np.float64)[:, self.mask_start:self.mask_stop]
         std = x.std(0)
         with torch.no_grad():
             self.in_shift.copy_(torch.as_tensor(x.mean(0)))
@@ -73,7 +85,7 @@ class AIRLDiscriminator(nn.Module):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def _inputs(self, obs: torch.Tensor) -> torch.Tensor:
-        return (obs[..., self.mask_start:] - self.in_shift) / self.in_scale
+        return (obs[..., self.mask_start:self.mask_stop] - self.in_shift) / self.in_scale
 
     def g_value(self, obs: torch.Tensor) -> torch.Tensor:
         """Learned reward g of observations (N, obs_dim) → (N,)."""
@@ -237,10 +249,9 @@ class AIRLReward(AdversarialReward):
 
     def __init__(self, cfg: AIRLConfig, task: Task, demos: Sequence[Trajectory]) -> None:
         super().__init__(cfg, task, demos)
-        start = 0
-        if cfg.state_masking:
-            start = cfg.mask_start if cfg.mask_start is not None else task.reward_mask_start
-        self.network = AIRLDiscriminator(task.obs_dim, cfg.disc_hidden, start, seed=cfg.seed + 2)
+        start, stop = reward_inputs(cfg, task)
+        self.network = AIRLDiscriminator(task.obs_dim, cfg.disc_hidden, start, stop,
+                                         seed=cfg.seed + 2)
         if cfg.disc_input_norm:
             self.discriminator.set_input_normalisation(self.expert.observations)
         self._make_optimiser()

@@ -35,10 +35,7 @@ REWARD_ALGOS = ("airl", "gail")
 def airl_discriminator(cfg: AIRLConfig, task: Task,
                        network: Mapping[str, torch.Tensor]) -> airl.AIRLDiscriminator:
     """AIRL's g/h networks for `task` with the given weights (masking as `cfg` says)."""
-    start = 0
-    if cfg.state_masking:
-        start = cfg.mask_start if cfg.mask_start is not None else task.reward_mask_start
-    disc = airl.AIRLDiscriminator(task.obs_dim, cfg.disc_hidden, start)
+    disc = airl.AIRLDiscriminator(task.obs_dim, cfg.disc_hidden, *airl.reward_inputs(cfg, task))
     disc.load_state_dict(dict(network))
     return disc
 

@@ -223,7 +223,10 @@ def rotation_frame(task: Task) -> RotationFrame:
         slide_act=tuple(s[1] for s in spec.base_slides),
         slide_axes=np.asarray(axes, dtype=np.float64).reshape(-1, 3),
         yaw_obs=None if spec.base_yaw is None else spec.base_yaw[0],
-        yaw_act=None if spec.base_yaw is None else spec.base_yaw[1],
+        # Under velocity control the yaw action is a turning rate, which a rotation of the
+        # scene leaves as it is (the slide actions are velocity vectors: rotated, as above).
+        yaw_act=(None if spec.base_yaw is None or task.velocity_kv is not None
+                 else spec.base_yaw[1]),
         yaw_sign=yaw_sign, act_mean=task.act_mean.copy(), act_rng=task.act_rng.copy())
 
 
@@ -254,7 +257,8 @@ def rotate_z(frame: RotationFrame, observations: np.ndarray, actions: np.ndarray
     rotated copies. The world 3-vectors of the observation are rotated; the base slide joint
     values are turned into their world offset, rotated and projected back; the base yaw joint
     gets +θ. Actions (position targets) get the same treatment in actuator units, so that
-    the action keeps pointing where it pointed in the rotated scene. Finger joint angles and
+    the action keeps pointing where it pointed in the rotated scene (velocity targets: the
+    slide velocities are rotated, the yaw rate kept). Finger joint angles and
     everything else are copied unchanged. For the hand this is the rotation of the whole
     scene about the vertical axis through the base joints' anchor, exact when the base's
     x-rotation (applied before the yaw in the joint chain) is zero.
