@@ -77,12 +77,15 @@ class Client:
                   name: str = "", config: dict[str, Any] | None = None,
                   demo_ids: list[int] | None = None, tags: list[str] | None = None,
                   notes: str = "", group_id: str | None = None,
-                  lease_seconds: float = 600.0) -> RecordedRun:
-        """Create the run (running, on the dashboard at once)."""
+                  lease_seconds: float = 600.0,
+                  task_overrides: dict[str, Any] | None = None) -> RecordedRun:
+        """Create the run (running, on the dashboard at once). `task_overrides`: the task
+        settings the script trains with, e.g. {"control": "velocity"}."""
         answer = self.request("POST", "/api/runs/record", {
             "task": task, "algo": algo, "iterations": iterations, "seed": seed, "name": name,
             "config": config or {}, "demo_ids": demo_ids or [], "tags": tags or [],
-            "notes": notes, "group_id": group_id, "lease_seconds": lease_seconds})
+            "notes": notes, "group_id": group_id, "lease_seconds": lease_seconds,
+            "task_overrides": task_overrides or {}})
         return RecordedRun(self, answer["run"], answer["run_key"], lease_seconds)
 
     def run(self, run_id: int) -> dict[str, Any]:

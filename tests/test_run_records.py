@@ -137,6 +137,19 @@ def test_rest_recording_validates_every_write_and_names_the_bad_value(api):
     assert module(torch.zeros(2, 39)).shape == (2, 30)
 
 
+def test_a_recorded_velocity_control_run_takes_a_policy_of_that_mdp(api):
+    client, store = api
+    bad = client.post("/api/runs/record", json={"task": "relocate", "algo": "x", "iterations": 1,
+                                                "task_overrides": {"control": "torque"}})
+    assert bad.status_code == 422 and "control" in bad.text and "torque" in bad.text
+    run_id, key = start(client, task_overrides={"control": "velocity"})
+    assert store.runs.get(run_id).task_overrides == {"control": "velocity"}
+    policy_url = f"/api/runs/{run_id}/record/policy"
+    position = client.put(policy_url, headers=key, content=policy_file(39, 30))
+    assert position.status_code == 422 and "velocity control) needs 63" in position.text
+    assert client.put(policy_url, headers=key, content=policy_file(63, 30)).status_code == 200
+
+
 def test_rest_tags_notes_patch_and_list_filters(api):
     client, _ = api
     run_id, _ = start(client, name="filter me")

@@ -137,3 +137,41 @@ def test_masking_and_augmentation_in_the_velocity_mdp():
         yaw = task.augmentation.base_yaw[1]
         assert (act[0, yaw] != 0.0) == (control == "position")
         assert obs[0, task.augmentation.base_yaw[0]] != 0.0  # the yaw joint itself turns
+
+
+def test_generate_and_import_name_the_mdp(tmp_path, capsys):
+    """`demos generate --task-set control=velocity` stores velocity-control demos; an
+    imported file with a control_mode that is no string or no mode is refused by value."""
+    import io
+    import re
+
+    import numpy as np
+    import torch
+
+    from backend.learn.export import policy_to_dict
+    from backend.learn.networks import GaussianMLPPolicy
+    from backend.store.formats import write_demos
+    from backend.store.transfer import import_demos
+
+    policy = tmp_path / "velocity.pt"
+    buffer = io.BytesIO()
+    torch.save(policy_to_dict(GaussianMLPPolicy(63, 30, (8,)), task="relocate"), buffer)
+    policy.write_bytes(buffer.getvalue())
+    target = tmp_path / "generated.sqlite"
+    argv = ["demos", "generate", "--db", str(target), "--task", "relocate", "--policy",
+            str(policy), "--episodes", "2", "--envs", "2"]
+    assert dexstudio(argv) == 2  # a 63-d policy does not fit the position MDP
+    assert "63" in capsys.readouterr().err
+    assert dexstudio([*argv, "--task-set", "control=velocity"]) == 0
+    store = Store.open(target)
+    try:
+        assert {(r.control_mode, r.obs_dim) for r in store.demos.list()} == {("velocity", 63)}
+        traj = store.demos.load(store.demos.list()[0].id)
+        for bad in (["velocity"], "torque"):
+            data = write_demos([(traj, {"control_mode": bad, "demonstrator": "x"})], "json")
+            with pytest.raises(ValueError, match=re.escape(f"unknown control_mode {bad!r}")):
+                import_demos(store, data, "json", "relocate")
+        assert len(store.demos.list()) == 2  # nothing of the refused files was stored
+    finally:
+        store.close()
+    assert np.isfinite(traj.observations).all()

@@ -61,7 +61,7 @@ class DemoVideoCache:
         from backend.sim.tasks import load
 
         record = store.demos.get(demo_id)
-        task = load(record.task)
+        task = load(record.task, control=record.control_mode)  # a replay needs its servos
         # Checked before the camera goes into a file name.
         if options.camera not in camera_names(task.model):
             raise RenderOptionError(f"unknown camera {options.camera!r}; this task has "

@@ -45,6 +45,35 @@ ENVS_HELP = (f"simulations stepped together (default: {ENVS_PER_THREAD} per samp
              "DEXSTUDIO_SAMPLER_THREADS, and no more than the episodes sampled at once)")
 
 
+def add_task_set(parser: argparse.ArgumentParser,
+                 help: str = "task setting (repeatable; a run's task_overrides), e.g. "
+                             "control=velocity for a velocity-control policy") -> None:
+    """`--task-set KEY=VALUE`: the task's MDP settings (TaskConfig fields)."""
+    parser.add_argument("--task-set", dest="task_overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help=help)
+
+
+def task_settings(assignments: list[str]) -> dict[str, Any]:
+    """`--task-set KEY=VALUE` assignments → task_overrides (typed by TaskConfig)."""
+    from backend.core.settings_model import ConfigError
+    from backend.sim.tasks import TaskConfig
+
+    try:
+        return TaskConfig.parse_overrides(assignments)
+    except ConfigError as exc:
+        raise CommandError(f"--task-set: {exc}") from exc
+
+
+def load_task(name: str, overrides: dict[str, Any]) -> Any:
+    """The task with task_overrides, or a CommandError naming the bad setting."""
+    from backend.sim import tasks
+
+    try:
+        return tasks.load(name, **overrides)
+    except (ValueError, KeyError) as exc:  # ConfigError is a ValueError
+        raise CommandError(f"--task-set: {exc.args[0] if exc.args else exc}") from exc
+
+
 def settings_from(args: argparse.Namespace, **extra: object) -> Settings:
     """Settings from the environment, overridden by the flags that were given."""
     values = {k: v for k, v in extra.items() if v is not None}

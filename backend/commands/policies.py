@@ -16,9 +16,12 @@ from pathlib import Path
 from backend.commands import (
     ENVS_HELP,
     CommandError,
+    add_task_set,
     load_policy_file,
+    load_task,
     positive_int,
     settings_from,
+    task_settings,
     threaded_sampler,
 )
 
@@ -59,6 +62,7 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
         exp.add_argument(flag, default=None, metavar="FILE", help=what)
     exp.add_argument("--task", choices=TASK_NAMES, default=None,
                      help="check that the policy fits this task; recorded in the ONNX metadata")
+    add_task_set(exp, "task setting the policy was trained with, e.g. control=velocity")
     exp.set_defaults(func=cmd_export)
 
 
@@ -80,6 +84,8 @@ def register_generate(demos_subparsers: argparse._SubParsersAction,
                    help="store only the episodes that meet the task's success rule")
     g.add_argument("--demonstrator", default=None, help="demonstrator name (default: policy file)")
     g.add_argument("--envs", type=positive_int, default=None, help=ENVS_HELP)
+    add_task_set(g, "task setting the policy acts in, e.g. control=velocity (the stored "
+                    "demos then have that control mode)")
     g.set_defaults(func=cmd_generate)
 
 
@@ -105,13 +111,15 @@ def cmd_import_dapg(args: argparse.Namespace) -> int:
 
 def cmd_export(args: argparse.Namespace) -> int:
     from backend.learn.export import export_policy
-    from backend.sim import tasks
 
     outputs = {fmt: getattr(args, fmt) for fmt in EXPORT_FLAGS if getattr(args, fmt)}
     if not outputs:
         raise CommandError("nothing to write: give at least one of "
                            + ", ".join(f"{flag} FILE" for flag, _ in EXPORT_FLAGS.values()))
-    policy = load_policy_file(args.policy, tasks.task_class(args.task) if args.task else None)
+    if args.task_overrides and not args.task:
+        raise CommandError("--task-set goes with --task")
+    task = load_task(args.task, task_settings(args.task_overrides)) if args.task else None
+    policy = load_policy_file(args.policy, task)
     result = {fmt: str(export_policy(policy, path, fmt, task=args.task))
               for fmt, path in outputs.items()}
     print(json.dumps(result))
@@ -119,12 +127,11 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
-    from backend.sim import tasks
     from backend.store import DemoMeta, Store
 
     if args.episodes < 1:
         raise CommandError(f"--episodes must be >= 1, got {args.episodes}")
-    task = tasks.load(args.task)
+    task = load_task(args.task, task_settings(args.task_overrides))
     policy = load_policy_file(args.policy, task)
     sampler = threaded_sampler(task, args, args.episodes)
     try:
@@ -138,7 +145,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     store = Store.open(settings_from(args).db)
     ids = store.demos.add_many([
         (t, DemoMeta(task=args.task, demonstrator=demonstrator, source="policy",
-                     control_mode="position")) for t in keep])
+                     control_mode=task.config.control)) for t in keep])
     print(f"stored {len(ids)} of {len(trajs)} episodes ({sum(successes)} successful)")
     print(json.dumps({"ids": list(ids), "episodes": len(trajs), "stored": len(ids),
                       "successful": int(sum(successes)), "task": args.task}))

@@ -15,7 +15,16 @@ import json
 from pathlib import Path
 from typing import Any
 
-from backend.commands import ENVS_HELP, CommandError, load_policy_file, positive_int, settings_from
+from backend.commands import (
+    ENVS_HELP,
+    CommandError,
+    add_task_set,
+    load_policy_file,
+    load_task,
+    positive_int,
+    settings_from,
+    task_settings,
+)
 
 
 def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
@@ -51,6 +60,7 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     q.add_argument("--episodes", type=positive_int, default=3)
     q.add_argument("--seed", type=int, default=0, help="seed of the initial states")
     q.add_argument("--envs", type=positive_int, default=None, help=ENVS_HELP)
+    add_task_set(q, "task setting of a policy file, e.g. control=velocity (a run: its own)")
     q.set_defaults(func=cmd_render_policy)
 
 
@@ -88,7 +98,8 @@ def cmd_render_demo(args: argparse.Namespace) -> int:
     finally:
         store.close()
     try:
-        info = render_video(tasks.load(record.task), [traj], Path(args.out), options).to_dict()
+        task = tasks.load(record.task, control=record.control_mode)  # a replay needs its servos
+        info = render_video(task, [traj], Path(args.out), options).to_dict()
     except (RenderError, VideoError) as exc:
         raise CommandError(f"demo {args.demo_id}: {exc}") from exc
     info.update(demo_id=args.demo_id, task=record.task, source=info["sources"][0])
@@ -120,7 +131,6 @@ def _run_policy(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
 def cmd_render_policy(args: argparse.Namespace) -> int:
     from backend.commands import threaded_sampler
     from backend.learn.evaluation import evaluation_video
-    from backend.sim import tasks
     from backend.sim.render import RenderError
     from backend.sim.video import VideoError
 
@@ -128,9 +138,12 @@ def cmd_render_policy(args: argparse.Namespace) -> int:
     if Path(args.policy).is_file():
         if args.task is None:
             raise CommandError(f"--task is required to render the policy file {args.policy}")
-        task = tasks.load(args.task)
+        task = load_task(args.task, task_settings(args.task_overrides))
         policy, source = load_policy_file(args.policy, task), {"policy": args.policy}
     elif args.policy.isdigit():
+        if args.task_overrides:
+            raise CommandError("--task-set is for a policy file; a run renders in its own "
+                               "task settings")
         task, policy, source = _run_policy(args)
     else:
         raise CommandError(f"policy {args.policy!r}: no such file, and not a run id")

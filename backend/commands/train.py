@@ -24,10 +24,13 @@ from typing import Any
 from backend.commands import (
     ENVS_HELP,
     CommandError,
+    add_task_set,
+    load_task,
     positive_int,
     progress_bar,
     say,
     settings_from,
+    task_settings,
     threaded_sampler,
 )
 from backend.commands import fmt_value as _fmt
@@ -51,10 +54,8 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                    help="read demos from a DAPG demo pickle instead of the store")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="config override (repeatable), e.g. --set step_size=0.05")
-    p.add_argument("--task-set", dest="task_overrides", action="append", default=[],
-                   metavar="KEY=VALUE",
-                   help="task setting (repeatable; a run's task_overrides), e.g. --task-set "
-                        "control=velocity to train on velocity-control demos")
+    add_task_set(p, "task setting (repeatable; a run's task_overrides), e.g. --task-set "
+                    "control=velocity to train on velocity-control demos")
     p.add_argument("--seed", type=int, default=None, help="run seed (default: the config's, 0)")
     p.add_argument("--iterations", type=int, default=None,
                    help="iterations (epochs for bc)")
@@ -85,35 +86,12 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     e.add_argument("--seed", type=int, default=0, help="seed of the initial states")
     e.add_argument("--sampled", action="store_true",
                    help="also evaluate with sampled actions (default: mean action only)")
-    e.add_argument("--task-set", dest="task_overrides", action="append", default=[],
-                   metavar="KEY=VALUE",
-                   help="task setting the policy was trained with, e.g. control=velocity")
+    add_task_set(e, "task setting the policy was trained with, e.g. control=velocity")
     e.add_argument("--envs", type=positive_int, default=None, help=ENVS_HELP)
     e.set_defaults(func=cmd_eval)
 
 
 # ============================================================================ helpers
-def task_settings(assignments: list[str]) -> dict[str, Any]:
-    """`--task-set KEY=VALUE` assignments → a run's task_overrides (typed by TaskConfig)."""
-    from backend.core.settings_model import ConfigError
-    from backend.sim.tasks import TaskConfig
-
-    try:
-        return TaskConfig.parse_overrides(assignments)
-    except ConfigError as exc:
-        raise CommandError(f"--task-set: {exc}") from exc
-
-
-def load_task(name: str, overrides: dict[str, Any]) -> Any:
-    """The task with a run's task_overrides, or a CommandError naming the bad setting."""
-    from backend.sim import tasks
-
-    try:
-        return tasks.load(name, **overrides)
-    except (ValueError, KeyError) as exc:  # ConfigError is a ValueError
-        raise CommandError(f"--task-set: {exc.args[0] if exc.args else exc}") from exc
-
-
 def _json_value(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
@@ -327,10 +305,11 @@ def cmd_train_fixed_reward(args: argparse.Namespace) -> int:
     from workers.executor import ForegroundRecord, RunCancelled
 
     if args.resume or args.preset or args.demos or args.demos_file or args.no_record or (
-            args.algo not in (None, "npg")):
-        raise CommandError("--fixed-reward-of trains NPG on a stored run's reward and records "
-                           "it; do not combine it with --resume, --preset, --algo (other than "
-                           "npg), --demos, --demos-file or --no-record")
+            args.algo not in (None, "npg")) or args.task_overrides:
+        raise CommandError("--fixed-reward-of trains NPG on a stored run's reward (in its "
+                           "task's MDP) and records it; do not combine it with --resume, "
+                           "--preset, --algo (other than npg), --demos, --demos-file, "
+                           "--task-set or --no-record")
     try:
         overrides = NPGConfig.parse_overrides(args.overrides)
     except ConfigError as exc:

@@ -62,7 +62,8 @@ class DemoMeta:
                 f"unknown source {self.source!r}; expected one of {', '.join(SOURCES)}")
         if self.control_mode not in CONTROL_MODES:
             raise DemoValidationError(
-                f"unknown control_mode {self.control_mode!r}; expected position or velocity")
+                f"unknown control_mode {self.control_mode!r}; expected one of "
+                f"{', '.join(CONTROL_MODES)}")
         if not self.demonstrator or len(self.demonstrator) > 128:
             raise DemoValidationError("demonstrator must be 1-128 characters")
         check_tags(self.tags)
@@ -319,15 +320,18 @@ class DemoRepository:
         if "ids" in filters:
             missing = sorted(set(filters["ids"]) - set(ids))
             other = [r.id for r in self.list(task=task, ids=missing)] if control else []
+            problems = []
+            if set(missing) - set(other):
+                problems.append(f"demo(s) {sorted(set(missing) - set(other))} do not exist or "
+                                f"are not {task} demos")
             if other:
                 modes = sorted({r.control_mode for r in self.list(ids=other)})
-                raise DemoValidationError(
+                problems.append(
                     f"demo(s) {other} were recorded with {' and '.join(modes)} control; a run "
                     f"on the {control}-control MDP trains on {control}-control demos (set "
                     f"the task's control to match)")
-            if missing:
-                raise DemoValidationError(
-                    f"demo(s) {missing} do not exist or are not {task} demos")
+            if problems:
+                raise DemoValidationError("; ".join(problems))
         return ids
 
 

@@ -82,9 +82,12 @@ def _store_parsed(store: Store, parsed: Sequence[ParsedDemo], spec: Any, *, keep
     for i, demo in enumerate(parsed):
         traj = demo.trajectory
         control = demo.meta.get("control_mode", "position")
-        if control not in specs and control in CONTROL_MODES:
+        if not isinstance(control, str) or control not in CONTROL_MODES:
+            raise FormatError(f"demo {i}: unknown control_mode {control!r}; expected one of "
+                              f"{', '.join(CONTROL_MODES)}")
+        if control not in specs:
             specs[control] = load(spec.name, control=control)
-        mdp = specs.get(control, spec)  # an unknown control_mode is named by meta.validate()
+        mdp = specs[control]
         if traj.obs_dim != mdp.obs_dim:
             raise FormatError(f"demo {i}: observations have {traj.obs_dim} dims; a {spec.name} "
                               f"demo of {control} control has {mdp.obs_dim}")

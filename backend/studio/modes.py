@@ -11,6 +11,7 @@ from __future__ import annotations
 import threading
 from typing import Any
 
+from backend.sim import tasks as task_registry
 from backend.studio.settings import SessionError, SessionSettings
 
 
@@ -35,8 +36,9 @@ class SessionModes:
             if self.recorder.state == "recording":
                 raise SessionError("stop the recording before replaying a demo")
             record = self.store.demos.get(demo_id)
-            if record.task != self.settings.task:
-                self.configure(task=record.task)
+            if (record.task, record.control_mode) != (self.settings.task,
+                                                      self.settings.control_mode):
+                self.configure(task=record.task, control_mode=record.control_mode)
             playback = DemoPlayback(self.task, self.sim, self.store.demos.load(demo_id),
                                     demo_id=demo_id)
             self._end_watch()
@@ -76,10 +78,14 @@ class SessionModes:
         with self._lock:
             if self.recorder.state == "recording":
                 raise SessionError("stop the recording before watching a run")
-            task_name, control, policy = load_run_policy(self.store, run_id, which)
+            task_name, overrides, policy = load_run_policy(self.store, run_id, which)
+            control = str(overrides.get("control", "position"))
             if (task_name, control) != (self.settings.task, self.settings.control_mode):
                 self.configure(task=task_name, control_mode=control)
-            watch = PolicyWatch(self.task, policy, run_id=run_id, which=which,
+            # The policy's own MDP (e.g. a run's shorter horizon); the scene shows the same
+            # model, since the settings change nothing a viewer draws.
+            task = self.task if not overrides else task_registry.load(task_name, **overrides)
+            watch = PolicyWatch(task, policy, run_id=run_id, which=which,
                                 seed=self.settings.seed if seed is None else seed)
             self._end_watch()
             self.playback = None

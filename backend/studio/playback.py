@@ -159,9 +159,9 @@ _POLICY_KINDS = {"final": "policy_final", "best": "policy_best", "latest": "poli
 
 
 def load_run_policy(store: Any, run_id: int, which: str = "final"
-                    ) -> tuple[str, str, PolicyFn]:
-    """(task name, control mode, mean-action function) of a run's stored policy: the policy
-    acts in the MDP of the run's task settings (position or velocity actuators).
+                    ) -> tuple[str, dict[str, Any], PolicyFn]:
+    """(task name, the run's task settings, mean-action function) of a run's stored policy:
+    the policy acts in the MDP of those settings (horizon, position or velocity actuators).
 
     The policy artifact goes through the same TorchScript conversion as
     `GET /api/runs/{id}/policy?format=torchscript`, and the scripted module is called on
@@ -183,7 +183,7 @@ def load_run_policy(store: Any, run_id: int, which: str = "final"
             obs = torch.as_tensor(np.asarray(observation, dtype=np.float32)[None])
             return module(obs)[0].double().numpy()
 
-    return run.task, str(run.task_overrides.get("control", "position")), policy
+    return run.task, dict(run.task_overrides), policy
 
 
 def _grid_offsets(extent_xy: float, extent_z: float, n_xy: int, n_z: int) -> np.ndarray:

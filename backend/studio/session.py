@@ -38,6 +38,7 @@ import numpy as np
 from backend.retarget import keypoints as K
 from backend.retarget.alignment import WorkspaceMapping
 from backend.retarget.calibration import HandCalibration
+from backend.retarget.control import ControlMode, make_control
 from backend.retarget.ik import LANDMARK_FRAMES, TIP_LANDMARKS
 from backend.retarget.retargeter import OnlineRetargeter, StepTimings
 from backend.sim import tasks as task_registry
@@ -129,6 +130,7 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
         if old is not None:
             old.close()
         self.control = self.retargeter.control if self.retargeter is not None else None
+        self._hold_control: ControlMode | None = None  # velocity hold without a retargeter
         self.teleop = TeleopHand(self.retargeter) if self.retargeter is not None else None
         self._teleop_dirty = False
         self._teleop_frame: np.ndarray | None = None
@@ -365,10 +367,12 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
                              "message": self.live_error})
         if self.task.velocity_kv is None:
             self.sim.apply(self.task.unscale_ctrl(self._hold_target))
-        else:  # velocity servos: no velocity, plus gravity's share (g(q)/kv) so it holds
-            model, data = self.sim.model, self.sim.data
-            dofs = model.jnt_dofadr[model.actuator_trnid[:, 0]]
-            self.sim.apply(data.qfrc_bias[dofs] / self.task.velocity_kv / self.task.act_rng)
+        else:  # velocity servos: the velocity command that steers back to the held pose
+            if self._hold_control is None:
+                self._hold_control = make_control("velocity")
+                self._hold_control.configure(self.sim)
+            self.sim.apply(self._hold_control.command(self.sim, self._hold_target,
+                                                      np.zeros_like(self._hold_target)))
         _reward, goal = self.task.reward(self.sim.model, self.sim.data)
         self.step_count += 1
         self.goal = bool(goal)

@@ -54,6 +54,10 @@ class RecordedRunCreate(BaseModel):
          "iterations": 50, "config": {"lr": 3e-4}, "tags": ["baseline"]}]})
 
     task: str = Field(..., description="relocate, door, hammer or pen (what the policy acts in)")
+    task_overrides: dict[str, Any] = Field(default_factory=dict,
+                                           description="the task settings the script trained "
+                                                       "with, e.g. {\"control\": \"velocity\"} "
+                                                       "(GET /api/settings)")
     algo: str = Field(..., description="the algorithm's label, e.g. dapg or my-sac "
                                        "(1-40 letters, digits, _ . + -)")
     name: str = Field("", max_length=200)
@@ -127,11 +131,15 @@ def create_recorded_run(body: RecordedRunCreate, store: StoreDep,
     """Creates the run (status running, backend external: no worker executes it) and returns
     its run key. Then: `POST /api/runs/{id}/record/metrics` per iteration, `PUT
     /api/runs/{id}/record/policy`, `POST /api/runs/{id}/record/end`."""
-    from backend.sim.tasks import task_names
+    from backend.sim.tasks import load, task_names
 
     if body.task not in task_names():
         raise invalid(["body", "task"], f"unknown task {body.task!r}; expected one of "
                                         f"{', '.join(task_names())}")
+    try:
+        load(body.task, **body.task_overrides)
+    except (KeyError, ValueError, TypeError) as exc:
+        raise invalid(["body", "task_overrides"], str(exc).strip('"')) from exc
     if not ALGO_LABEL.match(body.algo):
         raise invalid(["body", "algo"], f"bad algorithm label {body.algo!r}: 1-40 letters, "
                                         "digits, _ . + -")
@@ -147,7 +155,7 @@ def create_recorded_run(body: RecordedRunCreate, store: StoreDep,
                    demo_ids=list(body.demo_ids), iterations=body.iterations,
                    group_id=body.group_id or uuid.uuid4().hex[:12], name=body.name,
                    owner=getattr(request.state, "principal_name", ""), tags=list(body.tags),
-                   notes=body.notes)
+                   notes=body.notes, task_overrides=dict(body.task_overrides))
     run_id = store.runs.create_recorded(spec, client_id(run_key), body.lease_seconds)
     return RecordedRunCreated(run=public(store.runs.get(run_id)), run_key=run_key)
 
@@ -224,10 +232,11 @@ def _store_policy(store: Any, run_id: int, holder: str, which: str, data: bytes,
         policy = policy_from_dict(torch.load(io.BytesIO(data), weights_only=True))
     except Exception as exc:  # arbitrary bytes: torch.load fails in many ways (struct, EOF, ...)
         raise invalid(["body"], f"not a DexStudio policy file: {exc}") from exc
-    task = load(record.task)
+    task = load(record.task, **record.task_overrides)
     if (policy.obs_dim, policy.act_dim) != (task.obs_dim, task.act_dim):
         raise invalid(["body"], f"the policy maps {policy.obs_dim} → {policy.act_dim}; task "
-                                f"{record.task} needs {task.obs_dim} → {task.act_dim}")
+                                f"{record.task} ({task.config.control} control) needs "
+                                f"{task.obs_dim} → {task.act_dim}")
     at = max(record.iteration, 0) if iteration is None else iteration
     meta = {"iteration": at, "success_rate": success_rate, "algo": record.algo,
             "task": record.task, "obs_dim": policy.obs_dim, "act_dim": policy.act_dim}
