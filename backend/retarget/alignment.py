@@ -175,6 +175,9 @@ class BaseKinematics:
     FIT_POSITION_M = 0.01
     FIT_ROTATION_RAD = 0.3
     FIT_ITERATIONS = 4
+    #: The RetargetConfig field holding this mount's palm-pose filter (a fixed wrist mount
+    #: has its own: backend.retarget.wrist_mount).
+    pose_filter_setting = "pose_filter"
 
     def __init__(self, model: mujoco.MjModel) -> None:
         body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "forearm")
@@ -254,6 +257,11 @@ class BaseKinematics:
             if float(np.max(np.abs(delta))) < 1e-6:
                 break
         return q
+
+    def align(self, rotation: np.ndarray, centroid: np.ndarray, robot_palm: np.ndarray, *,
+              scale: float = 1.0, rms_m: float = 0.0) -> Alignment:
+        """`base_target` for this arm (the interface the fixed wrist mount shares)."""
+        return base_target(rotation, centroid, robot_palm, self, scale=scale, rms_m=rms_m)
 
     def clamp(self, q: np.ndarray) -> BasePose:
         clamped = np.minimum(np.maximum(q, self.lower), self.upper)  # np.clip, cheaper

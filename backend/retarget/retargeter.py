@@ -43,17 +43,17 @@ from backend.core.trajectory import Trajectory
 from backend.retarget import keypoints as K
 from backend.retarget.alignment import (
     AlignmentError,
-    BaseKinematics,
     WorkspaceMapping,
-    base_target,
     fit_palm,
     rotation_exp,
     rotation_log,
 )
 from backend.retarget.calibration import HandCalibration
 from backend.retarget.control import CONTROL_MODES, ControlMode, make_control
+from backend.retarget.ik import FINGER_JOINTS as IK_FINGER_JOINTS
 from backend.retarget.ik import IK_TARGETS, FingerIK, HandKinematics, IKConfig, IKError
 from backend.retarget.pso import GraspPSO, PSOConfig
+from backend.retarget.wrist_mount import hand_mount
 from backend.sim.env import Simulation
 from backend.sim.rollout import Rollout
 from backend.sim.tasks import Task
@@ -117,6 +117,11 @@ class RetargetConfig(SettingsModel):
     """Landmark smoothing."""
     pose_filter: PoseFilterConfig = Field(default_factory=PoseFilterConfig)
     """Palm pose smoothing (drives the base)."""
+    wrist_pose_filter: PoseFilterConfig = Field(default_factory=lambda: PoseFilterConfig(
+        rotation_min_cutoff_hz=2.0, rotation_beta=1.0))
+    """Palm pose smoothing of a hand on a fixed wrist mount (pen: drives the wrist, which
+    pivots at the palm, so it need not be as strong as the arm's; in-hand rotation needs
+    the wrist's motion fast: backend.retarget.wrist_mount)."""
     joint_filter: FilterConfig = Field(default_factory=lambda: FilterConfig(
         min_cutoff_hz=2.0, beta=0.5, d_cutoff_hz=5.0))
     """One-euro smoothing of the finger joint targets after IK (rad, rad/s): the IK follows
@@ -242,22 +247,22 @@ class OnlineRetargeter:
         self.control = control or make_control(self.config.control)
         self.control.configure(sim)
         self.hand = HandKinematics(task)
-        self.base = BaseKinematics(sim.model)
+        self.base = hand_mount(sim.model)  # the arm's base joints, or pen's wrist
         self.ik = FingerIK(self.hand, self.config.ik)
         self._robot_palm = self.hand.palm_points
         self._robot_palm_centroid = self._robot_palm.mean(axis=0)
         self._ik_targets = list(IK_TARGETS)
         self._palm_rows = list(K.PALM_POINTS)
         self.dt = sim.model.opt.timestep * sim.frame_skip
-        # Actuator order: the arm's base joints (relocate 6, door 4), 2 wrist, 22 fingers.
-        n_base = self.base.n_joints
-        self._base_cols = np.arange(n_base)
-        self._finger_cols = np.arange(n_base + 2, sim.model.nu)
+        # Actuator order: the arm's base joints (relocate 6, door 4), 2 wrist, 22 fingers; on
+        # a fixed wrist mount (pen) the mount's joints are the 2 wrist ones.
+        self._base_cols = np.arange(self.base.n_joints)
+        self._finger_cols = np.arange(sim.model.nu - len(IK_FINGER_JOINTS), sim.model.nu)
         self.pso: GraspPSO | None = None
         if self.config.pso_enabled:
             self.pso = GraspPSO(task, sim, self.control, self.config.pso)
         self._filter = OneEuroFilter(self.config.filter)
-        self._pose_filter = PalmPoseFilter(self.config.pose_filter)
+        self._pose_filter = PalmPoseFilter(getattr(self.config, self.base.pose_filter_setting))
         self._joint_filter = OneEuroFilter(self.config.joint_filter)
         self._clock = K.TimeChecker()
         self.reset()
@@ -312,8 +317,8 @@ class OnlineRetargeter:
         except AlignmentError as exc:
             raise K.KeypointError(f"wrist and knuckles do not define a hand pose: {exc}") from exc
         rot, centroid, pose_state = self._pose_filter.peek(fit.rotation, fit.centroid, dt)
-        alignment = base_target(rot, centroid, self._robot_palm, self.base, scale=fit.scale,
-                                rms_m=fit.rms_m)
+        alignment = self.base.align(rot, centroid, self._robot_palm, scale=fit.scale,
+                                    rms_m=fit.rms_m)
         # The finger targets are taken relative to this frame's own palm fit, not the
         # smoothed one that drives the base: a lagging palm frame would rotate every
         # finger target and the IK would bend the fingers to follow.

@@ -37,8 +37,9 @@ import mujoco
 import numpy as np
 
 from backend.retarget import keypoints as K
-from backend.retarget.alignment import BaseKinematics, WorkspaceMapping, rot_xyz
+from backend.retarget.alignment import WorkspaceMapping, rot_xyz
 from backend.retarget.ik import FINGER_JOINTS, HandKinematics
+from backend.retarget.wrist_mount import hand_mount
 from backend.sim import constants as C
 from backend.sim.tasks import Task
 
@@ -204,7 +205,7 @@ class TrackedDemonstrator:
                       for name in _BONES}
         self.hand = HandKinematics(task, bone_scale)
         self.workspace = workspace or WorkspaceMapping()
-        self.base = BaseKinematics(task.model)
+        self.base = hand_mount(task.model)  # the arm's base, or pen's wrist
         self._q_open = open_posture()
         self._squeeze_per_m = self._squeeze_directions()
 
@@ -251,7 +252,7 @@ class TrackedDemonstrator:
     def neutral_capture(self, frames: int = 30, *, seed: int = 0) -> np.ndarray:
         """A calibration capture: the open hand held still at the workspace origin, (T, 21, 3)."""
         rng = np.random.default_rng(np.random.SeedSequence([seed, 11]))
-        still = self.keypoints(np.zeros(6), self.posture(0.0))
+        still = self.keypoints(np.zeros(len(self.base.lower)), self.posture(0.0))
         noise = rng.normal(0.0, self.config.noise_mm * 1e-3, (frames, *still.shape))
         return still[None] + noise
 
