@@ -68,7 +68,7 @@ def touching(model: mujoco.MjModel, data: mujoco.MjData, obj_body: int) -> bool:
 
 
 #: The body a task's hand must touch for a PSO step to count as "under contact".
-CONTACT_BODY = {"relocate": "Object", "door": "latch"}
+CONTACT_BODY = {"relocate": "Object", "door": "latch", "pen": "Object"}
 
 
 def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_enabled):

@@ -80,7 +80,7 @@ def test_door_energy_prefers_a_grip_on_the_handle_to_an_open_hand_away(door):
 
 def test_tasks_without_a_demonstrator_are_refused_by_name():
     with pytest.raises(KeyError, match="supported: relocate, door"):
-        retarget_task("pen")
+        retarget_task("juggle")
 
 
 def test_studio_session_drives_the_door_hand_from_keypoints(store, door):

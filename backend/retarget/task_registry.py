@@ -18,8 +18,10 @@ from typing import Any
 import mujoco
 
 from backend.retarget.energies import DoorEnergy, GraspEnergy
+from backend.retarget.energy_pen import PenEnergy
 from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator
 from backend.retarget.synthetic_door import DoorDemonstrator, DoorSyntheticConfig
+from backend.retarget.synthetic_pen import PenDemonstrator, PenSyntheticConfig
 from backend.sim.tasks import Task
 
 
@@ -38,6 +40,7 @@ class RetargetTask:
 RETARGET_TASKS: dict[str, RetargetTask] = {
     "relocate": RetargetTask(GraspEnergy, SyntheticDemonstrator, SyntheticConfig),
     "door": RetargetTask(DoorEnergy, DoorDemonstrator, DoorSyntheticConfig),
+    "pen": RetargetTask(PenEnergy, PenDemonstrator, PenSyntheticConfig),
 }
 
 

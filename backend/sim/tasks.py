@@ -663,6 +663,14 @@ class Pen(Task):
         self.pen_length = float(np.linalg.norm(data.site_xpos[self.obj_top] - data.site_xpos[self.obj_bottom]))
         self.tar_length = float(np.linalg.norm(data.site_xpos[self.tar_top] - data.site_xpos[self.tar_bottom]))
 
+    @staticmethod
+    def goal_euler(quat: np.ndarray) -> np.ndarray:
+        """The (x, y) Euler angles a goal orientation `desired_orien` (w, x, y, z) was
+        sampled with (gymnasium-robotics' convention; z is 0)."""
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, np.asarray(quat, dtype=np.float64))
+        return _mat2euler_rows(mat[None])[0, :2]
+
     def _sample_layout(self, rng):
         euler = np.zeros(3)
         euler[0] = rng.uniform(low=-1, high=1)
