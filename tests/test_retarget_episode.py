@@ -26,9 +26,11 @@ from backend.sim.env import Simulation
 from backend.sim.tasks import load
 
 # Per task: episode steps, action dims, the observation field of the palm's offset to what the
-# hand grasps, and how near the hand must come (PSO only runs near it: 7.5 cm ball, 7 cm handle).
+# hand grasps, and how near the hand must come (PSO only runs near it: 7.5 cm ball, 7 cm handle;
+# pen's hand holds the pen from the start: None, its wrist must turn instead).
 EPISODES = {"relocate": (110, 30, "palm_to_object", 0.05),
-            "door": (100, 28, "palm_to_handle", 0.08)}
+            "door": (100, 28, "palm_to_handle", 0.08),
+            "pen": (60, 24, None, None)}
 
 
 @pytest.mark.parametrize("name", sorted(EPISODES))
@@ -45,12 +47,15 @@ def test_a_short_synthetic_episode_with_pso_runs_end_to_end(name):
         traj, stats = run_episode(rt, demo.episode(state, steps=steps, seed=2), state)
     finally:
         rt.close()
-    assert traj.length == steps and traj.obs_dim == 39 and traj.act_dim == act_dim
+    assert traj.length == steps and traj.obs_dim == task.obs_dim and traj.act_dim == act_dim
     assert traj.keypoints.shape == (steps, 21, 3)
     assert traj.pso_active.dtype == bool and 0 < stats.pso_steps == int(traj.pso_active.sum())
     assert np.all(np.abs(traj.actions) <= 1.0)
-    palm_to = np.linalg.norm(traj.observations[:, task.obs_fields[field]], axis=1)
-    assert palm_to.min() < near < palm_to[0]  # the hand started away and got there
+    if field is None:  # a fixed wrist mount: the tracked hand's orientation bent the wrist
+        assert np.ptp(traj.qpos[:, :2], axis=0).max() > 0.05
+    else:
+        palm_to = np.linalg.norm(traj.observations[:, task.obs_fields[field]], axis=1)
+        assert palm_to.min() < near < palm_to[0]  # the hand started away and got there
     assert stats.mean_step_ms > 0 and stats.control_hz > 0
     if name == "relocate":
         assert traj.init_state["obj_pos"].shape == (3,)
