@@ -17,6 +17,7 @@ from backend.retarget.energy_pen import PenEnergy
 from backend.retarget.ik import HandKinematics
 from backend.retarget.pen_gait import GAIT, KNOTS, goal_euler, joints_at
 from backend.retarget.pso import PSOConfig
+from backend.retarget.sources import write_jsonl
 from backend.retarget.synthetic_pen import PenDemonstrator, PenSyntheticConfig
 from backend.retarget.task_registry import make_demonstrator, retarget_task
 from backend.retarget.wrist_mount import WristMount, hand_mount
@@ -229,3 +230,16 @@ def test_demonstrate_pen_stores_a_pen_demo(tmp_path, capsys):
     traj = store.demos.load(summary["ids"][0])
     assert traj.actions.shape == (40, 24) and traj.keypoints.shape == (40, 21, 3)
     assert traj.pso_active.any()
+
+
+def test_retarget_a_pen_recording(tmp_path, capsys, pen):
+    demo = PenDemonstrator(pen, seed=4)
+    state = pen.sample_initial_state(np.random.default_rng(9))
+    path = tmp_path / "pen.jsonl"
+    write_jsonl(path, demo.episode(state, steps=30, seed=1), init_state=state)
+    db = tmp_path / "demos.sqlite"
+    assert main(["retarget", str(path), "--db", str(db), "--task", "pen", "--pso", "off"]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["steps"] == 30 and result["pso"] is False
+    traj = Store.open(db).demos.load(result["id"])
+    np.testing.assert_allclose(traj.init_state["desired_orien"], state["desired_orien"])

@@ -14,9 +14,12 @@ pen's motion, not a grip. Terms (after the particle's control step), each dimens
     orient   w_orient 1.0   −(s after − s before) per 0.01: the fingers that turn the pen
                             toward the goal this step are better (0 at the goal: holding
                             it there costs nothing, losing it does)
-    turn     w_turn 1.0     −d(o·d)/dt = −ω·(o × d) at the step's end, per 1/s: the pen
+    turn     w_turn 5.0     −d(o·d)/dt = −ω·(o × d) at the step's end, per 1/s: the pen
                             still turning toward the goal (the roll a particle starts
-                            carries on after its one simulated step)
+                            carries on after its one simulated step: weighted as five
+                            steps of it, a look-ahead the one-step swarm lacks; on 20
+                            benchmark episodes w_turn 1 / 5 / 10 / 20 gave 3 / 5 / 5 / 4
+                            successes, without PSO 1)
     hold     w_hold 1.0     the pen's distance from the goal position beyond hold_radius_m
                             (0.05 m; success needs < 0.075), per cm: it stays in the hand
     drop     w_drop 1.0     the pen below the palm's grasp site by more than
@@ -82,7 +85,7 @@ class PenEnergyConfig(SettingsModel):
     """Missing hand–pen contact."""
     orient_per: float = Field(0.01, gt=0.0, le=1.0)
     """Orientation-similarity change over one step worth one unit of energy."""
-    w_turn: float = Field(1.0, ge=0.0, le=1000.0)
+    w_turn: float = Field(5.0, ge=0.0, le=1000.0)
     """The pen turning toward the goal at the step's end (negative energy)."""
     turn_per: float = Field(1.0, gt=0.0, le=100.0)
     """Rate of orientation-similarity change (1/s) worth one unit of energy."""
@@ -194,5 +197,6 @@ class PenEnergy(HandEnergy):
         """E_task of a particle (see `components`)."""
         cfg = self.pen
         c = self.components(model, data, target_gaps, before)
-        return (cfg.w_orient * c["orient"] + cfg.w_turn * c["turn"] + cfg.w_hold * c["hold"] + cfg.w_drop * c["drop"]
+        return (cfg.w_orient * c["orient"] + cfg.w_turn * c["turn"] + cfg.w_hold * c["hold"]
+                + cfg.w_drop * c["drop"]
                 + cfg.w_slip * c["slip"] + cfg.w_contact * c["contact"])
