@@ -14,11 +14,11 @@ Rates are control steps per second including the simulation step: `hz_no_pso` ov
 step of the no-PSO runs, `hz_pso` over the PSO runs' steps where PSO was active and the hand
 touched the object. `uplift` = successes_pso / successes_no_pso (null when no-PSO had none).
 
-    python benchmarks/retarget.py [--task relocate|door] [--episodes 50] [--noise-mm 6]
+    python benchmarks/retarget.py [--task relocate|door|pen] [--episodes 50] [--noise-mm 6]
                                   [--seed 0] [--demonstrators 10]
 
 The task's synthetic demonstrator and PSO energy come from backend.retarget.task_registry;
-"touched the object" is the ball for relocate, the latch and handle for door.
+"touched the object" is the ball for relocate, the latch and handle for door, the pen for pen.
 
 Last line JSON: {"task", "hz_no_pso", "hz_pso", "episodes", "successes_no_pso",
 "successes_pso", "uplift", "successes_velocity", ...}.

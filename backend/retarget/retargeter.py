@@ -10,7 +10,8 @@ Per frame (`OnlineRetargeter.step`, thesis 2.3 / DESIGN "Demonstration acquisiti
 4. size the hand to the robot's (`HandCalibration`) and map it to the table (`WorkspaceMapping`);
 5. base: Umeyama fit of the wrist + knuckle pattern, one-euro filtered as a pose (its
    orientation more strongly: the base pivots half a metre behind the palm) → six base
-   joint targets, clamped to the base ranges;
+   joint targets, clamped to the base ranges (pen's fixed wrist mount: → the two wrist
+   joint targets, backend.retarget.wrist_mount);
 6. fingers: mink IK of the 16 finger targets in the frame of this frame's own palm fit,
    warm-started; the DIP joints are kept inside the band the Adroit coupling tendons allow,
    and the joint targets are one-euro smoothed;

@@ -214,7 +214,8 @@ class TrackedDemonstrator:
         raise NotImplementedError
 
     def intent(self, plan: Any, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """(base joints (6,) placing the hand, finger joints (22,)) meant at time t."""
+        """(base joints (6,) placing the hand — on pen's fixed mount the wrist joints (2,) —,
+        finger joints (22,)) meant at time t."""
         raise NotImplementedError
 
     # ------------------------------------------------------------------ the hand

@@ -4,7 +4,8 @@ A task's retargeting facts live here in one place, not as `if task == …` chain
 energy and proximity rule (backend.retarget.energies), its synthetic demonstrator and that
 demonstrator's settings class (backend.retarget.synthetic, backend.retarget.synthetic_door).
 The hand's embodiment needs no entry: the base alignment reads the arm's joints from the
-model (relocate six, door four; backend.retarget.alignment).
+model (relocate six, door four; backend.retarget.alignment), or finds none and drives the
+wrist of a fixed mount instead (pen; backend.retarget.wrist_mount).
 
 Must not import torch, FastAPI or the store.
 """
