@@ -23,6 +23,13 @@ Three steps, each a small function or class:
    ARRx, ARRy) keeps the six-vector with the missing joints fixed at 0; its pose is then
    fitted by least squares (`BaseKinematics.inverse` with an anchor), the palm's position
    before its orientation: the hand must get to the handle, its attitude may differ.
+   An arm that cannot turn the forearm about every axis (hammer: its shoulder only pitches
+   and yaws, ARRx and ARRy) cannot orient the hand with the base alone, so its wrist joins
+   that fit (`WristKinematics`, WRJ1 and WRJ0; `BaseKinematics.fit`): the base puts the palm
+   where the hand is, the wrist turns it as the hand is turned — a hammer's swing is mostly
+   the wrist (the released DAPG hammer policy strikes with ARRy at its −0.3 limit and WRJ0
+   at −0.3…−0.45). Arms that can turn the forearm every way keep the wrist straight (a hand
+   tracker sees no forearm, so wrist flexion and base rotation cannot be told apart).
 
 Must not import torch, FastAPI or the store.
 """
@@ -158,6 +165,44 @@ class BasePose:
     q: np.ndarray  # (6,) ARTx, ARTy, ARTz (m), ARRx, ARRy, ARRz (rad), clamped
     clamped: bool
     unclamped: np.ndarray  # (6,) what the alignment asked for
+    wrist: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    """(2,) WRJ1, WRJ0 (rad): 0 unless the wrist joins the fit (see `WristKinematics`)."""
+
+
+WRIST_JOINTS = ("WRJ1", "WRJ0")
+
+
+class WristKinematics:
+    """The wrist's two hinges as rotations about fixed lines of the base-zero frame.
+
+    With the base at zero and the wrist straight (the frame the hand's landmarks are given
+    in), WRJ1 turns about the line (c1, a1) and WRJ0, which the palm carries, about (c0, a0);
+    a point p of the palm goes to R1 (R0 (p − c0) + c0 − c1) + c1 (a product of
+    exponentials: the distal joint first). Lines and ranges are read from the model.
+    """
+
+    def __init__(self, model: mujoco.MjModel, base_joints: np.ndarray) -> None:
+        ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n) for n in WRIST_JOINTS]
+        if min(ids) < 0:
+            raise ValueError(f"model has no wrist joints {WRIST_JOINTS}")
+        data = mujoco.MjData(model)
+        data.qpos[:] = model.qpos0
+        data.qpos[base_joints] = 0.0
+        data.qpos[model.jnt_qposadr[ids]] = 0.0
+        mujoco.mj_kinematics(model, data)
+        self.centres = data.xanchor[ids].copy()  # (2, 3): WRJ1, WRJ0
+        self.axes = data.xaxis[ids].copy()
+        self.lower = model.jnt_range[ids, 0].copy()
+        self.upper = model.jnt_range[ids, 1].copy()
+
+    def transform(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Wrist angles (2,) → (R (3, 3), t (3,)): palm points p (base zero, wrist straight)
+        go to R p + t."""
+        r1 = rotation_exp(self.axes[0] * float(w[0]))
+        r0 = rotation_exp(self.axes[1] * float(w[1]))
+        c1, c0 = self.centres
+        rot = r1 @ r0
+        return rot, r1 @ (c0 - r0 @ c0 - c1) + c1
 
 
 class BaseKinematics:
@@ -203,6 +248,11 @@ class BaseKinematics:
         self.lower[self.present] = model.jnt_range[found, 0]
         self.upper[self.present] = model.jnt_range[found, 1]
         self.complete = bool(self.present.all())
+        # A forearm that cannot turn about every axis leaves the hand's orientation to the
+        # wrist (see the module docstring); the others keep it straight.
+        self.wrist: WristKinematics | None = None
+        if not self.present[3:].all():
+            self.wrist = WristKinematics(model, self.qpos_index)
 
     @property
     def n_joints(self) -> int:
@@ -259,8 +309,87 @@ class BaseKinematics:
         clamped = np.minimum(np.maximum(q, self.lower), self.upper)  # np.clip, cheaper
         return BasePose(q=clamped, clamped=bool(np.any(clamped != q)), unclamped=q.copy())
 
-    def transform_points(self, q: np.ndarray, ref_points: np.ndarray) -> np.ndarray:
-        """Points given in world at base zero (N, 3) → where they are with base joints q."""
+    def fit(self, rot: np.ndarray, pos: np.ndarray, anchor: np.ndarray,
+            start: BasePose | None = None) -> BasePose:
+        """Forearm world pose (as if the wrist were straight) → base and wrist joints, for an
+        arm whose wrist joins the fit (`self.wrist`): its base joints and WRJ1, WRJ0 fitted
+        together so that `anchor` (world, base zero) lands where the pose puts it and the
+        palm's orientation is as near as that allows (`FIT_*` weights). Projected onto the
+        joint ranges at every step: where the shoulder stops, the wrist does the rest.
+        `start` (the previous frame's result) warm-starts it: one or two steps then do."""
+        wrist = self.wrist
+        if wrist is None:
+            raise ValueError("this arm's wrist stays straight: use inverse() and clamp()")
+        if start is not None:
+            q, w = start.q.copy(), start.wrist.copy()
+        else:  # from the closed form's values of the joints it has (as `inverse` starts)
+            q = np.concatenate([self.R0.T @ (pos - self.p0), euler_xyz(self.R0.T @ rot)])
+            q = np.where(self.present, q, 0.0)
+            w = np.zeros(2)
+        local = self.R0.T @ (np.asarray(anchor) - self.p0)
+        target_point = pos + rot @ local
+        target_rot = rot @ self.R0.T  # palm-pattern orientation wanted (base zero → world)
+        cols = np.flatnonzero(self.present)
+        n = len(cols)
+        lower = np.concatenate([self.lower[cols], wrist.lower])
+        upper = np.concatenate([self.upper[cols], wrist.upper])
+
+        # Gauss-Newton with the geometric Jacobian (every joint here is a hinge or a slide
+        # of known axis): one residual per iteration, not one per joint as by differences.
+        x = np.concatenate([q[cols], w])
+        asked = x.copy()
+        eye = np.eye(3)
+        for _ in range(self.FIT_ITERATIONS):
+            q[cols], w = x[:n], x[n:]
+            r1 = rotation_exp(wrist.axes[0] * float(w[0]))
+            r0 = rotation_exp(wrist.axes[1] * float(w[1]))
+            c1, c0 = wrist.centres
+            w_rot = r1 @ r0
+            a, b = float(q[3]), float(q[4])
+            rx = rot_xyz(np.array([a, 0.0, 0.0]))
+            rxy = rx @ rot_xyz(np.array([0.0, b, 0.0]))
+            r_pattern = self.R0 @ rxy @ rot_xyz(np.array([0.0, 0.0, float(q[5])])) @ self.R0.T
+            p = self.p0 + self.R0 @ q[:3]
+            point = r_pattern @ (w_rot @ anchor + r1 @ (c0 - r0 @ c0 - c1) + c1 - self.p0) + p
+            error = np.concatenate([(point - target_point) / self.FIT_POSITION_M,
+                                    rotation_log(target_rot.T @ r_pattern @ w_rot)
+                                    / self.FIT_ROTATION_RAD])
+            # (axis, point on it) of each joint in the world, None for the slides' point.
+            lines = [(self.R0 @ eye[k], None) for k in range(3)]
+            lines += [(self.R0 @ eye[0], p), (self.R0 @ rx @ eye[1], p),
+                      (self.R0 @ rxy @ eye[2], p)]
+            lines = [lines[c] for c in cols]
+            lines.append((r_pattern @ wrist.axes[0], r_pattern @ (c1 - self.p0) + p))
+            lines.append((r_pattern @ r1 @ wrist.axes[1],
+                          r_pattern @ (r1 @ (c0 - c1) + c1 - self.p0) + p))
+            jac = np.zeros((6, n + 2))
+            for k, (axis, through) in enumerate(lines):
+                if through is None:
+                    jac[:3, k] = axis / self.FIT_POSITION_M
+                else:
+                    jac[:3, k] = _cross(axis, point - through) / self.FIT_POSITION_M
+                    jac[3:, k] = target_rot.T @ axis / self.FIT_ROTATION_RAD
+            asked = x + np.linalg.lstsq(jac, -error, rcond=None)[0]
+            previous, x = x, np.minimum(np.maximum(asked, lower), upper)
+            if float(np.max(np.abs(x - previous))) < 1e-6:
+                break
+        q[cols] = x[:n]
+        unclamped = q.copy()
+        unclamped[cols] = asked[:n]
+        return BasePose(q=q, clamped=bool(np.any(x != asked)), unclamped=unclamped,
+                        wrist=x[n:].copy())
+
+    def transform_points(self, q: np.ndarray, ref_points: np.ndarray,
+                         wrist: np.ndarray | None = None) -> np.ndarray:
+        """Points given in world at base zero (N, 3) → where they are with base joints q
+        (and, for an arm whose wrist joins the fit, the palm's points turned by the wrist
+        angles `wrist` (2,) first)."""
+        if wrist is not None and np.any(wrist):
+            if self.wrist is None:
+                raise ValueError("this arm's wrist stays straight; got wrist angles "
+                                 f"{np.asarray(wrist).tolist()}")
+            w_rot, w_trans = self.wrist.transform(wrist)
+            ref_points = ref_points @ w_rot.T + w_trans
         rot, pos = self.forward(q)
         local = (ref_points - self.p0) @ self.R0  # into the forearm frame at zero
         return local @ rot.T + pos
@@ -305,15 +434,19 @@ def fit_palm(human_palm: np.ndarray, robot_palm: np.ndarray) -> PalmFit:
 
 
 def base_target(rotation: np.ndarray, centroid: np.ndarray, robot_palm: np.ndarray,
-                base: BaseKinematics, *, scale: float = 1.0, rms_m: float = 0.0) -> Alignment:
+                base: BaseKinematics, *, scale: float = 1.0, rms_m: float = 0.0,
+                start: BasePose | None = None) -> Alignment:
     """The base joints that put the robot's palm pattern (base-zero, (N, 3)) at `centroid`
-    with `rotation`, clamped to the base ranges."""
+    with `rotation`, clamped to the base ranges (and the wrist's, where it joins the fit;
+    `start`, the previous frame's pose, warm-starts that fit)."""
     anchor = robot_palm.mean(axis=0)
     trans = centroid - rotation @ anchor
-    q = base.inverse(rotation @ base.R0, rotation @ base.p0 + trans,
-                     anchor=None if base.complete else anchor)
-    return Alignment(base=base.clamp(q), rotation=rotation, translation=trans, scale=scale,
-                     rms_m=rms_m)
+    rot, pos = rotation @ base.R0, rotation @ base.p0 + trans
+    if base.wrist is not None:
+        pose = base.fit(rot, pos, anchor, start)
+    else:
+        pose = base.clamp(base.inverse(rot, pos, anchor=None if base.complete else anchor))
+    return Alignment(base=pose, rotation=rotation, translation=trans, scale=scale, rms_m=rms_m)
 
 
 def align_base(human_palm: np.ndarray, robot_palm: np.ndarray, base: BaseKinematics
@@ -322,6 +455,12 @@ def align_base(human_palm: np.ndarray, robot_palm: np.ndarray, base: BaseKinemat
     fit = fit_palm(human_palm, robot_palm)
     return base_target(fit.rotation, fit.centroid, robot_palm, base, scale=fit.scale,
                        rms_m=fit.rms_m)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b of 3-vectors (np.cross's overhead is most of its cost at this size)."""
+    (ax, ay, az), (bx, by, bz) = a.tolist(), b.tolist()
+    return np.array([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
 
 
 def rotation_log(rot: np.ndarray) -> np.ndarray:

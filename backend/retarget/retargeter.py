@@ -249,9 +249,12 @@ class OnlineRetargeter:
         self._ik_targets = list(IK_TARGETS)
         self._palm_rows = list(K.PALM_POINTS)
         self.dt = sim.model.opt.timestep * sim.frame_skip
-        # Actuator order: the arm's base joints (relocate 6, door 4), 2 wrist, 22 fingers.
+        # Actuator order: the arm's base joints (relocate 6, door 4, hammer 2), 2 wrist,
+        # 22 fingers.
         n_base = self.base.n_joints
         self._base_cols = np.arange(n_base)
+        # Held straight (0) unless the arm's wrist joins the base fit (hammer).
+        self._wrist_cols = np.arange(n_base, n_base + 2)
         self._finger_cols = np.arange(n_base + 2, sim.model.nu)
         self.pso: GraspPSO | None = None
         if self.config.pso_enabled:
@@ -312,8 +315,10 @@ class OnlineRetargeter:
         except AlignmentError as exc:
             raise K.KeypointError(f"wrist and knuckles do not define a hand pose: {exc}") from exc
         rot, centroid, pose_state = self._pose_filter.peek(fit.rotation, fit.centroid, dt)
+        previous = self.last_alignment
         alignment = base_target(rot, centroid, self._robot_palm, self.base, scale=fit.scale,
-                                rms_m=fit.rms_m)
+                                rms_m=fit.rms_m,
+                                start=None if previous is None else previous.base)
         # The finger targets are taken relative to this frame's own palm fit, not the
         # smoothed one that drives the base: a lagging palm frame would rotate every
         # finger target and the IK would bend the fingers to follow.
@@ -356,6 +361,7 @@ class OnlineRetargeter:
             timings.ik_ms = (time.perf_counter() - t_align) * 1e3
             q_target = np.zeros(self.sim.model.nu)
             q_target[self._base_cols] = self.base.actuated(alignment.base.q)
+            q_target[self._wrist_cols] = alignment.base.wrist
             q_target[self._finger_cols] = q_fingers
             if first:
                 qd_target = np.zeros_like(q_target)
