@@ -1,68 +1,18 @@
-"""Task energies of the PSO grasp refinement: E_task per task, and when PSO is active.
-
-`GraspPSO` (backend.retarget.pso) simulates each particle one control step from the session's
-state and asks the task's energy object how good the result is (`task_energy`, lower is
-better) and whether PSO should run at all (`active`: the task's proximity rule). Which class
-serves which task is `backend.retarget.task_registry`'s business; every energy here has the
-same interface:
-
-    energy.palm_site, energy.anchor(data)           the palm and what it grasps (point, world)
-    energy.active(data) -> bool                     the proximity rule
-    energy.finger_gaps(data, anchor) -> (5,)        finger–surface gaps, metres
-    energy.snapshot(model, data) -> tuple           what a particle's result is compared with
-    energy.task_energy(model, data, gaps, before)   E_task of one simulated particle
-
-**relocate** (`GraspEnergy`, weights in `PSOConfig`): close a firm grasp on the ball that
-moves with the palm — finger gaps, contacts, grip force, slip; active while ‖palm − ball‖ <
-`PSOConfig.activation_distance` (0.075 m, the thesis's rule).
-
-**door** (`DoorEnergy`, weights in `DoorEnergyConfig`): grip the lever handle, turn the latch,
-pull the door open. Terms (after the particle's control step), each dimensionless:
-
-    gap       w_gap 1.0       per finger, the gap between its nearest segment and the
-                              handle bar's surface (a capsule: distance to its axis segment
-                              minus its radius), plus pressing deeper than squeeze_depth_m,
-                              per cm, weighted mean (thumb double, little finger half)
-    contact   w_contact 1.0   −(0.4 thumb + 0.15 per finger + 0.1 palm touching the latch
-                              and handle) / 1.1
-    force     w_force 1.0     shortfall of the hand–handle normal force from grip_force_n
-                              (8 N), as a fraction of it
-    progress  w_progress 1.0  −(latch turned + door opened over the step) per 0.01 rad:
-                              the grip that passes the demonstrated turn and pull on to the
-                              door is better than one the handle slides out of
-    slip      w_slip 0.1      the handle's velocity relative to the palm per 10 cm/s (×
-                              readiness) plus the handle receding from the palm per 5 mm
-    reach     w_reach 1.0     1 − readiness: a hand not yet at the handle holds nothing (the
-                              same for every particle of a step, as the swarm moves the
-                              fingers only: it ranks states, not particles)
-
-    E_task = readiness · (w_gap·gap + w_contact·contact + w_force·force)
-             + w_progress·progress + w_slip·slip + w_reach·reach
-
-readiness fades the grasp terms in from 0 at palm–bar distance grasp_ramp_m[0] (0.06 m) to
-1 at grasp_ramp_m[1] (0.03 m from the bar's axis, about where a demonstrator's palm sits on
-the handle: 2.7 cm in the DAPG human door demos), so the fingers do not close on a handle the
-palm has not reached. Proximity rule: PSO runs while the palm (grasp site) is within
-activation_distance (0.07 m) of the handle bar's axis segment — nearer a lever than any
-point of it.
+"""What every task energy of the PSO grasp refinement measures on the hand (the shared base
+of backend.retarget.energies): the finger points and their gaps, the hand's geoms by finger,
+the contacts and normal force between the hand and the task's object, readiness, and the
+distance to a capsule handle (door's lever bar, hammer's handle).
 
 Must not import torch, FastAPI or the store.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
-
 import mujoco
 import numpy as np
 
 from backend.sim import constants as C
 from backend.sim.tasks import Task
-
-if TYPE_CHECKING:  # PSOConfig lives with the swarm, which imports this module
-    from backend.retarget.pso import PSOConfig
 
 
 class HandEnergy:
@@ -129,6 +79,13 @@ class HandEnergy:
         points = np.concatenate([data.xpos[self._point_bodies], data.site_xpos[self._point_sites]])
         return points[self._point_order]
 
+    def capsule_gaps(self, data: mujoco.MjData, capsule: CapsuleHandle) -> np.ndarray:
+        """(5,) signed gap between each finger's nearest segment and a capsule's surface, m
+        (negative: the finger would press into it)."""
+        distance = capsule.axis_distance(data, self.finger_points(data))
+        nearest = np.minimum.reduceat(distance, self._finger_starts)
+        return nearest - (capsule.radius + self._FINGER_RADIUS)
+
     def gap_error(self, gaps: np.ndarray, squeeze_depth_m: float) -> float:
         """The gap term: weighted mean of the gaps and of pressing deeper than the squeeze
         depth, per cm (each finger's error capped at 5 cm)."""
@@ -167,222 +124,23 @@ class HandEnergy:
         return min(max((start - distance) / max(start - full, 1e-6), 0.0), 1.0)
 
 
-class GraspEnergy(HandEnergy):
-    """relocate's E_task (see `components`); ids cached per model."""
+class CapsuleHandle:
+    """A capsule geom the hand grips (door's lever bar, hammer's handle): distances from its
+    axis segment, which moves with its body."""
 
-    def __init__(self, task: Task, model: mujoco.MjModel, config: PSOConfig) -> None:
-        self.config = config
-        self.obj_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "Object")
-        if self.obj_body < 0:
-            raise ValueError(f"task {task.name!r} has no 'Object' body for the grasp energy")
-        super().__init__(task, model, [self.obj_body])
-        obj_geoms = np.flatnonzero(self.is_object)
-        self.radius = float(model.geom_size[obj_geoms[0], 0]) if len(obj_geoms) else 0.035
+    def __init__(self, model: mujoco.MjModel, geom: int) -> None:
+        if model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_CAPSULE:
+            raise ValueError(f"geom {geom} ({mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, geom)!r}) "
+                             "is not a capsule")
+        self.geom = geom
+        self.radius = float(model.geom_size[geom, 0])
+        self.half_length = float(model.geom_size[geom, 1])
 
-    # ------------------------------------------------------------------ pieces
-    def anchor(self, data: mujoco.MjData) -> np.ndarray:
-        """The ball's centre (what the fingers close around), world (a view)."""
-        return data.xpos[self.obj_body]
-
-    def active(self, data: mujoco.MjData) -> bool:
-        """The thesis's rule: PSO while ‖palm − ball‖ < activation_distance."""
-        palm = data.site_xpos[self.palm_site]
-        return bool(np.linalg.norm(palm - data.xpos[self.obj_body])
-                    < self.config.activation_distance)
-
-    def finger_gaps(self, data: mujoco.MjData, obj: np.ndarray) -> np.ndarray:
-        """(5,) signed gap between each finger's nearest segment and the object surface, m
-        (negative: the finger is inside the object, i.e. it would press on it)."""
-        delta = self.finger_points(data) - obj
-        distance = np.sqrt(np.einsum("ij,ij->i", delta, delta))
-        nearest = np.minimum.reduceat(distance, self._finger_starts)
-        return nearest - (self.radius + self._FINGER_RADIUS)
-
-    def relative_velocity(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
-        """Linear velocity of the object relative to the palm's grasp site, world frame (3,)."""
-        # Local buffers: the particle threads share this object (a shared scratch array was
-        # a data race that made PSO results differ between runs with the same seed).
-        obj, palm = np.empty(6), np.empty(6)
-        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_BODY, self.obj_body, obj, 0)
-        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, self.palm_site, palm, 0)
-        return obj[3:] - palm[3:]
-
-    def snapshot(self, model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, ...]:
-        """What `components` compares against: (object, palm, relative velocity) now."""
-        return (data.xpos[self.obj_body].copy(), data.site_xpos[self.palm_site].copy(),
-                self.relative_velocity(model, data))
-
-    def components(self, model: mujoco.MjModel, data: mujoco.MjData,
-                   target_gaps: np.ndarray, before: tuple[np.ndarray, ...]) -> dict[str, float]:
-        """The E_task terms of a particle.
-
-        `target_gaps` (5,) are `finger_gaps` of the particle's joint *targets* (forward
-        kinematics: where the fingers are sent; one control step of simulation moves a finger
-        only a fraction of the way, so the targets are what tells a grasp from an open hand);
-        `data` is the simulation one control step after applying the particle; `before` is
-        `snapshot` of the state it started from.
-
-        gap: per finger, the target's gap to the object surface plus any pressing deeper
-        than `squeeze_depth_m`, per cm, weighted mean (thumb double, little finger half);
-        contact: −(0.4 thumb + 0.15 per finger + 0.1 palm touching) / 1.1 after the step;
-        force: shortfall of the hand–object normal force from `grip_force_n`, as a fraction
-        of it (a firm grip is enough; squeezing harder only risks pushing the ball out);
-        slip: the object's velocity relative to the palm after the step once the hand is at
-        it (× readiness: a held ball moves with the palm; fingers pushing it along the palm
-        show here), plus the change of that velocity over the step (a squeeze accelerating
-        it out of the hand, a knock before the grasp), both per 10 cm/s, plus its receding
-        from the palm, per 5 mm;
-        readiness: 0 beyond `grasp_ramp_m[0]` … 1 within `grasp_ramp_m[1]` (about where a
-        held ball sits): the grasp terms (gap, contact, force) only count as the palm
-        arrives, so the swarm does not close the fingers on a ball the hand has not reached
-        yet (that pushes it away).
-        """
-        cfg = self.config
-        obj = data.xpos[self.obj_body]
-        palm = data.site_xpos[self.palm_site]
-        gap = self.gap_error(target_gaps, cfg.squeeze_depth_m)
-        touched, force = self.touches(model, data)
-        obj0, palm0, relative0 = before
-        # math on 3-vectors: numpy's per-call overhead is most of the cost of this function.
-        distance = math.dist(palm.tolist(), obj.tolist())
-        recede = max(0.0, distance - math.dist(palm0.tolist(), obj0.tolist()))
-        readiness = self.readiness(distance, cfg.grasp_ramp_m)
-        relative = self.relative_velocity(model, data).tolist()
-        slip = (cfg.slip_speed_weight * readiness * math.hypot(*relative)
-                + math.dist(relative, relative0.tolist())) / 0.1
-        return {"gap": gap, "contact": self.contact_score(touched),
-                "force": max(0.0, cfg.grip_force_n - force) / cfg.grip_force_n,
-                "slip": slip + recede / 0.005, "readiness": readiness}
-
-    def task_energy(self, model: mujoco.MjModel, data: mujoco.MjData,
-                    target_gaps: np.ndarray, before: tuple[np.ndarray, ...]) -> float:
-        """E_task of a particle (see `components`)."""
-        cfg = self.config
-        c = self.components(model, data, target_gaps, before)
-        grasp = cfg.w_gap * c["gap"] + cfg.w_contact * c["contact"] + cfg.w_force * c["force"]
-        return c["readiness"] * grasp + cfg.w_slip * c["slip"]
-
-
-@dataclass(frozen=True)
-class DoorEnergyConfig:
-    """door's E_task weights and proximity rule (see the module docstring)."""
-
-    activation_distance: float = 0.07
-    """PSO runs while the palm is within this of the handle bar's axis, metres."""
-    grasp_ramp_m: tuple[float, float] = (0.06, 0.03)
-    """Palm–handle distances over which the grasp terms fade in, metres."""
-    w_gap: float = 1.0
-    """Finger–handle gap term."""
-    w_contact: float = 1.0
-    """Missing-contact term."""
-    w_force: float = 1.0
-    """Grip-force term."""
-    w_progress: float = 1.0
-    """Latch turned and door opened over the step (negative energy)."""
-    w_slip: float = 0.1
-    """Handle motion relative to the palm (low: while the latch turns, palm and handle
-    rotate about different axes and move apart a little even in a firm grip)."""
-    w_reach: float = 1.0
-    """Palm not yet at the handle (1 − readiness)."""
-    squeeze_depth_m: float = 0.01
-    """How far inside the handle's surface a finger target may lie before it counts as
-    over-squeezing."""
-    grip_force_n: float = 8.0
-    """Hand–handle normal force that counts as a firm grip, newtons (the latch's friction
-    loss is 5 N·m about an axis a few cm from the palm)."""
-    progress_rad: float = 0.01
-    """Latch/hinge rotation over one step that is worth one unit of energy, radians."""
-
-
-class DoorEnergy(HandEnergy):
-    """door's E_task: grip the lever handle, turn the latch, pull the door open."""
-
-    def __init__(self, task: Task, model: mujoco.MjModel, config: PSOConfig,
-                 door: DoorEnergyConfig | None = None) -> None:
-        self.config = config
-        self.door = door or DoorEnergyConfig()
-        latch = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "latch")
-        handle_site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "S_handle")
-        if latch < 0 or handle_site < 0:
-            raise ValueError(f"task {task.name!r} has no latch/S_handle for the door energy")
-        super().__init__(task, model, [latch])
-        self.handle_site = handle_site
-        data = mujoco.MjData(model)
-        mujoco.mj_kinematics(model, data)
-        # The bar the hand grips: the latch's capsule nearest the handle site.
-        capsules = [g for g in np.flatnonzero(self.is_object)
-                    if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE]
-        self.bar = min(capsules, key=lambda g: float(np.linalg.norm(
-            data.geom_xpos[g] - data.site_xpos[handle_site])))
-        self.bar_radius = float(model.geom_size[self.bar, 0])
-        self.bar_half = float(model.geom_size[self.bar, 1])
-        joint = lambda n: model.jnt_qposadr[  # noqa: E731
-            mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)]
-        self.latch_qpos, self.hinge_qpos = int(joint("latch")), int(joint("door_hinge"))
-
-    def anchor(self, data: mujoco.MjData) -> np.ndarray:
-        """The handle site (on the bar the fingers wrap), world (a view)."""
-        return data.site_xpos[self.handle_site]
-
-    def _axis_distance(self, data: mujoco.MjData, points: np.ndarray) -> np.ndarray:
-        """Distance of points (N, 3) from the bar's axis segment, metres."""
-        centre = data.geom_xpos[self.bar]
-        axis = data.geom_xmat[self.bar].reshape(3, 3)[:, 2]
+    def axis_distance(self, data: mujoco.MjData, points: np.ndarray) -> np.ndarray:
+        """Distance of points (N, 3) from the capsule's axis segment, metres."""
+        centre = data.geom_xpos[self.geom]
+        axis = data.geom_xmat[self.geom].reshape(3, 3)[:, 2]
         rel = points - centre
-        along = np.clip(rel @ axis, -self.bar_half, self.bar_half)
+        along = np.clip(rel @ axis, -self.half_length, self.half_length)
         off = rel - along[:, None] * axis
         return np.sqrt(np.einsum("ij,ij->i", off, off))
-
-    def palm_distance(self, data: mujoco.MjData) -> float:
-        """Palm (grasp site) to the bar's axis, metres."""
-        return float(self._axis_distance(data, data.site_xpos[self.palm_site][None])[0])
-
-    def active(self, data: mujoco.MjData) -> bool:
-        """door's rule: PSO while the palm is within activation_distance of the bar."""
-        return self.palm_distance(data) < self.door.activation_distance
-
-    def finger_gaps(self, data: mujoco.MjData, anchor: np.ndarray) -> np.ndarray:
-        """(5,) signed gap between each finger's nearest segment and the bar's surface, m.
-        (`anchor` is unused: the bar's pose in `data` is what counts.)"""
-        distance = self._axis_distance(data, self.finger_points(data))
-        nearest = np.minimum.reduceat(distance, self._finger_starts)
-        return nearest - (self.bar_radius + self._FINGER_RADIUS)
-
-    def _relative_velocity(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
-        handle, palm = np.empty(6), np.empty(6)
-        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, self.handle_site,
-                                 handle, 0)
-        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, self.palm_site, palm, 0)
-        return handle[3:] - palm[3:]
-
-    def snapshot(self, model: mujoco.MjModel, data: mujoco.MjData) -> tuple[float, ...]:
-        """(palm–bar distance, latch angle, hinge angle) now."""
-        return (self.palm_distance(data), float(data.qpos[self.latch_qpos]),
-                float(data.qpos[self.hinge_qpos]))
-
-    def components(self, model: mujoco.MjModel, data: mujoco.MjData,
-                   target_gaps: np.ndarray, before: tuple[float, ...]) -> dict[str, float]:
-        """The E_task terms of a particle (see the module docstring)."""
-        cfg = self.door
-        distance0, latch0, hinge0 = before
-        distance = self.palm_distance(data)
-        touched, force = self.touches(model, data)
-        readiness = self.readiness(distance, cfg.grasp_ramp_m)
-        turned = (float(data.qpos[self.latch_qpos]) - latch0
-                  + float(data.qpos[self.hinge_qpos]) - hinge0)
-        relative = self._relative_velocity(model, data).tolist()
-        slip = readiness * math.hypot(*relative) / 0.1 + max(0.0, distance - distance0) / 0.005
-        return {"gap": self.gap_error(target_gaps, cfg.squeeze_depth_m),
-                "contact": self.contact_score(touched),
-                "force": max(0.0, cfg.grip_force_n - force) / cfg.grip_force_n,
-                "progress": -turned / cfg.progress_rad, "slip": slip,
-                "reach": 1.0 - readiness, "readiness": readiness}
-
-    def task_energy(self, model: mujoco.MjModel, data: mujoco.MjData,
-                    target_gaps: np.ndarray, before: tuple[float, ...]) -> float:
-        """E_task of a particle (see `components`)."""
-        cfg = self.door
-        c = self.components(model, data, target_gaps, before)
-        grasp = cfg.w_gap * c["gap"] + cfg.w_contact * c["contact"] + cfg.w_force * c["force"]
-        return (c["readiness"] * grasp + cfg.w_progress * c["progress"]
-                + cfg.w_slip * c["slip"] + cfg.w_reach * c["reach"])
