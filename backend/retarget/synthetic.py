@@ -162,6 +162,15 @@ def _min_jerk(s: np.ndarray | float) -> np.ndarray | float:
     return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
 
 
+def waypoint_pose(waypoints: tuple[tuple[float, np.ndarray], ...], t: float) -> np.ndarray:
+    """The pose at time t on a path of (time, pose) waypoints, minimum-jerk between them."""
+    for (t0, p0), (t1, p1) in itertools.pairwise(waypoints):
+        if t < t1:
+            s = 0.0 if t1 <= t0 else (t - t0) / (t1 - t0)
+            return p0 + _min_jerk(s) * (p1 - p0)
+    return waypoints[-1][1]
+
+
 @dataclass(frozen=True)
 class EpisodePlan:
     """What the demonstrator means to do in one episode (world frame, seconds)."""
@@ -213,7 +222,8 @@ class TrackedDemonstrator:
         raise NotImplementedError
 
     def intent(self, plan: Any, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """(base joints (6,) placing the hand, finger joints (22,)) meant at time t."""
+        """(base joints (6,) placing the hand — or (8,) with the wrist, see `keypoints` —,
+        finger joints (22,)) meant at time t."""
         raise NotImplementedError
 
     # ------------------------------------------------------------------ the hand
@@ -240,12 +250,25 @@ class TrackedDemonstrator:
         q = self._q_open + closure * (grasp - self._q_open)
         return np.clip(q, self.hand.lower, self.hand.upper)
 
+    def fingers_at(self, closure_times: tuple[float, float, float], preshape: np.ndarray,
+                   grasp: np.ndarray, t: float) -> np.ndarray:
+        """Finger joints at time t: from open to `preshape` by closure_times[0] (while
+        reaching), then closing from it to `grasp` between closure_times[1] and [2]."""
+        t_pre, c_start, c_end = closure_times
+        if t < c_start:
+            return self._q_open + _min_jerk(t / max(t_pre, 1e-6)) * (preshape - self._q_open)
+        s = _min_jerk((t - c_start) / max(c_end - c_start, 1e-6))
+        return preshape + s * (grasp - preshape)
+
     def keypoints(self, base_q: np.ndarray, fingers: np.ndarray) -> np.ndarray:
-        """Tracker-frame keypoints (21, 3) of this demonstrator's hand in a pose."""
+        """Tracker-frame keypoints (21, 3) of this demonstrator's hand in a pose: `base_q`
+        the six base joints, or eight with WRJ1, WRJ0 after them for an arm whose wrist
+        joins the base fit (hammer; backend.retarget.alignment)."""
         lm = self.hand.landmarks(fingers)
         wrist = lm[K.WRIST]
         lm = wrist + self.hand_size * (lm - wrist)  # the human hand is its own size
-        world = self.base.transform_points(base_q, lm)
+        world = self.base.transform_points(base_q[:6], lm, base_q[6:] if len(base_q) > 6
+                                           else None)
         return self.workspace.to_tracker(world)
 
     def neutral_capture(self, frames: int = 30, *, seed: int = 0) -> np.ndarray:
@@ -363,19 +386,9 @@ class SyntheticDemonstrator(TrackedDemonstrator):
 
     def intent(self, plan: EpisodePlan, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(base joints placing the hand, finger joints) the demonstrator means at time t."""
-        points = plan.waypoints
-        pose = points[-1][1]
-        for (t0, p0), (t1, p1) in itertools.pairwise(points):
-            if t < t1:
-                s = 0.0 if t1 <= t0 else (t - t0) / (t1 - t0)
-                pose = p0 + _min_jerk(s) * (p1 - p0)
-                break
-        t_pre, c_start, c_end = plan.closure_times
-        if t < c_start:
-            fingers = self._q_open + _min_jerk(t / max(t_pre, 1e-6)) * (plan.preshape - self._q_open)
-        else:
-            s = _min_jerk((t - c_start) / max(c_end - c_start, 1e-6))
-            fingers = plan.preshape + s * (plan.grasp - plan.preshape)
+        pose = waypoint_pose(plan.waypoints, t)
+        fingers = self.fingers_at(plan.closure_times, plan.preshape, plan.grasp, t)
+        if t >= plan.closure_times[1]:
             lift, lifted = plan.lift_times
             if plan.held is not None and t > lift:
                 s = _min_jerk((t - lift) / max(lifted - lift, 1e-6))

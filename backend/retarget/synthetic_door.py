@@ -226,11 +226,5 @@ class DoorDemonstrator(TrackedDemonstrator):
                 pose = plan.hover + s * (on_handle - plan.hover)
             else:
                 pose = on_handle
-        t_pre, c_start, c_end = plan.closure_times
-        if t < c_start:
-            fingers = self._q_open + _min_jerk(t / max(t_pre, 1e-6)) * (plan.preshape - self._q_open)
-        else:
-            s = _min_jerk((t - c_start) / max(c_end - c_start, 1e-6))
-            fingers = plan.preshape + s * (plan.grasp - plan.preshape)
-        return pose, fingers
+        return pose, self.fingers_at(plan.closure_times, plan.preshape, plan.grasp, t)
 
