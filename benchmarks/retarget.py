@@ -1,4 +1,5 @@
-"""Retargeting speed and the success uplift PSO gives the synthetic demonstrator (relocate, door).
+"""Retargeting speed and the success uplift PSO gives the synthetic demonstrator (relocate,
+door, hammer).
 
 Every episode is one demonstration of the synthetic demonstrator (backend.retarget.synthetic)
 with its default imperfections (tracking noise, slowly varying finger errors under
@@ -14,11 +15,12 @@ Rates are control steps per second including the simulation step: `hz_no_pso` ov
 step of the no-PSO runs, `hz_pso` over the PSO runs' steps where PSO was active and the hand
 touched the object. `uplift` = successes_pso / successes_no_pso (null when no-PSO had none).
 
-    python benchmarks/retarget.py [--task relocate|door] [--episodes 50] [--noise-mm 6]
+    python benchmarks/retarget.py [--task relocate|door|hammer] [--episodes 50] [--noise-mm 6]
                                   [--seed 0] [--demonstrators 10]
 
 The task's synthetic demonstrator and PSO energy come from backend.retarget.task_registry;
-"touched the object" is the ball for relocate, the latch and handle for door.
+"touched the object" is the ball for relocate, the latch and handle for door, the hammer for
+hammer.
 
 Last line JSON: {"task", "hz_no_pso", "hz_pso", "episodes", "successes_no_pso",
 "successes_pso", "uplift", "successes_velocity", ...}.
@@ -49,7 +51,7 @@ from backend.retarget.retargeter import (  # noqa: E402
     RetargetConfig,
     run_episode,
 )
-from backend.retarget.task_registry import retarget_task  # noqa: E402
+from backend.retarget.task_registry import RETARGET_TASKS, retarget_task  # noqa: E402
 from backend.sim.env import Simulation  # noqa: E402
 from backend.sim.rollout import initial_state  # noqa: E402
 from backend.sim.tasks import load  # noqa: E402
@@ -67,14 +69,11 @@ def touching(model: mujoco.MjModel, data: mujoco.MjData, obj_body: int) -> bool:
     return bool(np.any(with_obj & (model.body_rootid[other] == forearm)))
 
 
-#: The body a task's hand must touch for a PSO step to count as "under contact".
-CONTACT_BODY = {"relocate": "Object", "door": "latch"}
-
-
 def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_enabled):
     """Success flags and timing of one mode over all episodes."""
-    obj_body = mujoco.mj_name2id(task.model, mujoco.mjtObj.mjOBJ_BODY, CONTACT_BODY[task.name])
-    make_demonstrator = retarget_task(task.name).demonstrator
+    entry = retarget_task(task.name)
+    obj_body = mujoco.mj_name2id(task.model, mujoco.mjtObj.mjOBJ_BODY, entry.grasped_body)
+    make_demonstrator = entry.demonstrator
     hand_rest = HandKinematics(task).rest
     successes, step_ms, pso_ms, pso_iterations = [], [], [], []
     sim = Simulation(task)
@@ -125,7 +124,7 @@ def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_ena
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", default="relocate", choices=sorted(CONTACT_BODY))
+    parser.add_argument("--task", default="relocate", choices=sorted(RETARGET_TASKS))
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--demonstrators", type=int, default=10,
                         help="distinct synthetic demonstrators (hand sizes) the episodes cycle")

@@ -79,7 +79,7 @@ def test_door_energy_prefers_a_grip_on_the_handle_to_an_open_hand_away(door):
 
 
 def test_tasks_without_a_demonstrator_are_refused_by_name():
-    with pytest.raises(KeyError, match="supported: relocate, door"):
+    with pytest.raises(KeyError, match="supported: relocate, door, hammer"):
         retarget_task("pen")
 
 

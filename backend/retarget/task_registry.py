@@ -2,9 +2,10 @@
 
 A task's retargeting facts live here in one place, not as `if task == …` chains: its PSO
 energy and proximity rule (backend.retarget.energies), its synthetic demonstrator and that
-demonstrator's settings class (backend.retarget.synthetic, backend.retarget.synthetic_door).
-The hand's embodiment needs no entry: the base alignment reads the arm's joints from the
-model (relocate six, door four; backend.retarget.alignment).
+demonstrator's settings class (backend.retarget.synthetic, backend.retarget.synthetic_door,
+backend.retarget.synthetic_hammer), and the body the hand grasps. The hand's embodiment
+needs no entry: the base alignment reads the arm's joints from the model (relocate six,
+door four, hammer two with the wrist joining the fit; backend.retarget.alignment).
 
 Must not import torch, FastAPI or the store.
 """
@@ -17,9 +18,10 @@ from typing import Any
 
 import mujoco
 
-from backend.retarget.energies import DoorEnergy, GraspEnergy
+from backend.retarget.energies import DoorEnergy, GraspEnergy, HammerEnergy
 from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator
 from backend.retarget.synthetic_door import DoorDemonstrator, DoorSyntheticConfig
+from backend.retarget.synthetic_hammer import HammerDemonstrator, HammerSyntheticConfig
 from backend.sim.tasks import Task
 
 
@@ -33,11 +35,14 @@ class RetargetTask:
     """(task, *, config, seed, workspace) → the synthetic demonstrator."""
     synthetic_config: type
     """The demonstrator's settings dataclass (its numeric fields are CLI overrides)."""
+    grasped_body: str
+    """The body the hand grasps (a step "under contact" touches it; benchmarks/retarget.py)."""
 
 
 RETARGET_TASKS: dict[str, RetargetTask] = {
-    "relocate": RetargetTask(GraspEnergy, SyntheticDemonstrator, SyntheticConfig),
-    "door": RetargetTask(DoorEnergy, DoorDemonstrator, DoorSyntheticConfig),
+    "relocate": RetargetTask(GraspEnergy, SyntheticDemonstrator, SyntheticConfig, "Object"),
+    "door": RetargetTask(DoorEnergy, DoorDemonstrator, DoorSyntheticConfig, "latch"),
+    "hammer": RetargetTask(HammerEnergy, HammerDemonstrator, HammerSyntheticConfig, "Object"),
 }
 
 

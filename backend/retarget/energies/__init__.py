@@ -46,7 +46,36 @@ palm has not reached. Proximity rule: PSO runs while the palm (grasp site) is wi
 activation_distance (0.07 m) of the handle bar's axis segment — nearer a lever than any
 point of it.
 
-One module per task (relocate, door) on a shared base (`base.HandEnergy`); this
+**hammer** (`HammerEnergy`, weights in `HammerEnergyConfig`): a firm grasp of the handle that
+holds against the strike. Terms (after the particle's control step), each dimensionless:
+
+    gap       w_gap 1.0       per finger, the gap to the handle's surface (a capsule, as
+                              door's bar) plus pressing deeper than squeeze_depth_m, per cm,
+                              weighted mean (thumb double, little finger half)
+    contact   w_contact 1.0   −(0.4 thumb + 0.15 per finger + 0.1 palm touching the hammer)
+                              / 1.1
+    force     w_force 1.0     shortfall of the hand–hammer normal force from grip_force_n
+                              (12 N, relocate's), as a fraction of it
+    progress  w_progress 1.0  −(nail driven over the step) per mm: the grip that passes the
+                              strike on to the nail is better than one the hammer turns in
+    slip      w_slip 0.25     the hammer's speed relative to the palm per 10 cm/s plus its
+                              relative angular speed per rad/s, × readiness (the strike's
+                              reaction turns a hammer held weakly)
+    seat      w_seat 1.0      the palm–handle distance's change over the step per 5 mm: a
+                              grasp that pulls the handle, lying on the table, up into the
+                              palm holds at the lift; one the handle recedes from does not
+    reach     w_reach 1.0     1 − readiness (the same for every particle of a step)
+
+    E_task = readiness · (w_gap·gap + w_contact·contact + w_force·force)
+             + w_progress·progress + w_slip·slip + w_seat·seat + w_reach·reach
+
+readiness fades the grasp terms in from 0 at palm–handle-axis distance grasp_ramp_m[0]
+(0.06 m) to 1 at grasp_ramp_m[1] (0.035 m: the DAPG hammer policy's grasp site arrives
+3.4–4.2 cm from the axis and ends 5–10 mm from it once the handle is in the palm). Proximity
+rule: PSO runs while the palm (grasp site) is within activation_distance (0.08 m) of the
+handle's axis segment, so it holds on through the lift and the swings.
+
+One module per task (relocate, door, hammer) on a shared base (`base.HandEnergy`); this
 package re-exports their classes.
 
 Must not import torch, FastAPI or the store.
@@ -54,6 +83,8 @@ Must not import torch, FastAPI or the store.
 
 from backend.retarget.energies.base import HandEnergy
 from backend.retarget.energies.door import DoorEnergy, DoorEnergyConfig
+from backend.retarget.energies.hammer import HammerEnergy, HammerEnergyConfig
 from backend.retarget.energies.relocate import GraspEnergy
 
-__all__ = ["DoorEnergy", "DoorEnergyConfig", "GraspEnergy", "HandEnergy"]
+__all__ = ["DoorEnergy", "DoorEnergyConfig", "GraspEnergy", "HammerEnergy",
+           "HammerEnergyConfig", "HandEnergy"]
