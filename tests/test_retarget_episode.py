@@ -1,5 +1,6 @@
-"""Synthetic episodes end to end (position with PSO for each demonstrable task, velocity) and
-the two CLI commands."""
+"""Synthetic episodes end to end (position with PSO for each demonstrable task, velocity),
+the studio's live keypoint stream and `dexstudio demonstrate` for each task, and the two CLI
+commands."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 
 from backend.cli import main
+from backend.retarget import keypoints as K
 from backend.retarget.calibration import calibrate
 from backend.retarget.ik import HandKinematics
 from backend.retarget.pso import PSOConfig
@@ -24,16 +26,31 @@ from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator
 from backend.retarget.task_registry import make_demonstrator
 from backend.sim.env import Simulation
 from backend.sim.tasks import load
+from backend.store import Store
+from backend.studio.session import StudioSession
+from backend.studio.settings import SessionSettings
 
-# Per task: episode steps, action dims, the observation field of the palm's offset to what the
-# hand grasps, and how near the hand must come (PSO only runs near it: 7.5 cm ball, 7 cm handle).
-EPISODES = {"relocate": (110, 30, "palm_to_object", 0.05),
-            "door": (100, 28, "palm_to_handle", 0.08)}
+# Per task: episode steps, action dims, the observation fields of the palm's offset to what
+# the hand grasps (one field, or palm and object positions), and how near the hand must come
+# (PSO only runs near it: 7.5 cm ball, 7 cm door handle, 8 cm hammer handle).
+EPISODES = {"relocate": (110, 30, ("palm_to_object",), 0.05),
+            "door": (100, 28, ("palm_to_handle",), 0.08),
+            "hammer": (80, 26, ("palm_pos", "hammer_pos"), 0.05)}
+# Per task: how far the palm moves in the studio test's frames at the least, metres (door's
+# handle is 0.3–0.45 m away, hammer's handle 0.12 m below the palm).
+STUDIO_MOVES = {"door": 0.1, "hammer": 0.05}
+
+
+def _palm_to(task, observations: np.ndarray, fields: tuple[str, ...]) -> np.ndarray:
+    offset = observations[:, task.obs_fields[fields[0]]]
+    if len(fields) == 2:
+        offset = offset - observations[:, task.obs_fields[fields[1]]]
+    return np.linalg.norm(offset, axis=1)
 
 
 @pytest.mark.parametrize("name", sorted(EPISODES))
 def test_a_short_synthetic_episode_with_pso_runs_end_to_end(name):
-    steps, act_dim, field, near = EPISODES[name]
+    steps, act_dim, fields, near = EPISODES[name]
     task = load(name)
     demo = make_demonstrator(task, seed=2)
     calibration = calibrate(demo.neutral_capture(), HandKinematics(task).rest)
@@ -45,15 +62,71 @@ def test_a_short_synthetic_episode_with_pso_runs_end_to_end(name):
         traj, stats = run_episode(rt, demo.episode(state, steps=steps, seed=2), state)
     finally:
         rt.close()
-    assert traj.length == steps and traj.obs_dim == 39 and traj.act_dim == act_dim
+    assert traj.length == steps and traj.obs_dim == task.obs_dim and traj.act_dim == act_dim
     assert traj.keypoints.shape == (steps, 21, 3)
     assert traj.pso_active.dtype == bool and 0 < stats.pso_steps == int(traj.pso_active.sum())
     assert np.all(np.abs(traj.actions) <= 1.0)
-    palm_to = np.linalg.norm(traj.observations[:, task.obs_fields[field]], axis=1)
+    palm_to = _palm_to(task, traj.observations, fields)
     assert palm_to.min() < near < palm_to[0]  # the hand started away and got there
     assert stats.mean_step_ms > 0 and stats.control_hz > 0
     if name == "relocate":
         assert traj.init_state["obj_pos"].shape == (3,)
+
+
+@pytest.mark.parametrize("name", sorted(STUDIO_MOVES))
+def test_demonstrator_frames_are_valid_tracker_frames(name):
+    task = load(name)
+    demo = make_demonstrator(task, seed=3)
+    assert demo.task_name == name
+    state = task.sample_initial_state(np.random.default_rng(4))
+    frames = demo.episode(state, steps=120, seed=3)
+    assert len(frames) == 120
+    for frame in frames:
+        assert frame.keypoints.shape == (K.NUM_LANDMARKS, 3)
+        K.validate_frame(frame, K.BoneLimits())
+    assert np.all(np.diff([f.t for f in frames]) > 0)
+
+
+@pytest.mark.parametrize("name", sorted(STUDIO_MOVES))
+def test_studio_session_drives_the_hand_from_keypoints(store, name):
+    task = load(name)
+    session = StudioSession(name, SessionSettings(task=name, input_source="stream",
+                                                  demonstrator="tester", seed=3), store=store)
+    replies: list[dict] = []
+    session.add_listener(replies.append)
+    try:
+        assert session.live_error is None and session.retargeter is not None
+        demo = make_demonstrator(task, seed=1)
+        frames = demo.episode(session.sim.get_state(), steps=70, seed=1)
+        palm0 = session.task.palm_position(session.sim.data).copy()
+        session.record_start()
+        for i, frame in enumerate(frames):
+            session.submit_frame(frame, i)
+            session.tick()
+        assert not [r for r in replies if r["type"] == "error"]
+        moved = np.linalg.norm(session.task.palm_position(session.sim.data) - palm0)
+        assert moved > STUDIO_MOVES[name]  # towards what it grasps
+        result = session.record_save(tags=[name])
+        record = store.demos.get(result["demo_id"])
+        assert record.task == name and record.length == 70 and record.has_keypoints
+    finally:
+        session.close()
+
+
+@pytest.mark.parametrize("name", sorted(STUDIO_MOVES))
+def test_demonstrate_stores_a_demo_of_the_task(tmp_path, capsys, name):
+    db = tmp_path / "demos.sqlite"
+    assert main(["demonstrate", "--db", str(db), "--task", name, "--episodes", "1",
+                 "--steps", "60", "--pso", "on", "--seed", "2"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["episodes"] == 1 and len(summary["ids"]) == 1
+    store = Store.open(db)
+    record = store.demos.get(summary["ids"][0])
+    assert record.task == name and record.source == "synthetic" and record.pso_enabled
+    traj = store.demos.load(summary["ids"][0])
+    assert traj.actions.shape == (60, EPISODES[name][1])
+    assert traj.keypoints.shape == (60, 21, 3)
+    store.close()
 
 
 def test_velocity_control_records_joint_velocities(task):
@@ -81,8 +154,6 @@ def test_cli_demonstrate_and_retarget(tmp_path, capsys, task):
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["episodes"] == 2 and summary["pso"] is False
     assert summary["control_hz"] > 0 and len(summary["ids"]) == 2
-    from backend.store import Store
-
     store = Store.open(db)
     record = store.demos.get(summary["ids"][0])
     assert record.source == "synthetic" and record.demonstrator == "synthetic-3"
