@@ -220,6 +220,7 @@ class BaseKinematics:
     FIT_POSITION_M = 0.01
     FIT_ROTATION_RAD = 0.3
     FIT_ITERATIONS = 4
+    FIT_WARM_ITERATIONS = 2
 
     def __init__(self, model: mujoco.MjModel) -> None:
         body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "forearm")
@@ -316,7 +317,9 @@ class BaseKinematics:
         together so that `anchor` (world, base zero) lands where the pose puts it and the
         palm's orientation is as near as that allows (`FIT_*` weights). Projected onto the
         joint ranges at every step: where the shoulder stops, the wrist does the rest.
-        `start` (the previous frame's result) warm-starts it: one or two steps then do."""
+        `start` (the previous frame's result) warm-starts it: `FIT_WARM_ITERATIONS` steps
+        then do (Gauss-Newton converges quadratically near the solution, and a hand moves
+        little between two frames)."""
         wrist = self.wrist
         if wrist is None:
             raise ValueError("this arm's wrist stays straight: use inverse() and clamp()")
@@ -338,8 +341,8 @@ class BaseKinematics:
         # of known axis): one residual per iteration, not one per joint as by differences.
         x = np.concatenate([q[cols], w])
         asked = x.copy()
-        eye = np.eye(3)
-        for _ in range(self.FIT_ITERATIONS):
+        iterations = self.FIT_ITERATIONS if start is None else self.FIT_WARM_ITERATIONS
+        for _ in range(iterations):
             q[cols], w = x[:n], x[n:]
             r1 = rotation_exp(wrist.axes[0] * float(w[0]))
             r0 = rotation_exp(wrist.axes[1] * float(w[1]))
@@ -354,24 +357,21 @@ class BaseKinematics:
             error = np.concatenate([(point - target_point) / self.FIT_POSITION_M,
                                     rotation_log(target_rot.T @ r_pattern @ w_rot)
                                     / self.FIT_ROTATION_RAD])
-            # (axis, point on it) of each joint in the world, None for the slides' point.
-            lines = [(self.R0 @ eye[k], None) for k in range(3)]
-            lines += [(self.R0 @ eye[0], p), (self.R0 @ rx @ eye[1], p),
-                      (self.R0 @ rxy @ eye[2], p)]
-            lines = [lines[c] for c in cols]
-            lines.append((r_pattern @ wrist.axes[0], r_pattern @ (c1 - self.p0) + p))
-            lines.append((r_pattern @ r1 @ wrist.axes[1],
-                          r_pattern @ (r1 @ (c0 - c1) + c1 - self.p0) + p))
+            # Each joint's axis in the world; a hinge moves the point about a line through
+            # the forearm's origin (base) or the wrist's centres, a slide along its axis.
+            axes = np.vstack([self.R0.T, self.R0[:, 0], self.R0 @ rx[:, 1],
+                              self.R0 @ rxy[:, 2]])[cols]
+            axes = np.vstack([axes, r_pattern @ wrist.axes[0], r_pattern @ r1 @ wrist.axes[1]])
+            through = np.vstack([np.tile(p, (n, 1)), r_pattern @ (c1 - self.p0) + p,
+                                 r_pattern @ (r1 @ (c0 - c1) + c1 - self.p0) + p])
+            hinge = np.concatenate([cols >= 3, [True, True]])
             jac = np.zeros((6, n + 2))
-            for k, (axis, through) in enumerate(lines):
-                if through is None:
-                    jac[:3, k] = axis / self.FIT_POSITION_M
-                else:
-                    jac[:3, k] = _cross(axis, point - through) / self.FIT_POSITION_M
-                    jac[3:, k] = target_rot.T @ axis / self.FIT_ROTATION_RAD
-            asked = x + np.linalg.lstsq(jac, -error, rcond=None)[0]
+            jac[:3] = np.where(hinge, np.cross(axes, point - through).T, axes.T) / self.FIT_POSITION_M
+            jac[3:] = np.where(hinge, target_rot.T @ axes.T, 0.0) / self.FIT_ROTATION_RAD
+            # Normal equations (4 × 4 here): lstsq's SVD cost more than the rest of the step.
+            asked = x - np.linalg.solve(jac.T @ jac + 1e-9 * np.eye(n + 2), jac.T @ error)
             previous, x = x, np.minimum(np.maximum(asked, lower), upper)
-            if float(np.max(np.abs(x - previous))) < 1e-6:
+            if float(np.max(np.abs(x - previous))) < 1e-5:
                 break
         q[cols] = x[:n]
         unclamped = q.copy()
@@ -479,9 +479,15 @@ def rotation_log(rot: np.ndarray) -> np.ndarray:
 
 def rotation_exp(vec: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) → rotation matrix (Rodrigues)."""
-    angle = float(np.linalg.norm(vec))
+    # Scalar math: numpy's per-call overhead was most of this function's cost, and the
+    # wrist fit calls it twice per iteration.
+    x, y, z = (float(v) for v in vec)
+    angle = math.sqrt(x * x + y * y + z * z)
     if angle < 1e-12:
         return np.eye(3)
-    k = vec / angle
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * kx @ kx
+    x, y, z = x / angle, y / angle, z / angle
+    s, c = math.sin(angle), math.cos(angle)
+    t = 1.0 - c
+    return np.array([[c + t * x * x, t * x * y - s * z, t * x * z + s * y],
+                     [t * x * y + s * z, c + t * y * y, t * y * z - s * x],
+                     [t * x * z - s * y, t * y * z + s * x, c + t * z * z]])
