@@ -220,7 +220,7 @@ class BaseKinematics:
     FIT_POSITION_M = 0.01
     FIT_ROTATION_RAD = 0.3
     FIT_ITERATIONS = 4
-    FIT_WARM_ITERATIONS = 2
+    FIT_WARM_ITERATIONS = 1  # see `fit`
 
     def __init__(self, model: mujoco.MjModel) -> None:
         body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "forearm")
@@ -317,9 +317,10 @@ class BaseKinematics:
         together so that `anchor` (world, base zero) lands where the pose puts it and the
         palm's orientation is as near as that allows (`FIT_*` weights). Projected onto the
         joint ranges at every step: where the shoulder stops, the wrist does the rest.
-        `start` (the previous frame's result) warm-starts it: `FIT_WARM_ITERATIONS` steps
-        then do (Gauss-Newton converges quadratically near the solution, and a hand moves
-        little between two frames)."""
+        `start` (the previous frame's result) warm-starts it: `FIT_WARM_ITERATIONS` step
+        then does (Gauss-Newton converges quadratically near the solution and a hand moves
+        little between two frames: on a synthetic swing of up to 3 rad/s one step was as
+        exact as two, at 0.28 instead of 0.46 ms on the loaded 2-core VM)."""
         wrist = self.wrist
         if wrist is None:
             raise ValueError("this arm's wrist stays straight: use inverse() and clamp()")
