@@ -39,8 +39,8 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p = subparsers.add_parser(
         "demonstrate", parents=[common],
         help="record synthetic-demonstrator episodes through the retargeter into the store")
-    p.add_argument("--task", default="relocate", help="task: relocate or door (the tasks "
-                   "with a synthetic demonstrator, backend.retarget.task_registry)")
+    p.add_argument("--task", default="relocate", help="task: relocate, door or hammer (the "
+                   "tasks with a synthetic demonstrator, backend.retarget.task_registry)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--pso", type=_on_off, default=True, metavar="on|off")
     p.add_argument("--control", choices=("position", "velocity"), default="position")
@@ -71,7 +71,7 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                               help="retarget a keypoint recording (.jsonl/.npz) into a demo")
     p.add_argument("file", type=Path)
     p.add_argument("--task", default="relocate",
-                   help="task the recording demonstrates: relocate or door")
+                   help="task the recording demonstrates: relocate, door or hammer")
     p.add_argument("--pso", type=_on_off, default=False, metavar="on|off")
     p.add_argument("--control", choices=("position", "velocity"), default="position")
     p.add_argument("--demonstrator", default="unknown",
