@@ -176,10 +176,9 @@ class HammerDemonstrator(TrackedDemonstrator):
         # Its own copy of the scene to imagine the hand and the hammer with.
         self._model = m = task.new_model(sensors=False)
         self._data = mujoco.MjData(m)
-        joint = lambda n: int(m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)])  # noqa: E731
-        self._arm_q = np.array([joint(n) for n in ("ARRx", "ARRy", "WRJ1", "WRJ0")])
         ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)
                for n in ("ARRx", "ARRy", "WRJ1", "WRJ0")]
+        self._arm_q = m.jnt_qposadr[ids].copy()
         self._lower, self._upper = m.jnt_range[ids, 0].copy(), m.jnt_range[ids, 1].copy()
         self._palm = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "palm")
         self._grasp_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "S_grasp")
@@ -218,21 +217,23 @@ class HammerDemonstrator(TrackedDemonstrator):
     def solve(self, where: Callable[[np.ndarray], np.ndarray], target: np.ndarray,
               reference: np.ndarray, *, free: tuple[int, ...] = (0, 1, 2, 3)) -> np.ndarray:
         """Arm joints (4,) that put `where(arm)` at `target`: the `free` ones (indices into
-        ARRx, ARRy, WRJ1, WRJ0) moved from `reference` by damped Gauss-Newton within their
-        ranges (0.1 rad away from the reference weighs as 1 mm off the target)."""
+        ARRx, ARRy, WRJ1, WRJ0) moved from `reference` by Gauss-Newton within their ranges,
+        regularised towards it (0.1 rad off the reference weighs as 1 mm off the target: a
+        person reaches the point with the posture they are used to)."""
         arm = np.clip(np.asarray(reference, dtype=float), self._lower, self._upper)
         cols = list(free)
-        scale, weight = 1e-3, 0.01  # metres, radians per unit of error
+        per_m, per_rad = 1e3, 10.0  # units of error per metre off target, radian off posture
+        eps = 1e-6
         for _ in range(30):
             here = where(arm)
-            error = np.concatenate([(here - target) / scale,
-                                    (arm[cols] - reference[cols]) / weight * 0.1])
+            error = np.concatenate([(here - target) * per_m,
+                                    (arm[cols] - reference[cols]) * per_rad])
             jac = np.zeros((3 + len(cols), len(cols)))
             for k, c in enumerate(cols):
                 step = arm.copy()
-                step[c] += 1e-6
-                jac[:3, k] = (where(step) - here) / (1e-6 * scale)
-                jac[3 + k, k] = 0.1 / weight
+                step[c] += eps
+                jac[:3, k] = (where(step) - here) * per_m / eps
+                jac[3 + k, k] = per_rad
             delta = np.linalg.lstsq(jac, -error, rcond=None)[0]
             arm[cols] = np.clip(arm[cols] + delta, self._lower[cols], self._upper[cols])
             if float(np.max(np.abs(delta))) < 1e-6:
@@ -253,18 +254,17 @@ class HammerDemonstrator(TrackedDemonstrator):
         sigma = cfg.perception_error_m
         board = np.asarray(init_state["board_pos"], dtype=float) + rng.normal(0.0, sigma, 3)
         nail = self.nail_head(board)
-        self._set_arm(np.zeros(4))
-        hammer = np.asarray(init_state["qpos"], dtype=float)
         d = self._data
-        d.qpos[:] = hammer
+        d.qpos[:] = np.asarray(init_state["qpos"], dtype=float)
         mujoco.mj_kinematics(self._model, d)
         handle = d.xpos[self._object] + rng.normal(0.0, sigma, 3)
 
         def dur(mean: float) -> float:
             return float(mean * np.clip(rng.normal(1.0, cfg.duration_jitter), 0.6, 1.4))
 
-        # Onto the handle with the wrist as the policy holds it: the shoulder places the palm.
-        reach = []  # the policy's wrist; the shoulder puts the palm where it saw the handle
+        # Onto the handle along the policy's path, its wrist as the policy bends it: the
+        # shoulder puts the palm where the demonstrator saw the handle.
+        reach: list[np.ndarray] = []
         for k, (offset, wrist) in enumerate(REACH_PATH):
             lift = np.array([0.0, 0.0, cfg.hover_m if k == 0 else -cfg.press_m if k == 2
                              else 0.0])
@@ -273,6 +273,7 @@ class HammerDemonstrator(TrackedDemonstrator):
                                     free=(0, 1)))
         above, at, closed = reach
         pitch = STRIKE_PITCH[0] + STRIKE_PITCH[1] * float(board[2])
+        # The policy's strike: shoulder yawed to its limit, the wrist swinging the head in.
         reference = np.array([pitch, self._lower[1], -0.03, -0.2])
         drawn = self.solve(self.tool, nail - cfg.draw_back_m * NAIL_AXIS, reference)
         through = self.solve(self.tool, nail + cfg.follow_through_m * NAIL_AXIS, drawn)
@@ -300,8 +301,8 @@ class HammerDemonstrator(TrackedDemonstrator):
                    + rng.normal(0.0, cfg.finger_margin_std_mm, 5))
         return HammerPlan(waypoints=tuple((time, self.pose(arm)) for time, arm in waypoints),
                           closure_times=(t_hover, close_start, close_end),
-                          preshape=np.clip(APPROACH_POSTURE, self.hand.lower, self.hand.upper), grasp=self.posture(1.0, margins),
-                          margins_mm=margins, nail=nail)
+                          preshape=np.clip(APPROACH_POSTURE, self.hand.lower, self.hand.upper),
+                          grasp=self.posture(1.0, margins), margins_mm=margins, nail=nail)
 
     def intent(self, plan: HammerPlan, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(base + wrist joints (8,) placing the hand, finger joints) meant at time t."""
