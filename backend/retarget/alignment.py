@@ -349,10 +349,9 @@ class BaseKinematics:
             r0 = rotation_exp(wrist.axes[1] * float(w[1]))
             c1, c0 = wrist.centres
             w_rot = r1 @ r0
-            a, b = float(q[3]), float(q[4])
-            rx = rot_xyz(np.array([a, 0.0, 0.0]))
-            rxy = rx @ rot_xyz(np.array([0.0, b, 0.0]))
-            r_pattern = self.R0 @ rxy @ rot_xyz(np.array([0.0, 0.0, float(q[5])])) @ self.R0.T
+            rx, ry, rz = (_axis_rotation(k, float(q[3 + k])) for k in range(3))
+            rxy = rx @ ry
+            r_pattern = self.R0 @ rxy @ rz @ self.R0.T
             p = self.p0 + self.R0 @ q[:3]
             point = r_pattern @ (w_rot @ anchor + r1 @ (c0 - r0 @ c0 - c1) + c1 - self.p0) + p
             error = np.concatenate([(point - target_point) / self.FIT_POSITION_M,
@@ -458,10 +457,14 @@ def align_base(human_palm: np.ndarray, robot_palm: np.ndarray, base: BaseKinemat
                        rms_m=fit.rms_m)
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b of 3-vectors (np.cross's overhead is most of its cost at this size)."""
-    (ax, ay, az), (bx, by, bz) = a.tolist(), b.tolist()
-    return np.array([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
+def _axis_rotation(axis: int, angle: float) -> np.ndarray:
+    """The rotation by `angle` about coordinate axis 0, 1 or 2 (x, y, z)."""
+    c, s = math.cos(angle), math.sin(angle)
+    if axis == 0:
+        return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    if axis == 1:
+        return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def rotation_log(rot: np.ndarray) -> np.ndarray:
