@@ -71,6 +71,8 @@ def touching(model: mujoco.MjModel, data: mujoco.MjData, obj_body: int) -> bool:
 
 def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_enabled):
     """Success flags and timing of one mode over all episodes."""
+    if task.config.control != control:  # velocity control runs in the velocity-control MDP
+        task = load(task.name, control=control)
     entry = retarget_task(task.name)
     obj_body = mujoco.mj_name2id(task.model, mujoco.mjtObj.mjOBJ_BODY, entry.grasped_body)
     make_demonstrator = entry.demonstrator

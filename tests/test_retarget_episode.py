@@ -129,7 +129,8 @@ def test_demonstrate_stores_a_demo_of_the_task(tmp_path, capsys, name):
     store.close()
 
 
-def test_velocity_control_records_joint_velocities(task):
+def test_velocity_control_records_joint_velocities():
+    task = load("relocate", control="velocity")
     demo = SyntheticDemonstrator(task, config=SyntheticConfig(noise_mm=1.0), seed=4)
     state = task.sample_initial_state(np.random.default_rng(6))
     traj, _ = retarget_frames(task, demo.episode(state, steps=40, seed=4), state,

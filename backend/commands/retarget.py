@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from backend.commands import CommandError, progress_bar, say, settings_from
+from backend.sim.constants import CONTROL_MODES
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                    "tasks with a synthetic demonstrator, backend.retarget.task_registry)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--pso", type=_on_off, default=True, metavar="on|off")
-    p.add_argument("--control", choices=("position", "velocity"), default="position")
+    p.add_argument("--control", choices=CONTROL_MODES, default="position")
     p.add_argument("--noise-mm", type=float, default=None,
                    help="tracking noise std per coordinate, mm (default: SyntheticConfig's)")
     p.add_argument("--synthetic", dest="synthetic_overrides", action="append", default=[],
@@ -73,7 +74,7 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p.add_argument("--task", default="relocate",
                    help="task the recording demonstrates: relocate, door or hammer")
     p.add_argument("--pso", type=_on_off, default=False, metavar="on|off")
-    p.add_argument("--control", choices=("position", "velocity"), default="position")
+    p.add_argument("--control", choices=CONTROL_MODES, default="position")
     p.add_argument("--demonstrator", default="unknown",
                    help="whose recording (uses that demonstrator's stored calibration)")
     p.add_argument("--seed", type=int, default=0,
@@ -128,11 +129,13 @@ def _open_store(args: argparse.Namespace):
     return Store.open(settings.db)
 
 
-def _load_task(name: str):
+def _load_task(name: str, control: str):
+    """The task's MDP of the recording's control mode (velocity control: velocity servos,
+    the hand's joint velocities in the observation)."""
     from backend.sim.tasks import load
 
     try:
-        return load(name)
+        return load(name, control=control)
     except KeyError as exc:
         raise CommandError(str(exc.args[0])) from exc
 
@@ -150,7 +153,7 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise CommandError(f"--episodes must be at least 1, got {args.episodes}")
-    task = _load_task(args.task)
+    task = _load_task(args.task, args.control)
     try:
         entry = retarget_task(task.name)
     except KeyError as exc:
@@ -251,7 +254,7 @@ def cmd_retarget(args: argparse.Namespace) -> int:
 
     if not args.file.is_file():
         raise CommandError(f"no such file: {args.file}")
-    task = _load_task(args.task)
+    task = _load_task(args.task, args.control)
     try:
         retarget_task(task.name)
     except KeyError as exc:

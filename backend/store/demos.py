@@ -16,13 +16,13 @@ from typing import Any
 import numpy as np
 
 from backend.core.trajectory import Trajectory
+from backend.sim.constants import CONTROL_MODES
 from backend.store.db import SQLITE_INT_MAX, Database, NotFound, StoreError
 from backend.store.formats import decode_arrays, encode_arrays
 
 # "replay": a stored demo's actions re-simulated open-loop from its initial state (demos replay --save)
 SOURCES = ("import", "studio", "stream", "webcam", "teleop", "synthetic", "retarget", "policy",
            "replay")
-CONTROL_MODES = ("position", "velocity")
 ORDER_COLUMNS = ("id", "created_at", "task", "demonstrator", "source", "length", "score",
                  "success", "success_steps")
 TAG_MAX = 64
@@ -62,7 +62,8 @@ class DemoMeta:
                 f"unknown source {self.source!r}; expected one of {', '.join(SOURCES)}")
         if self.control_mode not in CONTROL_MODES:
             raise DemoValidationError(
-                f"unknown control_mode {self.control_mode!r}; expected position or velocity")
+                f"unknown control_mode {self.control_mode!r}; expected one of "
+                f"{', '.join(CONTROL_MODES)}")
         if not self.demonstrator or len(self.demonstrator) > 128:
             raise DemoValidationError("demonstrator must be 1-128 characters")
         check_tags(self.tags)
@@ -227,12 +228,14 @@ class DemoRepository:
         return [self.load(i) for i in ids]
 
     def _where(self, *, task: str | None = None, demonstrator: str | None = None,
-               source: str | None = None, pso: bool | None = None, success: bool | None = None,
+               source: str | None = None, control_mode: str | None = None,
+               pso: bool | None = None, success: bool | None = None,
                tag: str | None = None, created_after: str | None = None,
                created_before: str | None = None, ids: Sequence[int] | None = None,
                ) -> tuple[str, list[Any]]:
         clauses, params = [], []
-        for column, value in (("task", task), ("demonstrator", demonstrator), ("source", source)):
+        for column, value in (("task", task), ("demonstrator", demonstrator), ("source", source),
+                              ("control_mode", control_mode)):
             if value is not None:
                 clauses.append(f"{column} = ?")
                 params.append(value)
@@ -282,14 +285,21 @@ class DemoRepository:
             "SELECT task, source, COUNT(*) AS demos, SUM(success = 1) AS successes, "
             "SUM(success IS NULL) AS unknown FROM demos GROUP BY task, source ORDER BY task, source")
 
-    def select(self, task: str, selector: str | None = None) -> list[int]:
+    def select(self, task: str, selector: str | None = None, *,
+               control: str | None = None) -> list[int]:
         """Resolve a demo selector to ids (in id order) for `task`.
 
         Selectors: None or "all" (every demo of the task), "ids:1,2,3", "tag:NAME",
         "source:NAME", "demonstrator:NAME", "success" (successful demos only). Several may be
         joined with "+" (all must hold), e.g. "source:policy+success".
+
+        `control` (a training run's `TaskConfig.control`): only demos recorded in that MDP
+        (their `control_mode`) are selected — a velocity-control demo's observations and
+        actions mean nothing to a position-control policy — and ids of the other kind raise.
         """
         filters: dict[str, Any] = {"task": task}
+        if control is not None:
+            filters["control_mode"] = control
         if selector and selector.strip() not in ("", "all"):
             for part in selector.split("+"):
                 kind, _, value = part.strip().partition(":")
@@ -309,9 +319,19 @@ class DemoRepository:
         ids = [r.id for r in self.list(**filters)]
         if "ids" in filters:
             missing = sorted(set(filters["ids"]) - set(ids))
-            if missing:
-                raise DemoValidationError(
-                    f"demo(s) {missing} do not exist or are not {task} demos")
+            other = [r.id for r in self.list(task=task, ids=missing)] if control else []
+            problems = []
+            if set(missing) - set(other):
+                problems.append(f"demo(s) {sorted(set(missing) - set(other))} do not exist or "
+                                f"are not {task} demos")
+            if other:
+                modes = sorted({r.control_mode for r in self.list(ids=other)})
+                problems.append(
+                    f"demo(s) {other} were recorded with {' and '.join(modes)} control; a run "
+                    f"on the {control}-control MDP trains on {control}-control demos (set "
+                    f"the task's control to match)")
+            if problems:
+                raise DemoValidationError("; ".join(problems))
         return ids
 
 

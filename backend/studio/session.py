@@ -38,6 +38,7 @@ import numpy as np
 from backend.retarget import keypoints as K
 from backend.retarget.alignment import WorkspaceMapping
 from backend.retarget.calibration import HandCalibration
+from backend.retarget.control import ControlMode, make_control
 from backend.retarget.ik import LANDMARK_FRAMES, TIP_LANDMARKS
 from backend.retarget.retargeter import OnlineRetargeter, StepTimings
 from backend.sim import tasks as task_registry
@@ -112,7 +113,7 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
         """(Re)build task, simulation, retargeter, recorder from the settings; reset."""
         s = self.settings
         old = getattr(self, "retargeter", None)
-        self.task = task_registry.load(s.task)
+        self.task = task_registry.load(s.task, control=s.control_mode)
         self.sim = Simulation(self.task)
         self.retargeter: OnlineRetargeter | None = None
         self.live_error: str | None = None
@@ -129,6 +130,7 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
         if old is not None:
             old.close()
         self.control = self.retargeter.control if self.retargeter is not None else None
+        self._hold_control: ControlMode | None = None  # velocity hold without a retargeter
         self.teleop = TeleopHand(self.retargeter) if self.retargeter is not None else None
         self._teleop_dirty = False
         self._teleop_frame: np.ndarray | None = None
@@ -363,7 +365,14 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
         if pending is not None:
             messages.append({"type": "error", "code": "not_supported", "seq": pending.seq,
                              "message": self.live_error})
-        self.sim.apply(self.task.unscale_ctrl(self._hold_target))
+        if self.task.velocity_kv is None:
+            self.sim.apply(self.task.unscale_ctrl(self._hold_target))
+        else:  # velocity servos: the velocity command that steers back to the held pose
+            if self._hold_control is None:
+                self._hold_control = make_control("velocity")
+                self._hold_control.configure(self.sim)
+            self.sim.apply(self._hold_control.command(self.sim, self._hold_target,
+                                                      np.zeros_like(self._hold_target)))
         _reward, goal = self.task.reward(self.sim.model, self.sim.data)
         self.step_count += 1
         self.goal = bool(goal)
@@ -414,7 +423,7 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
         self.last_timings = timings
         recording = self.recorder.state == "recording"
         if recording:  # what the step starts from (observations are only needed for demos)
-            observation = self.control.observe(self.sim)
+            observation = self.sim.observe()
             qpos, qvel = self.sim.data.qpos.copy(), self.sim.data.qvel.copy()
         self.control.apply(self.sim, action)
         if self.ghost is not None and frame is not None:
@@ -430,7 +439,7 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
             stopped = self.recorder.record_step(
                 observation, action, reward, goal, qpos, qvel,
                 None if self.settings.input_source == "teleop" else self.last_keypoints,
-                timings.pso_active, self.control.observe(self.sim))
+                timings.pso_active, self.sim.observe())
             if stopped:
                 messages.append({"type": "recording", **self.recording_status(),
                                  "reason": "max_steps"})
