@@ -13,7 +13,7 @@ import pytest
 from backend.cli import main
 from backend.retarget import keypoints as K
 from backend.retarget.alignment import BaseKinematics, rotation_exp
-from backend.retarget.energy_pen import PenEnergy
+from backend.retarget.energies import PenEnergy
 from backend.retarget.ik import HandKinematics
 from backend.retarget.pen_gait import GAIT, KNOTS, goal_euler, joints_at
 from backend.retarget.pso import PSOConfig

@@ -105,14 +105,21 @@ class WristMount:
         return BasePose(q=clamped, clamped=bool(np.any(clamped != q)), unclamped=q.copy())
 
     def align(self, rotation: np.ndarray, centroid: np.ndarray, robot_palm: np.ndarray, *,
-              scale: float = 1.0, rms_m: float = 0.0) -> Alignment:
-        """The wrist targets for a palm fit (rotation robot rest → world, centroid), clamped."""
+              scale: float = 1.0, rms_m: float = 0.0, start: BasePose | None = None
+              ) -> Alignment:
+        """The wrist targets for a palm fit (rotation robot rest → world, centroid), clamped
+        (closed form: `start`, the arm's warm start, is not needed)."""
         trans = centroid - rotation @ robot_palm.mean(axis=0)
         return Alignment(base=self.clamp(self.inverse(rotation)), rotation=rotation,
                          translation=trans, scale=scale, rms_m=rms_m)
 
-    def transform_points(self, q: np.ndarray, ref_points: np.ndarray) -> np.ndarray:
-        """Points of the hand at rest (world, (N, 3)) → where wrist joints q put them."""
+    def transform_points(self, q: np.ndarray, ref_points: np.ndarray,
+                         wrist: np.ndarray | None = None) -> np.ndarray:
+        """Points of the hand at rest (world, (N, 3)) → where wrist joints q put them (the
+        arm's interface: `wrist` is for an arm whose wrist joins its fit; here q is it)."""
+        if wrist is not None and np.any(wrist):
+            raise ValueError("a fixed wrist mount's joints are q; got extra wrist angles "
+                             f"{np.asarray(wrist).tolist()}")
         (a1, a0), (w1, w0) = self.anchors, self.axes
         points = (ref_points - a0) @ rotation_exp(w0 * q[1]).T + a0  # the distal joint first
         return (points - a1) @ rotation_exp(w1 * q[0]).T + a1

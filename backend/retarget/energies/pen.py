@@ -56,7 +56,7 @@ import numpy as np
 from pydantic import Field
 
 from backend.core.settings_model import SettingsModel
-from backend.retarget.energies import HandEnergy
+from backend.retarget.energies.base import HandEnergy
 from backend.sim.tasks import Task
 
 if TYPE_CHECKING:  # PSOConfig lives with the swarm, which imports the energies
