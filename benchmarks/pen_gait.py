@@ -9,7 +9,7 @@ both in [−1, 1] rad) gives, per knot and joint, q = c0 + cx·ex + cy·ey. Epis
 fails are left out of the fit.
 
     python benchmarks/pen_gait.py [--episodes 300] [--seed 3] \
-        [--policy /work/shared/data/dapg/policies/pen-v0.pickle]
+        [--policy ../shared/data/dapg/policies/pen-v0.pickle]
 
 Prints the table as Python (paste it into backend/retarget/pen_gait.py), then one JSON line:
 {"episodes", "policy_successes", "fit_rms_rad", "open_loop_successes", "open_loop_episodes"}
@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -28,6 +29,7 @@ import numpy as np
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("DEXSTUDIO_SHARED", REPO.parent / "shared"))
 sys.path.insert(0, str(REPO))
 
 from backend.learn.mjrl_import import import_mjrl_policy  # noqa: E402
@@ -46,7 +48,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=300)
     parser.add_argument("--seed", type=int, default=3)
-    parser.add_argument("--policy", default="/work/shared/data/dapg/policies/pen-v0.pickle")
+    parser.add_argument("--policy", default=str(SHARED / "data" / "dapg" / "policies" / "pen-v0.pickle"),
+                        help="the released DAPG pen policy (default: $DEXSTUDIO_SHARED or ../shared beside the checkout)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     task = load("pen")
