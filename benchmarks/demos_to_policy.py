@@ -12,6 +12,11 @@ final-evaluation states).
         --iterations 20 --synthetic lift_squeeze_mm=4      # smaller, a firmer-gripping demonstrator
     python benchmarks/demos_to_policy.py --task relocate --demonstrator-seed 8 --seeds 0,1,2 \\
         --algo airl-mask --iterations 150
+    python benchmarks/demos_to_policy.py --task door --demonstrator-seed 7 --seeds 0,1,2,3
+
+Every task with a synthetic demonstrator (backend.retarget.task_registry: relocate, door,
+hammer, pen) can be recorded and trained on; `--synthetic` takes that task's demonstrator
+settings.
 
 `--algo dapg` is DAPG's defaults, `airl-mask` the "AIRL + masking" preset; BC (its defaults, 5
 epochs) runs once, with the first training seed. `iterations_to_90`
@@ -49,6 +54,7 @@ from backend.commands.retarget import synthetic_overrides  # noqa: E402
 from backend.learn.configs import make_config, preset  # noqa: E402
 from backend.learn.evaluation import evaluate  # noqa: E402
 from backend.learn.training import run_training  # noqa: E402
+from backend.retarget.task_registry import RETARGET_TASKS  # noqa: E402
 from backend.sim import tasks  # noqa: E402
 from backend.sim.constants import CONTROL_MODES  # noqa: E402
 from backend.sim.env import Simulation  # noqa: E402
@@ -72,8 +78,8 @@ def seed_list(text: str) -> list[int]:
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--task", choices=("relocate",), required=True,
-                   help="task (the synthetic demonstrator knows relocate only)")
+    p.add_argument("--task", choices=list(RETARGET_TASKS), required=True,
+                   help="task (one with a synthetic demonstrator)")
     p.add_argument("--demonstrator-seed", type=int, required=True,
                    help="`dexstudio demonstrate --seed`: the demonstrator's hand and the scenes")
     p.add_argument("--seeds", type=seed_list, default=[0, 1, 2, 3], help="training seeds, e.g. 0,1,2,3")
@@ -103,7 +109,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.noise_mm < 0:
         p.error(f"argument --noise-mm: must be >= 0, got {args.noise_mm}")
     try:
-        synthetic_overrides(args.synthetic)
+        synthetic_overrides(args.synthetic, RETARGET_TASKS[args.task].synthetic_config)
     except ValueError as exc:
         p.error(str(exc))
     return args

@@ -1,4 +1,5 @@
-"""benchmarks/demos_to_policy.py: its arguments (bad values refused by name)."""
+"""benchmarks/demos_to_policy.py: its arguments (bad values refused by name) and tiny runs
+that record and train relocate (both control modes) and door."""
 
 from __future__ import annotations
 
@@ -51,11 +52,25 @@ def test_bad_values_are_refused_by_name(bench, capsys, argv, named):
 
 def test_task_and_demonstrator_seed_are_required(bench, capsys):
     with pytest.raises(SystemExit):
-        bench.parse_args(["--task", "door", "--demonstrator-seed", "7"])
-    assert "--task" in capsys.readouterr().err
+        bench.parse_args(["--task", "relocate-v9", "--demonstrator-seed", "7"])
+    assert "relocate-v9" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         bench.parse_args(["--task", "relocate"])
     assert "--demonstrator-seed" in capsys.readouterr().err
+
+
+def test_every_demonstrable_task_takes_its_own_demonstrator_settings(bench, capsys):
+    # door's demonstrator turns a latch; relocate's has no such setting, and the other way
+    # round for the carry.
+    args = bench.parse_args(["--task", "door", "--demonstrator-seed", "7",
+                             "--synthetic", "latch_turn_rad=1.5"])
+    assert args.task == "door"
+    for task in ("hammer", "pen"):
+        assert bench.parse_args(["--task", task, "--demonstrator-seed", "1"]).task == task
+    with pytest.raises(SystemExit):
+        bench.parse_args(["--task", "door", "--demonstrator-seed", "7", "--synthetic",
+                          "carry_s=0.5"])
+    assert "carry_s" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("control", ["position", "velocity"])
@@ -88,3 +103,22 @@ def test_a_tiny_run_prints_the_summary_keys_last(bench, capsys, tmp_path, contro
     # follow the 39 observations of relocate.
     assert record.control_mode == control
     assert demo.obs_dim == {"position": 39, "velocity": 63}[control]
+
+
+def test_a_tiny_door_run_records_and_trains_door(bench, capsys, tmp_path):
+    code = bench.main(["--task", "door", "--demonstrator-seed", "3", "--seeds", "0",
+                       "--episodes", "1", "--pso", "off", "--iterations", "1",
+                       "--set", "trajectories=2", "--set", "eval_episodes=1",
+                       "--final-episodes", "1", "--envs", "2", "--db", str(tmp_path / "d.sqlite"),
+                       "--out", str(tmp_path / "result.json")])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["task"] == "door" and summary["demos"] == 1
+    assert summary["replay_successes"] == summary["successful_demos"]
+    store = Store.open(tmp_path / "d.sqlite")
+    try:
+        (record,) = store.demos.list()
+        demo = store.demos.load(record.id)
+    finally:
+        store.close()
+    assert record.task == "door" and demo.obs_dim == 39 and demo.actions.shape[1] == 28
