@@ -205,7 +205,7 @@ class PositionControl(ControlMode):
 
 class VelocityControlConfig(SettingsModel):
     """Settings of velocity control's command (the servos themselves are the MDP's:
-    backend.sim.tasks.VELOCITY_SERVOS)."""
+    backend.sim.velocity_servos.VELOCITY_SERVOS)."""
 
     position_gain: float = Field(20.0, ge=0.0, le=1000.0)
     """k in ctrl = q̇* + k (q* − q), 1/s: keeps the integrated motion on the targets."""
