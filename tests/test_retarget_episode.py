@@ -38,9 +38,16 @@ EPISODES = {"relocate": (110, 30, ("palm_to_object",), 0.05),
             "door": (100, 28, ("palm_to_handle",), 0.08),
             "hammer": (80, 26, ("palm_pos", "hammer_pos"), 0.05),
             "pen": (60, 24, None, None)}
-# Per task: how far the palm moves in the studio test's frames at the least, metres (door's
-# handle is 0.3–0.45 m away, hammer's handle 0.12 m below the palm).
-STUDIO_MOVES = {"door": 0.1, "hammer": 0.05}
+# Per task: what the studio test's frames must move at the least — the palm, metres (door's
+# handle is 0.3–0.45 m away, hammer's handle 0.12 m below the palm), or on pen's fixed mount
+# the wrist, radians (the tracked hand's orientation bends it).
+STUDIO_MOVES = {"door": ("palm", 0.1), "hammer": ("palm", 0.05), "pen": ("wrist", 0.05)}
+
+
+def _hand_pose(session, part: str) -> np.ndarray:
+    if part == "palm":
+        return session.task.palm_position(session.sim.data).copy()
+    return session.sim.data.qpos[:2].copy()  # pen's WRJ1, WRJ0
 
 
 def _palm_to(task, observations: np.ndarray, fields: tuple[str, ...]) -> np.ndarray:
@@ -103,14 +110,16 @@ def test_studio_session_drives_the_hand_from_keypoints(store, name):
         assert session.live_error is None and session.retargeter is not None
         demo = make_demonstrator(task, seed=1)
         frames = demo.episode(session.sim.get_state(), steps=70, seed=1)
-        palm0 = session.task.palm_position(session.sim.data).copy()
+        part, least = STUDIO_MOVES[name]
+        start = _hand_pose(session, part)
         session.record_start()
         for i, frame in enumerate(frames):
             session.submit_frame(frame, i)
             session.tick()
         assert not [r for r in replies if r["type"] == "error"]
-        moved = np.linalg.norm(session.task.palm_position(session.sim.data) - palm0)
-        assert moved > STUDIO_MOVES[name]  # towards what it grasps
+        moved = _hand_pose(session, part) - start
+        # towards what it grasps; pen's wrist turns with the tracked hand
+        assert (np.linalg.norm(moved) if part == "palm" else np.abs(moved).max()) > least
         result = session.record_save(tags=[name])
         record = store.demos.get(result["demo_id"])
         assert record.task == name and record.length == 70 and record.has_keypoints
@@ -131,6 +140,8 @@ def test_demonstrate_stores_a_demo_of_the_task(tmp_path, capsys, name):
     traj = store.demos.load(summary["ids"][0])
     assert traj.actions.shape == (60, EPISODES[name][1])
     assert traj.keypoints.shape == (60, 21, 3)
+    if name == "pen":  # the hand holds the pen from the first step: PSO is on at once
+        assert traj.pso_active.any()
     store.close()
 
 

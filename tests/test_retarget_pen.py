@@ -1,6 +1,7 @@
-"""pen through the retargeter: the fixed wrist mount, the synthetic demonstrator's frames (its
-episode with PSO is in test_retarget_episode.py), the pen PSO energy's terms, the studio's
-live keypoint stream and `dexstudio demonstrate --task pen`."""
+"""pen through the retargeter: the fixed wrist mount, the synthetic demonstrator's plan, the
+pen PSO energy's terms and `dexstudio retarget --task pen`. Its episode with PSO, its tracker
+frames, the studio's live keypoint stream and `dexstudio demonstrate --task pen` are in
+test_retarget_episode.py's per-task tests."""
 
 from __future__ import annotations
 
@@ -11,7 +12,6 @@ import numpy as np
 import pytest
 
 from backend.cli import main
-from backend.retarget import keypoints as K
 from backend.retarget.alignment import BaseKinematics, rotation_exp
 from backend.retarget.energies import PenEnergy
 from backend.retarget.ik import HandKinematics
@@ -24,8 +24,6 @@ from backend.retarget.wrist_mount import WristMount, hand_mount
 from backend.sim.env import Simulation
 from backend.sim.tasks import _euler2quat, load
 from backend.store import Store
-from backend.studio.session import StudioSession
-from backend.studio.settings import SessionSettings
 
 
 @pytest.fixture(scope="module")
@@ -85,17 +83,10 @@ def test_gait_interpolates_its_knots_and_holds_the_last(pen):
         np.testing.assert_allclose(goal_euler(quat), [ex, ey], atol=1e-9)
 
 
-def test_pen_demonstrator_frames_are_valid_tracker_frames(pen):
+def test_pen_demonstrator_bends_the_wrist_and_curls_the_fingers(pen):
     demo = make_demonstrator(pen, seed=3)
     assert isinstance(demo, PenDemonstrator)
     state = pen.sample_initial_state(np.random.default_rng(4))
-    frames = demo.episode(state, steps=100, seed=3)
-    assert len(frames) == 100
-    for frame in frames:
-        assert frame.keypoints.shape == (K.NUM_LANDMARKS, 3)
-        K.validate_frame(frame, K.BoneLimits())
-    assert np.all(np.diff([f.t for f in frames]) > 0)
-    # The wrist bends (the tracked hand turns) and the fingers curl over the episode.
     plan = demo.plan(state, np.random.default_rng(0))
     wrist0, fingers0 = demo.intent(plan, 0.0)
     wrist1, fingers1 = demo.intent(plan, 0.8)
@@ -193,45 +184,7 @@ def test_pen_is_registered_and_unknown_tasks_are_refused():
         retarget_task("juggle")
 
 
-# ---------------------------------------------------------------------- studio and CLI
-def test_studio_session_drives_the_pen_hand_from_keypoints(store, pen):
-    session = StudioSession("pen", SessionSettings(task="pen", input_source="stream",
-                                                   demonstrator="tester", seed=3), store=store)
-    replies: list[dict] = []
-    session.add_listener(replies.append)
-    try:
-        assert session.live_error is None and session.retargeter is not None
-        demo = PenDemonstrator(pen, seed=1)
-        frames = demo.episode(session.sim.get_state(), steps=60, seed=1)
-        session.record_start()
-        for i, frame in enumerate(frames):
-            session.submit_frame(frame, i)
-            session.tick()
-        assert not [r for r in replies if r["type"] == "error"]
-        # The tracked hand's orientation bent the wrist, its fingers curled.
-        assert np.abs(session.sim.data.qpos[:2]).max() > 0.05
-        assert np.abs(session.sim.data.qpos[2:24]).max() > 0.5
-        result = session.record_save(tags=["pen"])
-        record = store.demos.get(result["demo_id"])
-        assert record.task == "pen" and record.length == 60 and record.has_keypoints
-    finally:
-        session.close()
-
-
-def test_demonstrate_pen_stores_a_pen_demo(tmp_path, capsys):
-    db = tmp_path / "demos.sqlite"
-    assert main(["demonstrate", "--db", str(db), "--task", "pen", "--episodes", "1",
-                 "--steps", "40", "--pso", "on", "--seed", "2"]) == 0
-    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert summary["episodes"] == 1 and len(summary["ids"]) == 1
-    store = Store.open(db)
-    record = store.demos.get(summary["ids"][0])
-    assert record.task == "pen" and record.source == "synthetic" and record.pso_enabled
-    traj = store.demos.load(summary["ids"][0])
-    assert traj.actions.shape == (40, 24) and traj.keypoints.shape == (40, 21, 3)
-    assert traj.pso_active.any()
-
-
+# ---------------------------------------------------------------------- CLI
 def test_retarget_a_pen_recording(tmp_path, capsys, pen):
     demo = PenDemonstrator(pen, seed=4)
     state = pen.sample_initial_state(np.random.default_rng(9))
