@@ -34,7 +34,6 @@ import logging
 import os
 import sys
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import mujoco
@@ -175,7 +174,7 @@ def main() -> None:
         "pso_mean_iterations": round(results["pso"].get("pso_mean_iterations", 0.0), 2),
         "no_pso_step_ms_p95": round(results["no_pso"]["step_ms_p95"], 3),
         "per_episode": {k: v["per_episode"] for k, v in results.items()},
-        "synthetic": asdict(synthetic), "pso_config": PSOConfig().to_dict(),
+        "synthetic": synthetic.to_dict(), "pso_config": PSOConfig().to_dict(),
         "demonstrators": demonstrators, "seed": args.seed, "cores": os.cpu_count(),
         "wall_s": round(time.perf_counter() - started, 1),
     }

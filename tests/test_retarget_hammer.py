@@ -9,6 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from backend.core.settings_model import ConfigError
 from backend.retarget.alignment import BaseKinematics, align_base
 from backend.retarget.energies import HammerEnergy, HammerEnergyConfig
 from backend.retarget.ik import HandKinematics
@@ -91,8 +92,10 @@ def test_the_plan_swings_the_face_through_the_nail(hammer):
 
 
 def test_hammer_settings_are_checked(hammer):
-    with pytest.raises(ValueError, match="strikes must be at least 1, got 0"):
+    with pytest.raises(ConfigError, match=r"HammerSyntheticConfig.strikes must be in \[1, 20\], "
+                       "got 0") as bad:
         HammerSyntheticConfig(strikes=0)
+    assert bad.value.field == "strikes"
     with pytest.raises(ValueError, match="grip_force_n must be positive, got 0"):
         HammerEnergyConfig(grip_force_n=0.0)
     with pytest.raises(ValueError, match=r"grasp_ramp_m .*\(0.03, 0.06\)"):

@@ -18,12 +18,15 @@ import logging
 import time
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from backend.commands import CommandError, progress_bar, say, settings_from
 from backend.sim.constants import CONTROL_MODES
+
+if TYPE_CHECKING:  # the retargeter (MuJoCo) is imported only when a command runs
+    from backend.retarget.synthetic import DemonstratorConfig
 
 log = logging.getLogger(__name__)
 
@@ -51,8 +54,8 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                    metavar="KEY=VALUE",
                    help="synthetic-demonstrator setting override (repeatable), e.g. "
                         "--synthetic carry_s=0.35 (relocate: SyntheticConfig in "
-                        "backend/retarget/synthetic.py; door: DoorSyntheticConfig in "
-                        "backend/retarget/synthetic_door.py; docs/demonstrating.md)")
+                        "backend/retarget/synthetic.py; door, hammer, pen: DoorSyntheticConfig "
+                        "etc. in backend/retarget/synthetic_<task>.py; docs/demonstrating.md)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--target-rate-cutoff-hz", type=float, default=None, metavar="HZ",
                    help="low-pass of the retargeted joint-target rates in the servo command "
@@ -98,26 +101,23 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
-def synthetic_overrides(pairs: list[str], config_class: type | None = None) -> dict[str, float]:
-    """`KEY=VALUE` strings → numeric field overrides of a synthetic demonstrator's settings
-    (`config_class`, default relocate's SyntheticConfig; ValueError naming a bad key or
-    value)."""
-    from dataclasses import fields
-
+def synthetic_overrides(pairs: list[str], config_class: type[DemonstratorConfig] | None = None
+                        ) -> dict[str, Any]:
+    """`--synthetic KEY=VALUE` strings → field overrides of a synthetic demonstrator's settings
+    (`config_class`, a DemonstratorConfig; default relocate's SyntheticConfig), read by each
+    field's type and checked against its range now rather than at the first episode. A
+    ConfigError (a ValueError) names the pair, the setting and the bad value."""
+    from backend.core.settings_model import ConfigError
     from backend.retarget.synthetic import SyntheticConfig
 
-    numeric = {f.name for f in fields(config_class or SyntheticConfig)
-               if f.type in ("float", float)}
-    out: dict[str, float] = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or key not in numeric:
-            raise ValueError(f"--synthetic {pair!r}: expected KEY=VALUE with KEY one of "
-                             f"{', '.join(sorted(numeric))}")
+    cls = config_class or SyntheticConfig
+    out: dict[str, Any] = {}
+    for pair in pairs:  # one at a time, so that the error names the pair at fault
         try:
-            out[key] = float(value)
-        except ValueError:
-            raise ValueError(f"--synthetic {pair!r}: {value!r} is not a number") from None
+            out.update(cls.parse_overrides([pair]))
+            cls(**out)
+        except ConfigError as exc:
+            raise ConfigError(f"--synthetic {pair!r}: {exc.message}", exc.field) from exc
     return out
 
 
@@ -213,7 +213,7 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
                 control_mode=args.control, pso_enabled=args.pso,
                 pso_settings=pso.to_dict() if args.pso else {},
                 tags=["synthetic", *args.tag], success=stats.success,
-                extra=_jsonable({"synthetic": asdict(synthetic), "stats": asdict(stats),
+                extra=_jsonable({"synthetic": synthetic.to_dict(), "stats": asdict(stats),
                                  "retarget": {"control": retargeter.control.to_dict(),
                                               "target_rate_cutoff_hz":
                                                   config.target_rate_cutoff_hz,

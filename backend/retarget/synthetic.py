@@ -31,11 +31,13 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any, Self
 
 import mujoco
 import numpy as np
+from pydantic import Field, model_validator
 
+from backend.core.settings_model import ConfigError, SettingsModel
 from backend.retarget import keypoints as K
 from backend.retarget.alignment import WorkspaceMapping, rot_xyz
 from backend.retarget.ik import FINGER_JOINTS, HandKinematics
@@ -94,64 +96,76 @@ def open_posture() -> np.ndarray:
     return q
 
 
-@dataclass(frozen=True)
-class DemonstratorConfig:
+# A phase's mean duration, seconds: a motion takes some time (none would be a jump of the
+# hand between two frames) and fits in a long episode.
+_Duration = Annotated[float, Field(gt=0.0, le=10.0)]
+# A pause between phases, seconds (none: the next phase starts at once).
+_Pause = Annotated[float, Field(ge=0.0, le=10.0)]
+# A closure margin or its spread, millimetres of fingertip travel (a ball is 70 mm across).
+_MarginMm = Annotated[float, Field(ge=-50.0, le=50.0)]
+_SpreadMm = Annotated[float, Field(ge=0.0, le=50.0)]
+# A hand size relative to the Adroit hand (a child's to a large adult's and then some).
+_HandSize = Annotated[float, Field(ge=0.5, le=2.0)]
+
+
+class DemonstratorConfig(SettingsModel):
     """How imperfect a synthetic demonstrator is (every task's: tracker and person)."""
 
-    noise_mm: float = 6.0
+    noise_mm: float = Field(6.0, ge=0.0, le=100.0)
     """Tracking noise, std per coordinate per frame, millimetres (white)."""
-    occlusion_error_mm: float = 8.0
+    occlusion_error_mm: float = Field(8.0, ge=0.0, le=100.0)
     """Std of the pose estimator's slowly varying finger errors with the hand closed
     (self-occlusion, thesis 2.3), mm; it grows from a fifth of this for the open hand."""
-    occlusion_time_s: float = 0.3
+    occlusion_time_s: float = Field(0.3, gt=0.0, le=100.0)
     """Correlation time of those errors, seconds."""
-    latency_s: float = 0.08
+    latency_s: float = Field(0.08, ge=0.0, le=2.0)
     """Tracker + display latency: a frame shows the hand as it was this long ago."""
-    hand_size_range: tuple[float, float] = (0.9, 1.15)
-    """Demonstrator hand size relative to the Adroit hand (uniform)."""
-    bone_jitter: float = 0.04
-    """Std of each bone's length factor (hand proportions)."""
-    perception_error_m: float = 0.01
+    hand_size_range: tuple[_HandSize, _HandSize] = (0.9, 1.15)
+    """Demonstrator hand size relative to the Adroit hand (uniform between the two)."""
+    bone_jitter: float = Field(0.04, ge=0.0, le=0.5)
+    """Std of each bone's length factor (hand proportions; each factor kept in 0.85–1.15)."""
+    perception_error_m: float = Field(0.01, ge=0.0, le=0.5)
     """Std of the misjudged ball and target positions, per axis, metres."""
-    duration_jitter: float = 0.1
-    """Relative std of each phase's duration."""
-    closure_timing_jitter_s: float = 0.08
+    duration_jitter: float = Field(0.1, ge=0.0, le=1.0)
+    """Relative std of each phase's duration (each kept in 0.6–1.4 × its mean)."""
+    closure_timing_jitter_s: float = Field(0.08, ge=0.0, le=2.0)
     """Std of the moment the hand starts to close, seconds."""
-    closure_margin_mean_mm: float = -2.0
+    closure_margin_mean_mm: _MarginMm = -2.0
     """Mean fingertip closure past visual contact, mm (negative: stops short; on a screen
     fingers look in contact a little before they are)."""
-    closure_margin_std_mm: float = 6.0
+    closure_margin_std_mm: _SpreadMm = 6.0
     """Std of the episode's closure error shared by all fingers, mm (no haptic feedback:
     nothing tells the demonstrator how firmly the ball is held)."""
-    finger_margin_std_mm: float = 3.0
+    finger_margin_std_mm: _SpreadMm = 3.0
     """Std of each finger's own closure error on top of it, mm."""
-    rate_hz: float = 100.0
+    rate_hz: float = Field(100.0, gt=0.0, le=1000.0)
     """Tracker frame rate."""
 
-    def __post_init__(self) -> None:
-        if self.noise_mm < 0 or self.latency_s < 0:
-            raise ValueError("noise_mm and latency_s must be non-negative")
-        if self.rate_hz <= 0:
-            raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
+    @model_validator(mode="after")
+    def _hand_sizes_in_order(self) -> Self:
+        low, high = self.hand_size_range
+        if low > high:
+            raise ConfigError(f"{type(self).__name__}.hand_size_range must be (smallest, "
+                              f"largest), got {self.hand_size_range}", "hand_size_range")
+        return self
 
 
-@dataclass(frozen=True)
 class SyntheticConfig(DemonstratorConfig):
     """relocate's synthetic demonstrator: its imperfections and the phases of its motion."""
 
-    reach_s: float = 0.4
+    reach_s: _Duration = 0.4
     """Mean duration of the reach from the start pose to above the ball, seconds."""
-    descend_s: float = 0.2
+    descend_s: _Duration = 0.2
     """Mean duration of the descent from above the ball to the grasp pose, seconds."""
-    close_s: float = 0.15
+    close_s: _Duration = 0.15
     """Mean duration of the hand's closing, seconds."""
-    lift_delay_s: float = 0.08
+    lift_delay_s: _Pause = 0.08
     """Mean pause between the hand closed and the lift, seconds."""
-    lift_s: float = 0.15
+    lift_s: _Duration = 0.15
     """Mean duration of the lift (5 cm straight up), seconds."""
-    carry_s: float = 0.5
+    carry_s: _Duration = 0.5
     """Mean duration of the carry to the target, seconds; the hand then holds there."""
-    lift_squeeze_mm: float = 0.0
+    lift_squeeze_mm: _MarginMm = 0.0
     """Extra fingertip closure a demonstrator adds as the lift starts, mm, on top of the
     episode's (noisy) margins: people raise their grip force in anticipation of an object's
     weight before lifting it (anticipatory grip-force scaling). 0 keeps the visual-contact
@@ -197,7 +211,7 @@ class TrackedDemonstrator:
     """
 
     task_name: str = "relocate"
-    config_class: type = DemonstratorConfig
+    config_class: type[DemonstratorConfig] = DemonstratorConfig
     touch_posture: np.ndarray = TOUCH_POSTURE
     squeeze: np.ndarray = SQUEEZE
 

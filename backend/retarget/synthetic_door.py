@@ -27,16 +27,20 @@ Must not import torch, FastAPI or the store.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import mujoco
 import numpy as np
+from pydantic import Field
 
 from backend.retarget.alignment import WorkspaceMapping, rot_xyz
 from backend.retarget.synthetic import (
     SQUEEZE,
     DemonstratorConfig,
     TrackedDemonstrator,
+    _Duration,
     _min_jerk,
+    _Pause,
     _posture,
 )
 from backend.sim import constants as C
@@ -57,36 +61,40 @@ PALM_ON_HANDLE = np.array([-0.012, -0.017, -0.021])
 ROLL_LAG_RAD = -0.17
 
 
-@dataclass(frozen=True)
+# An offset of the hand from the handle, metres (the handle is a bar ~10 cm long).
+_Offset = Annotated[float, Field(ge=-0.2, le=0.2)]
+
+
 class DoorSyntheticConfig(DemonstratorConfig):
     """door's synthetic demonstrator: relocate's imperfections, door's phases."""
 
-    reach_s: float = 0.4
+    reach_s: _Duration = 0.4
     """Mean duration of the reach from the start pose to above the handle, seconds."""
-    descend_s: float = 0.2
+    descend_s: _Duration = 0.2
     """Mean duration of the descent onto the handle, seconds (hand on it within ~0.7 s)."""
-    close_s: float = 0.15
+    close_s: _Duration = 0.15
     """Mean duration of the hand's closing on the handle, seconds."""
-    turn_delay_s: float = 0.05
+    turn_delay_s: _Pause = 0.05
     """Mean pause between the hand closed and the turn, seconds."""
-    turn_s: float = 0.25
+    turn_s: _Duration = 0.25
     """Mean duration of turning the latch, seconds."""
-    latch_turn_rad: float = 1.7
+    latch_turn_rad: float = Field(1.7, ge=0.0, le=1.8)
     """How far the demonstrator turns the latch (its range ends at 1.8), radians."""
-    pull_delay_s: float = 0.05
+    pull_delay_s: _Pause = 0.05
     """Mean pause between the latch turned and the pull, seconds."""
-    pull_s: float = 0.45
+    pull_s: _Duration = 0.45
     """Mean duration of pulling the door open, seconds; the hand then holds on. The arm's
     reach ends (base yaw at its ±0.75 limit) near 1.05–1.25 rad for most door placements:
     the rest must come from the door's swing (the DAPG humans pull 0.5 → 1.35 rad in
     0.2–0.3 s); a quicker pull here lost the handle more often than it swung the door."""
-    open_rad: float = 1.57
+    open_rad: float = Field(1.57, ge=0.0, le=1.57)
     """How far the demonstrator means to swing the door (its range's end; success ≥ 1.35)."""
-    unroll_rad: float = 0.0
+    # Bounded by the latch's range: the forearm cannot give back more roll than it turned.
+    unroll_rad: float = Field(0.0, ge=0.0, le=1.8)
     """How much of the forearm's roll the demonstrator gives back while pulling (the DAPG
     human demos: ARRz from about 1.6 to 1.1–1.3 rad as the door swings), radians; 0 by
     default: giving back 0.4 rad left the door 0.1–0.2 rad less open."""
-    hover_m: tuple[float, float] = (-0.03, 0.05)
+    hover_m: tuple[_Offset, _Offset] = (-0.03, 0.05)
     """Where the descent starts relative to the grasp: (forward, up), metres (in front of and
     above the bar: the hand comes down over the lever)."""
 

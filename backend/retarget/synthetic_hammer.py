@@ -42,12 +42,15 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from pydantic import Field
 
 from backend.retarget.alignment import WorkspaceMapping
 from backend.retarget.synthetic import (
     SQUEEZE,
     DemonstratorConfig,
     TrackedDemonstrator,
+    _Duration,
+    _Pause,
     _posture,
     waypoint_pose,
 )
@@ -100,47 +103,42 @@ NAIL_AXIS = np.array([1.0, 0.0, 0.0])
 _ARM = np.array([3, 4, 6, 7])
 
 
-@dataclass(frozen=True)
 class HammerSyntheticConfig(DemonstratorConfig):
     """hammer's synthetic demonstrator: relocate's imperfections, hammer's phases."""
 
-    reach_s: float = 0.35
+    reach_s: _Duration = 0.35
     """Mean duration of the reach from the start pose to above the handle, seconds."""
-    descend_s: float = 0.2
+    descend_s: _Duration = 0.2
     """Mean duration of the descent onto the handle, seconds."""
-    close_s: float = 0.15
+    close_s: _Duration = 0.15
     """Mean duration of the hand's closing on the handle, seconds."""
-    lift_delay_s: float = 0.08
+    lift_delay_s: _Pause = 0.08
     """Mean pause between the hand closed and the lift, seconds."""
-    lift_s: float = 0.35
+    lift_s: _Duration = 0.35
     """Mean duration of lifting the hammer and drawing it back beside the nail, seconds."""
-    strike_s: float = 0.15
+    strike_s: _Duration = 0.15
     """Mean duration of one swing from the draw-back through the nail, seconds (the head
     reaches about 1 m/s)."""
-    recover_s: float = 0.2
+    recover_s: _Duration = 0.2
     """Mean duration of drawing the hammer back for the next strike, seconds."""
-    strikes: int = 2
+    strikes: int = Field(2, ge=1, le=20)
     """How many times it strikes (it cannot feel whether the nail is in: it strikes again)."""
-    draw_back_m: float = 0.06
+    draw_back_m: float = Field(0.06, ge=0.0, le=0.3)
     """How far before the nail's head the striking face is drawn back, metres."""
-    follow_through_m: float = 0.13
+    follow_through_m: float = Field(0.13, ge=0.0, le=0.3)
     """How far past the nail's head it swings the face (the nail goes in 0.081–0.09 m for
     success), metres."""
-    press_m: float = 0.01
+    press_m: float = Field(0.01, ge=-0.05, le=0.05)
     """How much lower than the policy's hand the demonstrator presses its palm onto the
     handle as it closes, metres (the table stops a hand that goes too far)."""
     seat_first: bool = True
     """Bring the palm onto the handle before closing (else, as the policy, while closing:
     under the tracker's noise the fingers then landed on top of the handle more often; 10
     episodes with PSO: 3 lifted and drove the nail seated first, 1 closing on the way)."""
-    hover_m: float = 0.03
+    # From just above the handle (3.6 cm − 3 cm) up to well above it.
+    hover_m: float = Field(0.03, ge=-0.03, le=0.3)
     """How much higher than the policy's hand (3.6 cm above the handle) the descent starts,
     metres."""
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.strikes < 1:
-            raise ValueError(f"strikes must be at least 1, got {self.strikes}")
 
 
 @dataclass(frozen=True)

@@ -24,9 +24,11 @@ Must not import torch, FastAPI or the store.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from pydantic import Field
 
 from backend.retarget.alignment import WorkspaceMapping
 from backend.retarget.pen_gait import GAIT, goal_euler, joints_at
@@ -39,18 +41,18 @@ PEN_START_POSTURE = GAIT[0, 2:, 0].copy()
 PEN_HOLD_POSTURE = GAIT[-1, 2:, 0].copy()
 
 
-@dataclass(frozen=True)
 class PenSyntheticConfig(DemonstratorConfig):
     """pen's synthetic demonstrator: relocate's imperfections, pen's gait."""
 
-    reaction_s: float = 0.05
+    reaction_s: float = Field(0.05, ge=0.0, le=10.0)
     """Mean time from the episode's start to the first motion, seconds (the goal is shown
     from the start; on top of the tracker's latency)."""
-    orientation_error_rad: float = 0.1
+    orientation_error_rad: float = Field(0.1, ge=0.0, le=math.pi)
     """Std of the misjudged goal orientation, per Euler angle (x, y), radians (a pen's
     tilt on a screen is judged less well than its position)."""
-    gait_jitter: float = 0.1
-    """Relative std of the gait's speed per episode (how fast this try is rolled)."""
+    gait_jitter: float = Field(0.1, ge=0.0, le=1.0)
+    """Relative std of the gait's speed per episode (how fast this try is rolled; kept in
+    0.6–1.4 × the measured speed)."""
 
 
 @dataclass(frozen=True)

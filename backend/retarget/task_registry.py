@@ -21,7 +21,11 @@ from typing import Any
 import mujoco
 
 from backend.retarget.energies import DoorEnergy, GraspEnergy, HammerEnergy, PenEnergy
-from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator
+from backend.retarget.synthetic import (
+    DemonstratorConfig,
+    SyntheticConfig,
+    SyntheticDemonstrator,
+)
 from backend.retarget.synthetic_door import DoorDemonstrator, DoorSyntheticConfig
 from backend.retarget.synthetic_hammer import HammerDemonstrator, HammerSyntheticConfig
 from backend.retarget.synthetic_pen import PenDemonstrator, PenSyntheticConfig
@@ -36,8 +40,9 @@ class RetargetTask:
     """(task, model, pso_config) → the PSO energy object (see backend.retarget.energies)."""
     demonstrator: Callable[..., Any]
     """(task, *, config, seed, workspace) → the synthetic demonstrator."""
-    synthetic_config: type
-    """The demonstrator's settings dataclass (its numeric fields are CLI overrides)."""
+    synthetic_config: type[DemonstratorConfig]
+    """The demonstrator's settings (a SettingsModel: `--synthetic KEY=VALUE` overrides its
+    fields)."""
     grasped_body: str
     """The body the hand grasps (a step "under contact" touches it; benchmarks/retarget.py)."""
 
