@@ -40,6 +40,7 @@ def test_defaults_and_seed_list(bench):
     (["--noise-mm", "-1"], "--noise-mm"),
     (["--synthetic", "grip=2"], "grip=2"),
     (["--synthetic", "carry_s=fast"], "carry_s=fast"),
+    (["--synthetic", "noise_mm=-1"], "SyntheticConfig.noise_mm must be in [0.0, 100.0]"),
     (["--control", "torque"], "--control"),
 ])
 def test_bad_values_are_refused_by_name(bench, capsys, argv, named):

@@ -1,5 +1,7 @@
-"""The synthetic demonstrator's timing and grip settings, and what `dexstudio demonstrate`
-stores: actions that reproduce the recording when replayed (what training relies on)."""
+"""The synthetic demonstrator's timing and grip settings (and every task's demonstrator and
+energy settings as settings: checked, `--synthetic` overrides, stored and read back), and what
+`dexstudio demonstrate` stores: actions that reproduce the recording when replayed (what
+training relies on)."""
 
 from __future__ import annotations
 
@@ -77,11 +79,92 @@ def test_demonstrate_stores_actions_that_replay_the_recording_exactly(tmp_path, 
         store.close()
 
 
-def test_demonstrate_refuses_an_unknown_synthetic_setting_by_name(tmp_path, capsys):
-    code = main(["demonstrate", "--db", str(tmp_path / "d.sqlite"), "--episodes", "1",
-                 "--synthetic", "grip=3"])
+@pytest.mark.parametrize(("pair", "named"), [
+    ("grip=3", ["'grip=3'", "unknown SyntheticConfig setting 'grip'", "known: bone_jitter"]),
+    ("noise_mm=-1", ["'noise_mm=-1'", "SyntheticConfig.noise_mm must be in [0.0, 100.0], "
+                                      "got -1.0"]),
+    ("carry_s=fast", ["'carry_s=fast'", "SyntheticConfig.carry_s: cannot read 'fast'"]),
+    ("hand_size_range=1.2,1.0", ["hand_size_range must be (smallest, largest), "
+                                 "got (1.2, 1.0)"]),
+])
+def test_demonstrate_refuses_a_bad_synthetic_setting_by_name(tmp_path, capsys, pair, named):
+    db = tmp_path / "d.sqlite"
+    code = main(["demonstrate", "--db", str(db), "--episodes", "1", "--synthetic", pair])
+    err = capsys.readouterr().err
     assert code == 2
-    assert "grip=3" in capsys.readouterr().err
+    for text in named:
+        assert text in err, err
+    assert not db.exists()  # refused before anything is recorded
+
+
+def test_synthetic_overrides_are_typed_by_the_tasks_settings():
+    from backend.commands.retarget import synthetic_overrides
+    from backend.core.settings_model import ConfigError
+    from backend.retarget.synthetic_door import DoorSyntheticConfig
+    from backend.retarget.synthetic_hammer import HammerSyntheticConfig
+
+    assert synthetic_overrides(["lift_squeeze_mm=4", "hand_size_range=0.8,1.0"]) == {
+        "lift_squeeze_mm": 4.0, "hand_size_range": (0.8, 1.0)}
+    assert synthetic_overrides(["strikes=3", "seat_first=off"], HammerSyntheticConfig) == {
+        "strikes": 3, "seat_first": False}
+    with pytest.raises(ConfigError, match=r"'strikes=2.5'.*strikes: cannot read '2.5' as "
+                                          "integer") as bad:
+        synthetic_overrides(["strikes=2.5"], HammerSyntheticConfig)
+    assert bad.value.field == "strikes"
+    # door's settings are not relocate's: a relocate phase is unknown there.
+    with pytest.raises(ConfigError, match="unknown DoorSyntheticConfig setting 'carry_s'"):
+        synthetic_overrides(["carry_s=0.3"], DoorSyntheticConfig)
+    with pytest.raises(ConfigError, match=r"DoorSyntheticConfig.latch_turn_rad must be in "
+                                          r"\[0.0, 1.8\], got 2.0") as bad:
+        synthetic_overrides(["latch_turn_rad=2"], DoorSyntheticConfig)
+    assert bad.value.field == "latch_turn_rad"
+
+
+def _settings_classes():
+    from backend.retarget.energies import PenEnergyConfig
+    from backend.retarget.task_registry import RETARGET_TASKS
+
+    return [*(entry.synthetic_config for entry in RETARGET_TASKS.values()), PenEnergyConfig]
+
+
+@pytest.mark.parametrize("cls", _settings_classes(), ids=lambda cls: cls.__name__)
+def test_demonstrator_and_energy_settings_round_trip_through_json(cls):
+    # Not the defaults: every field changed within its range (numbers halfway to a bound,
+    # tuples scaled, whole numbers one up, flags flipped), so that a field the round trip
+    # lost or mangled would show.
+    changes = {}
+    for name, prop in cls.json_schema()["properties"].items():
+        value = getattr(cls(), name)
+        if isinstance(value, bool):
+            changes[name] = not value
+        elif isinstance(value, int):
+            changes[name] = value + 1
+        elif isinstance(value, float):
+            low = prop.get("minimum", prop.get("exclusiveMinimum"))
+            high = prop.get("maximum", prop.get("exclusiveMaximum"))
+            changes[name] = (value + (high if value < high else low)) / 2
+        elif isinstance(value, tuple):
+            changes[name] = tuple(v * 0.9 for v in value)
+    config = cls(**changes)
+    assert all(getattr(config, k) != getattr(cls(), k) for k in changes)
+    stored = json.loads(json.dumps(config.to_dict()))
+    assert cls.from_dict(stored) == config
+    assert cls.from_dict({}) == cls()
+
+
+def test_relocate_settings_keep_their_stored_keys_and_take_whole_numbers():
+    # The keys `dexstudio demonstrate` stores in a demo's extra["synthetic"] and
+    # benchmarks/retarget.py prints: those of the settings' dataclass version.
+    assert list(SyntheticConfig().to_dict()) == [
+        "noise_mm", "occlusion_error_mm", "occlusion_time_s", "latency_s", "hand_size_range",
+        "bone_jitter", "perception_error_m", "duration_jitter", "closure_timing_jitter_s",
+        "closure_margin_mean_mm", "closure_margin_std_mm", "finger_margin_std_mm", "rate_hz",
+        "reach_s", "descend_s", "close_s", "lift_delay_s", "lift_s", "carry_s",
+        "lift_squeeze_mm"]
+    config = SyntheticConfig(noise_mm=0, rate_hz=30, hand_size_range=[1, 1])
+    assert config.noise_mm == 0.0 and isinstance(config.rate_hz, float)
+    assert config.hand_size_range == (1.0, 1.0)
+    assert config.replace(noise_mm=2).noise_mm == 2.0 and config.noise_mm == 0.0
 
 
 def test_demonstrate_takes_the_target_rate_cutoff_and_refuses_a_negative_one(tmp_path, capsys):
