@@ -7,7 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from backend.core.settings_model import ConfigError
 from backend.retarget.alignment import BaseKinematics
+from backend.retarget.energies import DoorEnergyConfig
 from backend.retarget.ik import HandKinematics
 from backend.retarget.pso import GraspPSO, PSOConfig
 from backend.retarget.retargeter import OnlineRetargeter, RetargetConfig
@@ -57,6 +59,18 @@ def test_door_energy_prefers_a_grip_on_the_handle_to_an_open_hand_away(door):
         pso.close()
         rt.close()
     assert held < away
+
+
+def test_door_energy_settings_are_checked():
+    with pytest.raises(ConfigError, match=r"DoorEnergyConfig.grasp_ramp_m must be \(start > "
+                                          r"full ≥ 0\), got \(0.03, 0.06\)") as bad:
+        DoorEnergyConfig(grasp_ramp_m=(0.03, 0.06))
+    assert bad.value.field == "grasp_ramp_m"
+    with pytest.raises(ConfigError, match=r"DoorEnergyConfig.progress_rad must be in "
+                                          r"\(0.0, 1.0\], got 0") as bad:
+        DoorEnergyConfig(progress_rad=0)
+    assert bad.value.field == "progress_rad"
+    assert DoorEnergyConfig().replace(w_slip=0.2).w_slip == 0.2
 
 
 def test_tasks_without_a_demonstrator_are_refused_by_name():

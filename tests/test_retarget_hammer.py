@@ -96,10 +96,12 @@ def test_hammer_settings_are_checked(hammer):
                        "got 0") as bad:
         HammerSyntheticConfig(strikes=0)
     assert bad.value.field == "strikes"
-    with pytest.raises(ValueError, match="grip_force_n must be positive, got 0"):
+    with pytest.raises(ConfigError, match=r"HammerEnergyConfig.grip_force_n must be in "
+                       r"\(0.0, 1000.0\], got 0.0"):
         HammerEnergyConfig(grip_force_n=0.0)
-    with pytest.raises(ValueError, match=r"grasp_ramp_m .*\(0.03, 0.06\)"):
+    with pytest.raises(ConfigError, match=r"grasp_ramp_m .*\(0.03, 0.06\)") as bad:
         HammerEnergyConfig(grasp_ramp_m=(0.03, 0.06))
+    assert bad.value.field == "grasp_ramp_m"
     with pytest.raises(ValueError, match="demonstrates hammer, not 'door'"):
         HammerDemonstrator(load("door"))
 

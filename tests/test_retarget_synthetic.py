@@ -121,10 +121,11 @@ def test_synthetic_overrides_are_typed_by_the_tasks_settings():
 
 
 def _settings_classes():
-    from backend.retarget.energies import PenEnergyConfig
+    from backend.retarget.energies import DoorEnergyConfig, HammerEnergyConfig, PenEnergyConfig
     from backend.retarget.task_registry import RETARGET_TASKS
 
-    return [*(entry.synthetic_config for entry in RETARGET_TASKS.values()), PenEnergyConfig]
+    return [*(entry.synthetic_config for entry in RETARGET_TASKS.values()),
+            DoorEnergyConfig, HammerEnergyConfig, PenEnergyConfig]
 
 
 @pytest.mark.parametrize("cls", _settings_classes(), ids=lambda cls: cls.__name__)

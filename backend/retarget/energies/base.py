@@ -1,18 +1,38 @@
 """What every task energy of the PSO grasp refinement measures on the hand (the shared base
 of backend.retarget.energies): the finger points and their gaps, the hand's geoms by finger,
 the contacts and normal force between the hand and the task's object, readiness, and the
-distance to a capsule handle (door's lever bar, hammer's handle).
+distance to a capsule handle (door's lever bar, hammer's handle); and the field types and
+checks the task energies' settings share.
 
 Must not import torch, FastAPI or the store.
 """
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import mujoco
 import numpy as np
+from pydantic import Field
 
+from backend.core.settings_model import ConfigError
 from backend.sim import constants as C
 from backend.sim.tasks import Task
+
+#: A term's weight in E_task (pen's weights have the same range, PSOConfig's too).
+Weight = Annotated[float, Field(ge=0.0, le=1000.0)]
+#: A palm–object distance of a grasp ramp, metres.
+RampDistance = Annotated[float, Field(ge=0.0, le=0.5)]
+
+
+def check_grasp_ramp(owner: str, ramp: tuple[float, float]) -> None:
+    """ConfigError (naming `owner`'s grasp_ramp_m) unless `ramp` is (start > full): readiness
+    fades in as the palm comes from `start` to `full`, so a ramp the other way round would
+    be backwards."""
+    start, full = ramp
+    if not start > full:
+        raise ConfigError(f"{owner}.grasp_ramp_m must be (start > full ≥ 0), got {ramp}",
+                          "grasp_ramp_m")
 
 
 class HandEnergy:

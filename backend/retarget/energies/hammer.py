@@ -8,72 +8,72 @@ Must not import torch, FastAPI or the store.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Self
 
 import mujoco
 import numpy as np
+from pydantic import Field, model_validator
 
-from backend.retarget.energies.base import CapsuleHandle, HandEnergy
+from backend.core.settings_model import SettingsModel
+from backend.retarget.energies.base import (
+    CapsuleHandle,
+    HandEnergy,
+    RampDistance,
+    Weight,
+    check_grasp_ramp,
+)
 from backend.sim.tasks import Task
 
 if TYPE_CHECKING:  # PSOConfig lives with the swarm, which imports this module
     from backend.retarget.pso import PSOConfig
 
 
-@dataclass(frozen=True)
-class HammerEnergyConfig:
+class HammerEnergyConfig(SettingsModel):
     """hammer's E_task weights and proximity rule (see backend.retarget.energies)."""
 
-    activation_distance: float = 0.08
+    activation_distance: float = Field(0.08, gt=0.0, le=0.5)
     """PSO runs while the palm is within this of the handle's axis, metres."""
-    grasp_ramp_m: tuple[float, float] = (0.06, 0.035)
-    """Palm–handle distances over which the grasp terms fade in, metres (the DAPG hammer
-    policy's grasp site arrives 3.4–4.2 cm from the handle's axis)."""
-    w_gap: float = 1.0
+    grasp_ramp_m: tuple[RampDistance, RampDistance] = (0.06, 0.035)
+    """Palm–handle distances over which the grasp terms fade in, metres (start > full; the
+    DAPG hammer policy's grasp site arrives 3.4–4.2 cm from the handle's axis)."""
+    w_gap: Weight = 1.0
     """Finger–handle gap term."""
-    w_contact: float = 1.0
+    w_contact: Weight = 1.0
     """Missing-contact term."""
-    w_force: float = 1.0
+    w_force: Weight = 1.0
     """Grip-force term."""
-    w_progress: float = 1.0
+    w_progress: Weight = 1.0
     """Nail driven over the step (negative energy)."""
-    w_slip: float = 0.25
+    w_slip: Weight = 0.25
     """Hammer motion relative to the palm (relocate's weight): the strike's reaction is what
     turns the hammer in a weak grip."""
-    w_seat: float = 1.0
+    w_seat: Weight = 1.0
     """The handle moving towards (negative energy) or away from the palm over the step: the
     fingers that pull a handle lying on the table up into the palm make the grasp that holds
     (with the palm a few mm from its axis); one that stays on the table slips out at the
     lift."""
-    w_reach: float = 1.0
+    w_reach: Weight = 1.0
     """Palm not yet at the handle (1 − readiness)."""
-    squeeze_depth_m: float = 0.01
+    squeeze_depth_m: float = Field(0.01, ge=0.0, le=0.1)
     """How far inside the handle's surface a finger target may lie before it counts as
     over-squeezing."""
-    grip_force_n: float = 12.0
+    grip_force_n: float = Field(12.0, gt=0.0, le=1000.0)
     """Hand–hammer normal force that counts as a firm grip, newtons (relocate's: the hammer
     weighs 2.5 N, its centre of mass 11 cm from the handle's centre towards the head)."""
-    progress_m: float = 0.001
+    # The four scales below divide their terms: positive.
+    progress_m: float = Field(0.001, gt=0.0, le=0.1)
     """Nail travel over one step that is worth one unit of energy, metres."""
-    seat_m: float = 0.005
+    seat_m: float = Field(0.005, gt=0.0, le=0.1)
     """Palm–handle distance change over one step that is worth one unit of seat, metres."""
-    slip_speed_mps: float = 0.1
+    slip_speed_mps: float = Field(0.1, gt=0.0, le=10.0)
     """Relative speed of the hammer's handle that is worth one unit of slip, m/s."""
-    slip_spin_radps: float = 1.0
+    slip_spin_radps: float = Field(1.0, gt=0.0, le=100.0)
     """Relative angular speed of the hammer that is worth one unit of slip, rad/s."""
 
-    def __post_init__(self) -> None:
-        for name in ("activation_distance", "grip_force_n", "progress_m", "seat_m",
-                     "slip_speed_mps",
-                     "slip_spin_radps"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"HammerEnergyConfig.{name} must be positive, "
-                                 f"got {getattr(self, name)}")
-        start, full = self.grasp_ramp_m
-        if not start > full >= 0:
-            raise ValueError(f"HammerEnergyConfig.grasp_ramp_m must be (start > full ≥ 0), "
-                             f"got {self.grasp_ramp_m}")
+    @model_validator(mode="after")
+    def _ramp_fades_in(self) -> Self:
+        check_grasp_ramp(type(self).__name__, self.grasp_ramp_m)
+        return self
 
 
 class HammerEnergy(HandEnergy):
