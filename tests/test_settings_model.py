@@ -122,6 +122,7 @@ def test_the_settings_route_serves_the_task_and_pso_schemas(tmp_path) -> None:
     (lambda: TaskConfig(name="juggle"), "name", "must be one of relocate, door, hammer, pen, got 'juggle'"),
     (lambda: PSOConfig(n_particles=10**9), "n_particles", "PSOConfig.n_particles must be in [2, 256], got 1000000000"),
     (lambda: PSOConfig(grasp_ramp_m=(0.1,)), "grasp_ramp_m", "must have at least 2 item(s)"),
+    (lambda: PSOConfig(grasp_ramp_m=(0.03, 0.06)), "grasp_ramp_m", "start > full"),
     (lambda: RetargetConfig(pso={"c1": -1.0}), "pso.c1", "PSOConfig.c1 must be in [0.0, 5.0], got -1.0"),
     (lambda: BoneLimits(min_m=0.05, max_m=0.01), "min_m", "must be below max_m"),
     (lambda: SessionSettings(pso={"iterations": 0}), "pso.iterations", "PSOConfig.iterations must be in [1, 100], got 0"),

@@ -43,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p = subparsers.add_parser(
         "demonstrate", parents=[common],
         help="record synthetic-demonstrator episodes through the retargeter into the store")
-    p.add_argument("--task", default="relocate", help="task: relocate, door or hammer (the "
+    p.add_argument("--task", default="relocate", help="task: relocate, door, hammer or pen (the "
                    "tasks with a synthetic demonstrator, backend.retarget.task_registry)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--pso", type=_on_off, default=True, metavar="on|off")
@@ -75,7 +75,7 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                               help="retarget a keypoint recording (.jsonl/.npz) into a demo")
     p.add_argument("file", type=Path)
     p.add_argument("--task", default="relocate",
-                   help="task the recording demonstrates: relocate, door or hammer")
+                   help="task the recording demonstrates: relocate, door, hammer or pen")
     p.add_argument("--pso", type=_on_off, default=False, metavar="on|off")
     p.add_argument("--control", choices=CONTROL_MODES, default="position")
     p.add_argument("--demonstrator", default="unknown",

@@ -58,14 +58,15 @@ import threading
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Self
 
 import mujoco
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from backend.core.settings_model import SettingsModel
 from backend.retarget.control import ControlMode, arm_actuators
+from backend.retarget.energies.base import check_grasp_ramp
 from backend.retarget.task_registry import make_energy
 from backend.sim.env import Simulation
 from backend.sim.tasks import Task
@@ -154,6 +155,13 @@ class PSOConfig(SettingsModel):
     """Threads simulating particles, the calling thread included (one simulation each)."""
     seed: int | None = Field(None, ge=0, le=2**63 - 1)
     """Seed of the swarm's randomness (None: fresh entropy)."""
+
+    @model_validator(mode="after")
+    def _ramp_fades_in(self) -> Self:
+        # The same rule as the door and hammer energies' ramps: a ramp the wrong way round
+        # would turn the grasp terms off near the ball.
+        check_grasp_ramp(type(self).__name__, self.grasp_ramp_m)
+        return self
 
 
 @dataclass(frozen=True)
