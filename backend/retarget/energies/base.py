@@ -9,13 +9,13 @@ Must not import torch, FastAPI or the store.
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Self
 
 import mujoco
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
-from backend.core.settings_model import ConfigError
+from backend.core.settings_model import ConfigError, SettingsModel
 from backend.sim import constants as C
 from backend.sim.tasks import Task
 
@@ -33,6 +33,36 @@ def check_grasp_ramp(owner: str, ramp: tuple[float, float]) -> None:
     if not start > full:
         raise ConfigError(f"{owner}.grasp_ramp_m must be (start > full ≥ 0), got {ramp}",
                           "grasp_ramp_m")
+
+
+class HandleGripConfig(SettingsModel):
+    """The E_task settings every energy that grips a capsule handle has (door's lever bar,
+    hammer's handle); each task's class adds its own terms and sets its defaults."""
+
+    activation_distance: float = Field(0.07, gt=0.0, le=0.5)
+    """PSO runs while the palm is within this of the handle's axis, metres."""
+    grasp_ramp_m: tuple[RampDistance, RampDistance] = (0.06, 0.03)
+    """Palm–handle distances over which the grasp terms fade in, metres (start > full)."""
+    w_gap: Weight = 1.0
+    """Finger–handle gap term."""
+    w_contact: Weight = 1.0
+    """Missing-contact term."""
+    w_force: Weight = 1.0
+    """Grip-force term."""
+    w_progress: Weight = 1.0
+    """The task's progress over the step (negative energy)."""
+    w_reach: Weight = 1.0
+    """Palm not yet at the handle (1 − readiness)."""
+    squeeze_depth_m: float = Field(0.01, ge=0.0, le=0.1)
+    """How far inside the handle's surface a finger target may lie before it counts as
+    over-squeezing."""
+    grip_force_n: float = Field(8.0, gt=0.0, le=1000.0)
+    """Hand–handle normal force that counts as a firm grip, newtons."""
+
+    @model_validator(mode="after")
+    def _ramp_fades_in(self) -> Self:
+        check_grasp_ramp(type(self).__name__, self.grasp_ramp_m)
+        return self
 
 
 class HandEnergy:

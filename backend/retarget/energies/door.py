@@ -7,19 +7,17 @@ Must not import torch, FastAPI or the store.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Self
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field
 
-from backend.core.settings_model import SettingsModel
 from backend.retarget.energies.base import (
     CapsuleHandle,
     HandEnergy,
-    RampDistance,
+    HandleGripConfig,
     Weight,
-    check_grasp_ramp,
 )
 from backend.sim.tasks import Task
 
@@ -27,39 +25,20 @@ if TYPE_CHECKING:  # PSOConfig lives with the swarm, which imports this module
     from backend.retarget.pso import PSOConfig
 
 
-class DoorEnergyConfig(SettingsModel):
-    """door's E_task weights and proximity rule (see the module docstring)."""
+class DoorEnergyConfig(HandleGripConfig):
+    """door's E_task weights and proximity rule (see the module docstring); the defaults not
+    set here are `HandleGripConfig`'s."""
 
-    activation_distance: float = Field(0.07, gt=0.0, le=0.5)
-    """PSO runs while the palm is within this of the handle bar's axis, metres."""
-    grasp_ramp_m: tuple[RampDistance, RampDistance] = (0.06, 0.03)
-    """Palm–handle distances over which the grasp terms fade in, metres (start > full)."""
-    w_gap: Weight = 1.0
-    """Finger–handle gap term."""
-    w_contact: Weight = 1.0
-    """Missing-contact term."""
-    w_force: Weight = 1.0
-    """Grip-force term."""
     w_progress: Weight = 1.0
     """Latch turned and door opened over the step (negative energy)."""
     w_slip: Weight = 0.1
     """Handle motion relative to the palm (low: while the latch turns, palm and handle
     rotate about different axes and move apart a little even in a firm grip)."""
-    w_reach: Weight = 1.0
-    """Palm not yet at the handle (1 − readiness)."""
-    squeeze_depth_m: float = Field(0.01, ge=0.0, le=0.1)
-    """How far inside the handle's surface a finger target may lie before it counts as
-    over-squeezing."""
     grip_force_n: float = Field(8.0, gt=0.0, le=1000.0)
     """Hand–handle normal force that counts as a firm grip, newtons (the latch's friction
     loss is 5 N·m about an axis a few cm from the palm)."""
     progress_rad: float = Field(0.01, gt=0.0, le=1.0)
     """Latch/hinge rotation over one step that is worth one unit of energy, radians."""
-
-    @model_validator(mode="after")
-    def _ramp_fades_in(self) -> Self:
-        check_grasp_ramp(type(self).__name__, self.grasp_ramp_m)
-        return self
 
 
 class DoorEnergy(HandEnergy):

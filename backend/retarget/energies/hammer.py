@@ -8,19 +8,18 @@ Must not import torch, FastAPI or the store.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Self
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field
 
-from backend.core.settings_model import SettingsModel
 from backend.retarget.energies.base import (
     CapsuleHandle,
     HandEnergy,
+    HandleGripConfig,
     RampDistance,
     Weight,
-    check_grasp_ramp,
 )
 from backend.sim.tasks import Task
 
@@ -28,20 +27,15 @@ if TYPE_CHECKING:  # PSOConfig lives with the swarm, which imports this module
     from backend.retarget.pso import PSOConfig
 
 
-class HammerEnergyConfig(SettingsModel):
-    """hammer's E_task weights and proximity rule (see backend.retarget.energies)."""
+class HammerEnergyConfig(HandleGripConfig):
+    """hammer's E_task weights and proximity rule (see backend.retarget.energies); the
+    defaults not set here are `HandleGripConfig`'s."""
 
     activation_distance: float = Field(0.08, gt=0.0, le=0.5)
     """PSO runs while the palm is within this of the handle's axis, metres."""
     grasp_ramp_m: tuple[RampDistance, RampDistance] = (0.06, 0.035)
     """Palm–handle distances over which the grasp terms fade in, metres (start > full; the
     DAPG hammer policy's grasp site arrives 3.4–4.2 cm from the handle's axis)."""
-    w_gap: Weight = 1.0
-    """Finger–handle gap term."""
-    w_contact: Weight = 1.0
-    """Missing-contact term."""
-    w_force: Weight = 1.0
-    """Grip-force term."""
     w_progress: Weight = 1.0
     """Nail driven over the step (negative energy)."""
     w_slip: Weight = 0.25
@@ -52,11 +46,6 @@ class HammerEnergyConfig(SettingsModel):
     fingers that pull a handle lying on the table up into the palm make the grasp that holds
     (with the palm a few mm from its axis); one that stays on the table slips out at the
     lift."""
-    w_reach: Weight = 1.0
-    """Palm not yet at the handle (1 − readiness)."""
-    squeeze_depth_m: float = Field(0.01, ge=0.0, le=0.1)
-    """How far inside the handle's surface a finger target may lie before it counts as
-    over-squeezing."""
     grip_force_n: float = Field(12.0, gt=0.0, le=1000.0)
     """Hand–hammer normal force that counts as a firm grip, newtons (relocate's: the hammer
     weighs 2.5 N, its centre of mass 11 cm from the handle's centre towards the head)."""
@@ -69,11 +58,6 @@ class HammerEnergyConfig(SettingsModel):
     """Relative speed of the hammer's handle that is worth one unit of slip, m/s."""
     slip_spin_radps: float = Field(1.0, gt=0.0, le=100.0)
     """Relative angular speed of the hammer that is worth one unit of slip, rad/s."""
-
-    @model_validator(mode="after")
-    def _ramp_fades_in(self) -> Self:
-        check_grasp_ramp(type(self).__name__, self.grasp_ramp_m)
-        return self
 
 
 class HammerEnergy(HandEnergy):
