@@ -3,23 +3,17 @@ that record and train relocate (both control modes) and door."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
 from backend.store import Store
-
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "demos_to_policy.py"
+from tests.helpers.scripts import load_benchmark
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("demos_to_policy", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("demos_to_policy")
 
 
 def test_defaults_and_seed_list(bench):
