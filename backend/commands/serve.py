@@ -38,6 +38,14 @@ def print_login_link(settings) -> None:
           f"    http://{host}:{settings.port}/login?token={token}\n", flush=True)
 
 
+#: Seconds the server keeps an idle HTTP connection open. Longer than the idle expiry of the
+#: clients' connection pools (httpx, thus `backend.client` and the tests: 5 s), so a client
+#: always drops an idle connection before the server does: with uvicorn's default (also 5 s)
+#: a request sent on a connection at the moment the server closed it failed with "Server
+#: disconnected without sending a response" (seen in the studio browser test under load).
+KEEP_ALIVE_S = 30
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -49,5 +57,6 @@ def cmd_serve(args: argparse.Namespace) -> int:
     app = create_app(settings, worker_pool=pool)
     if settings.auth:
         print_login_link(settings)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info")
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info",
+                timeout_keep_alive=KEEP_ALIVE_S)
     return 0
