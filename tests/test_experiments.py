@@ -111,8 +111,10 @@ def test_launch_runs_and_report(env):
     experiment = launched.json()
     assert experiment["runs"] == 4 and experiment["status_counts"] == {"queued": 4}
     runs = client.get("/api/runs", params={"experiment": experiment["id"]}).json()["runs"]
-    assert sorted((r["variant"], r["seed"]) for r in runs) == [
-        ("lr 1e-2", 0), ("lr 1e-2", 1), ("lr 1e-3", 0), ("lr 1e-3", 1)]
+    # Queued seed by seed (the queue runs in id order): a sweep stopped after two runs has
+    # both variants on seed 0.
+    assert [(r["variant"], r["seed"]) for r in sorted(runs, key=lambda r: r["id"])] == [
+        ("lr 1e-3", 0), ("lr 1e-2", 0), ("lr 1e-3", 1), ("lr 1e-2", 1)]
     groups = {r["variant"]: r["group_id"] for r in runs}
     assert len(set(groups.values())) == 2  # one group per variant
     assert all(r["group_id"] == groups[r["variant"]] for r in runs)

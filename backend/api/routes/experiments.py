@@ -75,7 +75,8 @@ def _relocate(exc: HTTPException, body: ExperimentCreate, index: int, task: str,
 
 def plan_experiment(body: ExperimentCreate, store: Any, owner: str = "") -> list[PlannedRun]:
     """Every run of the experiment, validated (422s naming the experiment's field): the
-    training variants' runs first, then the fixed-reward runs, each naming its source."""
+    training variants' runs first, seed by seed, then the fixed-reward runs, each naming its
+    source."""
     from backend.learn.fixed_reward import REWARD_ALGOS
 
     names = [v.name for v in body.variants]
@@ -153,6 +154,11 @@ def plan_experiment(body: ExperimentCreate, store: Any, owner: str = "") -> list
                     fixed.append((PlannedRun(spec), variant.fixed_reward_of))
                 else:
                     training.append(PlannedRun(spec))
+    # Seed-major queue order (seed 0 of every variant and task, then seed 1, ...): the queue
+    # runs in id order, so a sweep stopped part-way has compared the variants on the same
+    # seeds instead of finishing the first variant and starting none of the others.
+    seed_rank = {seed: k for k, seed in enumerate(dict.fromkeys(p.spec.seed for p in training))}
+    training.sort(key=lambda p: seed_rank[p.spec.seed])
     index = {(p.spec.variant, p.spec.task, p.spec.seed): k for k, p in enumerate(training)}
     linked = [PlannedRun(p.spec, index[(source, p.spec.task, p.spec.seed)]) for p, source in fixed]
     return training + linked
@@ -191,7 +197,8 @@ def create_experiment(body: ExperimentCreate, store: StoreDep, request: Request,
                                                                  "without queuing any")] = False
                       ) -> Any:
     """Every variant on every task with every seed becomes an ordinary queued run (one group
-    per variant and task; fixed-reward variants' runs wait for their source run to finish).
+    per variant and task; fixed-reward variants' runs wait for their source run to finish),
+    queued seed by seed, so a sweep stopped part-way has every variant on its first seeds.
     Everything is validated before anything is queued: a 422 names the experiment's field
     (e.g. `variants.1.config.step_size`) and nothing is stored."""
     owner = getattr(request.state, "principal_name", "")
