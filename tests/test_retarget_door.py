@@ -76,3 +76,64 @@ def test_door_energy_settings_are_checked():
 def test_tasks_without_a_demonstrator_are_refused_by_name():
     with pytest.raises(KeyError, match="supported: relocate, door, hammer, pen"):
         retarget_task("juggle")
+
+
+def _ideal_door_episodes(door, scenes: range, **config) -> list[tuple[float, bool]]:
+    """(hinge angle at the end, success) of door episodes: a synthetic demonstrator without
+    any of its imperfections, through the whole tracker path (calibration, alignment, IK,
+    control; PSO off), the benchmark's scenes of seed 0, a fresh simulation each."""
+    from backend.retarget.calibration import calibrate
+    from backend.retarget.retargeter import run_episode
+    from backend.sim.rollout import initial_state
+
+    ideal = DoorSyntheticConfig(noise_mm=0.0, occlusion_error_mm=0.0, hand_size_range=(1.0, 1.0),
+                                bone_jitter=0.0, closure_margin_std_mm=0.0,
+                                finger_margin_std_mm=0.0, duration_jitter=0.0,
+                                closure_timing_jitter_s=0.0, latency_s=0.0,
+                                perception_error_m=0.0, **config)
+    out = []
+    for scene in scenes:
+        demo = DoorDemonstrator(door, config=ideal, seed=scene)
+        sim = Simulation(door)
+        rt = OnlineRetargeter(door, sim, config=RetargetConfig(pso_enabled=False),
+                              calibration=calibrate(demo.neutral_capture(seed=scene),
+                                                    HandKinematics(door).rest),
+                              workspace=demo.workspace)
+        state = initial_state(door, 0, scene)
+        try:
+            _, stats = run_episode(rt, demo.episode(state, steps=door.config.horizon,
+                                                    seed=scene), state)
+        finally:
+            rt.close()
+        hinge = sim.model.jnt_qposadr[sim.model.joint("door_hinge").id]
+        out.append((float(sim.data.qpos[hinge]), stats.success))
+    return out
+
+
+def test_the_door_demonstrator_lets_go_and_the_door_swings_open(door):
+    # Held all the way, the door stops where the arm's reach ends, short of the 1.35 rad
+    # success needs; let go half-way through the pull, it swings on to its stop. Contact
+    # outcomes are chaotic (a scene flips with any change upstream), so: most of 6 scenes
+    # (the held door's largest angle was 1.18 rad).
+    held = _ideal_door_episodes(door, range(6), release_frac=1.0)
+    flung = _ideal_door_episodes(door, range(6))
+    assert not any(ok for _, ok in held) and max(h for h, _ in held) < 1.35, held
+    # Measured: 5 of 6 at the stop (1.55 rad), 3 of them in time for success.
+    assert sum(h > 1.45 for h, _ in flung) >= 4 and sum(ok for _, ok in flung) >= 2, flung
+
+
+def test_the_door_demonstrators_hand_opens_and_draws_back_after_letting_go(door):
+    demo = DoorDemonstrator(door, seed=0)
+    plan = demo.plan(door.sample_initial_state(np.random.default_rng(2)),
+                     np.random.default_rng(3))
+    let_go, opened, retracted = plan.release
+    pull0, pull1 = plan.times[4:]
+    assert let_go == pytest.approx(pull0 + 0.5 * (pull1 - pull0))
+    holding, grip = demo.intent(plan, let_go)
+    open_hand = demo.intent(plan, opened)[1]
+    np.testing.assert_allclose(open_hand, demo.intent(plan, 0.0)[1])  # fully open again
+    away = demo.intent(plan, retracted + 0.1)[0]
+    assert np.linalg.norm(grip - open_hand) > 0.5
+    # ARTz: the forearm slid back 0.3 m, or to the end of its range.
+    assert away[2] == pytest.approx(max(demo.base.lower[2], holding[2] - 0.3))
+    assert away[2] < holding[2] - 0.25

@@ -4,8 +4,8 @@ The same person as relocate's (backend.retarget.synthetic: a hand of its own siz
 proportions, tracking noise, self-occlusion errors, latency, misjudged positions, phase and
 closure-timing jitter, closing without haptic feedback by a noisy margin past visual contact),
 doing what the DAPG human door demonstrators do: reach over the lever handle, close the hand
-on it, turn the latch by rolling the forearm, pull the door open along its arc and hold it
-there. Its frames go through exactly the tracker path of relocate's (`TrackedDemonstrator.
+on it, turn the latch by rolling the forearm, pull the door open along its arc and let go
+half-way through the pull, drawing the arm back, so that the door swings on by itself. Its frames go through exactly the tracker path of relocate's (`TrackedDemonstrator.
 episode`): validation, calibration, alignment, IK, control, PSO.
 
 What it has measured, from the 25 DAPG human door demos (data/dapg/door-v0_demos.pickle),
@@ -15,6 +15,15 @@ handle in the latch's frame (`PALM_ON_HANDLE`) and how far the forearm's roll tr
 (`ROLL_LAG_RAD`). The door opens only once the latch is turned most of its 1.8 rad (the human
 demos start to swing it at 1.2–1.8 rad), so it turns the latch to `latch_turn_rad` before it
 pulls.
+
+Why it lets go: held all the way, the door stops where the arm's reach ends (base yaw at its
+±0.75 limit, door at 1.05–1.25 rad for most placements) and success needs 1.35 rad. The
+released DAPG door policy pulls the door to 7 rad/s, opens the hand at about 1.1 rad while
+its arm retracts and unrolls, and the door swings on to its 1.57 stop; the human demos fling
+it at about 4 rad/s. This demonstrator opens its hand `release_frac` of the way through the
+pull and slides the forearm back `retract_m`, out of the swinging door's way (held on, the
+door in the benchmark's first 20 scenes: 0 of 20 even without any imperfection; letting go:
+10 of 20 with them all).
 
 It plans the handle's path with its own (misjudged) copy of the door: for each moment, the
 latch and hinge angles it means to have reached, the handle pose they give, and the base
@@ -83,13 +92,26 @@ class DoorSyntheticConfig(DemonstratorConfig):
     pull_delay_s: _Pause = 0.05
     """Mean pause between the latch turned and the pull, seconds."""
     pull_s: _Duration = 0.45
-    """Mean duration of pulling the door open, seconds; the hand then holds on. The arm's
-    reach ends (base yaw at its ±0.75 limit) near 1.05–1.25 rad for most door placements:
-    the rest must come from the door's swing (the DAPG humans pull 0.5 → 1.35 rad in
-    0.2–0.3 s); a quicker pull here lost the handle more often than it swung the door."""
+    """Mean duration of pulling the door open along its arc to `open_rad`, seconds (the
+    hand lets go `release_frac` of the way through). The arm's reach ends (base yaw at its
+    ±0.75 limit) near 1.05–1.25 rad for most door placements: the rest comes from the door's
+    swing (the DAPG humans pull 0.5 → 1.35 rad in 0.2–0.3 s); a quicker pull here lost the
+    handle more often than it swung the door."""
     open_rad: float = Field(1.57, ge=0.0, le=1.57)
     """How far the demonstrator means to swing the door (its range's end; success ≥ 1.35)."""
     # Bounded by the latch's range: the forearm cannot give back more roll than it turned.
+    release_frac: float = Field(0.5, ge=0.0, le=1.0)
+    """When in the pull the hand lets go of the handle, as a fraction of `pull_s` (1: it
+    holds on to the end and the door stops where the arm's reach ends); on the benchmark's
+    first 20 scenes 0.45 / 0.5 / 0.55 gave 8 / 10 / 9 successes without PSO (0.3: none,
+    the door not yet moving fast enough to swing on)."""
+    release_s: _Duration = 0.08
+    """Mean duration of the hand's opening when it lets go, seconds."""
+    retract_m: float = Field(0.3, ge=0.0, le=0.8)
+    """How far the forearm slides back (ARTz) after letting go, metres: held where it let
+    go, the hand stops the swinging door (it came back from 1.1 to 0.8 rad)."""
+    retract_s: _Duration = 0.2
+    """Mean duration of drawing the arm back, seconds."""
     unroll_rad: float = Field(0.0, ge=0.0, le=1.8)
     """How much of the forearm's roll the demonstrator gives back while pulling (the DAPG
     human demos: ARRz from about 1.6 to 1.1–1.3 rad as the door swings), radians; 0 by
@@ -105,6 +127,7 @@ class DoorPlan:
 
     door_pos: np.ndarray  # (3,) where it believes the door frame is
     times: tuple[float, ...]  # hover, on handle, turn start, turn end, pull start, pull end
+    release: tuple[float, float, float]  # lets go at, hand open at, arm drawn back at
     closure_times: tuple[float, float, float]  # pre-shape until, close start, close end
     preshape: np.ndarray  # (22,) finger joints while reaching
     grasp: np.ndarray  # (22,) finger joints on the handle (HANDLE_POSTURE + margin · SQUEEZE)
@@ -211,7 +234,11 @@ class DoorDemonstrator(TrackedDemonstrator):
         pull1 = pull0 + dur(cfg.pull_s)
         margins = (rng.normal(cfg.closure_margin_mean_mm, cfg.closure_margin_std_mm)
                    + rng.normal(0.0, cfg.finger_margin_std_mm, 5))
+        # The release's timing varies with the pull's (no draws of its own).
+        let_go = pull0 + cfg.release_frac * (pull1 - pull0)
+        release = (let_go, let_go + cfg.release_s, let_go + cfg.retract_s)
         plan = DoorPlan(door_pos=door_pos, times=(t_hover, t_grasp, turn0, turn1, pull0, pull1),
+                        release=release,
                         closure_times=(t_hover, close_start, close_end),
                         preshape=self.posture(0.5), grasp=self.posture(1.0, margins),
                         margins_mm=margins, latch=cfg.latch_turn_rad, hinge=cfg.open_rad,
@@ -221,6 +248,19 @@ class DoorDemonstrator(TrackedDemonstrator):
 
     def intent(self, plan: DoorPlan, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(base joints placing the hand, finger joints) the demonstrator means at time t."""
+        let_go, opened, retracted = plan.release
+        if t > let_go:
+            # Let go: the hand opens fully and the forearm slides back from where it let go.
+            pose, fingers = self._holding(plan, let_go)
+            pose = pose.copy()
+            s = float(_min_jerk((t - let_go) / max(retracted - let_go, 1e-6)))
+            pose[2] = max(float(self.base.lower[2]), pose[2] - s * self.config.retract_m)
+            s = float(_min_jerk((t - let_go) / max(opened - let_go, 1e-6)))
+            return pose, fingers + s * (self._q_open - fingers)
+        return self._holding(plan, t)
+
+    def _holding(self, plan: DoorPlan, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The intent as if the hand held on: reach, grasp, turn, pull along the arc."""
         t_hover, t_grasp, turn0, turn1, pull0, pull1 = plan.times
         if t < t_hover:
             pose = _min_jerk(t / max(t_hover, 1e-6)) * plan.hover
@@ -235,4 +275,3 @@ class DoorDemonstrator(TrackedDemonstrator):
             else:
                 pose = on_handle
         return pose, self.fingers_at(plan.closure_times, plan.preshape, plan.grasp, t)
-
