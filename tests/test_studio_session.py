@@ -276,3 +276,27 @@ def test_calibration_from_a_still_open_hand_is_stored_and_used(session, store):
     stored = HandCalibration.from_dict(store.demonstrators.get_calibration("tester"))
     assert stored.scale == pytest.approx(result["scale"])
     assert session.retargeter.calibration.scale == pytest.approx(result["scale"])
+
+
+@pytest.mark.parametrize("task", ["relocate", "door"])
+def test_the_status_panel_says_how_to_demonstrate_the_task(store, task):
+    from types import SimpleNamespace
+
+    from backend.retarget.task_registry import retarget_task
+    from backend.studio.gui import StudioGui
+
+    class Markdown:  # the one part of viser's GUI handle the panel uses
+        content = ""
+
+    panel = Markdown()
+    client = SimpleNamespace(gui=SimpleNamespace(add_markdown=lambda text: panel))
+    s = StudioSession("howto", SessionSettings(input_source="stream", task=task, seed=3),
+                      store=store)
+    try:
+        StudioGui(s, SimpleNamespace(client=client)).update_status()
+    finally:
+        s.close()
+    assert f"**{task}**" in panel.content
+    assert f"*How to: {retarget_task(task).how_to}*" in panel.content
+    if task == "door":
+        assert "let go half-way" in panel.content

@@ -45,13 +45,28 @@ class RetargetTask:
     fields)."""
     grasped_body: str
     """The body the hand grasps (a step "under contact" touches it; benchmarks/retarget.py)."""
+    how_to: str
+    """How a person demonstrates the task, one sentence (the studio's panel shows it): what
+    the synthetic demonstrator does and was measured to need (docs/demonstrating.md)."""
 
 
 RETARGET_TASKS: dict[str, RetargetTask] = {
-    "relocate": RetargetTask(GraspEnergy, SyntheticDemonstrator, SyntheticConfig, "Object"),
-    "door": RetargetTask(DoorEnergy, DoorDemonstrator, DoorSyntheticConfig, "latch"),
-    "hammer": RetargetTask(HammerEnergy, HammerDemonstrator, HammerSyntheticConfig, "Object"),
-    "pen": RetargetTask(PenEnergy, PenDemonstrator, PenSyntheticConfig, "Object"),
+    "relocate": RetargetTask(
+        GraspEnergy, SyntheticDemonstrator, SyntheticConfig, "Object",
+        "Close your hand round the ball, lift it, carry it to the target and keep it there."),
+    "door": RetargetTask(
+        DoorEnergy, DoorDemonstrator, DoorSyntheticConfig, "latch",
+        "Hook your fingers over the lever, turn it down by rolling your forearm, then pull the "
+        "door towards you fast and let go half-way: your arm's reach ends before the door is "
+        "open far enough, its swing does the rest."),
+    "hammer": RetargetTask(
+        HammerEnergy, HammerDemonstrator, HammerSyntheticConfig, "Object",
+        "Grip the handle firmly, lift the hammer and strike the nail's head twice, quickly: "
+        "the nail must be in well before the episode ends."),
+    "pen": RetargetTask(
+        PenEnergy, PenDemonstrator, PenSyntheticConfig, "Object",
+        "Start at once: roll the pen with your wrist and fingers to the shown orientation in "
+        "about a third of a second, then hold it there without dropping it."),
 }
 
 

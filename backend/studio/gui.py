@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from backend.retarget.task_registry import RETARGET_TASKS
 from backend.studio.settings import SessionError
 
 if TYPE_CHECKING:
@@ -108,6 +109,9 @@ class StudioGui:
             w = st.watch
             lines.append(f"watching run {w.run_id} ({w.which}): episode {w.episodes + 1}, "
                          f"step {w.t}, successes {w.successes}")
+        entry = RETARGET_TASKS.get(st.settings.task)
+        if entry is not None:
+            lines.append(f"*How to: {entry.how_to}*")
         lines.append(CONTROLS_HINT)
         text = "  \n".join(lines)
         if self.status.content != text:
