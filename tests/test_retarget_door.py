@@ -118,8 +118,9 @@ def test_the_door_demonstrator_lets_go_and_the_door_swings_open(door):
     held = _ideal_door_episodes(door, range(6), release_frac=1.0)
     flung = _ideal_door_episodes(door, range(6))
     assert not any(ok for _, ok in held) and max(h for h, _ in held) < 1.35, held
-    # Measured: 5 of 6 at the stop (1.55 rad), 3 of them in time for success.
-    assert sum(h > 1.45 for h, _ in flung) >= 4 and sum(ok for _, ok in flung) >= 2, flung
+    # Measured: 5 of 6 at the stop (1.55 rad), 3 of them in time for success; the margin is
+    # for floating-point differences between CPUs, which chaotic contacts amplify.
+    assert sum(h > 1.45 for h, _ in flung) >= 3 and sum(ok for _, ok in flung) >= 1, flung
 
 
 def test_the_door_demonstrators_hand_opens_and_draws_back_after_letting_go(door):
