@@ -5,8 +5,9 @@ proportions, tracking noise, self-occlusion errors, latency, misjudged positions
 closure-timing jitter, closing without haptic feedback by a noisy margin past visual contact),
 doing what the DAPG human door demonstrators do: reach over the lever handle, close the hand
 on it, turn the latch by rolling the forearm, pull the door open along its arc and let go
-half-way through the pull, drawing the arm back, so that the door swings on by itself. Its frames go through exactly the tracker path of relocate's (`TrackedDemonstrator.
-episode`): validation, calibration, alignment, IK, control, PSO.
+half-way through the pull, drawing the arm back, so that the door swings on by itself. Its
+frames go through exactly the tracker path of relocate's (`TrackedDemonstrator.episode`):
+validation, calibration, alignment, IK, control, PSO.
 
 What it has measured, from the 25 DAPG human door demos (data/dapg/door-v0_demos.pickle),
 over the steps where they turn the latch: the finger posture of a hand on the handle
@@ -22,8 +23,8 @@ released DAPG door policy pulls the door to 7 rad/s, opens the hand at about 1.1
 its arm retracts and unrolls, and the door swings on to its 1.57 stop; the human demos fling
 it at about 4 rad/s. This demonstrator opens its hand `release_frac` of the way through the
 pull and slides the forearm back `retract_m`, out of the swinging door's way (held on, the
-door in the benchmark's first 20 scenes: 0 of 20 even without any imperfection; letting go:
-10 of 20 with them all).
+door opened in none of the benchmark's first 10 scenes even without any imperfection; letting
+go, in 10 of the first 20 with them all; docs/demonstrating.md).
 
 It plans the handle's path with its own (misjudged) copy of the door: for each moment, the
 latch and hinge angles it means to have reached, the handle pose they give, and the base
@@ -99,19 +100,21 @@ class DoorSyntheticConfig(DemonstratorConfig):
     handle more often than it swung the door."""
     open_rad: float = Field(1.57, ge=0.0, le=1.57)
     """How far the demonstrator means to swing the door (its range's end; success ≥ 1.35)."""
-    # Bounded by the latch's range: the forearm cannot give back more roll than it turned.
     release_frac: float = Field(0.5, ge=0.0, le=1.0)
     """When in the pull the hand lets go of the handle, as a fraction of `pull_s` (1: it
     holds on to the end and the door stops where the arm's reach ends); on the benchmark's
-    first 20 scenes 0.45 / 0.5 / 0.55 gave 8 / 10 / 9 successes without PSO (0.3: none,
-    the door not yet moving fast enough to swing on)."""
+    first 20 scenes 0.5 gave 10 successes without PSO; with faster reach and turn phases
+    0.45 / 0.5 / 0.55 gave 8 / 7 / 9, and 0.3 none of 10 (the door not yet moving fast
+    enough to swing on)."""
     release_s: _Duration = 0.08
-    """Mean duration of the hand's opening when it lets go, seconds."""
+    """Duration of the hand's opening when it lets go, seconds (its timing varies with
+    the pull's)."""
     retract_m: float = Field(0.3, ge=0.0, le=0.8)
     """How far the forearm slides back (ARTz) after letting go, metres: held where it let
     go, the hand stops the swinging door (it came back from 1.1 to 0.8 rad)."""
     retract_s: _Duration = 0.2
-    """Mean duration of drawing the arm back, seconds."""
+    """Duration of drawing the arm back, seconds."""
+    # Bounded by the latch's range: the forearm cannot give back more roll than it turned.
     unroll_rad: float = Field(0.0, ge=0.0, le=1.8)
     """How much of the forearm's roll the demonstrator gives back while pulling (the DAPG
     human demos: ARRz from about 1.6 to 1.1–1.3 rad as the door swings), radians; 0 by
