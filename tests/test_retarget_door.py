@@ -91,13 +91,13 @@ def _ideal_door_episodes(door, scenes: range, **config) -> list[tuple[float, boo
                                 finger_margin_std_mm=0.0, duration_jitter=0.0,
                                 closure_timing_jitter_s=0.0, latency_s=0.0,
                                 perception_error_m=0.0, **config)
+    rest = HandKinematics(door).rest
     out = []
     for scene in scenes:
         demo = DoorDemonstrator(door, config=ideal, seed=scene)
         sim = Simulation(door)
         rt = OnlineRetargeter(door, sim, config=RetargetConfig(pso_enabled=False),
-                              calibration=calibrate(demo.neutral_capture(seed=scene),
-                                                    HandKinematics(door).rest),
+                              calibration=calibrate(demo.neutral_capture(seed=scene), rest),
                               workspace=demo.workspace)
         state = initial_state(door, 0, scene)
         try:

@@ -138,6 +138,9 @@ class DoorPlan:
     latch: float  # latch angle it turns to
     hinge: float  # door angle it pulls to
     hover: np.ndarray  # (6,) base joints above the handle
+    # (base joints (6,), finger joints (22,)) the moment it lets go: where the release starts
+    # (computed once; None only while the plan is being built).
+    let_go_intent: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def duration(self) -> float:
@@ -246,15 +249,15 @@ class DoorDemonstrator(TrackedDemonstrator):
                         preshape=self.posture(0.5), grasp=self.posture(1.0, margins),
                         margins_mm=margins, latch=cfg.latch_turn_rad, hinge=cfg.open_rad,
                         hover=np.zeros(6))
-        hover = self.pose_at(plan, 0.0, 0.0, cfg.hover_m)
-        return DoorPlan(**{**plan.__dict__, "hover": hover})
+        plan = DoorPlan(**{**plan.__dict__, "hover": self.pose_at(plan, 0.0, 0.0, cfg.hover_m)})
+        return DoorPlan(**{**plan.__dict__, "let_go_intent": self._holding(plan, let_go)})
 
     def intent(self, plan: DoorPlan, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(base joints placing the hand, finger joints) the demonstrator means at time t."""
         let_go, opened, retracted = plan.release
         if t > let_go:
             # Let go: the hand opens fully and the forearm slides back from where it let go.
-            pose, fingers = self._holding(plan, let_go)
+            pose, fingers = plan.let_go_intent
             pose = pose.copy()
             s = float(_min_jerk((t - let_go) / max(retracted - let_go, 1e-6)))
             pose[2] = max(float(self.base.lower[2]), pose[2] - s * self.config.retract_m)
