@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from backend.core.settings_model import ConfigError
-from backend.retarget.alignment import BaseKinematics
+from backend.retarget.alignment import BaseKinematics, rotation_exp, rotation_log
 from backend.retarget.energies import DoorEnergyConfig
 from backend.retarget.ik import HandKinematics
 from backend.retarget.pso import GraspPSO, PSOConfig
@@ -34,6 +34,38 @@ def test_partial_base_fit_recovers_a_reachable_door_pose(door):
     with pytest.raises(ValueError, match="anchor"):
         base.inverse(rot, pos)
 
+
+def test_partial_base_fit_minimises_its_cost_on_an_unreachable_pose(door):
+    """A pose the 4-joint base cannot reach: the fit is where its weighted cost stops falling
+    (finite-difference gradient ≈ 0), and a warm start from a nearby frame's result gets
+    there in one step to within a milliradian."""
+    base = BaseKinematics(door.model)
+    anchor = HandKinematics(door).palm_points.mean(axis=0)
+    rng = np.random.default_rng(3)
+    local = base.R0.T @ (anchor - base.p0)
+
+    def cost(q, rot, pos):
+        r, p = base.forward(q)
+        e = np.concatenate([(p + r @ local - pos - rot @ local) / base.FIT_POSITION_M,
+                            rotation_log(rot.T @ r) / base.FIT_ROTATION_RAD])
+        return float(e @ e)
+
+    for _ in range(4):
+        q_true = np.array([0.0, 0.0, 0.2, 0.1, -0.2, 0.6])
+        rot, pos = base.forward(q_true)
+        pos = pos + rng.uniform(-0.08, 0.08, 3)  # sideways: no slide reaches it
+        rot = rot @ rotation_exp(rng.normal(0.0, 0.1, 3))
+        q = base.inverse(rot, pos, anchor=anchor)
+        assert cost(q, rot, pos) > 1e-3  # really unreachable
+        for c in np.flatnonzero(base.present):
+            step = np.zeros(6)
+            step[c] = 1e-6
+            slope = (cost(q + step, rot, pos) - cost(q - step, rot, pos)) / 2e-6
+            assert abs(slope) < 1e-4, (c, slope)
+        rot2 = rot @ rotation_exp(np.array([0.0, 0.0, 0.01]))  # the next frame, 10 mrad on
+        warm = base.inverse(rot2, pos + 0.002, anchor=anchor, start=q)
+        np.testing.assert_allclose(warm, base.inverse(rot2, pos + 0.002, anchor=anchor),
+                                   atol=1e-3)
 
 def test_door_energy_prefers_a_grip_on_the_handle_to_an_open_hand_away(door):
     demo = DoorDemonstrator(door, config=DoorSyntheticConfig(noise_mm=0.0, latency_s=0.0,

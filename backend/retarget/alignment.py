@@ -271,39 +271,54 @@ class BaseKinematics:
         """q (6,) → forearm (R (3, 3), p (3,)) in world."""
         return self.R0 @ rot_xyz(q[3:]), self.p0 + self.R0 @ q[:3]
 
-    def inverse(self, rot: np.ndarray, pos: np.ndarray, anchor: np.ndarray | None = None
-                ) -> np.ndarray:
+    def inverse(self, rot: np.ndarray, pos: np.ndarray, anchor: np.ndarray | None = None,
+                start: np.ndarray | None = None) -> np.ndarray:
         """Forearm world pose → unclamped base joints (6,).
 
         Closed form with all six joints. A partial base cannot reach every pose: then the
         joints it has are fitted (Gauss-Newton from the closed form's values, `FIT_*`) so
         that the point `anchor` (world, base zero; e.g. the palm centroid) lands where the
-        pose puts it, and the orientation as near as that allows.
+        pose puts it, and the orientation as near as that allows. `start` (6,), the previous
+        frame's unclamped result, warm-starts the fit: `FIT_WARM_ITERATIONS` steps from there
+        (as `fit` does).
         """
-        q = np.concatenate([self.R0.T @ (pos - self.p0), euler_xyz(self.R0.T @ rot)])
         if self.complete:
-            return q
+            return np.concatenate([self.R0.T @ (pos - self.p0), euler_xyz(self.R0.T @ rot)])
         if anchor is None:
             raise ValueError("a base without all six joints needs an anchor point to fit")
         local = self.R0.T @ (np.asarray(anchor) - self.p0)
         target_point = pos + rot @ local
+        if start is None:
+            q = np.concatenate([self.R0.T @ (pos - self.p0), euler_xyz(self.R0.T @ rot)])
+        else:
+            q = np.asarray(start, dtype=float)
         q = np.where(self.present, q, 0.0)
         cols = np.flatnonzero(self.present)
-
-        def residual(qq: np.ndarray) -> np.ndarray:
-            r, p = self.forward(qq)
-            return np.concatenate([(p + r @ local - target_point) / self.FIT_POSITION_M,
-                                   rotation_log(rot.T @ r) / self.FIT_ROTATION_RAD])
-
-        eps = 1e-6
-        for _ in range(self.FIT_ITERATIONS):
-            r0 = residual(q)
-            jac = np.empty((6, len(cols)))
-            for k, c in enumerate(cols.tolist()):
-                step = q.copy()
-                step[c] += eps
-                jac[:, k] = (residual(step) - r0) / eps
-            delta = np.linalg.lstsq(jac, -r0, rcond=None)[0]
+        hinge = cols >= 3
+        # Gauss-Newton with the geometric Jacobian: one forward pose per iteration instead of
+        # one per joint as by finite differences (a third of door's control step went there).
+        for _ in range(self.FIT_ITERATIONS if start is None else self.FIT_WARM_ITERATIONS):
+            rx, ry, rz = (_axis_rotation(k, float(q[3 + k])) for k in range(3))
+            rxy = rx @ ry
+            r = self.R0 @ rxy @ rz
+            p = self.p0 + self.R0 @ q[:3]
+            point = p + r @ local
+            phi = rotation_log(rot.T @ r)
+            error = np.concatenate([(point - target_point) / self.FIT_POSITION_M,
+                                    phi / self.FIT_ROTATION_RAD])
+            # World axes: the slides along R0's columns, the hinges as MuJoCo composes them
+            # (x, then y turned by x, then z turned by both), all through the forearm origin.
+            axes = np.vstack([self.R0.T, self.R0[:, 0], self.R0 @ rx[:, 1],
+                              self.R0 @ rxy[:, 2]])[cols]
+            jac = np.zeros((6, len(cols)))
+            jac[:3] = np.where(hinge, _cross_rows(axes, point - p).T, axes.T) / self.FIT_POSITION_M
+            # A hinge turns the orientation error E = rotᵀ r on the left by rotᵀ axis. Its log
+            # moves by J_l⁻¹(log E) times that; J_l⁻ᵀ(φ) φ = φ, so the identity in its place
+            # leaves the fixed point (Jᵀ error = 0) where it is (and, measured on door's
+            # frames, the one warm step as exact).
+            jac[3:] = np.where(hinge, rot.T @ axes.T, 0.0) / self.FIT_ROTATION_RAD
+            # Normal equations (4 × 4 for door): lstsq's SVD cost more than the residual.
+            delta = -np.linalg.solve(jac.T @ jac + 1e-12 * np.eye(len(cols)), jac.T @ error)
             q[cols] += delta
             if float(np.max(np.abs(delta))) < 1e-6:
                 break
@@ -376,7 +391,7 @@ class BaseKinematics:
                                  r_pattern @ (r1 @ (c0 - c1) + c1 - self.p0) + p])
             hinge = np.concatenate([cols >= 3, [True, True]])
             jac = np.zeros((6, n + 2))
-            jac[:3] = np.where(hinge, np.cross(axes, point - through).T, axes.T) / self.FIT_POSITION_M
+            jac[:3] = np.where(hinge, _cross_rows(axes, point - through).T, axes.T) / self.FIT_POSITION_M
             jac[3:] = np.where(hinge, target_rot.T @ axes.T, 0.0) / self.FIT_ROTATION_RAD
             # Normal equations (4 × 4 here): lstsq's SVD cost more than the rest of the step.
             asked = x - np.linalg.solve(jac.T @ jac + 1e-9 * np.eye(n + 2), jac.T @ error)
@@ -455,7 +470,9 @@ def base_target(rotation: np.ndarray, centroid: np.ndarray, robot_palm: np.ndarr
     if base.wrist is not None:
         pose = base.fit(rot, pos, anchor, start)
     else:
-        pose = base.clamp(base.inverse(rot, pos, anchor=None if base.complete else anchor))
+        pose = base.clamp(base.inverse(
+            rot, pos, anchor=None if base.complete else anchor,
+            start=None if start is None or base.complete else start.unclamped))
     return Alignment(base=pose, rotation=rotation, translation=trans, scale=scale, rms_m=rms_m)
 
 
@@ -475,6 +492,17 @@ def _axis_rotation(axis: int, angle: float) -> np.ndarray:
     if axis == 1:
         return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a × b for (N, 3) arrays (b may be one (3,) vector): np.cross's axis handling
+    cost more than the products on a control step's few rows."""
+    out = np.empty((len(a), 3))
+    b = np.broadcast_to(b, a.shape)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 def rotation_log(rot: np.ndarray) -> np.ndarray:
