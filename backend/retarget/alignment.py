@@ -252,11 +252,19 @@ class BaseKinematics:
         self.lower[self.present] = model.jnt_range[found, 0]
         self.upper[self.present] = model.jnt_range[found, 1]
         self.complete = bool(self.present.all())
+        self._cols = np.flatnonzero(self.present)
+        self._inverse_damping = 1e-12 * np.eye(len(self._cols))
         # A forearm that cannot turn about every axis leaves the hand's orientation to the
         # wrist (see the module docstring); the others keep it straight.
         self.wrist: WristKinematics | None = None
         if not self.present[3:].all():
             self.wrist = WristKinematics(model, self.qpos_index)
+            # `fit`'s unknowns: the present base joints then WRJ1, WRJ0 (which are hinges).
+            cols = np.flatnonzero(self.present)
+            self._fit_layout = (cols, np.concatenate([cols >= 3, [True, True]]),
+                                np.concatenate([self.lower[cols], self.wrist.lower]),
+                                np.concatenate([self.upper[cols], self.wrist.upper]))
+            self._fit_damping = 1e-9 * np.eye(len(cols) + 2)
 
     @property
     def n_joints(self) -> int:
@@ -293,7 +301,7 @@ class BaseKinematics:
         else:
             q = np.asarray(start, dtype=float)
         q = np.where(self.present, q, 0.0)
-        cols = np.flatnonzero(self.present)
+        cols = self._cols
         hinge = cols >= 3
         # Gauss-Newton with the geometric Jacobian: one forward pose per iteration instead of
         # one per joint as by finite differences (a third of door's control step went there).
@@ -318,7 +326,7 @@ class BaseKinematics:
             # frames, the one warm step as exact).
             jac[3:] = np.where(hinge, rot.T @ axes.T, 0.0) / self.FIT_ROTATION_RAD
             # Normal equations (4 × 4 for door): lstsq's SVD cost more than the residual.
-            delta = -np.linalg.solve(jac.T @ jac + 1e-12 * np.eye(len(cols)), jac.T @ error)
+            delta = -np.linalg.solve(jac.T @ jac + self._inverse_damping, jac.T @ error)
             q[cols] += delta
             if float(np.max(np.abs(delta))) < 1e-6:
                 break
@@ -358,10 +366,8 @@ class BaseKinematics:
         local = self.R0.T @ (np.asarray(anchor) - self.p0)
         target_point = pos + rot @ local
         target_rot = rot @ self.R0.T  # palm-pattern orientation wanted (base zero → world)
-        cols = np.flatnonzero(self.present)
+        cols, hinge, lower, upper = self._fit_layout
         n = len(cols)
-        lower = np.concatenate([self.lower[cols], wrist.lower])
-        upper = np.concatenate([self.upper[cols], wrist.upper])
 
         # Gauss-Newton with the geometric Jacobian (every joint here is a hinge or a slide
         # of known axis): one residual per iteration, not one per joint as by differences.
@@ -384,17 +390,20 @@ class BaseKinematics:
                                     / self.FIT_ROTATION_RAD])
             # Each joint's axis in the world; a hinge moves the point about a line through
             # the forearm's origin (base) or the wrist's centres, a slide along its axis.
-            axes = np.vstack([self.R0.T, self.R0[:, 0], self.R0 @ rx[:, 1],
-                              self.R0 @ rxy[:, 2]])[cols]
-            axes = np.vstack([axes, r_pattern @ wrist.axes[0], r_pattern @ r1 @ wrist.axes[1]])
-            through = np.vstack([np.tile(p, (n, 1)), r_pattern @ (c1 - self.p0) + p,
-                                 r_pattern @ (r1 @ (c0 - c1) + c1 - self.p0) + p])
-            hinge = np.concatenate([cols >= 3, [True, True]])
-            jac = np.zeros((6, n + 2))
+            axes = np.empty((n + 2, 3))
+            axes[:n] = np.vstack([self.R0.T, self.R0[:, 0], self.R0 @ rx[:, 1],
+                                  self.R0 @ rxy[:, 2]])[cols]
+            axes[n] = r_pattern @ wrist.axes[0]
+            axes[n + 1] = r_pattern @ (r1 @ wrist.axes[1])
+            through = np.empty((n + 2, 3))
+            through[:n] = p
+            through[n] = r_pattern @ (c1 - self.p0) + p
+            through[n + 1] = r_pattern @ (r1 @ (c0 - c1) + c1 - self.p0) + p
+            jac = np.empty((6, n + 2))
             jac[:3] = np.where(hinge, _cross_rows(axes, point - through).T, axes.T) / self.FIT_POSITION_M
             jac[3:] = np.where(hinge, target_rot.T @ axes.T, 0.0) / self.FIT_ROTATION_RAD
             # Normal equations (4 × 4 here): lstsq's SVD cost more than the rest of the step.
-            asked = x - np.linalg.solve(jac.T @ jac + 1e-9 * np.eye(n + 2), jac.T @ error)
+            asked = x - np.linalg.solve(jac.T @ jac + self._fit_damping, jac.T @ error)
             previous, x = x, np.minimum(np.maximum(asked, lower), upper)
             if float(np.max(np.abs(x - previous))) < 1e-5:
                 break
