@@ -13,7 +13,9 @@ demonstrators, scenes and keypoint streams are replayed in three modes:
 
 Rates are control steps per second including the simulation step: `hz_no_pso` over every
 step of the no-PSO runs, `hz_pso` over the PSO runs' steps where PSO was active and the hand
-touched the object. `uplift` = successes_pso / successes_no_pso (null when no-PSO had none).
+touched the object. Both are wall-clock; `hz_no_pso_cpu` is the no-PSO rate from the control
+thread's CPU time, which other processes on a shared machine do not inflate (caches and clock
+speed still do). `uplift` = successes_pso / successes_no_pso (null when no-PSO had none).
 
     python benchmarks/retarget.py [--task relocate|door|hammer|pen] [--episodes 50]
                                   [--noise-mm 6] [--seed 0] [--demonstrators 10]
@@ -76,7 +78,8 @@ def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_ena
     obj_body = mujoco.mj_name2id(task.model, mujoco.mjtObj.mjOBJ_BODY, entry.grasped_body)
     make_demonstrator = entry.demonstrator
     hand_rest = HandKinematics(task).rest
-    successes, step_ms, pso_ms, pso_iterations = [], [], [], []
+    successes, step_ms, pso_ms, pso_iterations, cpu_ms = [], [], [], [], []
+    clock = {"cpu": None}
     sim = Simulation(task)
     for d in range(demonstrators):
         demo = make_demonstrator(task, config=synthetic, seed=seed * 1000 + d)
@@ -88,6 +91,13 @@ def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_ena
 
         def on_step(timings, ms, rt=rt):
             step_ms.append(ms)
+            # This thread's CPU time from one step's end to the next: the retargeting and the
+            # physics (the frames are generated before the episode), not what other
+            # processes take from the cores; with PSO the swarm's threads are not counted.
+            now = time.thread_time()
+            if clock["cpu"] is not None:
+                cpu_ms.append((now - clock["cpu"]) * 1e3)
+            clock["cpu"] = now
             if timings.pso_active and touching(rt.sim.model, rt.sim.data, obj_body):
                 pso_ms.append(ms)
 
@@ -105,6 +115,7 @@ def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_ena
                 state = initial_state(task, seed, episode)
                 frames = demo.episode(state, steps=task.config.horizon,
                                       seed=seed * 100_003 + episode)
+                clock["cpu"] = None  # the reset between episodes is not a step
                 _, stats = run_episode(rt, frames, state, on_step=on_step)
                 successes.append((episode, stats.success))
         finally:
@@ -112,6 +123,7 @@ def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_ena
     flags = [ok for _, ok in sorted(successes)]
     result = {"successes": int(sum(flags)), "per_episode": [int(f) for f in flags],
               "hz": 1e3 / float(np.mean(step_ms)),
+              "hz_cpu": 1e3 / float(np.mean(cpu_ms)),
               "step_ms_p50": float(np.percentile(step_ms, 50)),
               "step_ms_p95": float(np.percentile(step_ms, 95))}
     if pso_ms:
@@ -152,7 +164,8 @@ def main() -> None:
         results[name]["wall_s"] = round(time.perf_counter() - t0, 1)
         r = results[name]
         print(f"{name:9s} successes {r['successes']:3d}/{args.episodes}  {r['hz']:7.0f} Hz "
-              f"(p50 {r['step_ms_p50']:.2f} ms, p95 {r['step_ms_p95']:.2f} ms)"
+              + ("" if pso else f"(CPU {r['hz_cpu']:.0f} Hz) ")
+              + f"(p50 {r['step_ms_p50']:.2f} ms, p95 {r['step_ms_p95']:.2f} ms)"
               + (f"  PSO under contact {r['hz_pso_contact']:.1f} Hz "
                  f"(p50 {r['pso_step_ms_p50']:.1f} ms, {r['pso_mean_iterations']:.1f} it)"
                  if "hz_pso_contact" in r else "") + f"  [{r['wall_s']} s]", flush=True)
@@ -173,6 +186,7 @@ def main() -> None:
         "pso_step_ms_p95": round(results["pso"].get("pso_step_ms_p95", float("nan")), 2),
         "pso_mean_iterations": round(results["pso"].get("pso_mean_iterations", 0.0), 2),
         "no_pso_step_ms_p95": round(results["no_pso"]["step_ms_p95"], 3),
+        "hz_no_pso_cpu": round(results["no_pso"]["hz_cpu"], 1),
         "per_episode": {k: v["per_episode"] for k, v in results.items()},
         "synthetic": synthetic.to_dict(), "pso_config": PSOConfig().to_dict(),
         "demonstrators": demonstrators, "seed": args.seed, "cores": os.cpu_count(),
