@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import tempfile
 import warnings
 from pathlib import Path
@@ -24,7 +26,9 @@ warnings.filterwarnings("ignore", message=".*environment's reward functions were
 
 # A command run without --db (e.g. `dexstudio train`, which records its run) must never write
 # into the developer's demos_db/: the suite's default database is a throw-away one.
-os.environ["DEXSTUDIO_DB"] = str(Path(tempfile.mkdtemp(prefix="dexstudio-tests-")) / "default.sqlite")
+_DEFAULT_DB_DIR = tempfile.mkdtemp(prefix="dexstudio-tests-")
+os.environ["DEXSTUDIO_DB"] = str(Path(_DEFAULT_DB_DIR) / "default.sqlite")
+atexit.register(shutil.rmtree, _DEFAULT_DB_DIR, ignore_errors=True)  # one per pytest process
 
 # Every finished run's worker renders an evaluation video. In tests (in-process workers and
 # the server/worker subprocesses, which inherit the environment) one small episode: ~1 s a
