@@ -11,7 +11,7 @@ from backend.core.settings_model import ConfigError
 from backend.retarget.alignment import BaseKinematics, rotation_exp, rotation_log
 from backend.retarget.energies import DoorEnergyConfig
 from backend.retarget.ik import HandKinematics
-from backend.retarget.pso import GraspPSO, PSOConfig
+from backend.retarget.pso import GraspPSO, PSOConfig, flexion_actuators
 from backend.retarget.retargeter import OnlineRetargeter, RetargetConfig
 from backend.retarget.synthetic_door import DoorDemonstrator, DoorSyntheticConfig
 from backend.retarget.task_registry import retarget_task
@@ -67,6 +67,7 @@ def test_partial_base_fit_minimises_its_cost_on_an_unreachable_pose(door):
         np.testing.assert_allclose(warm, base.inverse(rot2, pos + 0.002, anchor=anchor),
                                    atol=1e-3)
 
+
 def test_door_energy_prefers_a_grip_on_the_handle_to_an_open_hand_away(door):
     demo = DoorDemonstrator(door, config=DoorSyntheticConfig(noise_mm=0.0, latency_s=0.0,
                                                              occlusion_error_mm=0.0), seed=0)
@@ -85,6 +86,14 @@ def test_door_energy_prefers_a_grip_on_the_handle_to_an_open_hand_away(door):
             action, _ = rt.step(frame)
             rt.control.apply(sim, action)
         assert pso.active(sim)
+        # The closure gate: on the handle with the tracked hand closed PSO runs; the same
+        # state with the hand opening (letting go of the pull) it does not.
+        assert pso.active(sim, rt.q_target)
+        opening = rt.q_target.copy()
+        opening[flexion_actuators(sim.model)] = 0.3
+        assert not pso.active(sim, opening)
+        pso.energy.min_closure_rad = 0.0  # no gate: the proximity rule alone
+        assert pso.active(sim, opening)
         action, _ = rt.step(None)
         held = pso.evaluate(sim, rt.q_target, action, np.zeros((1, len(pso.searched))))[0]
     finally:

@@ -184,6 +184,19 @@ _CLOSING = {"FFJ2": 1, "FFJ1": 1, "FFJ0": 1, "MFJ2": 1, "MFJ1": 1, "MFJ0": 1,
             "THJ4": 1, "THJ3": 1, "THJ2": 0.5, "THJ0": -1}
 
 
+# The four fingers' flexion joints (MCP, PIP, DIP): their mean target is how closed the tracked
+# hand is (`GraspPSO.active`'s closure gate).
+_FLEXION = ("FFJ2", "FFJ1", "FFJ0", "MFJ2", "MFJ1", "MFJ0", "RFJ2", "RFJ1", "RFJ0",
+            "LFJ2", "LFJ1", "LFJ0")
+
+
+def flexion_actuators(model: mujoco.MjModel) -> np.ndarray:
+    """Actuator indices of `_FLEXION`'s joints (those the model has)."""
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, model.actuator_trnid[a, 0])
+             for a in range(model.nu)]
+    return np.array([a for a, n in enumerate(names) if n in _FLEXION], dtype=int)
+
+
 def closing_synergy(model: mujoco.MjModel) -> np.ndarray:
     """(nu,) unit-free closing direction over the actuators (see `_CLOSING`)."""
     out = np.zeros(model.nu)
@@ -291,6 +304,7 @@ class GraspPSO:
         self._target_qpos = sim.model.jnt_qposadr[joints]
         self.energy = make_energy(task, sim.model, cfg)
         self.synergy = closing_synergy(sim.model)[self.searched]
+        self._flexion = flexion_actuators(sim.model)
         self._workers = [_Worker(task, control)
                          for _ in range(min(cfg.threads, cfg.n_particles))]
         self._pool = (ThreadPoolExecutor(max_workers=len(self._workers) - 1,
@@ -301,10 +315,21 @@ class GraspPSO:
         self._previous: np.ndarray | None = None
 
     # ------------------------------------------------------------------ API
-    def active(self, sim: Simulation) -> bool:
+    def active(self, sim: Simulation, q_target: np.ndarray | None = None) -> bool:
         """Whether the task's proximity rule lets PSO run (relocate: palm within
-        `activation_distance` of the ball; door: palm at the handle)."""
-        return self.energy.active(sim.data)
+        `activation_distance` of the ball; door: palm at the handle).
+
+        With the step's joint targets (`q_target`, actuator order) a task energy with a
+        closure gate (`min_closure_rad` > 0: door's) also needs the tracked hand closed: the
+        mean target of the four fingers' flexion joints at least that. An opening hand is
+        letting go, and the swarm's grip terms would hold on to what it releases.
+        """
+        if not self.energy.active(sim.data):
+            return False
+        gate = self.energy.min_closure_rad
+        if gate > 0.0 and q_target is not None and self._flexion.size:
+            return float(np.mean(q_target[self._flexion])) >= gate
+        return True
 
     def idle(self) -> None:
         """PSO not active this step: the previous best offset no longer applies."""

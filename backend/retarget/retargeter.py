@@ -397,7 +397,7 @@ class OnlineRetargeter:
         action = self.control.command(self.sim, q_target, qd_target)
         t_pso = time.perf_counter()
         timings.control_ms = (t_pso - t_ctrl) * 1e3
-        if self.pso is not None and self.pso.active(self.sim):
+        if self.pso is not None and self.pso.active(self.sim, q_target):
             result = self.pso.refine(self.sim, q_target, action)
             action = result.action
             timings.pso_active = True

@@ -44,7 +44,9 @@ readiness fades the grasp terms in from 0 at palm–bar distance grasp_ramp_m[0]
 the handle: 2.7 cm in the DAPG human door demos), so the fingers do not close on a handle the
 palm has not reached. Proximity rule: PSO runs while the palm (grasp site) is within
 activation_distance (0.07 m) of the handle bar's axis segment — nearer a lever than any
-point of it.
+point of it — and the tracked hand is closed (the mean target of the four fingers' flexion
+joints ≥ min_closure_rad, 0.35 rad; the handle posture's is 0.64): a demonstrator opens the
+door by letting go half-way through the pull, and the grip terms would hold on.
 
 **hammer** (`HammerEnergy`, weights in `HammerEnergyConfig`): a firm grasp of the handle that
 holds against the strike. Terms (after the particle's control step), each dimensionless:

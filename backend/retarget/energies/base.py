@@ -78,6 +78,8 @@ class HandEnergy:
                       ("lfmiddle", "lfdistal", "S_lftip"))
     _FINGER_WEIGHTS = np.array([2.0, 1.0, 1.0, 1.0, 0.5])  # the thumb opposes all the others
     _FINGER_RADIUS = 0.009  # bone axis to finger surface, metres
+    #: PSO's closure gate (`GraspPSO.active`): 0 = none; a task sets it from its config.
+    min_closure_rad: float = 0.0
 
     def __init__(self, task: Task, model: mujoco.MjModel, object_bodies: list[int]) -> None:
         self.palm_site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, C.GRASP_SITE)

@@ -39,6 +39,11 @@ class DoorEnergyConfig(HandleGripConfig):
     loss is 5 N·m about an axis a few cm from the palm)."""
     progress_rad: float = Field(0.01, gt=0.0, le=1.0)
     """Latch/hinge rotation over one step that is worth one unit of energy, radians."""
+    min_closure_rad: float = Field(0.35, ge=0.0, le=1.6)
+    """PSO runs only while the tracked hand is at least this closed: the mean joint target of
+    the four fingers' flexion joints (the handle posture's is 0.64 rad, the open hand's 0).
+    A door is opened by letting go half-way through the pull; without the gate the swarm's
+    grip terms held on to the handle the demonstrator was releasing (0: no gate)."""
 
 
 class DoorEnergy(HandEnergy):
@@ -54,6 +59,7 @@ class DoorEnergy(HandEnergy):
             raise ValueError(f"task {task.name!r} has no latch/S_handle for the door energy")
         super().__init__(task, model, [latch])
         self.handle_site = handle_site
+        self.min_closure_rad = self.door.min_closure_rad
         data = mujoco.MjData(model)
         mujoco.mj_kinematics(model, data)
         # The bar the hand grips: the latch's capsule nearest the handle site.
