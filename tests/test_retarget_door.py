@@ -68,6 +68,27 @@ def test_partial_base_fit_minimises_its_cost_on_an_unreachable_pose(door):
                                    atol=1e-3)
 
 
+
+def test_partial_base_warm_start_recovers_from_a_jump(door):
+    """Tracking lost and found (the hand reappears elsewhere) or a glitched frame: a warm start
+    from far off must not settle on the same rotation 2π away or another local minimum."""
+    base = BaseKinematics(door.model)
+    anchor = HandKinematics(door).palm_points.mean(axis=0)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        q_a, q_b = rng.uniform(base.lower, base.upper), rng.uniform(base.lower, base.upper)
+        before = base.inverse(*base.forward(q_a), anchor=anchor)
+        cold = base.inverse(*base.forward(q_b), anchor=anchor)
+        q = before
+        for _ in range(5):  # the hand held still at its new pose for a few frames
+            q = base.inverse(*base.forward(q_b), anchor=anchor, start=q)
+        np.testing.assert_allclose(q, cold, atol=1e-3)
+    wrapped = cold.copy()
+    wrapped[3:] += 2.0 * np.pi  # a start one turn off: the same rotation, wrapped back
+    np.testing.assert_allclose(base.inverse(*base.forward(q_b), anchor=anchor, start=wrapped),
+                               cold, atol=1e-6)
+
+
 def test_door_energy_prefers_a_grip_on_the_handle_to_an_open_hand_away(door):
     demo = DoorDemonstrator(door, config=DoorSyntheticConfig(noise_mm=0.0, latency_s=0.0,
                                                              occlusion_error_mm=0.0), seed=0)

@@ -220,7 +220,9 @@ class BaseKinematics:
     FIT_POSITION_M = 0.01
     FIT_ROTATION_RAD = 0.3
     FIT_ITERATIONS = 4
-    FIT_WARM_ITERATIONS = 1  # see `fit`
+    FIT_WARM_ITERATIONS = 1  # see `fit` and `inverse`
+    #: A warm step of `inverse` larger than this (m or rad) starts the fit over, cold.
+    FIT_WARM_LIMIT = 0.5
     #: The RetargetConfig field holding this mount's palm-pose filter (a fixed wrist mount
     #: has its own: backend.retarget.wrist_mount).
     pose_filter_setting = "pose_filter"
@@ -288,7 +290,10 @@ class BaseKinematics:
         that the point `anchor` (world, base zero; e.g. the palm centroid) lands where the
         pose puts it, and the orientation as near as that allows. `start` (6,), the previous
         frame's unclamped result, warm-starts the fit: `FIT_WARM_ITERATIONS` steps from there
-        (as `fit` does).
+        (its hinges wrapped into (−π, π]). A warm step that moves a joint by more than
+        `FIT_WARM_LIMIT` means the hand jumped (tracking lost and found, a glitch): then the
+        fit starts over from the closed form, since from far off Gauss-Newton can settle on
+        the same rotation 2π away or another local minimum and stay there frame after frame.
         """
         if self.complete:
             return np.concatenate([self.R0.T @ (pos - self.p0), euler_xyz(self.R0.T @ rot)])
@@ -296,17 +301,27 @@ class BaseKinematics:
             raise ValueError("a base without all six joints needs an anchor point to fit")
         local = self.R0.T @ (np.asarray(anchor) - self.p0)
         target_point = pos + rot @ local
-        if start is None:
-            q = np.concatenate([self.R0.T @ (pos - self.p0), euler_xyz(self.R0.T @ rot)])
-        else:
-            q = np.asarray(start, dtype=float)
-        q = np.where(self.present, q, 0.0)
+        if start is not None:
+            q = np.where(self.present, np.asarray(start, dtype=float), 0.0)
+            q[3:] = (q[3:] + np.pi) % (2.0 * np.pi) - np.pi
+            q, moved = self._fit_partial(q, rot, local, target_point, self.FIT_WARM_ITERATIONS)
+            if moved <= self.FIT_WARM_LIMIT:
+                return q
+        q = np.concatenate([self.R0.T @ (pos - self.p0), euler_xyz(self.R0.T @ rot)])
+        return self._fit_partial(np.where(self.present, q, 0.0), rot, local, target_point,
+                                 self.FIT_ITERATIONS)[0]
+
+    def _fit_partial(self, q: np.ndarray, rot: np.ndarray, local: np.ndarray,
+                     target_point: np.ndarray, iterations: int) -> tuple[np.ndarray, float]:
+        """`inverse`'s Gauss-Newton from q (6,, changed in place) → (q, the largest joint step
+        of the first iteration)."""
         cols = self._cols
         hinge = cols >= 3
+        first = 0.0
         # Gauss-Newton with the geometric Jacobian: one forward pose per iteration instead of
         # one per joint as by finite differences (a third of door's control step went there).
-        for _ in range(self.FIT_ITERATIONS if start is None else self.FIT_WARM_ITERATIONS):
-            rx, ry, rz = (_axis_rotation(k, float(q[3 + k])) for k in range(3))
+        for k in range(iterations):
+            rx, ry, rz = (_axis_rotation(j, float(q[3 + j])) for j in range(3))
             rxy = rx @ ry
             r = self.R0 @ rxy @ rz
             p = self.p0 + self.R0 @ q[:3]
@@ -328,9 +343,12 @@ class BaseKinematics:
             # Normal equations (4 × 4 for door): lstsq's SVD cost more than the residual.
             delta = -np.linalg.solve(jac.T @ jac + self._inverse_damping, jac.T @ error)
             q[cols] += delta
-            if float(np.max(np.abs(delta))) < 1e-6:
+            step = float(np.max(np.abs(delta)))
+            if k == 0:
+                first = step
+            if step < 1e-6:
                 break
-        return q
+        return q, first
 
     def align(self, rotation: np.ndarray, centroid: np.ndarray, robot_palm: np.ndarray, *,
               scale: float = 1.0, rms_m: float = 0.0, start: BasePose | None = None

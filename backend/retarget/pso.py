@@ -13,7 +13,8 @@ previous step's refinement so that a correction persists rather than flickers.
 E_task: measured by *simulating* the particle's action for one control step from the current
 state (a fork of the session's simulation: gravity, contacts and the servos' sag included),
 by the task's energy (backend.retarget.energies, chosen by backend.retarget.task_registry),
-which also decides when PSO runs (its proximity rule). relocate's: fingers far from the
+which also decides when PSO runs (its proximity rule, and for door a closure gate on the
+tracked hand: `GraspPSO.active`). relocate's: fingers far from the
 object surface (thumb double), missing contacts (thumb, fingers, palm: opposition is what
 holds), grip force short of a firm grip, and the object moving relative to the palm (pushed
 away, slipping, dropping); the grasp terms fade in as the palm arrives, so the swarm does not
@@ -192,8 +193,9 @@ _FLEXION = ("FFJ2", "FFJ1", "FFJ0", "MFJ2", "MFJ1", "MFJ0", "RFJ2", "RFJ1", "RFJ
 
 def flexion_actuators(model: mujoco.MjModel) -> np.ndarray:
     """Actuator indices of `_FLEXION`'s joints (those the model has)."""
+    joint = mujoco.mjtTrn.mjTRN_JOINT
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, model.actuator_trnid[a, 0])
-             for a in range(model.nu)]
+             if model.actuator_trntype[a] == joint else None for a in range(model.nu)]
     return np.array([a for a, n in enumerate(names) if n in _FLEXION], dtype=int)
 
 

@@ -2,7 +2,9 @@
 
 `GraspPSO` (backend.retarget.pso) simulates each particle one control step from the session's
 state and asks the task's energy object how good the result is (`task_energy`, lower is
-better) and whether PSO should run at all (`active`: the task's proximity rule). Which class
+better) and whether PSO should run at all (`active`: the task's proximity rule; an energy
+with `min_closure_rad` > 0, door's, also needs the tracked hand that closed, which
+`GraspPSO.active` checks on the step's joint targets). Which class
 serves which task is `backend.retarget.task_registry`'s business; every energy here has the
 same interface:
 
