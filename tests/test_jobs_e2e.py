@@ -15,6 +15,10 @@ from tests.helpers.server import Server, WorkerProcess, dexstudio, last_json, ma
 pytestmark = pytest.mark.server  # CLI, server and worker subprocesses
 
 TINY = {"iterations": 3, "trajectories": 4, "eval_episodes": 2, "checkpoint_every": 1}
+# The helpers' 3 s lease makes a SIGKILLed worker's run claimable soon; where a test checks
+# that live workers never take each other's runs, a worker starved for 3 s on a loaded machine
+# (it happened beside four learning jobs) must not count as dead.
+PATIENT_LEASE = {"DEXSTUDIO_LEASE_SECONDS": "20"}
 SHORT = {"horizon": 40}
 
 
@@ -185,7 +189,7 @@ def test_sigterm_requeues_and_workers_never_share_runs(door_db):
         with server.client(token) as client:
             (long_run,) = launch(client, algo="dapg", task="door",
                                  config={**TINY, "iterations": 200}, task_overrides=SHORT)
-            worker = WorkerProcess(door_db)
+            worker = WorkerProcess(door_db, extra_env=PATIENT_LEASE)
             workers.append(worker)
             wait_for(lambda: client.get(f"/api/runs/{long_run['id']}").json()["iteration"] >= 1,
                      what="first iteration")
@@ -195,7 +199,8 @@ def test_sigterm_requeues_and_workers_never_share_runs(door_db):
             client.post(f"/api/runs/{long_run['id']}/cancel")
             runs = launch(client, preset="BC", task="door", seeds=[0, 1, 2, 3],
                           config={"epochs": 2, "eval_episodes": 1}, task_overrides=SHORT)
-            workers += [WorkerProcess(door_db), WorkerProcess(door_db)]
+            workers += [WorkerProcess(door_db, extra_env=PATIENT_LEASE),
+                        WorkerProcess(door_db, extra_env=PATIENT_LEASE)]
             ids = [r["id"] for r in runs]
             wait_for(lambda: all(client.get(f"/api/runs/{i}").json()["status"] == "succeeded"
                                  for i in ids), timeout=240, what="four BC runs")
