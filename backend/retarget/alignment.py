@@ -255,6 +255,7 @@ class BaseKinematics:
         self.upper[self.present] = model.jnt_range[found, 1]
         self.complete = bool(self.present.all())
         self._cols = np.flatnonzero(self.present)
+        self._hinge = self._cols >= 3
         self._inverse_damping = 1e-12 * np.eye(len(self._cols))
         # A forearm that cannot turn about every axis leaves the hand's orientation to the
         # wrist (see the module docstring); the others keep it straight.
@@ -262,8 +263,8 @@ class BaseKinematics:
         if not self.present[3:].all():
             self.wrist = WristKinematics(model, self.qpos_index)
             # `fit`'s unknowns: the present base joints then WRJ1, WRJ0 (which are hinges).
-            cols = np.flatnonzero(self.present)
-            self._fit_layout = (cols, np.concatenate([cols >= 3, [True, True]]),
+            cols = self._cols
+            self._fit_layout = (cols, np.concatenate([self._hinge, [True, True]]),
                                 np.concatenate([self.lower[cols], self.wrist.lower]),
                                 np.concatenate([self.upper[cols], self.wrist.upper]))
             self._fit_damping = 1e-9 * np.eye(len(cols) + 2)
@@ -311,28 +312,32 @@ class BaseKinematics:
         return self._fit_partial(np.where(self.present, q, 0.0), rot, local, target_point,
                                  self.FIT_ITERATIONS)[0]
 
+    def _base_axes(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The hinges' rotations at q (6,) as (Rx·Ry, Rz) and the present joints' world axes
+        (n, 3): the slides along R0's columns, the hinges as MuJoCo composes them (x, then y
+        turned by x, then z turned by both), all through the forearm origin."""
+        rx, ry, rz = (_axis_rotation(j, float(q[3 + j])) for j in range(3))
+        rxy = rx @ ry
+        axes = np.vstack([self.R0.T, self.R0[:, 0], self.R0 @ rx[:, 1],
+                          self.R0 @ rxy[:, 2]])[self._cols]
+        return rxy, rz, axes
+
     def _fit_partial(self, q: np.ndarray, rot: np.ndarray, local: np.ndarray,
                      target_point: np.ndarray, iterations: int) -> tuple[np.ndarray, float]:
         """`inverse`'s Gauss-Newton from q (6,, changed in place) → (q, the largest joint step
         of the first iteration)."""
-        cols = self._cols
-        hinge = cols >= 3
+        cols, hinge = self._cols, self._hinge
         first = 0.0
         # Gauss-Newton with the geometric Jacobian: one forward pose per iteration instead of
         # one per joint as by finite differences (a third of door's control step went there).
         for k in range(iterations):
-            rx, ry, rz = (_axis_rotation(j, float(q[3 + j])) for j in range(3))
-            rxy = rx @ ry
+            rxy, rz, axes = self._base_axes(q)
             r = self.R0 @ rxy @ rz
             p = self.p0 + self.R0 @ q[:3]
             point = p + r @ local
             phi = rotation_log(rot.T @ r)
             error = np.concatenate([(point - target_point) / self.FIT_POSITION_M,
                                     phi / self.FIT_ROTATION_RAD])
-            # World axes: the slides along R0's columns, the hinges as MuJoCo composes them
-            # (x, then y turned by x, then z turned by both), all through the forearm origin.
-            axes = np.vstack([self.R0.T, self.R0[:, 0], self.R0 @ rx[:, 1],
-                              self.R0 @ rxy[:, 2]])[cols]
             jac = np.zeros((6, len(cols)))
             jac[:3] = np.where(hinge, _cross_rows(axes, point - p).T, axes.T) / self.FIT_POSITION_M
             # A hinge turns the orientation error E = rotᵀ r on the left by rotᵀ axis. Its log
@@ -398,8 +403,7 @@ class BaseKinematics:
             r0 = rotation_exp(wrist.axes[1] * float(w[1]))
             c1, c0 = wrist.centres
             w_rot = r1 @ r0
-            rx, ry, rz = (_axis_rotation(k, float(q[3 + k])) for k in range(3))
-            rxy = rx @ ry
+            rxy, rz, base_axes = self._base_axes(q)
             r_pattern = self.R0 @ rxy @ rz @ self.R0.T
             p = self.p0 + self.R0 @ q[:3]
             point = r_pattern @ (w_rot @ anchor + r1 @ (c0 - r0 @ c0 - c1) + c1 - self.p0) + p
@@ -409,8 +413,7 @@ class BaseKinematics:
             # Each joint's axis in the world; a hinge moves the point about a line through
             # the forearm's origin (base) or the wrist's centres, a slide along its axis.
             axes = np.empty((n + 2, 3))
-            axes[:n] = np.vstack([self.R0.T, self.R0[:, 0], self.R0 @ rx[:, 1],
-                                  self.R0 @ rxy[:, 2]])[cols]
+            axes[:n] = base_axes
             axes[n] = r_pattern @ wrist.axes[0]
             axes[n + 1] = r_pattern @ (r1 @ wrist.axes[1])
             through = np.empty((n + 2, 3))

@@ -191,21 +191,23 @@ _FLEXION = ("FFJ2", "FFJ1", "FFJ0", "MFJ2", "MFJ1", "MFJ0", "RFJ2", "RFJ1", "RFJ
             "LFJ2", "LFJ1", "LFJ0")
 
 
+def _actuated_joints(model: mujoco.MjModel) -> list[str | None]:
+    """Per actuator, the name of the joint it drives (None: a tendon or other transmission,
+    whose trnid is not a joint id)."""
+    joint = mujoco.mjtTrn.mjTRN_JOINT
+    return [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, model.actuator_trnid[a, 0])
+            if model.actuator_trntype[a] == joint else None for a in range(model.nu)]
+
+
 def flexion_actuators(model: mujoco.MjModel) -> np.ndarray:
     """Actuator indices of `_FLEXION`'s joints (those the model has)."""
-    joint = mujoco.mjtTrn.mjTRN_JOINT
-    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, model.actuator_trnid[a, 0])
-             if model.actuator_trntype[a] == joint else None for a in range(model.nu)]
-    return np.array([a for a, n in enumerate(names) if n in _FLEXION], dtype=int)
+    return np.array([a for a, n in enumerate(_actuated_joints(model)) if n in _FLEXION],
+                    dtype=int)
 
 
 def closing_synergy(model: mujoco.MjModel) -> np.ndarray:
     """(nu,) unit-free closing direction over the actuators (see `_CLOSING`)."""
-    out = np.zeros(model.nu)
-    for a in range(model.nu):
-        joint = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, model.actuator_trnid[a, 0])
-        out[a] = _CLOSING.get(joint or "", 0.0)
-    return out
+    return np.array([_CLOSING.get(n or "", 0.0) for n in _actuated_joints(model)], dtype=float)
 
 
 # ---------------------------------------------------------------------- pyswarms set-up

@@ -36,7 +36,7 @@ Must not import torch, FastAPI or the store.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Annotated
 
 import mujoco
@@ -249,8 +249,8 @@ class DoorDemonstrator(TrackedDemonstrator):
                         preshape=self.posture(0.5), grasp=self.posture(1.0, margins),
                         margins_mm=margins, latch=cfg.latch_turn_rad, hinge=cfg.open_rad,
                         hover=np.zeros(6))
-        plan = DoorPlan(**{**plan.__dict__, "hover": self.pose_at(plan, 0.0, 0.0, cfg.hover_m)})
-        return DoorPlan(**{**plan.__dict__, "let_go_intent": self._holding(plan, let_go)})
+        plan = replace(plan, hover=self.pose_at(plan, 0.0, 0.0, cfg.hover_m))
+        return replace(plan, let_go_intent=self._holding(plan, let_go))
 
     def intent(self, plan: DoorPlan, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(base joints placing the hand, finger joints) the demonstrator means at time t."""
