@@ -13,12 +13,13 @@ TORCH := torch==2.13.0
 # build-time ones (setuptools in pip's isolated build) included.
 PIN := -c constraints.txt --build-constraint constraints.txt
 
-.PHONY: run test test-fast fuzz wheel lint bench install install-dev clean-venv help constraints
+.PHONY: run test test-durations test-fast fuzz wheel lint bench install install-dev clean-venv help constraints
 
 help:
 	@echo "make run    - install what is missing, then serve http://127.0.0.1:8000 with local workers"
 	@echo "make test   - install what is missing (incl. dev tools, Ray, Chromium), then run all tests"
 	@echo "make test-fast - the tests without browser, Ray, server subprocesses or slow ones (edit loop)"
+	@echo "make test-durations - run all tests and re-measure tests/durations.json (the file order)"
 	@echo "make fuzz   - the REST fuzzer (schemathesis) with 100 examples per operation"
 	@echo "make wheel  - build dist/dexstudio-*.whl (pages, studio and npm assets inside)"
 	@echo "make lint   - ruff"
@@ -73,9 +74,15 @@ run: install
 # Two pytest processes, one test file each at a time (module-scoped servers and browsers are
 # set up once per file): the suite is CPU-bound in one process, and on the 2-core reference
 # machine two use both cores (times in docs/benchmarks.md). TEST_WORKERS=0: one process.
+# Files go heaviest first (tests/durations.json; tests/helpers/schedule.py says why), not in
+# xdist's most-tests-first order. `make test-durations` re-measures that table.
 TEST_WORKERS ?= 2
+XDIST = $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder)
 test: install-dev
-	$(VENV)/bin/pytest -q $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
+	$(VENV)/bin/pytest -q $(XDIST)
+
+test-durations: install-dev
+	$(VENV)/bin/pytest -q $(XDIST) --record-durations tests/durations.json
 
 # The edit loop: everything in-process (no Chromium, Ray head, server/worker/CLI subprocesses).
 test-fast: $(STAMPS)/venv-dev $(STAMPS)/npm $(STAMPS)/gl

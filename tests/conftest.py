@@ -17,6 +17,14 @@ import pytest
 # to GLFW, and the first video a worker renders in that process aborts the interpreter.
 import backend  # noqa: F401
 
+# The file order that balances `make test`'s two workers (heaviest first).
+from tests.helpers.schedule import (  # noqa: F401
+    pytest_addoption,
+    pytest_collection_modifyitems,
+    pytest_runtest_logreport,
+    pytest_sessionfinish,
+)
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("DEXSTUDIO_SHARED", REPO.parent / "shared"))
 DOOR_DEMOS = SHARED / "data" / "dapg" / "door-v0_demos.pickle"
