@@ -1,16 +1,19 @@
 """Schemathesis against the live OpenAPI of a real server, as an admin: no 5xx on any route.
 
-The server runs on a database with the door demos and a finished BC run; three studio
-sessions are kept alive (a keypoint socket each) and their ids, like existing demo and run
-ids, are fed to the fuzzer through a schemathesis config, so generated requests reach the
-handlers instead of stopping at 404. The admin token gets an id the fuzzer will not guess, so
-`DELETE /api/tokens/{id}` cannot revoke the token under test. The server-sent events route is
-left out (a stream stays open until its run ends); the role test covers it.
+The server runs on a database with the door demos, a finished BC run and a queued
+experiment; three studio sessions are kept alive (a keypoint socket each) and their ids,
+like existing demo, run and experiment ids, are fed to the fuzzer through a schemathesis
+config, so generated requests reach the handlers instead of stopping at 404. The admin token
+gets an id the fuzzer will not guess, so `DELETE /api/tokens/{id}` cannot revoke the token
+under test. The server-sent events route is left out (a stream stays open until its run
+ends); the role test covers it.
 
-Bounded: `--max-examples` per operation (8 in `make test`, about 25 s here; `make fuzz` runs
-100, and `DEXSTUDIO_FUZZ_EXAMPLES` sets any other number) and a subprocess timeout. The
-seed is new on every run (printed in the failure message, and `DEXSTUDIO_FUZZ_SEED` replays
-it), so repeated runs explore more of the input space than one fixed seed would.
+Bounded: `--max-examples` per operation (8 in `make test`; `make fuzz` runs 100, and
+`DEXSTUDIO_FUZZ_EXAMPLES` sets any other number) and a subprocess timeout. About 85-100 s
+here beside other work, more than half of it the coverage phase (boundary values of every
+parameter), which max-examples does not bound. The seed is new on every run (printed in the
+failure message, and `DEXSTUDIO_FUZZ_SEED` replays it), so repeated runs explore more of the
+input space than one fixed seed would.
 Findings fixed at their source: ints beyond SQLite's 64 bits in ids/offsets/iterations
 (OverflowError → 500, now 422 naming the parameter), and validation errors carrying
 non-UTF-8 bytes or NaN (FastAPI's own handler failed to serialise them → 500, now 422).
@@ -74,6 +77,12 @@ def test_schemathesis_finds_no_server_errors(tmp_path):
                 created = client.post("/api/studio/sessions", json={"input_source": "stream"})
                 assert created.status_code == 201
                 sessions.append(created.json()["id"])
+            # An experiment (its two runs stay queued: the server has no workers), so the
+            # report and experiment routes are reached rather than answered with 404.
+            experiment = client.post("/api/experiments", json={
+                "name": "fuzzed", "tasks": ["door"], "seeds": [0, 1], "demos": "ids:1,2",
+                "iterations": 1, "variants": [{"name": "bc", "preset": "BC"}]})
+            assert experiment.status_code == 201, experiment.text
         for sid in sessions:
             url = f"ws://127.0.0.1:{server.port}/ws/studio/{sid}?token={token}"
             keeper = threading.Thread(target=_keep_alive, args=(url, stop), daemon=True)
@@ -86,10 +95,12 @@ def test_schemathesis_finds_no_server_errors(tmp_path):
             f"[dictionaries.sessions]\nvalues = {json.dumps(sessions)}\n"
             f"[dictionaries.demos]\nvalues = {json.dumps(demo_ids[3:])}\n"
             f"[dictionaries.runs]\nvalues = [{run_id}]\n"
+            f"[dictionaries.experiments]\nvalues = [{experiment.json()['id']}]\n"
             "[parameters]\n"
             '"path.session_id" = { dictionary = "sessions", probability = 0.9 }\n'
             '"path.demo_id" = { dictionary = "demos", probability = 0.6 }\n'
-            '"path.run_id" = { dictionary = "runs", probability = 0.6 }\n')
+            '"path.run_id" = { dictionary = "runs", probability = 0.6 }\n'
+            '"path.experiment_id" = { dictionary = "experiments", probability = 0.6 }\n')
         # One worker: with two, hypothesis parses lambda sources in both threads at once and
         # CPython 3.11's ast.parse is not thread-safe ("AST constructor recursion depth
         # mismatch"), an occasional crash of the fuzzer itself, not of our server.
