@@ -160,14 +160,23 @@ import { Dex } from "/static/api.js";
     }
   }
 
+  // A status poll and a command race: a poll sent before a command's answer can arrive
+  // after it, carrying the state from before the command ("idle" just after a recording
+  // started made the hands-free loop miss that recording's stop and stall). Each command that
+  // changes the recording or the layout bumps `commandEpoch`, and a poll's answer from an
+  // older epoch is dropped: the next poll is at most 0.5 s away.
+  let commandEpoch = 0;
+
   async function pollStatus() {
     if (!state.session) return;
+    const epoch = commandEpoch;
     try {
       const s = await api("GET", sessionPath());
+      $("dot-session").classList.add("on");
+      if (epoch !== commandEpoch) return;
       state.session = s;
       renderStatus(s);
       if (document.activeElement?.tagName !== "SELECT") syncControls(s);
-      $("dot-session").classList.add("on");
     } catch (err) {
       $("dot-session").classList.remove("on");
       log(`status: ${err.message}`, "error");
@@ -500,6 +509,7 @@ import { Dex } from "/static/api.js";
   // The commands' answers update what the page knows at once: keys must not act on a state
   // that is one status poll old (R after Enter was ignored as "still recording" under load).
   function noteRecording(status) {
+    commandEpoch += 1;
     if (state.session && status) state.session.recording = { ...state.session.recording, ...status };
   }
 
@@ -527,6 +537,8 @@ import { Dex } from "/static/api.js";
   async function resetNext() {
     const seed = (state.session?.settings?.seed ?? 0) + 1;
     const r = await api("POST", sessionPath("/reset"), { seed });
+    commandEpoch += 1;
+    if (state.session?.settings) state.session.settings.seed = r.seed; // R again: the next one
     $("seed").value = String(r.seed);
     log(`reset with seed ${r.seed}`);
     return r;

@@ -314,6 +314,57 @@ def test_hands_free_recording_with_keys_countdown_and_the_auto_loop(browser, ser
         context.close()
 
 
+# The page's fetch, with every status poll's answer handed over 0.4 s after the server gave
+# it: a poll sent just before a command's answer then arrives after it, with the older state.
+LATE_STATUS = """
+(() => {
+  const fetchNow = window.fetch.bind(window);
+  window.fetch = async (url, options) => {
+    const answer = await fetchNow(url, options);
+    const get = !options || !options.method || options.method === "GET";
+    if (get && /\\/api\\/studio\\/sessions\\/[^/?]+$/.test(String(url))) {
+      await new Promise((resolve) => setTimeout(resolve, 400));
+    }
+    return answer;
+  };
+})();
+"""
+
+
+def test_the_hands_free_loop_goes_round_when_status_answers_arrive_late(browser, server):
+    """The loop's rounds are short recordings that stop by themselves. A status answer from
+    before a round's start, arriving after it, once made the page forget the recording it had
+    started, so it never saw it stop and the loop stalled (the test above failed so on a
+    quiet machine). With every status answer late and two-step recordings, the page without
+    the fix stalls in the first rounds; with it, it drops answers older than its last
+    command."""
+    api = server.client(server.demonstrator_token)
+    context = browser.new_context(viewport={"width": 1100, "height": 700})
+    context.add_init_script(LATE_STATUS)
+    page = context.new_page()
+    try:
+        page.goto(f"{server.url}/login?token={server.demonstrator_token}&next="
+                  + quote("/studio?mediapipe=0&countdown=0&fixedDpr=0.4", safe="/"))
+        _wait_js(page, "() => Boolean(window.dexStudio && window.dexStudio.session)", 30,
+                 "the page's studio session")
+        path = f"/api/studio/sessions/{page.evaluate('window.dexStudio.session.id')}"
+        # Two-step recordings: each stops long before a fresh poll could see it recording.
+        assert api.patch(path, json={"input_source": "stream", "max_record_steps": 2}
+                         ).status_code == 200
+        seed = api.get(path).json()["settings"]["seed"]
+        page.check("#auto-loop")
+        page.keyboard.press("Space")
+        rounds = 4
+        _wait_js(page, f"() => /reset with seed {seed + rounds}/.test("
+                 "document.querySelector('#log').textContent)", 30 + 15 * rounds,
+                 f"{rounds} rounds of the loop")
+        log = page.evaluate("document.querySelector('#log').textContent")
+        assert log.count("discarded") >= rounds, log
+        page.uncheck("#auto-loop")
+    finally:
+        context.close()
+
+
 def test_calibration_flow_in_the_page(browser, server):
     """'Calibrate my hand': the page counts down while the demonstrator holds the open hand
     still (here: a keypoint stream of a still, noisy open hand), then the session measures and
