@@ -114,9 +114,11 @@ def _wait_for_bodies(page, count: int, timeout_s: float = 60.0) -> dict:
     raise AssertionError(f"the scene never held {count} bodies; last seen: {list(bodies)[:5]}")
 
 
-def _open_studio(browser, server, query: str = "?fixedDpr=0.4"):
+def _open_studio(browser, server, query: str = "?fixedDpr=0.4", init_script: str | None = None):
     # A low render resolution: SwiftShader draws every frame on the CPU the server shares.
     context = browser.new_context(viewport={"width": 1100, "height": 700})
+    if init_script:  # runs in the page before its own scripts
+        context.add_init_script(init_script)
     network = Network(context)
     page = context.new_page()
     # `next` is encoded: unencoded, every parameter after the first `&` would be the login
@@ -339,15 +341,10 @@ def test_the_hands_free_loop_goes_round_when_status_answers_arrive_late(browser,
     the fix stalls in the first rounds; with it, it drops answers older than its last
     command."""
     api = server.client(server.demonstrator_token)
-    context = browser.new_context(viewport={"width": 1100, "height": 700})
-    context.add_init_script(LATE_STATUS)
-    page = context.new_page()
+    context, _network, page, sid = _open_studio(
+        browser, server, "?mediapipe=0&countdown=0&fixedDpr=0.4", init_script=LATE_STATUS)
     try:
-        page.goto(f"{server.url}/login?token={server.demonstrator_token}&next="
-                  + quote("/studio?mediapipe=0&countdown=0&fixedDpr=0.4", safe="/"))
-        _wait_js(page, "() => Boolean(window.dexStudio && window.dexStudio.session)", 30,
-                 "the page's studio session")
-        path = f"/api/studio/sessions/{page.evaluate('window.dexStudio.session.id')}"
+        path = f"/api/studio/sessions/{sid}"
         # Two-step recordings: each stops long before a fresh poll could see it recording.
         assert api.patch(path, json={"input_source": "stream", "max_record_steps": 2}
                          ).status_code == 200

@@ -45,18 +45,20 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         known = json.loads(TABLE.read_text())
     except (OSError, ValueError):
         known = {}
-    cost: dict[str, float] = defaultdict(float)
+    estimated: dict[str, float] = defaultdict(float)
     first: dict[str, int] = {}
     for index, item in enumerate(items):
         name = _file_of(item.nodeid)
         first.setdefault(name, index)
-        if name not in known:
-            cost[name] += _estimate(item)
-    for name in first:
-        if name in known:
-            cost[name] = float(known[name])
-    # A stable sort: the tests of a file stay together and in their own order.
-    items.sort(key=lambda item: (-cost[_file_of(item.nodeid)], first[_file_of(item.nodeid)]))
+        estimated[name] += _estimate(item)
+    cost = {name: float(known.get(name, estimated[name])) for name in first}
+
+    def key(item: pytest.Item) -> tuple[float, int]:
+        # The tests of a file stay together and in their own order.
+        name = _file_of(item.nodeid)
+        return -cost[name], first[name]
+
+    items.sort(key=key)
 
 
 _seconds: dict[str, float] = defaultdict(float)
