@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.retarget.ik import IK_TARGETS, TIP_LANDMARKS, FingerIK, HandKinematics
+from backend.retarget.ik import IK_TARGETS, TIP_LANDMARKS, FingerIK, HandKinematics, IKConfig
 from backend.sim.tasks import load
 
 
@@ -57,3 +57,29 @@ def test_bone_scale_changes_the_hand(hand):
     assert longer.finger_lengths()["index"] > hand.finger_lengths()["index"]
     with pytest.raises(KeyError):
         HandKinematics(load("relocate"), {"no_such_bone": 1.1})
+
+
+def test_the_direct_qp_is_mink_solve_ik_bit_for_bit(hand):
+    """The default path builds mink's QP itself (for speed); every recorded figure was
+    measured through mink.solve_ik, so the two must agree exactly, limits active or not."""
+    rng = np.random.default_rng(7)
+    direct, via_mink = FingerIK(hand), FingerIK(hand, direct=False)
+    q = 0.5 * (hand.lower + hand.upper)
+    wrist = hand.rest[0]
+    at_limits = 0
+    for step in range(150):
+        q = np.clip(q + rng.normal(0.0, 0.05, q.shape), hand.lower, hand.upper)
+        targets = hand.landmarks(q)[list(IK_TARGETS)] + rng.normal(0.0, 0.004, (16, 3))
+        if step % 30 >= 20:  # out of reach: the joint limits bind
+            targets = wrist + 1.4 * (targets - wrist)
+        iterations = 3 if step % 50 == 0 else None
+        a = direct.solve(targets, iterations=iterations)
+        b = via_mink.solve(targets, iterations=iterations)
+        assert np.array_equal(a, b), (step, np.abs(a - b).max())
+        at_limits += int(np.any(a <= hand.lower + 1e-9) or np.any(a >= hand.upper - 1e-9))
+    assert at_limits > 10  # the comparison covered solutions on the limits
+
+
+def test_the_direct_qp_path_needs_daqp(hand):
+    with pytest.raises(ValueError, match="quadprog"):
+        FingerIK(hand, IKConfig(solver="quadprog"), direct=True)

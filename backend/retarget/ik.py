@@ -13,6 +13,12 @@ instead of 16 `FrameTask`s, whose SE(3) bookkeeping cost ~0.3 ms per iteration. 
 damped least-squares step would be about as fast but clips at the limits (DESIGN: accuracy
 lost); mink keeps the limits inside the QP.
 
+With the default solver (`daqp`) `FingerIK` assembles that QP itself — the same arrays by
+the same operations as `mink.solve_ik` (tests compare the two bit for bit) — and calls daqp
+directly: mink's and qpsolvers' generic assembly (task lists, stacking, the identity
+Jacobian of the posture task, constraint and solution objects) took more than half of an IK
+step (measured: 395 → 170 µs per frame). Other solvers go through `mink.solve_ik`.
+
 Must not import torch, FastAPI or the store.
 """
 
@@ -20,7 +26,9 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
+from ctypes import c_int
 
+import daqp
 import mink
 import mujoco
 import numpy as np
@@ -76,7 +84,8 @@ class IKConfig(SettingsModel):
     iterations: int = Field(1, ge=1, le=1000)
     """QP iterations per frame (warm start makes one enough at 100 Hz)."""
     solver: str = Field("daqp", min_length=1, max_length=64)
-    """qpsolvers backend used by mink."""
+    """QP solver: daqp (called directly, see the module docstring) or another qpsolvers
+    backend, through mink."""
 
 
 def _hand_only_spec(task: Task) -> mujoco.MjSpec:
@@ -180,7 +189,6 @@ class LandmarkTask(mink.Task):
         self._bodies = np.where(self._is_site, model.site_bodyid[np.maximum(self._ids, 0)],
                                 self._ids)
         self.targets = np.zeros((len(frames), 3))
-        self._jacp = np.zeros((3, model.nv))
 
     def positions(self, data: mujoco.MjData) -> np.ndarray:
         out = np.empty((len(self._ids), 3))
@@ -194,12 +202,17 @@ class LandmarkTask(mink.Task):
 
     def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
         model, data = configuration.model, configuration.data
-        points = self.positions(data)
-        jac = np.empty((3 * len(self._ids), model.nv))
-        for i, (point, body) in enumerate(zip(points, self._bodies, strict=True)):
-            mujoco.mj_jac(model, data, self._jacp, None, point, int(body))
-            jac[3 * i:3 * i + 3] = self._jacp
-        return jac
+        return self.jacobian_at(model, data, self.positions(data),
+                                np.empty((3 * len(self._ids), model.nv)))
+
+    def jacobian_at(self, model: mujoco.MjModel, data: mujoco.MjData, points: np.ndarray,
+                    out: np.ndarray) -> np.ndarray:
+        """The (48, nv) position Jacobian of the landmarks at `points` (their positions in
+        `data`), written into `out` (C-contiguous, so each landmark's three rows are a
+        contiguous block mj_jac can fill in place)."""
+        for i, body in enumerate(self._bodies.tolist()):
+            mujoco.mj_jac(model, data, out[3 * i:3 * i + 3], None, points[i], body)
+        return out
 
 
 def finger_qpos_index(model: mujoco.MjModel) -> np.ndarray:
@@ -213,7 +226,10 @@ def finger_qpos_index(model: mujoco.MjModel) -> np.ndarray:
 class FingerIK:
     """Warm-started mink IK of the 16 finger targets (see the module docstring)."""
 
-    def __init__(self, hand: HandKinematics, config: IKConfig | None = None) -> None:
+    def __init__(self, hand: HandKinematics, config: IKConfig | None = None, *,
+                 direct: bool | None = None) -> None:
+        """`direct`: assemble and solve the QP here (default: when the solver is daqp, the
+        only one that path calls) rather than through `mink.solve_ik`."""
         self.hand = hand
         self.config = config or IKConfig()
         self.configuration = mink.Configuration(hand.model)
@@ -222,7 +238,63 @@ class FingerIK:
         self.landmarks = LandmarkTask(hand, np.array(costs))
         self.posture = mink.PostureTask(hand.model, cost=cfg.posture_cost)
         self.limits = [mink.ConfigurationLimit(hand.model)]
+        self._direct = cfg.solver == "daqp" if direct is None else direct
+        if self._direct and cfg.solver != "daqp":
+            raise ValueError(f"the direct QP path solves with daqp, not {cfg.solver!r}")
+        if self._direct:
+            self._init_direct_qp()
         self.reset()
+
+    def _init_direct_qp(self) -> None:
+        """The parts of mink's QP that do not change between frames (see `_direct_step`)."""
+        nv = self.hand.model.nv
+        k = len(self.landmarks.cost)
+        limit = self.limits[0]
+        if limit.projection_matrix is None or len(limit.indices) != nv:
+            raise RuntimeError("the hand-only model's joints must all be limited hinges")
+        if self.landmarks.lm_damping or self.posture.lm_damping:
+            raise RuntimeError("the direct QP path assumes tasks without LM damping")
+        # The stacked weighted Jacobian [cost_L · J_L; cost_P · I]: the posture rows are
+        # constant (mink builds the same rows from np.eye every iteration).
+        self._weighted_jac = np.empty((k + nv, nv))
+        self._weighted_jac[k:] = self.posture.cost[:, None] * np.eye(nv)
+        self._weighted_err = np.empty(k + nv)
+        self._landmark_cost = self.landmarks.cost[:, None]
+        self._landmark_jac = np.empty((k, nv))
+        self._G = np.vstack([limit.projection_matrix, -limit.projection_matrix])
+        self._h = np.empty(2 * nv)
+        self._blower = np.full(2 * nv, -1e30)
+        self._sense = np.zeros(2 * nv, dtype=c_int)
+
+    def _direct_step(self) -> np.ndarray:
+        """One IK velocity: `mink.solve_ik(configuration, [landmarks, posture], 1.0, "daqp",
+        damping, limits)`, assembled here with the same numpy operations in the same order
+        (so the same bits) and solved by daqp without qpsolvers' wrapping."""
+        configuration = self.configuration
+        model, data, q = configuration.model, configuration.data, configuration.q
+        landmarks, posture, limit = self.landmarks, self.posture, self.limits[0]
+        k = len(landmarks.cost)
+        points = landmarks.positions(data)
+        jac = landmarks.jacobian_at(model, data, points, self._landmark_jac)
+        weighted_jac, weighted_err = self._weighted_jac, self._weighted_err
+        weighted_jac[:k] = self._landmark_cost * jac
+        weighted_err[:k] = landmarks.cost * (-landmarks.gain * (points - landmarks.targets)
+                                             .reshape(-1))
+        # mj_differentiatePos of hinge joints is the plain difference.
+        weighted_err[k:] = posture.cost * (-posture.gain * (q - posture.target_q))
+        hessian = weighted_jac.T @ weighted_jac
+        linear = -(weighted_err @ weighted_jac)
+        # mink adds the tasks' Levenberg-Marquardt terms too; both are 0 here (lm_damping 0),
+        # and damping + 0.0 is damping.
+        nv = model.nv
+        hessian.flat[:: nv + 1] += self.config.damping
+        self._h[:nv] = limit.gain * (limit.upper - q)
+        self._h[nv:] = limit.gain * (q - limit.lower)
+        x, _, exitflag, _ = daqp.solve(hessian, linear, self._G, self._h, self._blower,
+                                       self._sense, primal_start=None)
+        if exitflag <= 0:
+            raise mink.NoSolutionFound("daqp")
+        return x
 
     def reset(self, q: np.ndarray | None = None) -> None:
         """Restart from q (22,) (default: the open hand)."""
@@ -243,8 +315,11 @@ class FingerIK:
         tasks = [self.landmarks, self.posture]
         try:
             for _ in range(iterations or self.config.iterations):
-                velocity = mink.solve_ik(self.configuration, tasks, 1.0, self.config.solver,
-                                         damping=self.config.damping, limits=self.limits)
+                if self._direct:
+                    velocity = self._direct_step()
+                else:
+                    velocity = mink.solve_ik(self.configuration, tasks, 1.0, self.config.solver,
+                                             damping=self.config.damping, limits=self.limits)
                 self.configuration.integrate_inplace(velocity, 1.0)
         except mink.MinkError as exc:
             self.configuration.update(self.q)  # back to the last accepted solution
