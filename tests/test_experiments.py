@@ -195,7 +195,12 @@ def test_fixed_reward_from_an_airl_run_rest_and_experiment(env):
                for m in metrics)
     report = client.get(f"/api/experiments/{experiment['id']}/report").json()
     (row,) = [r for r in report["table"] if r["kind"] == "fixed_reward"]
-    assert row["fixed_reward_return_mean"] == pytest.approx(max(m["return_mean"] for m in metrics))
+    # Table 5.1's figure: the mean over the iterations of the batch's best episode return;
+    # beside it the best mean return (the sentence's other reading).
+    assert row["fixed_reward_return_mean"] == pytest.approx(
+        sum(m["return_max"] for m in metrics) / len(metrics))
+    assert row["fixed_reward_best_mean_return_mean"] == pytest.approx(
+        max(m["return_mean"] for m in metrics))
     assert row["thesis_value"] == 148.73 and row["reward_of_variant"] == "masking"
     assert report["reward_maps"] is None  # maps are drawn for relocate only
 
@@ -268,6 +273,8 @@ def test_cli_launch_list_report_and_fixed_reward(env, tmp_path, capsys):
     out = json.loads(capsys.readouterr().out.splitlines()[-1])
     assert out["source_run_id"] == source and out["reward_iteration"] == 2
     assert math.isfinite(out["true_return_max"])
+    # One iteration: its best episode cannot fall below its mean.
+    assert out["table_5_1_figure"] >= out["true_return_max"]
     record = env["store"].runs.get(out["run_id"])
     assert record.status == "succeeded" and record.reward_of["run_id"] == source
     assert main(["train", "--fixed-reward-of", str(out["run_id"]), "--db", db]) == 2

@@ -94,8 +94,10 @@ def fixed_reward_evaluation(reward: airl.AIRLReward | Callable[[EpisodeBatch], n
     """Thesis table 5.1: train a fresh policy (NPG from scratch by default, 10 iterations)
     on a frozen learned reward and report the true (task) return it reaches.
 
-    Returns `true_return_max` (the best mean true return over the iterations, the thesis's
-    figure), `true_return_last`, `success_max`, and the per-iteration curves.
+    Returns `table_5_1_figure` (the mean over the iterations of each batch's best true
+    return, the thesis's figure: backend.store.reports.fixed_reward_figure),
+    `true_return_max` (the best mean true return over the iterations), `true_return_last`,
+    `success_max`, and the per-iteration curves.
     """
     cfg = cfg or NPGConfig(iterations=10)
     frozen = reward.frozen_reward() if isinstance(reward, airl.AIRLReward) else reward
@@ -103,8 +105,11 @@ def fixed_reward_evaluation(reward: airl.AIRLReward | Callable[[EpisodeBatch], n
                                      progress=progress, frozen_reward=frozen)
     returns = [m["return_mean"] for m in result.history]
     success = [m["success_rate"] for m in result.history]
-    return {"true_return_max": float(np.max(returns)), "true_return_last": float(returns[-1]),
+    best = [m["return_max"] for m in result.history]
+    return {"table_5_1_figure": float(np.mean(best)),
+            "true_return_max": float(np.max(returns)), "true_return_last": float(returns[-1]),
             "success_max": float(np.max(success)), "true_return_curve": returns,
+            "best_return_curve": best,
             "success_curve": success,
             "learned_return_curve": [m["learned_reward_mean"] * task.config.horizon
                                      for m in result.history],

@@ -28,7 +28,9 @@ TABLE_COLUMNS = (
     "iters_to_80_median", "iters_to_80_min", "iters_to_80_max", "reached_80",
     "iters_to_90_median", "iters_to_90_min", "iters_to_90_max", "reached_90",
     "wall_clock_s_mean", "wall_clock_s_max", "fixed_reward_return_mean",
-    "fixed_reward_return_std", "fixed_reward_n", "thesis_value", "reward_of_variant")
+    "fixed_reward_return_std", "fixed_reward_n", "thesis_value",
+    "fixed_reward_best_mean_return_mean", "fixed_reward_best_mean_return_std",
+    "reward_of_variant")
 #: Algorithms whose runs write reward maps (on relocate): the learned state reward g.
 REWARD_MAP_ALGOS = frozenset({"airl"})
 
@@ -71,8 +73,18 @@ def curve(per_run: Sequence[Sequence[dict[str, Any]]], keys: Sequence[str]) -> d
 
 
 def fixed_reward_figure(rows: Sequence[dict[str, Any]]) -> float | None:
-    """Thesis Table 5.1, per run: the maximum over the iterations of the mean true (task)
-    return of the training episodes; the table averages it over seeds."""
+    """Thesis Table 5.1, per run: the mean over the iterations of each iteration's maximum
+    true (task) return, the best training episode of its batch ("the average maximum returns
+    from the original reward function over 10 training iterations"); the table averages it
+    over seeds."""
+    best = [r["return_max"] for r in rows if r.get("return_max") is not None]
+    return sum(best) / len(best) if best else None
+
+
+def best_mean_return(rows: Sequence[dict[str, Any]]) -> float | None:
+    """The other reading of the thesis's sentence, shown beside the figure: the maximum over
+    the iterations of the batch's mean true return (what the whole policy reached, not its
+    luckiest episode)."""
     returns = [r["return_mean"] for r in rows if r.get("return_mean") is not None]
     return max(returns) if returns else None
 
@@ -121,11 +133,16 @@ def _group_row(variant: dict[str, Any], task: str, runs: list[RunRecord],
     walls = [m["wall_time_s"] for m in finals if m.get("wall_time_s") is not None]
     row["wall_clock_s_mean"], _ = mean_std(walls)
     row["wall_clock_s_max"] = max(walls) if walls else None
+    fixed = row["kind"] == "fixed_reward"
     figures = [f for r in finished if (f := fixed_reward_figure(metrics[r.id])) is not None]
-    figure_mean, figure_std = mean_std(figures) if row["kind"] == "fixed_reward" else (None, None)
+    best_means = [f for r in finished if (f := best_mean_return(metrics[r.id])) is not None]
+    figure_mean, figure_std = mean_std(figures) if fixed else (None, None)
+    best_mean, best_std = mean_std(best_means) if fixed else (None, None)
     row.update(fixed_reward_return_mean=figure_mean, fixed_reward_return_std=figure_std,
-               fixed_reward_n=len(figures) if row["kind"] == "fixed_reward" else None,
+               fixed_reward_n=len(figures) if fixed else None,
                thesis_value=(variant.get("thesis") or {}).get(task),
+               fixed_reward_best_mean_return_mean=best_mean,
+               fixed_reward_best_mean_return_std=best_std,
                reward_of_variant=variant.get("fixed_reward_of"))
     return row
 

@@ -53,7 +53,7 @@ import { Dex } from "/static/api.js";
   function drawTable() {
     const hasFixed = report.table.some((r) => r.kind === "fixed_reward");
     const headers = ["Variant", "Task", "Algorithm", "Runs", "Final success", "Iterations to 80 %", "Iterations to 90 %", "Wall-clock (mean)"];
-    if (hasFixed) headers.push("Table 5.1 figure (ours)", "Thesis");
+    if (hasFixed) headers.push("Table 5.1 figure (ours)", "Thesis", "Best mean return");
     const head = el("thead", {}, el("tr", {}, headers.map((h) => el("th", {}, h))));
     const rows = report.table.map((r) => el("tr", { dataset: { variant: r.variant, task: r.task } },
       el("td", {}, r.variant, r.reward_of_variant ? el("small", { class: "muted" }, ` (reward of ${r.reward_of_variant})`) : null),
@@ -63,7 +63,8 @@ import { Dex } from "/static/api.js";
       el("td", { class: "num" }, iters(r, 80)), el("td", { class: "num" }, iters(r, 90)),
       el("td", { class: "num" }, duration(r.wall_clock_s_mean)),
       hasFixed ? el("td", { class: "num", dataset: { col: "figure" } }, r.kind === "fixed_reward" ? `${pm(r.fixed_reward_return_mean, r.fixed_reward_return_std, (v) => num(v))} (n=${r.fixed_reward_n})` : "") : null,
-      hasFixed ? el("td", { class: "num thesis" }, r.thesis_value === null ? "" : num(r.thesis_value)) : null));
+      hasFixed ? el("td", { class: "num thesis" }, r.thesis_value === null ? "" : num(r.thesis_value)) : null,
+      hasFixed ? el("td", { class: "num", dataset: { col: "best-mean" }, title: "the best per-iteration mean true return (the other reading of the thesis's sentence)" }, r.kind === "fixed_reward" ? pm(r.fixed_reward_best_mean_return_mean, r.fixed_reward_best_mean_return_std, (v) => num(v)) : "") : null));
     clear($("#experiment-table"), head, el("tbody", {}, rows));
   }
 

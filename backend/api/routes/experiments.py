@@ -253,8 +253,11 @@ def get_experiment_report(experiment_id: RowId, store: StoreDep,
     true return, mean ± std over seeds per iteration, with n), and a table row — final
     success mean ± std and n (finished runs), iterations to 80 % and 90 % success (median
     and range over the runs that got there, `reached_80` = how many of those with metrics),
-    training wall-clock, and for fixed-reward variants Table 5.1's figure (mean over seeds
-    of each run's maximum per-iteration mean true return) beside `thesis_value`. Also the
+    training wall-clock, and for fixed-reward variants Table 5.1's figure
+    (`fixed_reward_return_mean`: the mean over seeds of each run's mean over its iterations
+    of the batch's best true episode return) beside `thesis_value`, and the other reading of
+    the thesis's sentence (`fixed_reward_best_mean_return_mean`: the best per-iteration mean
+    true return, averaged over seeds). Also the
     configuration differences between variants and, for AIRL variants on relocate, one run
     each and the latest iteration at which all have a reward map. `format=csv`: the table."""
     report = experiment_report(store, experiment_id)
