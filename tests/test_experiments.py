@@ -273,8 +273,9 @@ def test_cli_launch_list_report_and_fixed_reward(env, tmp_path, capsys):
     out = json.loads(capsys.readouterr().out.splitlines()[-1])
     assert out["source_run_id"] == source and out["reward_iteration"] == 2
     assert math.isfinite(out["true_return_max"])
-    # One iteration: its best episode cannot fall below its mean.
-    assert out["table_5_1_figure"] >= out["true_return_max"]
+    (metric,) = env["store"].runs.metrics(out["run_id"])  # one iteration
+    assert out["table_5_1_figure"] == pytest.approx(metric["return_max"])
+    assert out["true_return_max"] == pytest.approx(metric["return_mean"])
     record = env["store"].runs.get(out["run_id"])
     assert record.status == "succeeded" and record.reward_of["run_id"] == source
     assert main(["train", "--fixed-reward-of", str(out["run_id"]), "--db", db]) == 2

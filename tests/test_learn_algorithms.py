@@ -231,8 +231,9 @@ def test_fixed_reward_evaluation_reports_true_return() -> None:
     assert len(out["true_return_curve"]) == 2
     assert out["true_return_max"] == max(out["true_return_curve"])
     assert out["table_5_1_figure"] == pytest.approx(np.mean(out["best_return_curve"]))
-    assert all(best >= mean for best, mean in zip(out["best_return_curve"],
-                                                  out["true_return_curve"], strict=True))
+    pairs = list(zip(out["best_return_curve"], out["true_return_curve"], strict=True))
+    assert all(best >= mean for best, mean in pairs)
+    assert any(best > mean for best, mean in pairs)  # the batch's best episode, not its mean
     assert np.isfinite(out["true_return_last"])
 
 

@@ -64,6 +64,7 @@ def test_the_direct_qp_is_mink_solve_ik_bit_for_bit(hand):
     measured through mink.solve_ik, so the two must agree exactly, limits active or not."""
     rng = np.random.default_rng(7)
     direct, via_mink = FingerIK(hand), FingerIK(hand, direct=False)
+    assert direct._direct and not via_mink._direct  # the default is the direct path
     q = 0.5 * (hand.lower + hand.upper)
     wrist = hand.rest[0]
     at_limits = 0

@@ -171,7 +171,8 @@ def cmd_report(args: argparse.Namespace) -> int:
             line += (f"  Table 5.1 figure {_cell(row['fixed_reward_return_mean'])} ± "
                      f"{_cell(row['fixed_reward_return_std'])} (thesis "
                      f"{_cell(row['thesis_value'])}; best mean return "
-                     f"{_cell(row['fixed_reward_best_mean_return_mean'])})")
+                     f"{_cell(row['fixed_reward_best_mean_return_mean'])} ± "
+                     f"{_cell(row['fixed_reward_best_mean_return_std'])})")
         print(line)
     print(json.dumps({"experiment_id": args.experiment_id, "table": report["table"]}))
     return 0

@@ -254,12 +254,11 @@ class FingerIK:
             raise RuntimeError("the hand-only model's joints must all be limited hinges")
         if self.landmarks.lm_damping or self.posture.lm_damping:
             raise RuntimeError("the direct QP path assumes tasks without LM damping")
-        # The stacked weighted Jacobian [cost_L · J_L; cost_P · I]: the posture rows are
-        # constant (mink builds the same rows from np.eye every iteration).
+        # The stacked weighted Jacobian [cost_L · J_L; cost_P · I] (filled every step from
+        # the tasks' current costs, as mink does, so a changed cost is seen).
         self._weighted_jac = np.empty((k + nv, nv))
-        self._weighted_jac[k:] = self.posture.cost[:, None] * np.eye(nv)
+        self._eye = np.eye(nv)
         self._weighted_err = np.empty(k + nv)
-        self._landmark_cost = self.landmarks.cost[:, None]
         self._landmark_jac = np.empty((k, nv))
         self._G = np.vstack([limit.projection_matrix, -limit.projection_matrix])
         self._h = np.empty(2 * nv)
@@ -277,7 +276,8 @@ class FingerIK:
         points = landmarks.positions(data)
         jac = landmarks.jacobian_at(model, data, points, self._landmark_jac)
         weighted_jac, weighted_err = self._weighted_jac, self._weighted_err
-        weighted_jac[:k] = self._landmark_cost * jac
+        weighted_jac[:k] = landmarks.cost[:, None] * jac
+        weighted_jac[k:] = posture.cost[:, None] * self._eye
         weighted_err[:k] = landmarks.cost * (-landmarks.gain * (points - landmarks.targets)
                                              .reshape(-1))
         # mj_differentiatePos of hinge joints is the plain difference.
@@ -291,7 +291,7 @@ class FingerIK:
         self._h[:nv] = limit.gain * (limit.upper - q)
         self._h[nv:] = limit.gain * (q - limit.lower)
         x, _, exitflag, _ = daqp.solve(hessian, linear, self._G, self._h, self._blower,
-                                       self._sense, primal_start=None)
+                                       self._sense)
         if exitflag <= 0:
             raise mink.NoSolutionFound("daqp")
         return x

@@ -28,9 +28,8 @@ TABLE_COLUMNS = (
     "iters_to_80_median", "iters_to_80_min", "iters_to_80_max", "reached_80",
     "iters_to_90_median", "iters_to_90_min", "iters_to_90_max", "reached_90",
     "wall_clock_s_mean", "wall_clock_s_max", "fixed_reward_return_mean",
-    "fixed_reward_return_std", "fixed_reward_n", "thesis_value",
-    "fixed_reward_best_mean_return_mean", "fixed_reward_best_mean_return_std",
-    "reward_of_variant")
+    "fixed_reward_return_std", "fixed_reward_n", "thesis_value", "reward_of_variant",
+    "fixed_reward_best_mean_return_mean", "fixed_reward_best_mean_return_std")
 #: Algorithms whose runs write reward maps (on relocate): the learned state reward g.
 REWARD_MAP_ALGOS = frozenset({"airl"})
 
