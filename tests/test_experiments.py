@@ -165,19 +165,23 @@ def test_fixed_reward_from_an_airl_run_rest_and_experiment(env):
     """A finished AIRL run → POST fixed-reward → an NPG run on its frozen g; and the same
     inside an experiment, whose fixed-reward run waits for its source."""
     client, store = env["client"], env["store"]
-    body = {"name": "table 5.1 tiny", "tasks": ["door"], "seeds": [0], "config": AIRL,
+    body = {"name": "table 5.1 tiny", "tasks": ["door"], "seeds": [0],
             "task_overrides": SHORT,
-            "variants": [{"name": "masking", "preset": "AIRL + masking"},
+            "variants": [{"name": "masking", "preset": "AIRL + masking", "config": AIRL},
                          {"name": "fixed: masking", "fixed_reward_of": "masking",
-                          "iterations": 2, "config": NPG, "thesis": {"door": 148.73}}]}
+                          "iterations": 2, "config": NPG, "thesis": {"door": 148.73}},
+                         {"name": "control", "preset": "NPG", "iterations": 2, "config": NPG,
+                          "return_figures": True}]}
     experiment = client.post("/api/experiments", json=body).json()
-    source_id, fixed_id = experiment["run_ids"]
+    source_id, control_id, fixed_id = experiment["run_ids"]  # training runs first
     assert store.runs.get(fixed_id).reward_of == {"run_id": source_id, "iteration": None}
     # While the source is running, its fixed-reward run is not claimable.
     claimed = store.runs.claim("probe", 30)
-    assert claimed.id == source_id and store.runs.claim("probe-2", 30) is None
+    assert claimed.id == source_id and store.runs.claim("probe-2", 30).id == control_id
+    assert store.runs.claim("probe-3", 30) is None
     store.runs.release(source_id, "probe")
-    assert env["work"]() == ["succeeded", "succeeded"]
+    store.runs.release(control_id, "probe-2")
+    assert env["work"]() == ["succeeded", "succeeded", "succeeded"]
 
     fixed = client.get(f"/api/runs/{fixed_id}").json()
     assert fixed["algo"] == "npg" and fixed["status"] == "succeeded"
@@ -202,6 +206,14 @@ def test_fixed_reward_from_an_airl_run_rest_and_experiment(env):
     assert row["fixed_reward_best_mean_return_mean"] == pytest.approx(
         max(m["return_mean"] for m in metrics))
     assert row["thesis_value"] == 148.73 and row["reward_of_variant"] == "masking"
+    # The control on the task's own reward gets the same statistics; the AIRL row none.
+    by_variant = {r["variant"]: r for r in report["table"]}
+    control = store.runs.metrics(control_id)
+    assert by_variant["control"]["kind"] == "train" and by_variant["control"]["fixed_reward_n"] == 1
+    assert by_variant["control"]["fixed_reward_return_mean"] == pytest.approx(
+        sum(m["return_max"] for m in control) / len(control))
+    assert by_variant["masking"]["fixed_reward_n"] is None
+    assert by_variant["masking"]["fixed_reward_return_mean"] is None
     assert report["reward_maps"] is None  # maps are drawn for relocate only
 
     # From the run page's route: an earlier checkpoint, two seeds.

@@ -150,6 +150,12 @@ class ExperimentVariant(BaseModel):
         default_factory=dict,
         description="the thesis's value per task of this variant's headline figure (Table "
                     "5.1's return for fixed-reward variants), shown beside ours")
+    return_figures: bool = Field(
+        False, description="report Table 5.1's return statistics for this variant's runs too "
+                           "(fixed-reward variants always have them): for a control, e.g. "
+                           "NPG from scratch on the task's own reward for the same 10 "
+                           "iterations, which shows what a perfect reward reaches under the "
+                           "same protocol")
 
 
 class ExperimentCreate(BaseModel):

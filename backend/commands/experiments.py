@@ -167,7 +167,7 @@ def cmd_report(args: argparse.Namespace) -> int:
                 f"  to 90 %: {_cell(row['iters_to_90_median'])} "
                 f"[{_cell(row['iters_to_90_min'])}–{_cell(row['iters_to_90_max'])}] "
                 f"({row['reached_90']})")
-        if row["kind"] == "fixed_reward":
+        if row["fixed_reward_n"] is not None:  # fixed-reward variants and their controls
             line += (f"  Table 5.1 figure {_cell(row['fixed_reward_return_mean'])} ± "
                      f"{_cell(row['fixed_reward_return_std'])} (thesis "
                      f"{_cell(row['thesis_value'])}; best mean return "

@@ -1,7 +1,8 @@
 """The report of an experiment, computed from its runs' stored metrics: per variant and task
 the learning curve as mean ± std over seeds per iteration, the final success (mean ± std, n),
 iterations to 80 % and 90 % success (median and range), training wall-clock, for fixed-reward
-variants the thesis's Table 5.1 figure, the configuration differences between variants, and
+variants (and controls that ask for it) the thesis's Table 5.1 figure, the configuration
+differences between variants, and
 which runs' reward maps can be shown side by side at one iteration.
 
 Everything is recomputed on each request from what is in the database, so a report of a
@@ -132,7 +133,8 @@ def _group_row(variant: dict[str, Any], task: str, runs: list[RunRecord],
     walls = [m["wall_time_s"] for m in finals if m.get("wall_time_s") is not None]
     row["wall_clock_s_mean"], _ = mean_std(walls)
     row["wall_clock_s_max"] = max(walls) if walls else None
-    fixed = row["kind"] == "fixed_reward"
+    # Fixed-reward variants, and controls that ask for it (`return_figures`).
+    fixed = row["kind"] == "fixed_reward" or bool(variant.get("return_figures"))
     figures = [f for r in finished if (f := fixed_reward_figure(metrics[r.id])) is not None]
     best_means = [f for r in finished if (f := best_mean_return(metrics[r.id])) is not None]
     figure_mean, figure_std = mean_std(figures) if fixed else (None, None)

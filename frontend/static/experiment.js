@@ -51,7 +51,9 @@ import { Dex } from "/static/api.js";
   }
 
   function drawTable() {
-    const hasFixed = report.table.some((r) => r.kind === "fixed_reward");
+    // Table 5.1's columns: fixed-reward rows, and controls with return figures.
+    const figured = (r) => r.fixed_reward_n !== null && r.fixed_reward_n !== undefined;
+    const hasFixed = report.table.some(figured);
     const headers = ["Variant", "Task", "Algorithm", "Runs", "Final success", "Iterations to 80 %", "Iterations to 90 %", "Wall-clock (mean)"];
     if (hasFixed) headers.push("Table 5.1 figure (ours)", "Thesis", "Best mean return");
     const head = el("thead", {}, el("tr", {}, headers.map((h) => el("th", {}, h))));
@@ -62,9 +64,9 @@ import { Dex } from "/static/api.js";
       el("td", { class: "num", dataset: { col: "final" } }, `${pm(r.final_success_mean, r.final_success_std, (v) => pct(v))} (n=${r.final_success_n})`),
       el("td", { class: "num" }, iters(r, 80)), el("td", { class: "num" }, iters(r, 90)),
       el("td", { class: "num" }, duration(r.wall_clock_s_mean)),
-      hasFixed ? el("td", { class: "num", dataset: { col: "figure" } }, r.kind === "fixed_reward" ? `${pm(r.fixed_reward_return_mean, r.fixed_reward_return_std, (v) => num(v))} (n=${r.fixed_reward_n})` : "") : null,
+      hasFixed ? el("td", { class: "num", dataset: { col: "figure" } }, figured(r) ? `${pm(r.fixed_reward_return_mean, r.fixed_reward_return_std, (v) => num(v))} (n=${r.fixed_reward_n})` : "") : null,
       hasFixed ? el("td", { class: "num thesis" }, r.thesis_value === null ? "" : num(r.thesis_value)) : null,
-      hasFixed ? el("td", { class: "num", dataset: { col: "best-mean" }, title: "the best per-iteration mean true return (the other reading of the thesis's sentence)" }, r.kind === "fixed_reward" ? pm(r.fixed_reward_best_mean_return_mean, r.fixed_reward_best_mean_return_std, (v) => num(v)) : "") : null));
+      hasFixed ? el("td", { class: "num", dataset: { col: "best-mean" }, title: "the best per-iteration mean true return (the other reading of the thesis's sentence)" }, figured(r) ? pm(r.fixed_reward_best_mean_return_mean, r.fixed_reward_best_mean_return_std, (v) => num(v)) : "") : null));
     clear($("#experiment-table"), head, el("tbody", {}, rows));
   }
 
