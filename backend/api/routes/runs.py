@@ -189,7 +189,8 @@ def launch_fixed_reward(run_id: RowId, body: FixedRewardCreate, store: StoreDep,
     learned reward of this AIRL or GAIL run — g(s′) (or f) with its normalisation for AIRL,
     −log(1 − D) for GAIL — at its last checkpoint or `iteration`. The new runs' curves show
     the true task return and success; `reward_of` on them says what reward they used. Table
-    5.1's figure is the maximum over the iterations of `return_mean`, averaged over seeds."""
+    5.1's figure is the mean over the iterations of `return_max` (each batch's best true
+    episode return), averaged over seeds."""
     owner = getattr(request.state, "principal_name", "")
     specs = fixed_reward_specs(store.runs.get(run_id), body, store, owner)
     check_run_cap(store, owner, len(specs), request.app.state.settings.max_queued_runs_per_token)
