@@ -19,6 +19,11 @@ speed still do). `uplift` = successes_pso / successes_no_pso (null when no-PSO h
 
     python benchmarks/retarget.py [--task relocate|door|hammer|pen] [--episodes 50]
                                   [--noise-mm 6] [--seed 0] [--demonstrators 10]
+                                  [--pso-set KEY=VALUE ...] [--skip-velocity]
+
+`--pso-set` changes a swarm setting (a PSOConfig field, e.g. `radius_base_m=0.01`; checked
+against its range before anything runs) for the PSO mode; `pso_config` in the JSON line is
+the one used.
 
 The task's synthetic demonstrator and PSO energy come from backend.retarget.task_registry;
 "touched the object" is the ball for relocate, the latch and handle for door, the hammer for
@@ -70,8 +75,10 @@ def touching(model: mujoco.MjModel, data: mujoco.MjData, obj_body: int) -> bool:
     return bool(np.any(with_obj & (model.body_rootid[other] == forearm)))
 
 
-def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_enabled):
-    """Success flags and timing of one mode over all episodes."""
+def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_enabled,
+             pso_overrides=None):
+    """Success flags and timing of one mode over all episodes (`pso_overrides`: PSOConfig
+    fields set for the swarm)."""
     if task.config.control != control:  # velocity control runs in the velocity-control MDP
         task = load(task.name, control=control)
     entry = retarget_task(task.name)
@@ -85,7 +92,8 @@ def run_mode(task, episodes, demonstrators, synthetic, seed, *, control, pso_ena
         demo = make_demonstrator(task, config=synthetic, seed=seed * 1000 + d)
         calibration = calibrate(demo.neutral_capture(seed=d), hand_rest)
         config = RetargetConfig(control=control, pso_enabled=pso_enabled,
-                                pso=PSOConfig(seed=seed * 1000 + d))
+                                pso=PSOConfig(**{**(pso_overrides or {}),
+                                                 "seed": seed * 1000 + d}))
         rt = OnlineRetargeter(task, sim, config=config, calibration=calibration,
                               workspace=demo.workspace)
 
@@ -145,7 +153,15 @@ def main() -> None:
                         help="tracking noise (default: SyntheticConfig's)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--skip-velocity", action="store_true")
+    parser.add_argument("--pso-set", action="append", default=[], metavar="KEY=VALUE",
+                        help="swarm setting for the PSO mode (repeatable), a PSOConfig field, "
+                             "e.g. --pso-set radius_base_m=0.01")
     args = parser.parse_args()
+    try:
+        pso_overrides = PSOConfig.parse_overrides(args.pso_set)
+        pso_config = PSOConfig(**pso_overrides)
+    except ValueError as exc:  # ConfigError names the setting and the bad value
+        parser.error(f"--pso-set: {exc}")
     logging.basicConfig(level=logging.ERROR)
     task = load(args.task)
     config_class = retarget_task(task.name).synthetic_config
@@ -160,7 +176,7 @@ def main() -> None:
     for name, (control, pso) in modes.items():
         t0 = time.perf_counter()
         results[name] = run_mode(task, args.episodes, demonstrators, synthetic, args.seed,
-                                 control=control, pso_enabled=pso)
+                                 control=control, pso_enabled=pso, pso_overrides=pso_overrides)
         results[name]["wall_s"] = round(time.perf_counter() - t0, 1)
         r = results[name]
         print(f"{name:9s} successes {r['successes']:3d}/{args.episodes}  {r['hz']:7.0f} Hz "
@@ -188,7 +204,7 @@ def main() -> None:
         "no_pso_step_ms_p95": round(results["no_pso"]["step_ms_p95"], 3),
         "hz_no_pso_cpu": round(results["no_pso"]["hz_cpu"], 1),
         "per_episode": {k: v["per_episode"] for k, v in results.items()},
-        "synthetic": synthetic.to_dict(), "pso_config": PSOConfig().to_dict(),
+        "synthetic": synthetic.to_dict(), "pso_config": pso_config.to_dict(),
         "demonstrators": demonstrators, "seed": args.seed, "cores": os.cpu_count(),
         "wall_s": round(time.perf_counter() - started, 1),
     }
