@@ -302,7 +302,7 @@ def cmd_train_fixed_reward(args: argparse.Namespace) -> int:
     from backend.learn.training import run_training
     from backend.sim import tasks
     from backend.store import NotFound, Store
-    from backend.store.reports import fixed_reward_figure
+    from backend.store.reports import best_mean_return, fixed_reward_figure
     from workers.executor import ForegroundRecord, RunCancelled
 
     if args.resume or args.preset or args.demos or args.demos_file or args.no_record or (
@@ -368,7 +368,8 @@ def cmd_train_fixed_reward(args: argparse.Namespace) -> int:
                       "reward_iteration": reward.iteration, "reward": reward.describe(),
                       "seed": cfg.seed, "iterations": cfg.iterations,
                       "table_5_1_figure": fixed_reward_figure(result.history),
-                      "true_return_max": max(returns), "true_return_last": returns[-1],
+                      "true_return_max": best_mean_return(result.history),
+                      "true_return_last": returns[-1],
                       "success_max": max(m["success_rate"] for m in result.history)}))
     return 0
 
