@@ -360,3 +360,13 @@ def test_benchmark_runs_an_experiment_to_the_end_and_reuses_it(env, tmp_path):
     runs_before = env["store"].runs.list()
     second = bench()
     assert second == first and len(env["store"].runs.list()) == len(runs_before)
+
+
+def test_table_5_1_figures_tell_the_luckiest_episode_from_the_best_batch():
+    from backend.learn.figures import best_mean_return, fixed_reward_figure
+    rows = [{"return_max": 10.0, "return_mean": -5.0}, {"return_max": 30.0, "return_mean": -7.0},
+            {"return_max": None, "return_mean": None}]
+    # The figure averages each batch's best episode; the other reading keeps the best mean.
+    assert fixed_reward_figure(rows) == pytest.approx(20.0)
+    assert best_mean_return(rows) == pytest.approx(-5.0)
+    assert fixed_reward_figure([]) is None and best_mean_return([{"return_mean": None}]) is None

@@ -298,11 +298,11 @@ def cmd_train_fixed_reward(args: argparse.Namespace) -> int:
     from backend.api.schemas import FixedRewardCreate
     from backend.commands.experiments import api_call
     from backend.learn.configs import ConfigError, NPGConfig, make_config
+    from backend.learn.figures import best_mean_return, fixed_reward_figure
     from backend.learn.fixed_reward import FrozenReward
     from backend.learn.training import run_training
     from backend.sim import tasks
     from backend.store import NotFound, Store
-    from backend.store.reports import best_mean_return, fixed_reward_figure
     from workers.executor import ForegroundRecord, RunCancelled
 
     if args.resume or args.preset or args.demos or args.demos_file or args.no_record or (

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from backend.core.trajectory import Trajectory
-from backend.learn import airl, bc, dapg, gail, npg
+from backend.learn import airl, bc, dapg, figures, gail, npg
 from backend.learn.base import METRIC_KEYS, CheckpointFn, EpisodeBatch, ProgressFn, Result
 from backend.learn.configs import ALGORITHMS, AIRLConfig, NPGConfig, _Config, config_class
 from backend.learn.fixed_reward import FrozenReward, airl_discriminator
@@ -95,8 +95,8 @@ def fixed_reward_evaluation(reward: airl.AIRLReward | Callable[[EpisodeBatch], n
     on a frozen learned reward and report the true (task) return it reaches.
 
     Returns `table_5_1_figure` (the mean over the iterations of each batch's best true
-    return, the thesis's figure: backend.store.reports.fixed_reward_figure),
-    `true_return_max` (the best mean true return over the iterations), `true_return_last`,
+    return, the thesis's figure: `figures.fixed_reward_figure`), `true_return_max` (the best
+    mean true return over the iterations: `figures.best_mean_return`), `true_return_last`,
     `success_max`, and the per-iteration curves.
     """
     cfg = cfg or NPGConfig(iterations=10)
@@ -105,11 +105,11 @@ def fixed_reward_evaluation(reward: airl.AIRLReward | Callable[[EpisodeBatch], n
                                      progress=progress, frozen_reward=frozen)
     returns = [m["return_mean"] for m in result.history]
     success = [m["success_rate"] for m in result.history]
-    best = [m["return_max"] for m in result.history]
-    return {"table_5_1_figure": float(np.mean(best)),
-            "true_return_max": float(np.max(returns)), "true_return_last": float(returns[-1]),
+    return {"table_5_1_figure": figures.fixed_reward_figure(result.history),
+            "true_return_max": figures.best_mean_return(result.history),
+            "true_return_last": float(returns[-1]),
             "success_max": float(np.max(success)), "true_return_curve": returns,
-            "best_return_curve": best,
+            "best_return_curve": [m["return_max"] for m in result.history],
             "success_curve": success,
             "learned_return_curve": [m["learned_reward_mean"] * task.config.horizon
                                      for m in result.history],

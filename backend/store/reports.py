@@ -19,6 +19,7 @@ import statistics
 from collections.abc import Sequence
 from typing import Any
 
+from backend.learn.figures import best_mean_return, fixed_reward_figure
 from backend.store.runs import RunRecord
 
 THRESHOLDS = (0.8, 0.9)
@@ -70,23 +71,6 @@ def curve(per_run: Sequence[Sequence[dict[str, Any]]], keys: Sequence[str]) -> d
             out[f"{key}_mean"].append(mean)
             out[f"{key}_std"].append(std)
     return out
-
-
-def fixed_reward_figure(rows: Sequence[dict[str, Any]]) -> float | None:
-    """Thesis Table 5.1, per run: the mean over the iterations of each iteration's maximum
-    true (task) return, the best training episode of its batch ("the average maximum returns
-    from the original reward function over 10 training iterations"); the table averages it
-    over seeds."""
-    best = [r["return_max"] for r in rows if r.get("return_max") is not None]
-    return sum(best) / len(best) if best else None
-
-
-def best_mean_return(rows: Sequence[dict[str, Any]]) -> float | None:
-    """The other reading of the thesis's sentence, shown beside the figure: the maximum over
-    the iterations of the batch's mean true return (what the whole policy reached, not its
-    luckiest episode)."""
-    returns = [r["return_mean"] for r in rows if r.get("return_mean") is not None]
-    return max(returns) if returns else None
 
 
 def _median_range(values: Sequence[int]) -> tuple[float | None, int | None, int | None]:
