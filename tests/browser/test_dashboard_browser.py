@@ -23,7 +23,12 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import DOOR_DEMOS, POLICIES, require_shared
-from tests.helpers.browser import ARTIFACTS, guarded_page, require_chromium
+from tests.helpers.browser import (
+    ARTIFACTS,
+    SCREENSHOT_TIMEOUT_MS,
+    guarded_page,
+    require_chromium,
+)
 from tests.helpers.server import Server, dexstudio, make_token, wait_for
 
 pytestmark = pytest.mark.browser
@@ -372,7 +377,8 @@ def test_overview_calls_out_a_worker_that_keeps_failing(browser, tmp_path):
         assert "keep failing" in alert and "cannot open the database" in alert
         assert tab.get_attribute("#workers tbody tr", "data-worker-state") == "failing"
         ARTIFACTS.mkdir(exist_ok=True)
-        tab.screenshot(path=str(ARTIFACTS / "dashboard-failing-worker.png"), full_page=True)
+        tab.screenshot(path=str(ARTIFACTS / "dashboard-failing-worker.png"), full_page=True,
+                       timeout=SCREENSHOT_TIMEOUT_MS)
     finally:
         context.close()
         server.should_exit = True

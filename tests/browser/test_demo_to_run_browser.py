@@ -14,6 +14,7 @@ from tests.helpers.browser import (
     ARTIFACTS,
     CHROMIUM,
     CHROMIUM_ARGS,
+    SCREENSHOT_TIMEOUT_MS,
     require_chromium,
     server_with_token,
 )
@@ -123,7 +124,8 @@ def test_recorded_demos_are_selected_and_trained_from_the_demos_page(server):
                 drawn = page.evaluate("() => window.__dexPlots.success.traces[0].y.length")
                 assert 1 <= drawn <= len(client.get(f"/api/runs/{run_id}/metrics").json()["metrics"])
                 ARTIFACTS.mkdir(exist_ok=True)
-                page.screenshot(path=str(ARTIFACTS / "loop-run-page.png"), full_page=True)
+                page.screenshot(path=str(ARTIFACTS / "loop-run-page.png"), full_page=True,
+                                timeout=SCREENSHOT_TIMEOUT_MS)
             finally:
                 context.close()
                 browser.close()

@@ -21,6 +21,7 @@ from tests.helpers.browser import (
     ARTIFACTS,
     CHROMIUM,
     CHROMIUM_ARGS,
+    SCREENSHOT_TIMEOUT_MS,
     require_chromium,
     server_with_token,
 )
@@ -88,7 +89,7 @@ def _wait_js(page, expression: str, timeout_s: float, what: str) -> None:
 def _shot(page, name: str) -> None:
     """A screenshot of the state the test has just checked, in test-artifacts/."""
     ARTIFACTS.mkdir(exist_ok=True)
-    page.screenshot(path=str(ARTIFACTS / f"studio-{name}.png"))
+    page.screenshot(path=str(ARTIFACTS / f"studio-{name}.png"), timeout=SCREENSHOT_TIMEOUT_MS)
 
 
 def _viser_frame(page):
@@ -508,6 +509,9 @@ def test_the_webcam_path_runs_on_camera_frames(browser, server, tmp_path):
     try:
         context = camera_browser.new_context(viewport={"width": 1100, "height": 700},
                                              permissions=["camera"])
+        # MediaPipe keeps this page's main thread busy: clicks and screenshots get the
+        # screenshots' longer limit too.
+        context.set_default_timeout(SCREENSHOT_TIMEOUT_MS)
         network = Network(context)
         page = context.new_page()
         errors: list[str] = []

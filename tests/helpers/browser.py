@@ -14,6 +14,9 @@ CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--no-first-run"]
 ARTIFACTS = REPO / "test-artifacts"
+#: For screenshots, not Playwright's 30 s default: a screenshot waits for the next composited
+#: frame, and with MediaPipe and software WebGL on a loaded 2-core machine one took longer.
+SCREENSHOT_TIMEOUT_MS = 180_000
 
 
 def require_chromium() -> None:
@@ -59,7 +62,8 @@ def guarded_page(browser, *, name: str, viewport: dict | None = None,
     try:
         yield tab
         ARTIFACTS.mkdir(exist_ok=True)
-        tab.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+        tab.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True,
+                       timeout=SCREENSHOT_TIMEOUT_MS)
     finally:
         context.close()
     assert not blocked, f"requests outside 127.0.0.1: {blocked}"
