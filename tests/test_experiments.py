@@ -92,6 +92,9 @@ def test_bad_experiments_name_the_field_and_store_nothing(env):
          ["body", "variants", 2, "fixed_reward_of"]),
         ({"variants": [*variants, {"name": "x", "preset": "DAPG", "reward_iteration": 3}]},
          ["body", "variants", 2, "reward_iteration"]),
+        ({"variants": [variants[0], {**variants[1], "seeds": [4, 4]}]},
+         ["body", "variants", 1, "seeds"]),
+        ({"seeds": [1, 1]}, ["body", "seeds"]),
     ]
     for change, loc in cases:
         response = client.post("/api/experiments", json={**base, **change})
@@ -232,6 +235,46 @@ def test_fixed_reward_from_an_airl_run_rest_and_experiment(env):
     not_irl = client.post(f"/api/runs/{fixed_id}/fixed-reward", json={})
     assert not_irl.status_code == 422 and not_irl.json()["detail"][0]["loc"] == ["path", "run_id"]
     env["fixed_source"] = source_id
+
+
+def test_variant_seeds_and_fresh_policy_seeds_per_learned_reward(env):
+    """A variant's own seeds replace the experiment's; a fixed-reward variant's seeds are the
+    fresh policy's, each used on every source run (Table 5.1's figure rests on luck)."""
+    body = {"name": "table 5.1 seeds", "tasks": ["door"], "seeds": [0, 1],
+            "task_overrides": SHORT,
+            "variants": [{"name": "masking", "preset": "AIRL + masking", "config": AIRL},
+                         {"name": "fixed", "fixed_reward_of": "masking", "seeds": [5, 6, 7],
+                          "iterations": 2, "config": NPG},
+                         {"name": "fixed, paired", "fixed_reward_of": "masking",
+                          "iterations": 2, "config": NPG},
+                         {"name": "control", "preset": "NPG", "iterations": 2, "config": NPG,
+                          "seeds": [2, 3, 4, 5], "return_figures": True}]}
+    client, store = env["client"], env["store"]
+    queued_before = client.get("/api/runs").json()["count"]
+    plan = client.post("/api/experiments", params={"dry_run": True}, json=body)
+    assert plan.status_code == 200, plan.text
+    assert client.get("/api/runs").json()["count"] == queued_before
+    runs = plan.json()["runs"]
+    assert plan.json()["count"] == 2 + 6 + 2 + 4 == len(runs)
+    seeds = {v: [(r["seed"], r["reward_source_seed"]) for r in runs if r["variant"] == v]
+             for v in ("masking", "fixed", "fixed, paired", "control")}
+    assert seeds["masking"] == [(0, None), (1, None)]
+    assert sorted(seeds["control"]) == [(2, None), (3, None), (4, None), (5, None)]
+    # Source by source, every policy seed on each; without seeds, one run per source seed.
+    assert seeds["fixed"] == [(5, 0), (6, 0), (7, 0), (5, 1), (6, 1), (7, 1)]
+    assert seeds["fixed, paired"] == [(0, 0), (1, 1)]
+    assert all(r["fixed_reward_of"] == "masking" for r in runs if r["variant"].startswith("fixed"))
+    # Launched, each fixed-reward run names the source run of its source seed.
+    ids = client.post("/api/experiments", json=body).json()["run_ids"]
+    try:
+        records = [store.runs.get(i) for i in ids]
+        source_of_seed = {r.seed: r.id for r in records if r.variant == "masking"}
+        links = [(r.seed, r.reward_of["run_id"]) for r in records if r.variant == "fixed"]
+        assert links == [(5, source_of_seed[0]), (6, source_of_seed[0]), (7, source_of_seed[0]),
+                         (5, source_of_seed[1]), (6, source_of_seed[1]), (7, source_of_seed[1])]
+    finally:  # the module's later tests run every queued run
+        for run_id in ids:
+            assert client.post(f"/api/runs/{run_id}/cancel").json()["status"] == "cancelled"
 
 
 def test_a_fixed_reward_run_whose_source_was_cancelled_fails_naming_it(env):

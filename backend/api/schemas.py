@@ -140,8 +140,14 @@ class ExperimentVariant(BaseModel):
     fixed_reward_of: str | None = Field(
         None, description="name of an AIRL/GAIL variant of this experiment: each of its runs "
                           "gets a run that trains NPG from scratch on its frozen learned "
-                          "reward (same task and seed), queued now and started when that run "
-                          "has finished (thesis 5.7, Table 5.1)")
+                          "reward (same task and seed, unless `seeds` is given), queued now "
+                          "and started when that run has finished (thesis 5.7, Table 5.1)")
+    seeds: list[int] | None = Field(
+        None, min_length=1, max_length=32,
+        description="this variant's seeds instead of the experiment's; for a fixed-reward "
+                    "variant the fresh policy's seeds, each used on every run of the source "
+                    "variant (2 source seeds x 4 seeds = 8 runs): Table 5.1's figure rests on "
+                    "a batch's luckiest episode, so one policy seed per reward tells little")
     reward_iteration: int | None = Field(None, ge=0, le=SQLITE_INT_MAX,
                                          description="fixed-reward variants: the source "
                                                      "run's checkpoint iteration (default: "
@@ -213,6 +219,8 @@ class PlannedRunPublic(BaseModel):
     preset: str | None
     iterations: int
     fixed_reward_of: str | None = Field(None, description="the variant whose reward it trains on")
+    reward_source_seed: int | None = Field(None, description="the seed of that variant's run "
+                                                             "whose reward it trains on")
 
 
 class ExperimentPlan(BaseModel):

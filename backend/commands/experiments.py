@@ -111,7 +111,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
             for run in plan.runs:
                 print(f"  {run.variant:<40} {run.task:<9} seed {run.seed:<3} {run.algo:<5} "
                       f"{run.iterations} iterations"
-                      + (f"  (reward of {run.fixed_reward_of!r})" if run.fixed_reward_of else ""))
+                      + (f"  (reward of {run.fixed_reward_of!r} seed {run.reward_source_seed})"
+                         if run.fixed_reward_of else ""))
             print(json.dumps({"dry_run": True, "name": body.name, "runs": plan.count}))
             return 0
         record, ids = api_call(launch_experiment, body, store, "cli", None)

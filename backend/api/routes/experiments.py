@@ -9,6 +9,7 @@ caused it; the CLI (`dexstudio experiments launch`) and `benchmarks/experiments.
 
 from __future__ import annotations
 
+import copy
 import json
 from typing import Annotated, Any, Literal
 
@@ -58,6 +59,8 @@ def _relocate(exc: HTTPException, body: ExperimentCreate, index: int, task: str,
     if field == "config":
         key = loc[2] if len(loc) > 2 else None
         new = sources.get(str(key), [*variant, "config", *([key] if key else [])])
+    elif field == "seeds":
+        new = [*variant, "seeds"] if body.variants[index].seeds is not None else ["body", "seeds"]
     elif field in ("preset", "algo"):
         new = [*variant, field]
     elif field == "task":
@@ -94,9 +97,10 @@ def plan_experiment(body: ExperimentCreate, store: Any, owner: str = "") -> list
             if task not in body.demos:
                 raise invalid(["body", "demos", task], f"no demo selector for task {task!r}")
     training: list[PlannedRun] = []
-    fixed: list[tuple[PlannedRun, str]] = []
+    fixed: list[tuple[PlannedRun, str, int]] = []  # (run, source variant, source seed)
     for i, variant in enumerate(body.variants):
         algo = _variant_algo(variant)
+        source_seeds: list[int] = []
         if variant.fixed_reward_of is not None:
             if variant.fixed_reward_of not in names:
                 raise invalid(["body", "variants", i, "fixed_reward_of"],
@@ -110,6 +114,7 @@ def plan_experiment(body: ExperimentCreate, store: Any, owner: str = "") -> list
             if variant.preset is not None or (algo is not None and algo != "npg"):
                 raise invalid(["body", "variants", i, "algo"],
                               "a fixed-reward variant trains NPG; give no preset or algo")
+            source_seeds = source.seeds or body.seeds
         elif variant.reward_iteration is not None:
             raise invalid(["body", "variants", i, "reward_iteration"],
                           "reward_iteration is for fixed-reward variants (with fixed_reward_of)")
@@ -140,8 +145,11 @@ def plan_experiment(body: ExperimentCreate, store: Any, owner: str = "") -> list
                 demos = variant.demos or (body.demos[task] if isinstance(body.demos, dict)
                                           else body.demos)
                 run_body = dict(algo=variant.algo, preset=variant.preset, demos=demos)
+            # A fixed-reward variant's own seeds are the fresh policy's, each used on every
+            # source run; without them each source run gets one run with its own seed.
+            seeds = variant.seeds or (source_seeds if variant.fixed_reward_of else body.seeds)
             launch = RunCreate(task=task, config=config, task_overrides=body.task_overrides,
-                               seeds=body.seeds, name=f"{body.name} · {variant.name}"[:200],
+                               seeds=seeds, name=f"{body.name} · {variant.name}"[:200],
                                backend=body.backend, tags=list(body.tags), **run_body)
             try:
                 specs = build_specs(launch, store, owner)
@@ -149,18 +157,22 @@ def plan_experiment(body: ExperimentCreate, store: Any, owner: str = "") -> list
                 raise _relocate(exc, body, i, task, sources) from exc
             for spec in specs:
                 spec.variant = variant.name
-                if variant.fixed_reward_of is not None:
-                    spec.reward_of = {"iteration": variant.reward_iteration}
-                    fixed.append((PlannedRun(spec), variant.fixed_reward_of))
-                else:
+                if variant.fixed_reward_of is None:
                     training.append(PlannedRun(spec))
+                    continue
+                spec.reward_of = {"iteration": variant.reward_iteration}
+                for source_seed in (source_seeds if variant.seeds else [spec.seed]):
+                    fixed.append((PlannedRun(copy.deepcopy(spec)), variant.fixed_reward_of,
+                                  source_seed))
     # Seed-major queue order (seed 0 of every variant and task, then seed 1, ...): the queue
     # runs in id order, so a sweep stopped part-way has compared the variants on the same
     # seeds instead of finishing the first variant and starting none of the others.
     seed_rank = {seed: k for k, seed in enumerate(dict.fromkeys(p.spec.seed for p in training))}
     training.sort(key=lambda p: seed_rank[p.spec.seed])
     index = {(p.spec.variant, p.spec.task, p.spec.seed): k for k, p in enumerate(training)}
-    linked = [PlannedRun(p.spec, index[(source, p.spec.task, p.spec.seed)]) for p, source in fixed]
+    # Fixed-reward runs source by source, so each source run's evaluations finish together.
+    fixed.sort(key=lambda f: index[(f[1], f[0].spec.task, f[2])])
+    linked = [PlannedRun(p.spec, index[(source, p.spec.task, seed)]) for p, source, seed in fixed]
     return training + linked
 
 
@@ -184,7 +196,9 @@ def plan_public(planned: list[PlannedRun], body: ExperimentCreate) -> Experiment
     return ExperimentPlan(count=len(planned), runs=[PlannedRunPublic(
         variant=p.spec.variant, task=p.spec.task, seed=p.spec.seed, algo=p.spec.algo,
         preset=p.spec.preset, iterations=p.spec.iterations,
-        fixed_reward_of=sources.get(p.spec.variant)) for p in planned])
+        fixed_reward_of=sources.get(p.spec.variant),
+        reward_source_seed=None if p.reward_source is None else planned[p.reward_source].spec.seed)
+        for p in planned])
 
 
 @router.post("/api/experiments", status_code=status.HTTP_201_CREATED,
@@ -254,10 +268,11 @@ def get_experiment_report(experiment_id: RowId, store: StoreDep,
     success mean ± std and n (finished runs), iterations to 80 % and 90 % success (median
     and range over the runs that got there, `reached_80` = how many of those with metrics),
     training wall-clock, and for fixed-reward variants Table 5.1's figure
-    (`fixed_reward_return_mean`: the mean over seeds of each run's mean over its iterations
-    of the batch's best true episode return) beside `thesis_value`, and the other reading of
-    the thesis's sentence (`fixed_reward_best_mean_return_mean`: the best per-iteration mean
-    true return, averaged over seeds). Also the
+    (`fixed_reward_return_mean`: the mean over the variant's runs, every source run ×
+    policy seed, of each run's mean over its iterations of the batch's best true episode
+    return; `fixed_reward_n` runs) beside `thesis_value`, and the other reading of the
+    thesis's sentence (`fixed_reward_best_mean_return_mean`: the best per-iteration mean
+    true return, averaged over the same runs). Also the
     configuration differences between variants and, for AIRL variants on relocate, one run
     each and the latest iteration at which all have a reward map. `format=csv`: the table."""
     report = experiment_report(store, experiment_id)
