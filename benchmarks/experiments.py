@@ -28,6 +28,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from pydantic import ValidationError  # noqa: E402
+
 from backend.api.routes.experiments import launch_experiment  # noqa: E402
 from backend.commands import CommandError  # noqa: E402
 from backend.commands.experiments import (  # noqa: E402
@@ -57,7 +59,13 @@ def find_or_launch(store: Store, body) -> tuple[int, bool]:
     """(experiment id, reused): an experiment of the same name and content, else a new one."""
     spec = body.model_dump()
     for record in store.experiments.find(body.name):
-        if record.spec == spec:
+        # Through the model, so a spec stored before a field was added (its default then
+        # missing from the stored dict) still matches.
+        try:
+            stored = type(body).model_validate(record.spec).model_dump()
+        except ValidationError:
+            continue
+        if stored == spec:
             return record.id, True
     record, _ = api_call(launch_experiment, body, store, "benchmark", None)
     return record.id, False

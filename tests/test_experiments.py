@@ -264,6 +264,25 @@ def test_variant_seeds_and_fresh_policy_seeds_per_learned_reward(env):
     assert seeds["fixed"] == [(5, 0), (6, 0), (7, 0), (5, 1), (6, 1), (7, 1)]
     assert seeds["fixed, paired"] == [(0, 0), (1, 1)]
     assert all(r["fixed_reward_of"] == "masking" for r in runs if r["variant"].startswith("fixed"))
+    # A source variant with seeds of its own, listed after the variants that use its reward.
+    own = {**body, "variants": [{**body["variants"][1], "seeds": [5]}, body["variants"][2],
+                                {**body["variants"][0], "seeds": [3, 4]}]}
+    plan = client.post("/api/experiments", params={"dry_run": True}, json=own)
+    assert plan.status_code == 200, plan.text
+    pairs = [(r["variant"], r["seed"], r["reward_source_seed"]) for r in plan.json()["runs"]]
+    assert pairs == [("masking", 3, None), ("masking", 4, None), ("fixed", 5, 3),
+                     ("fixed, paired", 3, 3), ("fixed", 5, 4), ("fixed, paired", 4, 4)]
+    # Policy seeds multiply the source's: 32 × 32 × 3 variants is more than one experiment.
+    many = {**body, "seeds": list(range(32)), "variants": [body["variants"][0], *[
+        {**body["variants"][1], "name": f"fixed {k}", "seeds": list(range(32))} for k in range(3)]]}
+    response = client.post("/api/experiments", params={"dry_run": True}, json=many)
+    assert response.status_code == 422 and response.json()["detail"][0]["loc"] == ["body", "variants"]
+    assert "3104 runs; at most 2560" in response.json()["detail"][0]["msg"]
+    # Bad seeds a fixed-reward variant inherits are named where they are written.
+    bad = {**own, "variants": [*own["variants"][:2], {**own["variants"][2], "seeds": [4, 4]}]}
+    response = client.post("/api/experiments", params={"dry_run": True}, json=bad)
+    assert response.status_code == 422, response.text
+    assert response.json()["detail"][0]["loc"] == ["body", "variants", 2, "seeds"]
     # Launched, each fixed-reward run names the source run of its source seed.
     ids = client.post("/api/experiments", json=body).json()["run_ids"]
     try:
@@ -348,6 +367,16 @@ def _add_demos(store: Store, task_name: str, source: str, n: int = 1) -> None:
         store.demos.add(traj, DemoMeta(task=task_name, source=source, demonstrator="test"))
 
 
+def _runs_per_task(spec: dict, variant: dict) -> int:
+    """A variant's runs per task: its seeds (or the experiment's); a fixed-reward variant's
+    policy seeds on each of its source's runs, or one per source run."""
+    source = {v["name"]: v for v in spec["variants"]}.get(variant.get("fixed_reward_of"))
+    if source is None:
+        return len(variant.get("seeds") or spec["seeds"])
+    return (len(source.get("seeds") or spec["seeds"])
+            * (len(variant["seeds"]) if variant.get("seeds") else 1))
+
+
 def test_shipped_experiment_files_validate(tmp_path):
     """Every file in experiments/ is accepted by the API's dry run (nothing queued) on a
     database with demos of each source they select."""
@@ -367,7 +396,8 @@ def test_shipped_experiment_files_validate(tmp_path):
             response = client.post("/api/experiments", params={"dry_run": True}, json=spec)
             assert response.status_code == 200, (path.name, response.text)
             plan = response.json()
-            assert plan["count"] == len(spec["tasks"]) * len(spec["seeds"]) * len(spec["variants"])
+            assert plan["count"] == len(spec["tasks"]) * sum(
+                _runs_per_task(spec, v) for v in spec["variants"])
             assert listed[path.name]["name"] == spec["name"]
         table = json.loads((experiments_dir() / "table-5.1-fixed-reward.json").read_text())
         thesis = {v["name"]: v["thesis"] for v in table["variants"] if "thesis" in v}
@@ -403,10 +433,19 @@ def test_benchmark_runs_an_experiment_to_the_end_and_reuses_it(env, tmp_path):
     runs_before = env["store"].runs.list()
     second = bench()
     assert second == first and len(env["store"].runs.list()) == len(runs_before)
+    # An experiment stored before a field was added (here: variants' `seeds`) is still the
+    # same experiment: the call continues it instead of queuing a copy.
+    (record,) = env["store"].experiments.find("bench sweep")
+    older = {**record.spec, "variants": [{k: v for k, v in variant.items() if k != "seeds"}
+                                         for variant in record.spec["variants"]]}
+    with env["store"].database.write() as db:
+        db.execute("UPDATE experiments SET spec = ? WHERE id = ?", [json.dumps(older), record.id])
+    assert "seeds" not in env["store"].experiments.get(record.id).spec["variants"][0]
+    assert bench() == first and len(env["store"].runs.list()) == len(runs_before)
 
 
 def test_table_5_1_figures_tell_the_luckiest_episode_from_the_best_batch():
-    from backend.learn.figures import best_mean_return, fixed_reward_figure
+    from backend.core.figures import best_mean_return, fixed_reward_figure
     rows = [{"return_max": 10.0, "return_mean": -5.0}, {"return_max": 30.0, "return_mean": -7.0},
             {"return_max": None, "return_mean": None}]
     # The figure averages each batch's best episode; the other reading keeps the best mean.

@@ -165,7 +165,8 @@ class ExperimentVariant(BaseModel):
 
 
 class ExperimentCreate(BaseModel):
-    """A named sweep: every variant on every task with every seed, as ordinary queued runs
+    """A named sweep: every variant on every task with every seed (a variant may have its
+    own), as ordinary queued runs
     (one group per variant and task)."""
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
@@ -214,7 +215,7 @@ class ExperimentLaunched(ExperimentPublic):
 class PlannedRunPublic(BaseModel):
     variant: str
     task: str
-    seed: int
+    seed: int = Field(description="the run's seed (a fixed-reward run's: the fresh policy's)")
     algo: str
     preset: str | None
     iterations: int

@@ -297,8 +297,8 @@ def cmd_train_fixed_reward(args: argparse.Namespace) -> int:
     from backend.api.routes.runs import fixed_reward_specs
     from backend.api.schemas import FixedRewardCreate
     from backend.commands.experiments import api_call
+    from backend.core.figures import best_mean_return, fixed_reward_figure
     from backend.learn.configs import ConfigError, NPGConfig, make_config
-    from backend.learn.figures import best_mean_return, fixed_reward_figure
     from backend.learn.fixed_reward import FrozenReward
     from backend.learn.training import run_training
     from backend.sim import tasks

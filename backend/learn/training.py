@@ -18,8 +18,9 @@ from typing import Any
 
 import numpy as np
 
+from backend.core import figures
 from backend.core.trajectory import Trajectory
-from backend.learn import airl, bc, dapg, figures, gail, npg
+from backend.learn import airl, bc, dapg, gail, npg
 from backend.learn.base import METRIC_KEYS, CheckpointFn, EpisodeBatch, ProgressFn, Result
 from backend.learn.configs import ALGORITHMS, AIRLConfig, NPGConfig, _Config, config_class
 from backend.learn.fixed_reward import FrozenReward, airl_discriminator

@@ -1,5 +1,6 @@
 """The report of an experiment, computed from its runs' stored metrics: per variant and task
-the learning curve as mean ± std over seeds per iteration, the final success (mean ± std, n),
+the learning curve as mean ± std over its runs (one per seed; a fixed-reward variant's
+every source run × policy seed) per iteration, the final success (mean ± std, n),
 iterations to 80 % and 90 % success (median and range), training wall-clock, for fixed-reward
 variants (and controls that ask for it) the thesis's Table 5.1 figure, the configuration
 differences between variants, and
@@ -19,7 +20,7 @@ import statistics
 from collections.abc import Sequence
 from typing import Any
 
-from backend.learn.figures import best_mean_return, fixed_reward_figure
+from backend.core.figures import best_mean_return, fixed_reward_figure
 from backend.store.runs import RunRecord
 
 THRESHOLDS = (0.8, 0.9)

@@ -437,8 +437,16 @@ const Dex = (() => {
     }
   }
 
+  /* An experiment's seeds as text: the experiment's, then the variants that have their own
+   * (a fixed-reward variant's are its fresh policies', run on every source run). */
+  function experimentSeeds(spec) {
+    const own = (spec.variants || []).filter((v) => Array.isArray(v.seeds) && v.seeds.length);
+    return [(spec.seeds || []).join(", "),
+      ...own.map((v) => `${v.name}: ${v.seeds.join(", ")}`)].join("; ");
+  }
+
   return {
-    ApiError, api, el, append, clear, $, num, pct, when, duration, statusBadge, progressBar, loadVideo,
+    ApiError, api, el, experimentSeeds, append, clear, $, num, pct, when, duration, statusBadge, progressBar, loadVideo,
     plotText, flash, reportError, query, setQuery, download, downloadText, cookie, color,
     merge, plot, emptyPlot, bandTraces, runStream, METRICS, X_AXES, metricLabel, yAxisFor, yHover,
   };

@@ -34,7 +34,7 @@ import { Dex } from "/static/api.js";
       emptyPlot("experiment", div, metricLabel(metric), "No iterations recorded yet: the runs are queued or starting.");
       return;
     }
-    plot("experiment", div, traces, { title: `${metricLabel(metric)} — mean ± std over seeds`,
+    plot("experiment", div, traces, { title: `${metricLabel(metric)} — mean ± std over runs`,
       uirevision: `experiment:${metric}`, hovermode: "closest", xaxis: { title: { text: "Iteration" } },
       yaxis: yAxisFor(metric), legend: { orientation: "v", x: 1.02, y: 1, yanchor: "top" } });
   }
@@ -119,7 +119,7 @@ import { Dex } from "/static/api.js";
     const c = x.status_counts;
     clear($("#experiment-head"), el("p", {}, x.spec.description || ""),
       el("p", { class: "muted" }, `${x.runs} runs: `, Object.entries(c).map(([s, n]) => el("span", { class: `badge status-${s}` }, `${n} ${s}`)),
-        ` · tasks ${(x.spec.tasks || []).join(", ")} · seeds ${(x.spec.seeds || []).join(", ")} · launched by ${x.owner || "—"}`));
+        ` · tasks ${(x.spec.tasks || []).join(", ")} · seeds ${Dex.experimentSeeds(x.spec)} · launched by ${x.owner || "—"}`));
     $("#compare-link").href = `/compare?groups=${report.groups.map((g) => g.group_id).join(",")}`;
   }
 

@@ -6,7 +6,7 @@
 import { Dex } from "/static/api.js";
 
 (() => {
-  const { api, el, clear, $, when, flash, reportError } = Dex;
+  const { api, el, clear, $, when, flash, reportError, experimentSeeds } = Dex;
   let shipped = [];
 
   function counts(c) {
@@ -22,7 +22,7 @@ import { Dex } from "/static/api.js";
       el("td", {}, el("a", { href: `/experiments/${x.id}` }, x.name)),
       el("td", {}, (x.spec.tasks || []).join(", ")),
       el("td", {}, (x.spec.variants || []).map((v) => v.name).join(" · ")),
-      el("td", { class: "num" }, (x.spec.seeds || []).length),
+      el("td", {}, experimentSeeds(x.spec)),
       el("td", {}, x.runs, " ", counts(x.status_counts)),
       el("td", {}, when(x.created_at))));
     const empty = list.length ? null : el("tr", {}, el("td", { class: "empty", colspan: 7 }, "No experiments yet: launch one below."));

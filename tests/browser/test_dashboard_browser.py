@@ -429,13 +429,14 @@ def test_upload_select_tag_download_and_delete(page, dash, tmp_path):
 
 # ====================================================================== experiments
 def test_launch_an_experiment_from_the_form_and_read_its_report(page, dash):
-    """A 2-variant × 2-seed BC experiment pasted into the Experiments page: a bad one is
-    refused naming the field; the good one's report fills its table and bands as the worker
+    """A 2-variant × 2-seed BC experiment (the second variant on seeds of its own) pasted
+    into the Experiments page: a bad one is refused naming the field; the good one's report fills its table and bands as the worker
     runs it; the table downloads as CSV."""
     spec = {"name": "browser sweep", "tasks": ["door"], "seeds": [0, 1], "demos": "ids:1,2",
             "iterations": 2, "config": {"eval_episodes": 1},
             "variants": [{"name": "lr 1e-3", "preset": "BC"},
-                         {"name": "lr 1e-2", "preset": "BC", "config": {"lr": 0.01}}]}
+                         {"name": "lr 1e-2", "preset": "BC", "config": {"lr": 0.01},
+                          "seeds": [1, 2]}]}
     ready(page, "/experiments", dash)
     page.expected_failures.append("/api/experiments")  # the refused launch's 422
     bad = {**spec, "variants": [spec["variants"][0], {"name": "x", "preset": "BC", "config": {"lr": -1}}]}
@@ -454,6 +455,8 @@ def test_launch_an_experiment_from_the_form_and_read_its_report(page, dash):
     page.wait_for_selector("body[data-finished='1']", timeout=240_000)
     report = api(dash, f"/api/experiments/{experiment_id}/report")
     assert report["experiment"]["status_counts"] == {"succeeded": 4}
+    assert [[r["seed"] for r in g["runs"]] for g in report["groups"]] == [[0, 1], [1, 2]]
+    assert "seeds 0, 1; lr 1e-2: 1, 2 ·" in page.text_content("#experiment-head")
     cells = page.eval_on_selector_all("#experiment-table tbody tr td[data-col='runs']", "tds => tds.map(t => t.textContent)")
     assert cells == ["2/2", "2/2"]
     finals = page.eval_on_selector_all("#experiment-table tbody tr td[data-col='final']", "tds => tds.map(t => t.textContent)")

@@ -38,6 +38,9 @@ router = APIRouter(tags=["experiments"], dependencies=[Depends(require("research
 
 #: NPG iterations of a fixed-reward variant unless it says otherwise (thesis Table 5.1).
 FIXED_REWARD_ITERATIONS = 10
+#: Runs one experiment may queue: 20 variants × 4 tasks × 32 seeds, the most it could be
+#: before fixed-reward variants could multiply their seeds by their source's.
+MAX_EXPERIMENT_RUNS = 2560
 
 
 def _variant_algo(variant: ExperimentVariant) -> str | None:
@@ -46,6 +49,18 @@ def _variant_algo(variant: ExperimentVariant) -> str | None:
     if variant.preset is not None and variant.preset in PRESETS:
         return PRESETS[variant.preset][0]
     return variant.algo
+
+
+def _seeds_field(body: ExperimentCreate, index: int) -> list[str | int]:
+    """Where variant `index`'s seeds come from: its own, else (a fixed-reward variant) its
+    source variant's, else the experiment's."""
+    names = [v.name for v in body.variants]
+    variant = body.variants[index]
+    if variant.seeds is not None:
+        return ["body", "variants", index, "seeds"]
+    if variant.fixed_reward_of in names:
+        return _seeds_field(body, names.index(variant.fixed_reward_of))
+    return ["body", "seeds"]
 
 
 def _relocate(exc: HTTPException, body: ExperimentCreate, index: int, task: str,
@@ -60,7 +75,7 @@ def _relocate(exc: HTTPException, body: ExperimentCreate, index: int, task: str,
         key = loc[2] if len(loc) > 2 else None
         new = sources.get(str(key), [*variant, "config", *([key] if key else [])])
     elif field == "seeds":
-        new = [*variant, "seeds"] if body.variants[index].seeds is not None else ["body", "seeds"]
+        new = _seeds_field(body, index)
     elif field in ("preset", "algo"):
         new = [*variant, field]
     elif field == "task":
@@ -78,8 +93,9 @@ def _relocate(exc: HTTPException, body: ExperimentCreate, index: int, task: str,
 
 def plan_experiment(body: ExperimentCreate, store: Any, owner: str = "") -> list[PlannedRun]:
     """Every run of the experiment, validated (422s naming the experiment's field): the
-    training variants' runs first, seed by seed, then the fixed-reward runs, each naming its
-    source."""
+    training variants' runs first, seed by seed (a variant's own `seeds` replace the
+    experiment's), then the fixed-reward runs source run by source run, each naming its
+    source (with its own `seeds`, every one of them on every source run)."""
     from backend.learn.fixed_reward import REWARD_ALGOS
 
     names = [v.name for v in body.variants]
@@ -170,6 +186,10 @@ def plan_experiment(body: ExperimentCreate, store: Any, owner: str = "") -> list
     seed_rank = {seed: k for k, seed in enumerate(dict.fromkeys(p.spec.seed for p in training))}
     training.sort(key=lambda p: seed_rank[p.spec.seed])
     index = {(p.spec.variant, p.spec.task, p.spec.seed): k for k, p in enumerate(training)}
+    if len(training) + len(fixed) > MAX_EXPERIMENT_RUNS:
+        raise invalid(["body", "variants"],
+                      f"the experiment would queue {len(training) + len(fixed)} runs; at most "
+                      f"{MAX_EXPERIMENT_RUNS} (fewer seeds, variants or tasks)")
     # Fixed-reward runs source by source, so each source run's evaluations finish together.
     fixed.sort(key=lambda f: index[(f[1], f[0].spec.task, f[2])])
     linked = [PlannedRun(p.spec, index[(source, p.spec.task, seed)]) for p, source, seed in fixed]
@@ -210,9 +230,10 @@ def create_experiment(body: ExperimentCreate, store: StoreDep, request: Request,
                       dry_run: Annotated[bool, Query(description="validate and list the runs "
                                                                  "without queuing any")] = False
                       ) -> Any:
-    """Every variant on every task with every seed becomes an ordinary queued run (one group
-    per variant and task; fixed-reward variants' runs wait for their source run to finish),
-    queued seed by seed, so a sweep stopped part-way has every variant on its first seeds.
+    """Every variant on every task with every seed (the experiment's, or the variant's own)
+    becomes an ordinary queued run (one group per variant and task; fixed-reward variants'
+    runs wait for their source run to finish: one per source run, or with `seeds` each of
+    them on every source run), queued seed by seed, so a sweep stopped part-way has every variant on its first seeds.
     Everything is validated before anything is queued: a 422 names the experiment's field
     (e.g. `variants.1.config.step_size`) and nothing is stored."""
     owner = getattr(request.state, "principal_name", "")
@@ -264,7 +285,7 @@ def get_experiment(experiment_id: RowId, store: StoreDep) -> ExperimentPublic:
 def get_experiment_report(experiment_id: RowId, store: StoreDep,
                           format: Literal["json", "csv"] = "json") -> Response:
     """Per variant and task: the runs and their status counts, the curves (success rate and
-    true return, mean ± std over seeds per iteration, with n), and a table row — final
+    true return, mean ± std over the group's runs per iteration, with n), and a table row — final
     success mean ± std and n (finished runs), iterations to 80 % and 90 % success (median
     and range over the runs that got there, `reached_80` = how many of those with metrics),
     training wall-clock, and for fixed-reward variants Table 5.1's figure
