@@ -209,6 +209,8 @@ def test_fixed_reward_from_an_airl_run_rest_and_experiment(env):
     assert row["fixed_reward_best_mean_return_mean"] == pytest.approx(
         max(m["return_mean"] for m in metrics))
     assert row["thesis_value"] == 148.73 and row["reward_of_variant"] == "masking"
+    assert row["fixed_reward_by_source"] == [{"run_id": source_id, "n": 1, "std": 0.0,
+                                              "mean": row["fixed_reward_return_mean"]}]
     # The control on the task's own reward gets the same statistics; the AIRL row none.
     by_variant = {r["variant"]: r for r in report["table"]}
     control = store.runs.metrics(control_id)
@@ -216,6 +218,7 @@ def test_fixed_reward_from_an_airl_run_rest_and_experiment(env):
     assert by_variant["control"]["fixed_reward_return_mean"] == pytest.approx(
         sum(m["return_max"] for m in control) / len(control))
     assert by_variant["masking"]["fixed_reward_n"] is None
+    assert by_variant["control"]["fixed_reward_by_source"] is None
     assert by_variant["masking"]["fixed_reward_return_mean"] is None
     assert report["reward_maps"] is None  # maps are drawn for relocate only
 

@@ -50,6 +50,15 @@ import { Dex } from "/static/api.js";
     return `${m === null ? "—" : num(m)}${range} (${row[`reached_${t}`]})`;
   }
 
+  /* Under a fixed-reward row's figure: each learned reward's own figure over its policy seeds,
+   * when some reward has several (the spread between rewards beside the spread of luck). */
+  function bySource(row) {
+    const sources = row.fixed_reward_by_source || [];
+    if (!sources.some((s) => s.n > 1)) return null;
+    return el("small", { class: "muted by-source" }, el("br"), "per reward: ",
+      sources.map((s) => `#${s.run_id} ${pm(s.mean, s.std, (v) => num(v))} (n=${s.n})`).join(" · "));
+  }
+
   function drawTable() {
     // Table 5.1's columns: fixed-reward rows, and controls with return figures.
     const figured = (r) => r.fixed_reward_n !== null && r.fixed_reward_n !== undefined;
@@ -64,7 +73,8 @@ import { Dex } from "/static/api.js";
       el("td", { class: "num", dataset: { col: "final" } }, `${pm(r.final_success_mean, r.final_success_std, (v) => pct(v))} (n=${r.final_success_n})`),
       el("td", { class: "num" }, iters(r, 80)), el("td", { class: "num" }, iters(r, 90)),
       el("td", { class: "num" }, duration(r.wall_clock_s_mean)),
-      hasFixed ? el("td", { class: "num", dataset: { col: "figure" } }, figured(r) ? `${pm(r.fixed_reward_return_mean, r.fixed_reward_return_std, (v) => num(v))} (n=${r.fixed_reward_n})` : "") : null,
+      hasFixed ? el("td", { class: "num", dataset: { col: "figure" } }, figured(r) ? `${pm(r.fixed_reward_return_mean, r.fixed_reward_return_std, (v) => num(v))} (n=${r.fixed_reward_n})` : "",
+        bySource(r)) : null,
       hasFixed ? el("td", { class: "num thesis" }, r.thesis_value === null ? "" : num(r.thesis_value)) : null,
       hasFixed ? el("td", { class: "num", dataset: { col: "best-mean" }, title: "the best per-iteration mean true return (the other reading of the thesis's sentence)" }, figured(r) ? pm(r.fixed_reward_best_mean_return_mean, r.fixed_reward_best_mean_return_std, (v) => num(v)) : "") : null));
     clear($("#experiment-table"), head, el("tbody", {}, rows));

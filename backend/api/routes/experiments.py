@@ -291,7 +291,8 @@ def get_experiment_report(experiment_id: RowId, store: StoreDep,
     training wall-clock, and for fixed-reward variants Table 5.1's figure
     (`fixed_reward_return_mean`: the mean over the variant's runs, every source run ×
     policy seed, of each run's mean over its iterations of the batch's best true episode
-    return; `fixed_reward_n` runs) beside `thesis_value`, and the other reading of the
+    return; `fixed_reward_n` runs; `fixed_reward_by_source`: that figure per source run, mean
+    ± std over its policy seeds, JSON only) beside `thesis_value`, and the other reading of the
     thesis's sentence (`fixed_reward_best_mean_return_mean`: the best per-iteration mean
     true return, averaged over the same runs). Also the
     configuration differences between variants and, for AIRL variants on relocate, one run
