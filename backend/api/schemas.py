@@ -166,8 +166,7 @@ class ExperimentVariant(BaseModel):
 
 class ExperimentCreate(BaseModel):
     """A named sweep: every variant on every task with every seed (a variant may have its
-    own), as ordinary queued runs
-    (one group per variant and task)."""
+    own), as ordinary queued runs (one group per variant and task)."""
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
         "name": "masking vs vanilla", "tasks": ["relocate"], "seeds": [0, 1, 2],

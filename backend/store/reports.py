@@ -120,7 +120,8 @@ def _group_row(variant: dict[str, Any], task: str, runs: list[RunRecord],
     row["wall_clock_s_max"] = max(walls) if walls else None
     # Fixed-reward variants, and controls that ask for it (`return_figures`).
     fixed = row["kind"] == "fixed_reward" or bool(variant.get("return_figures"))
-    figures = [f for r in finished if (f := fixed_reward_figure(metrics[r.id])) is not None]
+    figure_of = {r.id: f for r in finished if (f := fixed_reward_figure(metrics[r.id])) is not None}
+    figures = list(figure_of.values())
     best_means = [f for r in finished if (f := best_mean_return(metrics[r.id])) is not None]
     figure_mean, figure_std = mean_std(figures) if fixed else (None, None)
     best_mean, best_std = mean_std(best_means) if fixed else (None, None)
@@ -128,12 +129,12 @@ def _group_row(variant: dict[str, Any], task: str, runs: list[RunRecord],
     # differ from each other beside how much the fresh policy's luck moves one reward's figure.
     by_source: dict[int, list[float]] = {}
     for r in finished:
-        if r.reward_of and r.reward_of.get("run_id") is not None and (
-                f := fixed_reward_figure(metrics[r.id])) is not None:
-            by_source.setdefault(int(r.reward_of["run_id"]), []).append(f)
+        if r.id in figure_of and (r.reward_of or {}).get("run_id") is not None:
+            by_source.setdefault(int(r.reward_of["run_id"]), []).append(figure_of[r.id])
     row["fixed_reward_by_source"] = [
-        {"run_id": run_id, "n": len(values), "mean": mean_std(values)[0],
-         "std": mean_std(values)[1]} for run_id, values in sorted(by_source.items())
+        dict(zip(("run_id", "n", "mean", "std"), (run_id, len(values), *mean_std(values)),
+                 strict=True))
+        for run_id, values in sorted(by_source.items())
     ] if row["kind"] == "fixed_reward" else None
     row.update(fixed_reward_return_mean=figure_mean, fixed_reward_return_std=figure_std,
                fixed_reward_n=len(figures) if fixed else None,

@@ -163,7 +163,7 @@ def plan_experiment(body: ExperimentCreate, store: Any, owner: str = "") -> list
                 run_body = dict(algo=variant.algo, preset=variant.preset, demos=demos)
             # A fixed-reward variant's own seeds are the fresh policy's, each used on every
             # source run; without them each source run gets one run with its own seed.
-            seeds = variant.seeds or (source_seeds if variant.fixed_reward_of else body.seeds)
+            seeds = variant.seeds or source_seeds or body.seeds
             launch = RunCreate(task=task, config=config, task_overrides=body.task_overrides,
                                seeds=seeds, name=f"{body.name} · {variant.name}"[:200],
                                backend=body.backend, tags=list(body.tags), **run_body)
@@ -233,7 +233,8 @@ def create_experiment(body: ExperimentCreate, store: StoreDep, request: Request,
     """Every variant on every task with every seed (the experiment's, or the variant's own)
     becomes an ordinary queued run (one group per variant and task; fixed-reward variants'
     runs wait for their source run to finish: one per source run, or with `seeds` each of
-    them on every source run), queued seed by seed, so a sweep stopped part-way has every variant on its first seeds.
+    them on every source run), queued seed by seed, so a sweep stopped part-way has every
+    variant on its first seeds.
     Everything is validated before anything is queued: a 422 names the experiment's field
     (e.g. `variants.1.config.step_size`) and nothing is stored."""
     owner = getattr(request.state, "principal_name", "")
@@ -285,8 +286,8 @@ def get_experiment(experiment_id: RowId, store: StoreDep) -> ExperimentPublic:
 def get_experiment_report(experiment_id: RowId, store: StoreDep,
                           format: Literal["json", "csv"] = "json") -> Response:
     """Per variant and task: the runs and their status counts, the curves (success rate and
-    true return, mean ± std over the group's runs per iteration, with n), and a table row — final
-    success mean ± std and n (finished runs), iterations to 80 % and 90 % success (median
+    true return, mean ± std over the group's runs per iteration, with n), and a table row —
+    final success mean ± std and n (finished runs), iterations to 80 % and 90 % success (median
     and range over the runs that got there, `reached_80` = how many of those with metrics),
     training wall-clock, and for fixed-reward variants Table 5.1's figure
     (`fixed_reward_return_mean`: the mean over the variant's runs, every source run ×
