@@ -9,9 +9,11 @@ demos_db/dexstudio.sqlite) unless one of the same name and content is there alre
 its runs are reused, so a benchmark that was stopped (or whose machine rebooted) continues
 where its runs' checkpoints are. Local workers (`dexstudio worker`, `--workers` processes)
 execute the runs; progress lines go to stdout every `--every` seconds, and the last line is
-the report table as JSON: {"experiment_id", "name", "table": [one row per variant and
-task]} (columns: README "Experiments"). The database needs the demos the file selects, e.g.
-`dexstudio demos generate --task relocate --policy relocate-expert.pt --episodes 25`.
+the report table as JSON: {"experiment_id", "name", "complete", "table": [one row per
+variant and task]} (columns: README "Experiments"); stopped early (`--timeout`, or the
+workers exited) it is the table so far with "complete": false, and the exit status is 1.
+The database needs the demos the file selects, e.g. `dexstudio demos generate --task
+relocate --policy relocate-expert.pt --episodes 25`.
 """
 
 from __future__ import annotations
@@ -71,12 +73,14 @@ def find_or_launch(store: Store, body) -> tuple[int, bool]:
     return record.id, False
 
 
-def print_table(store: Store, experiment_id: int, name: str) -> int:
-    """The last line: the experiment's report table as JSON."""
+def print_table(store: Store, experiment_id: int, name: str, complete: bool = True) -> int:
+    """The last line: the experiment's report table as JSON (`complete` false when it
+    stopped before every run finished; exit status 1 then)."""
     report = experiment_report(store, experiment_id)
     store.close()
-    print(json.dumps({"experiment_id": experiment_id, "name": name, "table": report["table"]}))
-    return 0
+    print(json.dumps({"experiment_id": experiment_id, "name": name, "complete": complete,
+                      "table": report["table"]}))
+    return 0 if complete else 1
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,6 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         env={**os.environ, "PYTHONPATH": str(REPO)})
     start = time.monotonic()
     last_line = 0.0
+    complete = True
     try:
         while True:
             runs = store.runs.list(experiment_id=experiment_id)
@@ -117,11 +122,13 @@ def main(argv: list[str] | None = None) -> int:
             if worker.poll() is not None:
                 print(f"error: the worker exited with status {worker.returncode}",
                       file=sys.stderr)
-                return 1
+                complete = False
+                break
             if args.timeout is not None and now - start > args.timeout:
                 print(f"error: not finished after {args.timeout} s; run again to continue",
                       file=sys.stderr)
-                return 1
+                complete = False
+                break
             time.sleep(1.0)
     finally:
         if worker.poll() is None:
@@ -131,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
             except subprocess.TimeoutExpired:
                 os.killpg(worker.pid, signal.SIGKILL)
                 worker.wait()
-    return print_table(store, experiment_id, body.name)
+    return print_table(store, experiment_id, body.name, complete)
 
 
 if __name__ == "__main__":

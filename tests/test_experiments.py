@@ -95,6 +95,32 @@ def test_bad_experiments_name_the_field_and_store_nothing(env):
         ({"variants": [variants[0], {**variants[1], "seeds": [4, 4]}]},
          ["body", "variants", 1, "seeds"]),
         ({"seeds": [1, 1]}, ["body", "seeds"]),
+        ({"name": "   "}, ["body", "name"]),
+        ({"variants": [{**variants[0], "name": " "}]}, ["body", "variants", 0, "name"]),
+        ({"variants": [{"name": "x", "algo": "AIRL"}]}, ["body", "variants", 0, "algo"]),
+        ({"variants": [{**variants[0], "thesis": {"pen": 1.0}}]},
+         ["body", "variants", 0, "thesis", "pen"]),
+        # The typo is named where it is written, not as "a variant that learns no reward" at
+        # the fixed-reward variant listed before it.
+        ({"config": {}, "variants": [{"name": "fixed", "fixed_reward_of": "src"},
+                                     {"name": "src", "preset": "AIRL + magic"}]},
+         ["body", "variants", 1, "preset"]),
+        ({"config": {}, "variants": [{"name": "src", "preset": "AIRL vanilla"},
+                                     {"name": "fixed", "fixed_reward_of": "src", "demos": "all"}]},
+         ["body", "variants", 1, "demos"]),
+        ({"config": {}, "variants": [{"name": "src", "preset": "AIRL vanilla"},
+                                     {"name": "fixed", "fixed_reward_of": "src",
+                                      "config": {"iterations": 3}}]},
+         ["body", "variants", 1, "config", "iterations"]),
+        # 10 iterations with a checkpoint every 5: the learned reward is kept at 5 and 10 only.
+        ({"config": {}, "iterations": 10,
+          "variants": [{"name": "src", "preset": "AIRL vanilla", "config": {"checkpoint_every": 5}},
+                       {"name": "fixed", "fixed_reward_of": "src", "reward_iteration": 7}]},
+         ["body", "variants", 1, "reward_iteration"]),
+        ({"config": {}, "iterations": 10,
+          "variants": [{"name": "src", "preset": "AIRL vanilla", "config": {"checkpoint_every": 5}},
+                       {"name": "fixed", "fixed_reward_of": "src", "reward_iteration": 15}]},
+         ["body", "variants", 1, "reward_iteration"]),
     ]
     for change, loc in cases:
         response = client.post("/api/experiments", json={**base, **change})
@@ -102,6 +128,15 @@ def test_bad_experiments_name_the_field_and_store_nothing(env):
         assert response.json()["detail"][0]["loc"] == loc, (change, response.json())
     assert client.get("/api/experiments").json() == []
     assert client.get("/api/runs").json()["count"] == 0
+    message = client.post("/api/experiments", json={**base, **cases[-2][0]}).json()["detail"][0]["msg"]
+    assert "reward_iteration 7" in message and "5, 10, ..., 10" in message, message
+    # Either checkpoint is fine, and the dry run lists the runs.
+    for iteration in (5, 10):
+        change = {"config": {}, "iterations": 10, "variants": [
+            {"name": "src", "preset": "AIRL vanilla", "config": {"checkpoint_every": 5}},
+            {"name": "fixed", "fixed_reward_of": "src", "reward_iteration": iteration}]}
+        dry = client.post("/api/experiments?dry_run=true", json={**base, **change})
+        assert dry.status_code == 200 and dry.json()["count"] == 4, dry.text
 
 
 def test_launch_runs_and_report(env):
@@ -221,7 +256,22 @@ def test_fixed_reward_from_an_airl_run_rest_and_experiment(env):
     assert by_variant["control"]["fixed_reward_by_source"] is None
     assert by_variant["masking"]["fixed_reward_return_mean"] is None
     assert report["reward_maps"] is None  # maps are drawn for relocate only
+    # What the fixed-reward variant trains on is among the differences between variants.
+    differences = report["config_differences"]
+    assert "reward_of.variant" in differences["keys"]
+    values = {r["variant"]: r["values"] for r in differences["rows"]}
+    assert values["fixed: masking"]["reward_of.variant"] == "masking"
+    assert values["control"]["reward_of.variant"] is None
 
+    # The run page reads both ends of it from one route: the source's checkpoints, and the
+    # fixed-reward run's figures (the report's definitions, over its own metrics).
+    as_source = client.get(f"/api/runs/{source_id}/fixed-reward").json()
+    assert as_source["reward_iterations"] == [1, 2]
+    as_fixed = client.get(f"/api/runs/{fixed_id}/fixed-reward").json()
+    assert as_fixed["reward_iterations"] == [] and as_fixed["iterations"] == 2
+    assert as_fixed["figure"] == pytest.approx(row["fixed_reward_return_mean"])
+    assert as_fixed["best_mean_return"] == pytest.approx(row["fixed_reward_best_mean_return_mean"])
+    assert client.get("/api/runs/999999/fixed-reward").status_code == 404
     # From the run page's route: an earlier checkpoint, two seeds.
     launched = client.post(f"/api/runs/{source_id}/fixed-reward",
                            json={"iteration": 1, "iterations": 1, "seeds": [3, 4], "config": NPG})
@@ -408,7 +458,26 @@ def test_shipped_experiment_files_validate(tmp_path):
         assert thesis["fixed reward: ours with noise samples"] == {"relocate": 186.35,
                                                                     "hammer": 6125.23}
         assert client.get("/api/runs").json()["count"] == 0
+        # The largest shipped sweep fits the default per-token queue cap: launchable from the
+        # dashboard, not only from the CLI (which has no cap).
+        launched = client.post("/api/experiments", json=table)
+        assert launched.status_code == 201, launched.text
+        assert len(launched.json()["run_ids"]) == 68
     store.close()
+
+
+def test_an_unreadable_experiment_file_is_skipped_not_a_500(tmp_path, monkeypatch, caplog):
+    folder = tmp_path / "experiments"
+    folder.mkdir()
+    (folder / "good.json").write_text(json.dumps(bc_experiment()))
+    (folder / "broken.json").write_text('{"name": "half')
+    (folder / "list.json").write_text("[1, 2]")
+    monkeypatch.setenv("DEXSTUDIO_EXPERIMENTS", str(folder))
+    with TestClient(create_app(Settings(db=tmp_path / "f.sqlite", auth=False, workers=0))) as client:
+        response = client.get("/api/experiments/files")
+    assert response.status_code == 200
+    assert [f["file"] for f in response.json()] == ["good.json"]
+    assert "broken.json" in caplog.text and "list.json" in caplog.text
 
 
 @pytest.mark.server
@@ -445,6 +514,23 @@ def test_benchmark_runs_an_experiment_to_the_end_and_reuses_it(env, tmp_path):
         db.execute("UPDATE experiments SET spec = ? WHERE id = ?", [json.dumps(older), record.id])
     assert "seeds" not in env["store"].experiments.get(record.id).spec["variants"][0]
     assert bench() == first and len(env["store"].runs.list()) == len(runs_before)
+    assert first["complete"] is True
+
+    # Stopped early, the last line is still the table (so far), marked incomplete, exit 1.
+    import sqlite3
+
+    copy = tmp_path / "copy.sqlite"
+    with sqlite3.connect(env["db"]) as src, sqlite3.connect(copy) as dst:
+        src.backup(dst)
+    path.write_text(json.dumps(bc_experiment(name="cut short", iterations=1)))
+    proc = subprocess.run([sys.executable, "benchmarks/experiments.py", str(path), "--db",
+                           str(copy), "--timeout", "0"], cwd=REPO, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 1 and "not finished after 0" in proc.stderr, proc.stderr[-3000:]
+    last = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert last["complete"] is False and [r["variant"] for r in last["table"]] == [
+        "lr 1e-3", "lr 1e-2"]
+    assert all(r["runs"] == 2 for r in last["table"])
 
 
 def test_table_5_1_figures_tell_the_luckiest_episode_from_the_best_batch():
@@ -455,3 +541,25 @@ def test_table_5_1_figures_tell_the_luckiest_episode_from_the_best_batch():
     assert fixed_reward_figure(rows) == pytest.approx(20.0)
     assert best_mean_return(rows) == pytest.approx(-5.0)
     assert fixed_reward_figure([]) is None and best_mean_return([{"return_mean": None}]) is None
+
+
+def test_reward_maps_compare_each_variants_most_advanced_run():
+    """A seed that failed at iteration 10 must not hold the side-by-side maps at iteration 10
+    once the variant's other seeds have maps at 100."""
+    from types import SimpleNamespace
+
+    from backend.store.reports import _reward_maps
+
+    maps = {1: [5, 10], 2: [5, 10, 50, 100], 3: [5, 10, 50, 100], 4: [5, 10, 50]}
+    store = SimpleNamespace(runs=SimpleNamespace(
+        artifact_iterations=lambda run_id, kind: maps.get(run_id, [])))
+    groups = [{"variant": "vanilla", "task": "relocate", "algo": "airl", "kind": "train",
+               "runs": [{"id": 1}, {"id": 2}, {"id": 3}]},  # seed order; run 1 failed early
+              {"variant": "masking", "task": "relocate", "algo": "airl", "kind": "train",
+               "runs": [{"id": 5}, {"id": 4}]},  # run 5: no maps yet
+              {"variant": "fixed", "task": "relocate", "algo": "npg", "kind": "fixed_reward",
+               "runs": [{"id": 6}]}]
+    chosen = _reward_maps(store, groups)
+    assert chosen["iteration"] == 50
+    assert [(r["variant"], r["run_id"], r["iteration"]) for r in chosen["runs"]] == [
+        ("vanilla", 2, 50), ("masking", 4, 50)]

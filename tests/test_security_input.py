@@ -469,6 +469,24 @@ def test_an_internal_error_is_json_without_a_trace(tmp_path):
 
 
 # ====================================================================== caps
+def test_an_experiment_over_the_cap_is_refused_by_its_dry_run_too(app_env):
+    client, store, tokens = app_env
+    experiment = {"name": "over the cap", "tasks": ["door"], "seeds": [1, 2], "demos": "ids:1",
+                  "iterations": 1, "variants": [{"name": "a", "preset": "BC"},
+                                                {"name": "b", "preset": "BC"}]}
+    before = store.runs.count_active("t-researcher")
+    for query in ("?dry_run=true", ""):
+        response = client.post(f"/api/experiments{query}", json=experiment,
+                               headers=bearer(tokens["researcher"]))
+        assert response.status_code == 422, response.text
+        error = response.json()["detail"][0]
+        assert error["loc"] == ["body"] and error["type"] == "limit_exceeded"
+        assert "at most 3" in error["msg"] and "queues 4 runs" in error["msg"], error
+        assert "DEXSTUDIO_MAX_QUEUED_RUNS_PER_TOKEN" in error["msg"]
+    assert store.runs.count_active("t-researcher") == before
+    assert client.get("/api/experiments", headers=bearer(tokens["researcher"])).json() == []
+
+
 def test_queued_runs_are_capped_per_token(app_env):
     client, store, tokens = app_env
     launch = {"preset": "BC", "task": "door", "demos": "ids:1", "config": {"epochs": 1}}

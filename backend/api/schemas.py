@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from backend.core.settings_model import request_model
 from backend.store.db import SQLITE_INT_MAX
@@ -120,6 +120,31 @@ class FixedRewardCreate(BaseModel):
     tags: list[str] = Field(default_factory=list, max_length=32)
 
 
+class FixedRewardInfo(BaseModel):
+    """One run in Table 5.1's terms (thesis 5.7): as a source, the checkpoints a fresh
+    policy can be trained on; as a fixed-reward run (or a control on the task's reward), its
+    figures so far."""
+
+    run_id: int
+    reward_iterations: list[int] = Field(
+        description="AIRL/GAIL runs: the checkpoint iterations whose learned reward "
+                    "`POST /api/runs/{id}/fixed-reward` can train on (`iteration`); empty for "
+                    "runs that learn no reward")
+    figure: float | None = Field(description="Table 5.1's figure of this run: the mean over "
+                                             "its iterations of the batch's best true "
+                                             "episode return (None: no true returns yet)")
+    best_mean_return: float | None = Field(description="the best per-iteration mean true "
+                                                       "return (the sentence's other reading)")
+    iterations: int = Field(description="iterations the figures are over")
+
+
+def _not_blank(value: str) -> str:
+    """A name must show: spaces alone label no curve or table row."""
+    if not value.strip():
+        raise ValueError(f"name must not be blank, got {value!r}")
+    return value
+
+
 class ExperimentVariant(BaseModel):
     """One configuration of an experiment: a preset and/or algorithm with config overrides,
     or a fixed-reward evaluation of another variant's learned reward."""
@@ -163,6 +188,8 @@ class ExperimentVariant(BaseModel):
                            "iterations, which shows what a perfect reward reaches under the "
                            "same protocol")
 
+    _name_not_blank = field_validator("name")(lambda value: _not_blank(value))
+
 
 class ExperimentCreate(BaseModel):
     """A named sweep: every variant on every task with every seed (a variant may have its
@@ -194,7 +221,10 @@ class ExperimentCreate(BaseModel):
     variants: list[ExperimentVariant] = Field(..., min_length=1, max_length=20)
     backend: Literal["any", "local", "ray"] = "any"
     tags: list[str] = Field(default_factory=list, max_length=16,
-                            description="tags of every run (the experiment adds its own)")
+                            description="tags of every run (its runs also carry the "
+                                        "experiment's id: `GET /api/runs?experiment={id}`)")
+
+    _name_not_blank = field_validator("name")(lambda value: _not_blank(value))
 
 
 class ExperimentPublic(BaseModel):

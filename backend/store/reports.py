@@ -80,13 +80,16 @@ def _median_range(values: Sequence[int]) -> tuple[float | None, int | None, int 
     return float(statistics.median(values)), min(values), max(values)
 
 
-def _flat_config(run: RunRecord) -> dict[str, Any]:
+def _flat_config(run: RunRecord, variant: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {"algo": run.algo, "preset": run.preset}
     out.update({f"task.{k}": v for k, v in run.task_overrides.items()})
     out.update({k: v for k, v in run.config.items() if k != "seed"})
-    if run.reward_of is not None:
-        out["reward_of.iteration"] = run.reward_of.get("requested_iteration",
-                                                       run.reward_of.get("iteration"))
+    # What a fixed-reward variant trains on is its difference from the others: the source
+    # variant and the checkpoint asked for (None: the source's last), from the spec, which
+    # says it before the run starts and after.
+    if variant.get("fixed_reward_of"):
+        out["reward_of.variant"] = variant["fixed_reward_of"]
+        out["reward_of.iteration"] = variant.get("reward_iteration")
     return out
 
 
@@ -172,7 +175,7 @@ def experiment_report(store: Any, experiment_id: int) -> dict[str, Any]:
                          for r in members],
                 "curves": curve([metrics[r.id] for r in members],
                                 ("success_rate", "return_mean")),
-                "config": _flat_config(members[0]),
+                "config": _flat_config(members[0], variant),
             })
     return {"experiment": experiment.to_dict(), "groups": groups, "table": table,
             "columns": list(TABLE_COLUMNS), "config_differences": _differences(groups),
@@ -190,18 +193,21 @@ def _differences(groups: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def _reward_maps(store: Any, groups: list[dict[str, Any]]) -> dict[str, Any] | None:
-    """One run per AIRL variant (its lowest seed with maps) and the latest iteration at which
-    all of them have a reward map, so the maps compare the variants at equal training."""
+    """One run per AIRL variant (the one with the latest reward map, the lowest seed among
+    equals: a seed that failed early does not hold the comparison back) and the latest
+    iteration at which all of them have a reward map, so the maps compare the variants at
+    equal training."""
     chosen = []
     for group in groups:
         if group["algo"] not in REWARD_MAP_ALGOS or group["kind"] != "train":
             continue
-        for run in group["runs"]:
-            iterations = store.runs.artifact_iterations(run["id"], "reward_map")
-            if iterations:
-                chosen.append({"variant": group["variant"], "task": group["task"],
-                               "run_id": run["id"], "iterations": iterations})
-                break
+        candidates = [(iterations, run["id"]) for run in group["runs"]
+                      if (iterations := store.runs.artifact_iterations(run["id"], "reward_map"))]
+        if candidates:
+            # max() keeps the first of equals, and the runs are in seed order.
+            iterations, run_id = max(candidates, key=lambda c: c[0][-1])
+            chosen.append({"variant": group["variant"], "task": group["task"],
+                           "run_id": run_id, "iterations": iterations})
     if not chosen:
         return None
     common = set(chosen[0]["iterations"]).intersection(*(c["iterations"] for c in chosen[1:]))

@@ -416,10 +416,15 @@ class RunRepository:
             return ("reward_model", *self._artifact_pair(run_id, "reward_model", iteration))
         if iteration in self.artifact_iterations(run_id, "checkpoint"):
             return ("checkpoint", *self._artifact_pair(run_id, "checkpoint", iteration))
-        available = sorted(set(self.artifact_iterations(run_id, "reward_model"))
-                           | set(self.artifact_iterations(run_id, "checkpoint")))
+        available = self.reward_iterations(run_id)
         raise NotFound(f"run {run_id} has no learned reward at iteration {iteration}; it has "
                        f"one at {', '.join(map(str, available)) or 'no iteration'}")
+
+    def reward_iterations(self, run_id: int) -> list[int]:
+        """The iterations `reward_source` can take a learned reward from (AIRL/GAIL runs:
+        each checkpoint's `reward_model`, and the latest checkpoint), ascending."""
+        return sorted(set(self.artifact_iterations(run_id, "reward_model"))
+                      | set(self.artifact_iterations(run_id, "checkpoint")))
 
     def _artifact_pair(self, run_id: int, kind: str, iteration: int) -> tuple[bytes, int]:
         data, _, it = self.get_artifact(run_id, kind, iteration)

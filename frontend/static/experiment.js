@@ -59,6 +59,15 @@ import { Dex } from "/static/api.js";
       sources.map((s) => `#${s.run_id} ${pm(s.mean, s.std, (v) => num(v))} (n=${s.n})`).join(" · "));
   }
 
+  /* Each run of a row, linked (its status as colour and title): a failed run's error is one
+   * click away. */
+  function runLinks(row) {
+    const group = report.groups.find((g) => g.variant === row.variant && g.task === row.task);
+    if (!group) return null;
+    return el("small", { class: "run-links" }, el("br"), group.runs.map((x, i) => [i ? " " : "",
+      el("a", { href: `/runs/${x.id}`, class: `status-${x.status}`, title: `seed ${x.seed}: ${x.status}` }, `#${x.id}`)]));
+  }
+
   function drawTable() {
     // Table 5.1's columns: fixed-reward rows, and controls with return figures.
     const figured = (r) => r.fixed_reward_n !== null && r.fixed_reward_n !== undefined;
@@ -69,7 +78,9 @@ import { Dex } from "/static/api.js";
     const rows = report.table.map((r) => el("tr", { dataset: { variant: r.variant, task: r.task } },
       el("td", {}, r.variant, r.reward_of_variant ? el("small", { class: "muted" }, ` (reward of ${r.reward_of_variant})`) : null),
       el("td", {}, r.task), el("td", {}, r.preset || r.algo),
-      el("td", { class: "num", dataset: { col: "runs" } }, `${r.succeeded}/${r.runs}`, r.running ? ` · ${r.running} running` : "", r.queued ? ` · ${r.queued} queued` : "", r.failed ? ` · ${r.failed} failed` : ""),
+      el("td", { class: "num", dataset: { col: "runs" } },
+        el("span", { class: "counts" }, `${r.succeeded}/${r.runs}`, ["running", "queued", "failed", "cancelled"].map((s) => (r[s] ? ` · ${r[s]} ${s}` : ""))),
+        runLinks(r)),
       el("td", { class: "num", dataset: { col: "final" } }, `${pm(r.final_success_mean, r.final_success_std, (v) => pct(v))} (n=${r.final_success_n})`),
       el("td", { class: "num" }, iters(r, 80)), el("td", { class: "num" }, iters(r, 90)),
       el("td", { class: "num" }, duration(r.wall_clock_s_mean)),

@@ -4,8 +4,9 @@
  * video (or why there is none), configuration (differences from the algorithm's defaults
  * marked), logs, policy downloads, "watch in studio", cancel, the run's tags and notes
  * (editable; PATCH /api/runs/{id}), and for a finished AIRL/GAIL run "Train from scratch on
- * this learned reward" (POST /api/runs/{id}/fixed-reward, thesis 5.7); a fixed-reward run
- * says which run's reward it trains on.
+ * this learned reward" at a chosen checkpoint with chosen policy seeds (POST
+ * /api/runs/{id}/fixed-reward, thesis 5.7); a fixed-reward run says which run's reward it
+ * trains on and shows its Table 5.1 figure so far (GET /api/runs/{id}/fixed-reward).
  *
  * New metric rows redraw the figures with Plotly.react and a fixed uirevision: zoom, pan and
  * legend toggles survive live updates. `window.__dexLive` reports the event stream's state
@@ -13,7 +14,7 @@
 import { Dex } from "/static/api.js";
 
 (() => {
-  const { api, el, clear, $, pct, when, duration, statusBadge, progressBar, plot, emptyPlot,
+  const { api, el, clear, $, num, pct, when, duration, statusBadge, progressBar, plot, emptyPlot,
     color, plotText, flash, reportError, X_AXES, yHover } = Dex;
   const runId = parseInt(location.pathname.split("/").filter(Boolean).pop(), 10);
   const TERMINAL = new Set(["succeeded", "failed", "cancelled"]);
@@ -25,6 +26,8 @@ import { Dex } from "/static/api.js";
   let defaults = {};
   let lastLogId = 0;
   let source = null;
+  // GET /api/runs/{id}/fixed-reward: a source's checkpoints, a fixed-reward run's figures.
+  let fixedInfo = null;
   const live = { connected: false, metricEvents: 0, statusEvents: 0, reconnects: 0, lastIteration: -1, status: null };
   window.__dexLive = live;
 
@@ -180,13 +183,13 @@ import { Dex } from "/static/api.js";
       run.reward_of ? item("Trained on the reward of", el("span", { id: "reward-of" },
         el("a", { href: `/runs/${run.reward_of.run_id}` }, `run #${run.reward_of.run_id}`),
         run.reward_of.reward ? `: ${run.reward_of.reward}` : ` (${run.reward_of.iteration === null ? "its last" : `iteration ${run.reward_of.iteration}`} checkpoint, resolved when the run starts)`)) : null,
+      run.reward_of && fixedInfo ? item("Table 5.1 figure", el("span", { id: "table-5-1", title: "thesis Table 5.1: the mean over the iterations of each batch's best true episode return; beside it the best per-iteration mean true return" },
+        fixedInfo.figure === null ? "— (no iteration yet)"
+          : `${num(fixedInfo.figure)} over ${fixedInfo.iterations} iterations (best mean return ${num(fixedInfo.best_mean_return)})`)) : null,
       el("div", { class: "toolbar" },
         el("a", { class: "button", href: `/studio?run=${run.id}` }, "▶ Watch in studio"),
         active ? el("button", { type: "button", class: "danger", id: "cancel-run", onclick: cancel }, run.cancel_requested ? "Cancelling…" : "Cancel run") : null,
-        LEARNED_REWARD_ALGOS.has(run.algo) && run.status === "succeeded"
-          ? el("button", { type: "button", id: "fixed-reward-run", onclick: fixedReward,
-            title: "thesis 5.7 / Table 5.1: NPG from scratch for 10 iterations on this run's frozen learned reward at its last checkpoint; its curves show the true return" },
-          "Train from scratch on this learned reward") : null,
+        fixedRewardControls(),
         policyLinks()));
     live.status = run.status;
   }
@@ -219,11 +222,46 @@ import { Dex } from "/static/api.js";
     }
   }
 
+  /* A finished AIRL/GAIL run: which checkpoint's reward, which fresh-policy seeds (one NPG
+   * run each: Table 5.1's figure rests on a batch's luckiest episode), and the button. */
+  function fixedRewardControls() {
+    const iterations = fixedInfo ? fixedInfo.reward_iterations : [];
+    if (!LEARNED_REWARD_ALGOS.has(run.algo) || !TERMINAL.has(run.status) || !iterations.length) return null;
+    const last = iterations[iterations.length - 1];
+    return el("span", { class: "fixed-reward" },
+      el("label", {}, "checkpoint ", el("select", { id: "fixed-reward-iteration", title: "the iteration whose learned reward the fresh policy trains on" },
+        [...iterations].reverse().map((it) => el("option", { value: String(it) }, it === last ? `${it} (last)` : String(it))))),
+      el("label", {}, " policy seeds ", el("input", { type: "text", id: "fixed-reward-seeds", value: String(run.seed), size: 8, title: "comma-separated whole numbers: one NPG run per seed" })),
+      " ",
+      el("button", { type: "button", id: "fixed-reward-run", onclick: fixedReward,
+        title: "thesis 5.7 / Table 5.1: NPG from scratch for 10 iterations on this run's frozen learned reward at the chosen checkpoint; its curves show the true return" },
+      "Train from scratch on this learned reward"));
+  }
+
+  async function loadFixedReward() {
+    if (!LEARNED_REWARD_ALGOS.has(run.algo) && !run.reward_of) return;
+    try {
+      fixedInfo = await api(`/api/runs/${runId}/fixed-reward`);
+    } catch (error) {
+      reportError(error, "Table 5.1 figures");
+    }
+  }
+
   async function fixedReward() {
     const button = $("#fixed-reward-run");
+    const text = $("#fixed-reward-seeds").value;
+    const seeds = text.split(",").map((s) => s.trim()).filter(Boolean).map(Number);
+    if (!seeds.length || seeds.some((s) => !Number.isInteger(s) || s < 0)) {
+      flash(`Policy seeds must be comma-separated whole numbers, got "${text}".`, "error");
+      return;
+    }
+    const chosen = parseInt($("#fixed-reward-iteration").value, 10);
+    const iterations = fixedInfo.reward_iterations;
+    // The last checkpoint of a succeeded run is "its last" (null), as from the CLI.
+    const iteration = chosen === iterations[iterations.length - 1] && run.status === "succeeded" ? null : chosen;
     button.disabled = true;
     try {
-      const launched = await api(`/api/runs/${runId}/fixed-reward`, { method: "POST", json: { iterations: 10, seeds: [run.seed] } });
+      const launched = await api(`/api/runs/${runId}/fixed-reward`, { method: "POST", json: { iterations: 10, seeds, iteration } });
       location.assign(`/runs/${launched.runs[0].id}`);
     } catch (error) {
       button.disabled = false;
@@ -419,6 +457,8 @@ import { Dex } from "/static/api.js";
         live.statusEvents += 1;
         run = fresh;
         renderHead();
+        // A fixed-reward run's figure grows with its iterations.
+        if (run.reward_of) loadFixedReward().then(renderHead);
       },
       onEnd: () => {
         source = null;
@@ -479,6 +519,9 @@ import { Dex } from "/static/api.js";
     loadLogs();
     loadRewardMap();
     loadRunVideo();
+    // The finished run's figure, or (AIRL/GAIL) its checkpoints to train a fresh policy on.
+    await loadFixedReward();
+    renderHead();
   }
 
   function poll() {
@@ -504,6 +547,7 @@ import { Dex } from "/static/api.js";
       reportError(error, `loading run ${runId}`);
       return;
     }
+    await loadFixedReward();
     renderHead();
     renderInfo();
     $("#run-info").addEventListener("submit", saveInfo);

@@ -457,8 +457,11 @@ def test_launch_an_experiment_from_the_form_and_read_its_report(page, dash):
     assert report["experiment"]["status_counts"] == {"succeeded": 4}
     assert [[r["seed"] for r in g["runs"]] for g in report["groups"]] == [[0, 1], [1, 2]]
     assert "seeds 0, 1; lr 1e-2: 1, 2 ·" in page.text_content("#experiment-head")
-    cells = page.eval_on_selector_all("#experiment-table tbody tr td[data-col='runs']", "tds => tds.map(t => t.textContent)")
+    cells = page.eval_on_selector_all("#experiment-table tbody tr td[data-col='runs'] .counts", "tds => tds.map(t => t.textContent)")
     assert cells == ["2/2", "2/2"]
+    links = page.eval_on_selector_all("#experiment-table tbody tr",
+                                      "trs => trs.map(tr => [...tr.querySelectorAll('td[data-col=runs] a')].map(a => a.getAttribute('href')))")
+    assert links == [[f"/runs/{r['id']}" for r in g["runs"]] for g in report["groups"]]
     finals = page.eval_on_selector_all("#experiment-table tbody tr td[data-col='final']", "tds => tds.map(t => t.textContent)")
     assert all(text.endswith("(n=2)") for text in finals)
     plotted = traces(page, "experiment")
@@ -484,6 +487,16 @@ def test_launch_an_experiment_from_the_form_and_read_its_report(page, dash):
 def test_train_from_scratch_on_a_learned_reward_from_the_run_page(page, dash):
     assert wait_run(dash, dash.airl)["status"] == "succeeded"
     ready(page, f"/runs/{dash.airl}", dash)
+    offered = page.eval_on_selector_all("#fixed-reward-iteration option", "os => os.map(o => o.value)")
+    checkpoints = api(dash, f"/api/runs/{dash.airl}/fixed-reward")["reward_iterations"]
+    assert offered == [str(i) for i in reversed(checkpoints)] and len(offered) >= 2
+    page.fill("#fixed-reward-seeds", "3, x")  # refused in the page, nothing queued
+    before = api(dash, "/api/runs?limit=1000")["count"]
+    page.click("#fixed-reward-run")
+    page.wait_for_selector("text=got \"3, x\"", timeout=30_000)
+    assert api(dash, "/api/runs?limit=1000")["count"] == before
+    page.select_option("#fixed-reward-iteration", offered[1])  # an earlier checkpoint
+    page.fill("#fixed-reward-seeds", "3")
     page.click("#fixed-reward-run")
     page.wait_for_function(f"() => location.pathname !== '/runs/{dash.airl}'", timeout=30_000)
     page.wait_for_selector("body[data-ready='1']", timeout=30_000)
@@ -494,5 +507,7 @@ def test_train_from_scratch_on_a_learned_reward_from_the_run_page(page, dash):
     record = api(dash, f"/api/runs/{new_id}")
     assert record["algo"] == "npg" and record["reward_of"]["run_id"] == dash.airl
     assert record["task_overrides"] == {"horizon": 30} and record["iterations"] == 10
+    assert record["seed"] == 3 and record["reward_of"]["iteration"] == int(offered[1])
+    assert page.text_content("#table-5-1")  # its figure so far (or that it has no iteration yet)
     with dash.client(dash.researcher_token) as client:  # free the worker for later tests
         assert client.post(f"/api/runs/{new_id}/cancel").status_code == 200

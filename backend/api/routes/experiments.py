@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import json
+import logging
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
@@ -33,6 +34,8 @@ from backend.api.schemas import (
 from backend.core.config import experiments_dir
 from backend.store import ExperimentRecord, PlannedRun
 from backend.store.reports import experiment_report, table_csv
+
+log = logging.getLogger(__name__)
 
 router = APIRouter(tags=["experiments"], dependencies=[Depends(require("researcher"))])
 
@@ -112,8 +115,11 @@ def plan_experiment(body: ExperimentCreate, store: Any, owner: str = "") -> list
         for task in body.tasks:
             if task not in body.demos:
                 raise invalid(["body", "demos", task], f"no demo selector for task {task!r}")
+    for i in range(len(body.variants)):
+        _check_variant(body, i)
     training: list[PlannedRun] = []
-    fixed: list[tuple[PlannedRun, str, int]] = []  # (run, source variant, source seed)
+    # (run, source variant, source seed, index of the fixed-reward variant)
+    fixed: list[tuple[PlannedRun, str, int, int]] = []
     for i, variant in enumerate(body.variants):
         algo = _variant_algo(variant)
         source_seeds: list[int] = []
@@ -179,7 +185,7 @@ def plan_experiment(body: ExperimentCreate, store: Any, owner: str = "") -> list
                 spec.reward_of = {"iteration": variant.reward_iteration}
                 for source_seed in (source_seeds if variant.seeds else [spec.seed]):
                     fixed.append((PlannedRun(copy.deepcopy(spec)), variant.fixed_reward_of,
-                                  source_seed))
+                                  source_seed, i))
     # Seed-major queue order (seed 0 of every variant and task, then seed 1, ...): the queue
     # runs in id order, so a sweep stopped part-way has compared the variants on the same
     # seeds instead of finishing the first variant and starting none of the others.
@@ -190,10 +196,72 @@ def plan_experiment(body: ExperimentCreate, store: Any, owner: str = "") -> list
         raise invalid(["body", "variants"],
                       f"the experiment would queue {len(training) + len(fixed)} runs; at most "
                       f"{MAX_EXPERIMENT_RUNS} (fewer seeds, variants or tasks)")
+    for planned, source, seed, i in fixed:
+        _check_reward_iteration(body, i, training[index[(source, planned.spec.task, seed)]].spec)
     # Fixed-reward runs source by source, so each source run's evaluations finish together.
     fixed.sort(key=lambda f: index[(f[1], f[0].spec.task, f[2])])
-    linked = [PlannedRun(p.spec, index[(source, p.spec.task, seed)]) for p, source, seed in fixed]
+    linked = [PlannedRun(p.spec, index[(source, p.spec.task, seed)])
+              for p, source, seed, _ in fixed]
     return training + linked
+
+
+def _check_variant(body: ExperimentCreate, i: int) -> None:
+    """422s for what one variant says that no run would use or could take: an unknown preset
+    or algorithm (named here, before a fixed-reward variant that points at it calls it a
+    variant that learns no reward), a thesis value for a task the experiment does not run,
+    demos or a config `iterations` on a fixed-reward variant (it trains on its source's
+    reward for the variant's own `iterations`)."""
+    from backend.learn.configs import ALGORITHMS, PRESETS
+
+    variant, here = body.variants[i], ["body", "variants", i]
+    if variant.preset is not None and variant.preset not in PRESETS:
+        raise invalid([*here, "preset"], f"unknown preset {variant.preset!r}; expected one of "
+                                         f"{', '.join(PRESETS)}")
+    if variant.algo is not None and variant.algo not in ALGORITHMS:
+        raise invalid([*here, "algo"], f"unknown algorithm {variant.algo!r}; expected one of "
+                                       f"{', '.join(ALGORITHMS)}")
+    for task in variant.thesis:
+        if task not in body.tasks:
+            raise invalid([*here, "thesis", task], f"thesis names {task!r}, which is not one "
+                                                   f"of the tasks {body.tasks}")
+    if variant.fixed_reward_of is not None:
+        if variant.demos is not None:
+            raise invalid([*here, "demos"], "a fixed-reward variant trains on its source's "
+                                            f"learned reward and takes no demos, got "
+                                            f"{variant.demos!r}")
+        if "iterations" in variant.config:
+            raise invalid([*here, "config", "iterations"],
+                          "give a fixed-reward variant's NPG iterations as its `iterations`, "
+                          f"not in config (got {variant.config['iterations']!r})")
+
+
+def _check_reward_iteration(body: ExperimentCreate, i: int, source: Any) -> None:
+    """422 unless fixed-reward variant `i`'s `reward_iteration` is one the source run will
+    keep a reward at (every `checkpoint_every` iterations and its last), so a typo fails at
+    launch instead of hours later when the source has finished."""
+    wanted = body.variants[i].reward_iteration
+    if wanted is None:
+        return
+    every, last = int(source.config.get("checkpoint_every", 1)), int(source.iterations)
+    if wanted == last or (0 < wanted < last and wanted % every == 0):
+        return
+    raise invalid(["body", "variants", i, "reward_iteration"],
+                  f"reward_iteration {wanted} is not a checkpoint of variant "
+                  f"{body.variants[i].fixed_reward_of!r} on {source.task} ({last} iterations, "
+                  f"a learned reward kept every {every} and at the last: {every}, "
+                  f"{min(2 * every, last)}, ..., {last})")
+
+
+def _check_cap(store: Any, owner: str, adding: int, cap: int) -> None:
+    """The per-token queue cap of `POST /api/runs`, for a whole experiment: its 422 names the
+    experiment (no one seeds list is to blame) and the setting that raises the cap."""
+    try:
+        check_run_cap(store, owner, adding, cap)
+    except HTTPException as exc:
+        detail = exc.detail[0]
+        raise invalid(["body"], f"{detail['msg']}: the experiment queues {adding} runs "
+                                "(fewer seeds or variants, or raise "
+                                "DEXSTUDIO_MAX_QUEUED_RUNS_PER_TOKEN)", detail["type"]) from exc
 
 
 def public_experiment(record: ExperimentRecord) -> ExperimentPublic:
@@ -205,7 +273,7 @@ def launch_experiment(body: ExperimentCreate, store: Any, owner: str, cap: int |
     """Validate and queue the whole experiment in one transaction (nothing on any error)."""
     planned = plan_experiment(body, store, owner)
     if cap is not None:
-        check_run_cap(store, owner, len(planned), cap)
+        _check_cap(store, owner, len(planned), cap)
     spec = body.model_dump()
     experiment_id, ids = store.experiments.create(body.name, spec, owner, planned)
     return store.experiments.get(experiment_id), ids
@@ -238,10 +306,12 @@ def create_experiment(body: ExperimentCreate, store: StoreDep, request: Request,
     Everything is validated before anything is queued: a 422 names the experiment's field
     (e.g. `variants.1.config.step_size`) and nothing is stored."""
     owner = getattr(request.state, "principal_name", "")
+    cap = request.app.state.settings.max_queued_runs_per_token
     if dry_run:
-        return JSONResponse(plan_public(plan_experiment(body, store, owner), body).model_dump())
-    record, ids = launch_experiment(body, store, owner,
-                                    request.app.state.settings.max_queued_runs_per_token)
+        planned = plan_experiment(body, store, owner)
+        _check_cap(store, owner, len(planned), cap)
+        return JSONResponse(plan_public(planned, body).model_dump())
+    record, ids = launch_experiment(body, store, owner, cap)
     return ExperimentLaunched(**record.to_dict(), run_ids=ids)
 
 
@@ -258,7 +328,15 @@ def shipped_experiments() -> list[ExperimentFile]:
     folder = experiments_dir()
     files = []
     for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
-        spec = json.loads(path.read_text(encoding="utf-8"))
+        try:
+            spec = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            log.warning("experiment file %s skipped: %s", path, exc)
+            continue
+        if not isinstance(spec, dict):
+            log.warning("experiment file %s skipped: a JSON object is needed, got %s", path,
+                        type(spec).__name__)
+            continue
         files.append(ExperimentFile(file=path.name, name=spec.get("name", path.stem),
                                     description=spec.get("description", ""), spec=spec))
     return files

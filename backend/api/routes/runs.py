@@ -22,6 +22,7 @@ from backend.api.schemas import (
     AlgorithmCatalogue,
     AlgorithmInfo,
     FixedRewardCreate,
+    FixedRewardInfo,
     LogLine,
     PresetInfo,
     RunCreate,
@@ -149,6 +150,26 @@ def launch_runs(body: RunCreate, store: StoreDep, request: Request) -> RunLaunch
     check_run_cap(store, owner, len(specs), request.app.state.settings.max_queued_runs_per_token)
     ids = store.runs.create_many(specs)
     return RunLaunched(group_id=specs[0].group_id, runs=[public(store.runs.get(i)) for i in ids])
+
+
+@router.get("/api/runs/{run_id}/fixed-reward", response_model=FixedRewardInfo,
+            operation_id="get_run_fixed_reward", summary="The run in Table 5.1's terms")
+def get_fixed_reward(run_id: RowId, store: StoreDep) -> FixedRewardInfo:
+    """For an AIRL/GAIL run, the checkpoints whose learned reward a fresh policy can train on
+    (the run page's choice); for a fixed-reward run (or an NPG control on the task's own
+    reward), Table 5.1's figure and the best mean true return over its iterations so far —
+    the experiment report's definitions (`backend.core.figures`)."""
+    from backend.core.figures import best_mean_return, fixed_reward_figure
+    from backend.learn.fixed_reward import REWARD_ALGOS
+
+    record = store.runs.get(run_id)
+    rows = store.runs.metrics(run_id)
+    return FixedRewardInfo(
+        run_id=run_id,
+        reward_iterations=store.runs.reward_iterations(run_id) if record.algo in REWARD_ALGOS
+        else [],
+        figure=fixed_reward_figure(rows), best_mean_return=best_mean_return(rows),
+        iterations=len(rows))
 
 
 def fixed_reward_specs(source: RunRecord, body: FixedRewardCreate, store: Any,
