@@ -26,6 +26,25 @@ def test_claim_is_fifo_and_exclusive(store):
     assert store.runs.claim("w3", 30) is None
 
 
+def test_a_fixed_reward_run_on_a_checkpoint_starts_once_the_source_has_kept_it(store):
+    """Its last reward: after the source finishes. A named checkpoint's: as soon as the
+    source has written that reward_model, while it trains on."""
+    (source,) = store.runs.create_many([spec(algo="airl")])
+    last, at_2 = store.runs.create_many([
+        spec(algo="npg", demo_ids=[], reward_of={"run_id": source, "iteration": None}),
+        spec(algo="npg", demo_ids=[], reward_of={"run_id": source, "iteration": 2})])
+    assert store.runs.claim("w1", 30).id == source
+    assert store.runs.claim("w2", 30) is None
+    store.runs.put_artifact(source, "w1", "reward_model", 1, b"g-1", {}, 30)
+    store.runs.save_checkpoint(source, "w1", 2, b"state-2", 30)  # a checkpoint is not enough
+    assert store.runs.claim("w2", 30) is None
+    store.runs.put_artifact(source, "w1", "reward_model", 2, b"g-2", {}, 30)
+    assert store.runs.claim("w2", 30).id == at_2
+    assert store.runs.claim("w3", 30) is None  # the last reward waits for the end
+    store.runs.finish(source, "w1", "succeeded")
+    assert store.runs.claim("w3", 30).id == last
+
+
 def test_fenced_writes_and_lease_takeover(store):
     (run_id,) = store.runs.create_many([spec()])
     store.runs.claim("w1", lease_seconds=0.2)

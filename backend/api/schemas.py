@@ -176,7 +176,8 @@ class ExperimentVariant(BaseModel):
     reward_iteration: int | None = Field(None, ge=0, le=SQLITE_INT_MAX,
                                          description="fixed-reward variants: the source "
                                                      "run's checkpoint iteration (default: "
-                                                     "its last)")
+                                                     "its last); the run starts as soon as "
+                                                     "the source has kept that reward")
     thesis: dict[str, float] = Field(
         default_factory=dict,
         description="the thesis's value per task of this variant's headline figure (Table "

@@ -12,7 +12,9 @@ Queue protocol (every step one BEGIN IMMEDIATE transaction):
   iteration); a queued run is cancelled at once.
 - A fixed-reward run (`reward_of` = {"run_id": source, ...}) is not claimed while its source
   run is queued or running: an experiment queues the training run and the run that trains on
-  its frozen reward together, and the second starts once the first has finished.
+  its frozen reward together, and the second starts once the first has finished — or, when
+  it asked for a checkpoint (`reward_of.iteration`), as soon as the source has kept its
+  learned reward at that iteration, while the source trains on.
 - A run recorded from a researcher's own script (`create_recorded`, backend "external") is
   created running, held by its client id exactly as a worker holds a claimed run, and never
   claimed by a worker; if its client stops renewing the lease, the next claim marks it failed.
@@ -284,13 +286,20 @@ class RunRepository:
         with self.database.write() as db:
             self._expire_recorded(db, now)
             while True:
+                # A fixed-reward run waits while its source trains, unless it asked for a
+                # checkpoint whose reward the source has already kept (reward_model
+                # artifacts stay; the checkpoint itself is replaced as training goes on).
                 row = db.conn.execute(
                     f"SELECT id, status, attempts, checkpoint_iteration FROM runs "
                     f"WHERE backend IN ({marks}) AND (status = 'queued' OR "
                     f"(status = 'running' AND lease_expires_at < ?)) AND NOT EXISTS "
                     f"(SELECT 1 FROM runs AS src WHERE src.id = "
                     f"json_extract(runs.reward_of, '$.run_id') AND "
-                    f"src.status IN ('queued', 'running')) ORDER BY id LIMIT 1",
+                    f"src.status IN ('queued', 'running') AND NOT EXISTS "
+                    f"(SELECT 1 FROM run_artifacts AS a WHERE a.run_id = src.id AND "
+                    f"a.kind = 'reward_model' AND "
+                    f"a.iteration = json_extract(runs.reward_of, '$.iteration'))) "
+                    f"ORDER BY id LIMIT 1",
                     [*backends, now]).fetchone()
                 if row is None:
                     return None
