@@ -94,11 +94,12 @@ class RunPublic(BaseModel):
     variant: str = Field("", description="its variant in that experiment")
     reward_of: dict[str, Any] | None = Field(
         None, description="fixed-reward runs (thesis 5.7): the AIRL/GAIL run whose frozen "
-                          "learned reward this NPG run trains on — `run_id`, "
-                          "`requested_iteration` (null: its last) and, once a worker started "
-                          "it, `iteration` used, `reward` (what the reward is), `algo`, "
-                          "`norm_mu`/`norm_sigma`. Its curves report the true task return "
-                          "and success.")
+                          "learned reward this NPG run trains on — `run_id` and, until a "
+                          "worker starts it, `iteration` as asked (null: the source's "
+                          "last); once started, `requested_iteration` (as asked), "
+                          "`iteration` (the one used), `reward` (what the reward is), "
+                          "`algo`, `norm_mu`/`norm_sigma`. Its curves report the true task "
+                          "return and success.")
 
 
 class FixedRewardCreate(BaseModel):
