@@ -129,7 +129,7 @@ def test_bad_experiments_name_the_field_and_store_nothing(env):
     assert client.get("/api/experiments").json() == []
     assert client.get("/api/runs").json()["count"] == 0
     message = client.post("/api/experiments", json={**base, **cases[-2][0]}).json()["detail"][0]["msg"]
-    assert "reward_iteration 7" in message and "5, 10, ..., 10" in message, message
+    assert "reward_iteration 7" in message and "kept every 5 and at the last: 5, 10)" in message, message
     # Either checkpoint is fine, and the dry run lists the runs.
     for iteration in (5, 10):
         change = {"config": {}, "iterations": 10, "variants": [
@@ -472,12 +472,13 @@ def test_an_unreadable_experiment_file_is_skipped_not_a_500(tmp_path, monkeypatc
     (folder / "good.json").write_text(json.dumps(bc_experiment()))
     (folder / "broken.json").write_text('{"name": "half')
     (folder / "list.json").write_text("[1, 2]")
+    (folder / "null.json").write_text('{"name": "x", "description": null}')
     monkeypatch.setenv("DEXSTUDIO_EXPERIMENTS", str(folder))
     with TestClient(create_app(Settings(db=tmp_path / "f.sqlite", auth=False, workers=0))) as client:
         response = client.get("/api/experiments/files")
     assert response.status_code == 200
     assert [f["file"] for f in response.json()] == ["good.json"]
-    assert "broken.json" in caplog.text and "list.json" in caplog.text
+    assert all(name in caplog.text for name in ("broken.json", "list.json", "null.json"))
 
 
 @pytest.mark.server
@@ -563,3 +564,28 @@ def test_reward_maps_compare_each_variants_most_advanced_run():
     assert chosen["iteration"] == 50
     assert [(r["variant"], r["run_id"], r["iteration"]) for r in chosen["runs"]] == [
         ("vanilla", 2, 50), ("masking", 4, 50)]
+
+
+def test_a_running_source_offers_only_the_rewards_it_keeps(env):
+    """While an AIRL run trains, a fixed-reward run may take a checkpoint's reward that it has
+    kept (reward_model), and starts at once; a bare checkpoint is refused, since the next
+    one replaces it before the new run could copy it."""
+    client, store = env["client"], env["store"]
+    launched = client.post("/api/runs", json={"preset": "AIRL vanilla", "task": "door",
+                                              "task_overrides": SHORT, "config": AIRL,
+                                              "seeds": [7]})
+    source = launched.json()["runs"][0]["id"]
+    assert store.runs.claim("probe", 30).id == source
+    store.runs.save_checkpoint(source, "probe", 1, b"state-1", 30)
+    refused = client.post(f"/api/runs/{source}/fixed-reward", json={"iteration": 1})
+    assert refused.status_code == 422 and refused.json()["detail"][0]["loc"] == ["body", "iteration"]
+    assert "is running and keeps its learned reward at no iteration yet, not at 1" in \
+        refused.json()["detail"][0]["msg"]
+    store.runs.put_artifact(source, "probe", "reward_model", 1, b"g-1", {}, 30)
+    accepted = client.post(f"/api/runs/{source}/fixed-reward",
+                           json={"iteration": 1, "iterations": 1, "config": NPG})
+    assert accepted.status_code == 201, accepted.text
+    fixed = accepted.json()["runs"][0]["id"]
+    assert store.runs.claim("probe-2", 30).id == fixed  # while its source still runs
+    for run_id, holder in ((fixed, "probe-2"), (source, "probe")):
+        store.runs.finish(run_id, holder, "cancelled")

@@ -192,6 +192,7 @@ class RunExecution:
     def checkpoint(self, state: TrainingState, data: bytes | None = None) -> None:
         """Store a checkpoint (`data`: its bytes when they came over the wire already, so a
         state is serialised once) and publish its artifacts."""
+        self.publisher.before_checkpoint(state)
         self.hooks.checkpoint(state.iteration, state.to_bytes() if data is None else data)
         self.publisher.on_checkpoint(state)
 
@@ -308,6 +309,7 @@ class ForegroundRecord:
         self.hooks.progress(metrics)
 
     def checkpoint(self, state: TrainingState, data: bytes) -> None:
+        self.publisher.before_checkpoint(state)
         self.hooks.checkpoint(state.iteration, data)
         self.publisher.on_checkpoint(state)
 
@@ -339,6 +341,15 @@ class ArtifactPublisher:
                                          data, meta, self.ctx.lease_seconds,
                                          replace_kind=replace_kind)
 
+    def before_checkpoint(self, state: TrainingState) -> None:
+        """The learned reward at every checkpoint (only the latest checkpoint is kept), so a
+        fixed-reward run can start from any of them — written before the checkpoint: once
+        the checkpoint is stored a crash resumes after it, and a reward written after it
+        would be lost for good while a fixed-reward run may be waiting for it."""
+        if state.algo in REWARD_ALGOS and state.parts.get("reward_model"):
+            self.put("reward_model", state.iteration,
+                      FrozenReward.from_state(state).to_bytes(), {"iteration": state.iteration})
+
     def on_checkpoint(self, state: TrainingState) -> None:
         from workers.artifacts import policy_artifact, reward_map_artifact
 
@@ -347,11 +358,6 @@ class ArtifactPublisher:
         reward_map = reward_map_artifact(state, self.task, self.reference)
         if reward_map is not None:
             self.put("reward_map", state.iteration, *reward_map)
-        if state.algo in REWARD_ALGOS and state.parts.get("reward_model"):
-            # The learned reward at every checkpoint (only the latest checkpoint is kept), so
-            # a fixed-reward run can start from any of them.
-            self.put("reward_model", state.iteration,
-                      FrozenReward.from_state(state).to_bytes(), {"iteration": state.iteration})
 
     def on_finish(self, state: TrainingState) -> None:
         from workers.artifacts import best_policy_artifact, policy_artifact

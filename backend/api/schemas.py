@@ -136,7 +136,8 @@ class FixedRewardInfo(BaseModel):
                                              "episode return (None: no true returns yet)")
     best_mean_return: float | None = Field(description="the best per-iteration mean true "
                                                        "return (the sentence's other reading)")
-    iterations: int = Field(description="iterations the figures are over")
+    iterations: int = Field(description="iterations the figure is over (those with a true "
+                                        "return)")
 
 
 def _not_blank(value: str) -> str:

@@ -238,11 +238,21 @@ import { Dex } from "/static/api.js";
       "Train from scratch on this learned reward"));
   }
 
+  // Status events come with every heartbeat: fetch again only for a new iteration or
+  // status, and keep the answer of the latest request only.
+  let fixedAsked = null;
+  let fixedSeq = 0;
   async function loadFixedReward() {
     if (!LEARNED_REWARD_ALGOS.has(run.algo) && !run.reward_of) return;
+    const key = `${run.iteration}|${run.status}`;
+    if (key === fixedAsked) return;
+    fixedAsked = key;
+    const seq = ++fixedSeq;
     try {
-      fixedInfo = await api(`/api/runs/${runId}/fixed-reward`);
+      const info = await api(`/api/runs/${runId}/fixed-reward`);
+      if (seq === fixedSeq) fixedInfo = info;
     } catch (error) {
+      fixedAsked = null;  // try again on the next event
       reportError(error, "Table 5.1 figures");
     }
   }

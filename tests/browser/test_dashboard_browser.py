@@ -17,6 +17,7 @@ import io
 import json
 import math
 import os
+import re
 import signal
 from pathlib import Path
 
@@ -508,6 +509,8 @@ def test_train_from_scratch_on_a_learned_reward_from_the_run_page(page, dash):
     assert record["algo"] == "npg" and record["reward_of"]["run_id"] == dash.airl
     assert record["task_overrides"] == {"horizon": 30} and record["iterations"] == 10
     assert record["seed"] == 3 and record["reward_of"]["iteration"] == int(offered[1])
-    assert page.text_content("#table-5-1")  # its figure so far (or that it has no iteration yet)
+    shown = page.text_content("#table-5-1")  # its figure so far, or that it has none yet
+    assert shown == "— (no iteration yet)" or re.fullmatch(
+        r"-?[\d.]+ over \d+ iterations \(best mean return -?[\d.]+\)", shown), shown
     with dash.client(dash.researcher_token) as client:  # free the worker for later tests
         assert client.post(f"/api/runs/{new_id}/cancel").status_code == 200

@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
 from fastapi.responses import JSONResponse
+from pydantic import ValidationError
 
 from backend.api.auth import require
 from backend.api.deps import QueryCount, RowId, StoreDep
@@ -243,13 +244,15 @@ def _check_reward_iteration(body: ExperimentCreate, i: int, source: Any) -> None
     if wanted is None:
         return
     every, last = int(source.config.get("checkpoint_every", 1)), int(source.iterations)
-    if wanted == last or (0 < wanted < last and wanted % every == 0):
+    kept = [*range(every, last, every), last]
+    if wanted in kept:
         return
+    shown = ", ".join(map(str, kept)) if len(kept) <= 6 else (
+        f"{', '.join(map(str, kept[:3]))}, ..., {kept[-1]}")
     raise invalid(["body", "variants", i, "reward_iteration"],
                   f"reward_iteration {wanted} is not a checkpoint of variant "
                   f"{body.variants[i].fixed_reward_of!r} on {source.task} ({last} iterations, "
-                  f"a learned reward kept every {every} and at the last: {every}, "
-                  f"{min(2 * every, last)}, ..., {last})")
+                  f"a learned reward kept every {every} and at the last: {shown})")
 
 
 def _check_cap(store: Any, owner: str, adding: int, cap: int) -> None:
@@ -337,8 +340,11 @@ def shipped_experiments() -> list[ExperimentFile]:
             log.warning("experiment file %s skipped: a JSON object is needed, got %s", path,
                         type(spec).__name__)
             continue
-        files.append(ExperimentFile(file=path.name, name=spec.get("name", path.stem),
-                                    description=spec.get("description", ""), spec=spec))
+        try:
+            files.append(ExperimentFile(file=path.name, name=spec.get("name", path.stem),
+                                        description=spec.get("description", ""), spec=spec))
+        except ValidationError as exc:
+            log.warning("experiment file %s skipped: %s", path, exc)
     return files
 
 

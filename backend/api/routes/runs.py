@@ -169,7 +169,7 @@ def get_fixed_reward(run_id: RowId, store: StoreDep) -> FixedRewardInfo:
         reward_iterations=store.runs.reward_iterations(run_id) if record.algo in REWARD_ALGOS
         else [],
         figure=fixed_reward_figure(rows), best_mean_return=best_mean_return(rows),
-        iterations=len(rows))
+        iterations=sum(r.get("return_max") is not None for r in rows))
 
 
 def fixed_reward_specs(source: RunRecord, body: FixedRewardCreate, store: Any,
@@ -190,6 +190,14 @@ def fixed_reward_specs(source: RunRecord, body: FixedRewardCreate, store: Any,
         store.runs.reward_source(source.id, body.iteration)
     except NotFound as exc:
         raise invalid(["body", "iteration"], str(exc)) from exc
+    kept = store.runs.artifact_iterations(source.id, "reward_model")
+    if source.status in ("queued", "running") and body.iteration not in kept:
+        # Only the latest checkpoint is kept: one without its reward_model is replaced as
+        # the source trains on, before the new run could copy it.
+        raise invalid(["body", "iteration"],
+                      f"run {source.id} is {source.status} and keeps its learned reward at "
+                      f"{', '.join(map(str, kept)) or 'no iteration yet'}, not at "
+                      f"{body.iteration}")
     launch = RunCreate(algo="npg", task=source.task, task_overrides=dict(source.task_overrides),
                        config={**body.config, "iterations": body.iterations}, seeds=body.seeds,
                        demos=None, tags=list(body.tags),
