@@ -481,7 +481,7 @@ def test_an_experiment_over_the_cap_is_refused_by_its_dry_run_too(app_env):
         assert response.status_code == 422, response.text
         error = response.json()["detail"][0]
         assert error["loc"] == ["body"] and error["type"] == "limit_exceeded"
-        assert "at most 3" in error["msg"] and "queues 4 runs" in error["msg"], error
+        assert "at most 3" in error["msg"] and "4 more asked" in error["msg"], error
         assert "DEXSTUDIO_MAX_QUEUED_RUNS_PER_TOKEN" in error["msg"]
     assert store.runs.count_active("t-researcher") == before
     assert client.get("/api/experiments", headers=bearer(tokens["researcher"])).json() == []

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from backend.core.settings_model import request_model
 from backend.store.db import SQLITE_INT_MAX
@@ -141,10 +141,13 @@ class FixedRewardInfo(BaseModel):
 
 
 def _not_blank(value: str) -> str:
-    """A name must show: spaces alone label no curve or table row."""
     if not value.strip():
         raise ValueError(f"name must not be blank, got {value!r}")
     return value
+
+
+#: A name that shows: spaces alone label no curve or table row.
+ShownName = Annotated[str, AfterValidator(_not_blank)]
 
 
 class ExperimentVariant(BaseModel):
@@ -153,7 +156,7 @@ class ExperimentVariant(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    name: str = Field(..., min_length=1, max_length=64, description="label of its curves and "
+    name: ShownName = Field(..., min_length=1, max_length=64, description="label of its curves and "
                                                                      "table row")
     preset: str | None = Field(None, description="named set-up (GET /api/algorithms)")
     algo: str | None = Field(None, description="algorithm, if no preset")
@@ -191,8 +194,6 @@ class ExperimentVariant(BaseModel):
                            "iterations, which shows what a perfect reward reaches under the "
                            "same protocol")
 
-    _name_not_blank = field_validator("name")(lambda value: _not_blank(value))
-
 
 class ExperimentCreate(BaseModel):
     """A named sweep: every variant on every task with every seed (a variant may have its
@@ -204,7 +205,7 @@ class ExperimentCreate(BaseModel):
         "variants": [{"name": "vanilla", "preset": "AIRL vanilla"},
                      {"name": "masking", "preset": "AIRL + masking"}]}]})
 
-    name: str = Field(..., min_length=1, max_length=200)
+    name: ShownName = Field(..., min_length=1, max_length=200)
     description: str = Field("", max_length=10_000)
     tasks: list[str] = Field(..., min_length=1, max_length=4,
                              description="relocate, door, hammer, pen")
@@ -226,8 +227,6 @@ class ExperimentCreate(BaseModel):
     tags: list[str] = Field(default_factory=list, max_length=16,
                             description="tags of every run (its runs also carry the "
                                         "experiment's id: `GET /api/runs?experiment={id}`)")
-
-    _name_not_blank = field_validator("name")(lambda value: _not_blank(value))
 
 
 class ExperimentPublic(BaseModel):

@@ -77,6 +77,13 @@ class BestTracker:
                          "policy": detached_copy(policy.state_dict())}
 
 
+def is_checkpoint(iteration: int, every: int, last: int) -> bool:
+    """Whether training checkpoints after `iteration` (1-based): every `every` iterations
+    (or epochs) and after the last. The worker keeps an AIRL/GAIL run's learned reward at each,
+    so this is also where a fixed-reward run can take one from."""
+    return iteration % every == 0 or iteration == last
+
+
 def iteration_seed(seed: int, iteration: int) -> int:
     """The sampler seed of training iteration `iteration` (independent streams per iteration)."""
     return int(np.random.SeedSequence([int(seed), int(iteration), 0x5A11]).generate_state(1)[0])

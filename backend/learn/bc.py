@@ -152,7 +152,8 @@ def train(cfg: BCConfig, task: Task, demos: Sequence[Trajectory], sampler: Sampl
         history.append(record)
         if progress is not None:
             progress(dict(record))
-        if checkpoint is not None and ((epoch + 1) % cfg.checkpoint_every == 0 or last):
+        if checkpoint is not None and base.is_checkpoint(epoch + 1, cfg.checkpoint_every,
+                                                         cfg.epochs):
             final_state = state(epoch + 1, record["wall_time_s"])
             checkpoint(final_state)
     if final_state is None:

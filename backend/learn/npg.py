@@ -335,8 +335,8 @@ def run_policy_gradient(algo: str, cfg: NPGConfig, task: Task, demos: Sequence[T
         history.append(record)
         if progress is not None:
             progress(dict(record))
-        last = it + 1 == cfg.iterations
-        if checkpoint is not None and ((it + 1) % cfg.checkpoint_every == 0 or last):
+        if checkpoint is not None and base.is_checkpoint(it + 1, cfg.checkpoint_every,
+                                                         cfg.iterations):
             final_state = state(it + 1, record["wall_time_s"])
             checkpoint(final_state)
     if final_state is None:

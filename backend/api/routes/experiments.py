@@ -16,7 +16,6 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
 from fastapi.responses import JSONResponse
-from pydantic import ValidationError
 
 from backend.api.auth import require
 from backend.api.deps import QueryCount, RowId, StoreDep
@@ -42,6 +41,9 @@ router = APIRouter(tags=["experiments"], dependencies=[Depends(require("research
 
 #: NPG iterations of a fixed-reward variant unless it says otherwise (thesis Table 5.1).
 FIXED_REWARD_ITERATIONS = 10
+#: Where the per-token queue cap's 422 points for an experiment (no one seeds list is to
+#: blame), and what to do about it.
+EXPERIMENT_CAP = (["body"], "fewer seeds or variants, or raise DEXSTUDIO_MAX_QUEUED_RUNS_PER_TOKEN")
 #: Runs one experiment may queue: 20 variants × 4 tasks × 32 seeds, the most it could be
 #: before fixed-reward variants could multiply their seeds by their source's.
 MAX_EXPERIMENT_RUNS = 2560
@@ -243,8 +245,10 @@ def _check_reward_iteration(body: ExperimentCreate, i: int, source: Any) -> None
     wanted = body.variants[i].reward_iteration
     if wanted is None:
         return
-    every, last = int(source.config.get("checkpoint_every", 1)), int(source.iterations)
-    kept = [*range(every, last, every), last]
+    from backend.learn.base import is_checkpoint
+
+    every, last = int(source.config["checkpoint_every"]), int(source.iterations)
+    kept = [k for k in range(1, last + 1) if is_checkpoint(k, every, last)]
     if wanted in kept:
         return
     shown = ", ".join(map(str, kept)) if len(kept) <= 6 else (
@@ -253,18 +257,6 @@ def _check_reward_iteration(body: ExperimentCreate, i: int, source: Any) -> None
                   f"reward_iteration {wanted} is not a checkpoint of variant "
                   f"{body.variants[i].fixed_reward_of!r} on {source.task} ({last} iterations, "
                   f"a learned reward kept every {every} and at the last: {shown})")
-
-
-def _check_cap(store: Any, owner: str, adding: int, cap: int) -> None:
-    """The per-token queue cap of `POST /api/runs`, for a whole experiment: its 422 names the
-    experiment (no one seeds list is to blame) and the setting that raises the cap."""
-    try:
-        check_run_cap(store, owner, adding, cap)
-    except HTTPException as exc:
-        detail = exc.detail[0]
-        raise invalid(["body"], f"{detail['msg']}: the experiment queues {adding} runs "
-                                "(fewer seeds or variants, or raise "
-                                "DEXSTUDIO_MAX_QUEUED_RUNS_PER_TOKEN)", detail["type"]) from exc
 
 
 def public_experiment(record: ExperimentRecord) -> ExperimentPublic:
@@ -276,7 +268,7 @@ def launch_experiment(body: ExperimentCreate, store: Any, owner: str, cap: int |
     """Validate and queue the whole experiment in one transaction (nothing on any error)."""
     planned = plan_experiment(body, store, owner)
     if cap is not None:
-        _check_cap(store, owner, len(planned), cap)
+        check_run_cap(store, owner, len(planned), cap, EXPERIMENT_CAP)
     spec = body.model_dump()
     experiment_id, ids = store.experiments.create(body.name, spec, owner, planned)
     return store.experiments.get(experiment_id), ids
@@ -312,7 +304,7 @@ def create_experiment(body: ExperimentCreate, store: StoreDep, request: Request,
     cap = request.app.state.settings.max_queued_runs_per_token
     if dry_run:
         planned = plan_experiment(body, store, owner)
-        _check_cap(store, owner, len(planned), cap)
+        check_run_cap(store, owner, len(planned), cap, EXPERIMENT_CAP)
         return JSONResponse(plan_public(planned, body).model_dump())
     record, ids = launch_experiment(body, store, owner, cap)
     return ExperimentLaunched(**record.to_dict(), run_ids=ids)
@@ -333,17 +325,11 @@ def shipped_experiments() -> list[ExperimentFile]:
     for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
         try:
             spec = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            log.warning("experiment file %s skipped: %s", path, exc)
-            continue
-        if not isinstance(spec, dict):
-            log.warning("experiment file %s skipped: a JSON object is needed, got %s", path,
-                        type(spec).__name__)
-            continue
-        try:
+            if not isinstance(spec, dict):
+                raise ValueError(f"a JSON object is needed, got {type(spec).__name__}")
             files.append(ExperimentFile(file=path.name, name=spec.get("name", path.stem),
                                         description=spec.get("description", ""), spec=spec))
-        except ValidationError as exc:
+        except (OSError, ValueError) as exc:  # bad UTF-8, JSON or fields are ValueErrors too
             log.warning("experiment file %s skipped: %s", path, exc)
     return files
 

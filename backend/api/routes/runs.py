@@ -129,13 +129,15 @@ def build_specs(body: RunCreate, store: Any, owner: str = "") -> list[RunSpec]:
             for cfg in configs]
 
 
-def check_run_cap(store: Any, owner: str, adding: int, cap: int) -> None:
+def check_run_cap(store: Any, owner: str, adding: int, cap: int,
+                  where: tuple[list[str], str] = (["body", "seeds"], "")) -> None:
     """422 `limit_exceeded` if queuing `adding` more runs would give `owner` more than `cap`
-    queued or running runs."""
+    queued or running runs; `where`: the error's location and a hint added to its message."""
     active = store.runs.count_active(owner) if owner else 0
     if owner and active + adding > cap:
-        raise invalid(["body", "seeds"], f"token {owner!r} may have at most {cap} queued or "
-                                         f"running runs ({active} now, {adding} more asked)",
+        loc, hint = where
+        raise invalid(loc, f"token {owner!r} may have at most {cap} queued or running runs "
+                           f"({active} now, {adding} more asked){f': {hint}' if hint else ''}",
                       "limit_exceeded")
 
 
