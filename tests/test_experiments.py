@@ -364,6 +364,16 @@ def test_a_fixed_reward_run_whose_source_was_cancelled_fails_naming_it(env):
     assert f"source run {source_id} cancelled" in record.error
 
 
+def test_plain_lines_print_returns_whole():
+    # The report's and train's plain lines: a thesis value like 6125.23 at three significant
+    # digits must not read "6.13e+03".
+    from backend.commands import fmt_value
+
+    assert [fmt_value(v, 3) for v in (6125.23, -229.22, 9.312, 0.68, 15739.4, None, 7)] == [
+        "6125", "-229", "9.31", "0.68", "15739", "-", "7"]
+    assert fmt_value(1.5e-5, 3) == "1.5e-05"
+
+
 def test_cli_launch_list_report_and_fixed_reward(env, tmp_path, capsys):
     from backend.cli import main
 

@@ -32,10 +32,14 @@ def say(line: str) -> None:
 
 
 def fmt_value(value: Any, digits: int = 4) -> str:
-    """A metric for a command's plain lines: "-" for none, floats to `digits` significant."""
+    """A metric for a command's plain lines: "-" for none, floats to `digits` significant,
+    except that a float too large for that is printed whole: returns such as hammer's 6125.23
+    read "6125", not "6.13e+03"."""
     if value is None:
         return "-"
     if isinstance(value, float):
+        if 10 ** digits <= abs(value) < 1e12:
+            return f"{value:.0f}"
         return f"{value:.{digits}g}"
     return str(value)
 

@@ -161,8 +161,9 @@ def cmd_report(args: argparse.Namespace) -> int:
         print(json.dumps(report))
         return 0
     print(f"experiment {args.experiment_id}: {report['experiment']['name']}")
+    width = max((len(row["variant"]) for row in report["table"]), default=0)  # one column
     for row in report["table"]:
-        line = (f"  {row['variant']:<40} {row['task']:<9} {row['succeeded']}/{row['runs']} done"
+        line = (f"  {row['variant']:<{width}} {row['task']:<9} {row['succeeded']}/{row['runs']} done"
                 f"  final success {_cell(row['final_success_mean'])} ± "
                 f"{_cell(row['final_success_std'])} (n={row['final_success_n']})"
                 f"  to 90 %: {_cell(row['iters_to_90_median'])} "
