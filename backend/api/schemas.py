@@ -156,8 +156,8 @@ class ExperimentVariant(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    name: ShownName = Field(..., min_length=1, max_length=64, description="label of its curves and "
-                                                                     "table row")
+    name: ShownName = Field(..., min_length=1, max_length=64,
+                            description="label of its curves and table row")
     preset: str | None = Field(None, description="named set-up (GET /api/algorithms)")
     algo: str | None = Field(None, description="algorithm, if no preset")
     config: dict[str, Any] = Field(default_factory=dict,

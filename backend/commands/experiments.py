@@ -161,7 +161,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         print(json.dumps(report))
         return 0
     print(f"experiment {args.experiment_id}: {report['experiment']['name']}")
-    width = max((len(row["variant"]) for row in report["table"]), default=0)  # one column
+    width = max((len(row["variant"]) for row in report["table"]), default=0)  # names line up
     for row in report["table"]:
         line = (f"  {row['variant']:<{width}} {row['task']:<9} {row['succeeded']}/{row['runs']} done"
                 f"  final success {_cell(row['final_success_mean'])} ± "
