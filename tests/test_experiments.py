@@ -183,7 +183,9 @@ def test_launch_runs_and_report(env):
                    for rows in per_run]
         hits = [x for x in reached if x is not None]
         assert row["reached_80"] == f"{len(hits)}/2"
-        assert row["iters_to_80_median"] == (statistics.median(hits) if hits else None)
+        # Two runs: the median needs both (one alone is "later than the other" for the other).
+        assert row["iters_to_80_median"] == (statistics.median(hits) if len(hits) == 2 else None)
+        assert row["iters_to_80_min"] == min(hits, default=None)
         assert row["wall_clock_s_mean"] == pytest.approx(
             statistics.fmean(rows[-1]["wall_time_s"] for rows in per_run))
     csv_text = client.get(f"/api/experiments/{experiment['id']}/report",
@@ -372,6 +374,19 @@ def test_plain_lines_print_returns_whole():
     assert [fmt_value(v, 3) for v in (6125.23, -229.22, 9.312, 0.68, 15739.4, None, 7)] == [
         "6125", "-229", "9.31", "0.68", "15739", "-", "7"]
     assert fmt_value(1.5e-5, 3) == "1.5e-05"
+
+
+def test_median_iterations_counts_the_runs_that_never_got_there():
+    # 2 runs of 8 reaching 90 % must not read "median 34": the other six are later than any.
+    from backend.store.reports import median_iterations
+
+    assert median_iterations([30, 38], 8) is None
+    assert median_iterations([30, 38, 40, 44], 8) is None  # the 4th and 5th of 8: 44 and never
+    assert median_iterations([30, 38, 40, 44, 50], 8) == 47.0
+    assert median_iterations([41, 47, 51], 3) == 47.0 and median_iterations([74, 96], 3) == 96.0
+    assert median_iterations([], 0) is None and median_iterations([], 3) is None
+    with pytest.raises(ValueError, match="3 runs reached the threshold out of 2"):
+        median_iterations([1, 2, 3], 2)
 
 
 def test_cli_launch_list_report_and_fixed_reward(env, tmp_path, capsys):

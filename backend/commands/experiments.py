@@ -143,6 +143,12 @@ def _cell(value: Any) -> str:
     return fmt_value(value, 3)
 
 
+def _range(row: dict[str, Any], threshold: int) -> str:
+    """"[min–max] " of the runs that reached the threshold, "" if none did."""
+    low = row[f"iters_to_{threshold}_min"]
+    return "" if low is None else f"[{_cell(low)}–{_cell(row[f'iters_to_{threshold}_max'])}] "
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from backend.store import NotFound
     from backend.store.reports import experiment_report, table_csv
@@ -166,8 +172,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         line = (f"  {row['variant']:<{width}} {row['task']:<9} {row['succeeded']}/{row['runs']} done"
                 f"  final success {_cell(row['final_success_mean'])} ± "
                 f"{_cell(row['final_success_std'])} (n={row['final_success_n']})"
-                f"  to 90 %: {_cell(row['iters_to_90_median'])} "
-                f"[{_cell(row['iters_to_90_min'])}–{_cell(row['iters_to_90_max'])}] "
+                f"  to 90 %: {_cell(row['iters_to_90_median'])} {_range(row, 90)}"
                 f"({row['reached_90']})")
         if row["fixed_reward_n"] is not None:  # fixed-reward variants and their controls
             line += (f"  Table 5.1 figure {_cell(row['fixed_reward_return_mean'])} ± "

@@ -1,10 +1,11 @@
 """The report of an experiment, computed from its runs' stored metrics: per variant and task
 the learning curve as mean ± std over its runs (one per seed; a fixed-reward variant's
 every source run × policy seed) per iteration, the final success (mean ± std, n),
-iterations to 80 % and 90 % success (median and range), training wall-clock, for fixed-reward
-variants (and controls that ask for it) the thesis's Table 5.1 figure, the configuration
-differences between variants, and
-which runs' reward maps can be shown side by side at one iteration.
+iterations to 80 % and 90 % success (the median over all runs, a run that never got there
+counting as later than any that did, and the range over those that did), training
+wall-clock, for fixed-reward variants (and controls that ask for it) the thesis's Table 5.1
+figure, the configuration differences between variants, and which runs' reward maps can be
+shown side by side at one iteration.
 
 Everything is recomputed on each request from what is in the database, so a report of a
 sweep still running fills in as its runs progress. Must not import FastAPI, torch or the
@@ -74,10 +75,17 @@ def curve(per_run: Sequence[Sequence[dict[str, Any]]], keys: Sequence[str]) -> d
     return out
 
 
-def _median_range(values: Sequence[int]) -> tuple[float | None, int | None, int | None]:
-    if not values:
-        return None, None, None
-    return float(statistics.median(values)), min(values), max(values)
+def median_iterations(reached: Sequence[int], n_runs: int) -> float | None:
+    """The median over `n_runs` runs of the iteration each first reached a threshold, of
+    which `reached` are the ones that did: a run that did not (yet) counts as later than any
+    that did, so the median is None unless at least half of the runs got there. The median
+    of the lucky runs alone would read "median 34" where 2 runs of 8 reached it."""
+    if n_runs < len(reached):
+        raise ValueError(f"{len(reached)} runs reached the threshold out of {n_runs}")
+    if n_runs == 0:
+        return None
+    median = statistics.median(sorted(reached) + [math.inf] * (n_runs - len(reached)))
+    return None if math.isinf(median) else float(median)
 
 
 def _flat_config(run: RunRecord, variant: dict[str, Any]) -> dict[str, Any]:
@@ -114,9 +122,9 @@ def _group_row(variant: dict[str, Any], task: str, runs: list[RunRecord],
         label = round(threshold * 100)
         reached = [it for rows in with_metrics
                    if (it := first_iteration_reaching(rows, threshold)) is not None]
-        median, low, high = _median_range(reached)
-        row.update({f"iters_to_{label}_median": median, f"iters_to_{label}_min": low,
-                    f"iters_to_{label}_max": high,
+        row.update({f"iters_to_{label}_median": median_iterations(reached, len(with_metrics)),
+                    f"iters_to_{label}_min": min(reached, default=None),
+                    f"iters_to_{label}_max": max(reached, default=None),
                     f"reached_{label}": f"{len(reached)}/{len(with_metrics)}"})
     walls = [m["wall_time_s"] for m in finals if m.get("wall_time_s") is not None]
     row["wall_clock_s_mean"], _ = mean_std(walls)
