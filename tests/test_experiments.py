@@ -160,12 +160,19 @@ def test_launch_runs_and_report(env):
     assert all(r["config"]["epochs"] == 2 and r["task_overrides"] == SHORT for r in runs)
 
     queued = client.get(f"/api/experiments/{experiment['id']}/report").json()
+    # Nothing written yet and no worker: no pace, and the report says the sweep is stalled.
+    assert {k: queued["progress"][k] for k in ("iterations_done", "iterations_total", "eta_s",
+                                               "stalled")} == {
+        "iterations_done": 0, "iterations_total": 8, "eta_s": None, "stalled": True}
     assert [(row["variant"], row["queued"], row["final_success_n"]) for row in queued["table"]] == [
         ("lr 1e-3", 2, 0), ("lr 1e-2", 2, 0)]
 
     assert env["work"]() == ["succeeded"] * 4
     report = client.get(f"/api/experiments/{experiment['id']}/report").json()
     assert report["experiment"]["status_counts"] == {"succeeded": 4}
+    assert report["progress"]["iterations_done"] == 8 == report["progress"]["iterations_total"]
+    assert report["progress"]["eta_s"] == 0.0 and not report["progress"]["stalled"]
+    assert report["progress"]["iterations_in_window"] == 8  # written just now
     assert report["config_differences"]["keys"] == ["lr"]
     for group, row in zip(report["groups"], report["table"], strict=True):
         members = [r for r in runs if r["variant"] == group["variant"]]
@@ -387,6 +394,45 @@ def test_median_iterations_counts_the_runs_that_never_got_there():
     assert median_iterations([], 0) is None and median_iterations([], 3) is None
     with pytest.raises(ValueError, match="3 runs reached the threshold out of 2"):
         median_iterations([1, 2, 3], 2)
+
+
+def test_sweep_pace_is_taken_after_the_last_stall_and_gives_the_time_left():
+    from backend.commands.experiments import progress_line
+    from backend.store.reports import sweep_pace, sweep_progress
+    from backend.store.runs import RunRecord
+
+    now = 10_000.0
+    # Two runs side by side, an iteration each every 30 s for 10 min, after a 20-minute stall
+    # (no worker) that must not slow the pace: 2 × 120 per hour.
+    recent = [now - 1900.0, now - 1850.0] + [now - 602.0 + 30.0 * k + d
+                                             for k in range(21) for d in (0.0, 2.0)]
+    per_hour, stalled = sweep_pace(recent, now)
+    assert not stalled and per_hour == pytest.approx(3600.0 * 41 / 602.0)
+    assert sweep_pace(recent, now + 603.0) == (None, True)  # nothing for 10 min: stalled
+    assert sweep_pace([now - 5.0, now - 3.0], now) == (None, False)  # too short for a pace
+    assert sweep_pace([], now) == (None, True)
+
+    def run(status, iteration, iterations=60):
+        return RunRecord(id=1, name="r", algo="dapg", task="door", preset=None, config={},
+                         task_overrides={}, demo_selector=None, demo_ids=[], seed=0,
+                         group_id="g", status=status, backend="local", owner="o",
+                         worker_id=None, lease_expires_at=None, heartbeat_at=None, attempts=1,
+                         cancel_requested=False, iterations=iterations, iteration=iteration,
+                         checkpoint_iteration=-1, best_success=None, last_success=None,
+                         error=None, created_at="", started_at=None, finished_at=None,
+                         updated_at=None)
+    # Done 60 + 20 + 7 (the failed run's 53 left never come); 60 + 60 + 7 + 60 in all.
+    runs = [run("succeeded", 60), run("running", 20), run("failed", 7), run("queued", -1)]
+    progress = sweep_progress(runs, recent, now)
+    assert (progress["iterations_done"], progress["iterations_total"]) == (87, 187)
+    assert progress["iterations_in_window"] == 42  # the two before the stall are older
+    assert progress["eta_s"] == pytest.approx(3600.0 * 100 / per_hour)
+    assert progress_line(progress) == (
+        "87 of 187 iterations done; about 24 min left at the recent pace (245 per hour)")
+    stalled = sweep_progress(runs, recent, now + 3600.0)
+    assert stalled["stalled"] and stalled["eta_s"] is None
+    assert "is a worker running" in progress_line(stalled)
+    assert progress_line(sweep_progress(runs[:1], [], now)) == "60 of 60 iterations done"
 
 
 def test_cli_launch_list_report_and_fixed_reward(env, tmp_path, capsys):

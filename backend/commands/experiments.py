@@ -143,6 +143,26 @@ def _cell(value: Any) -> str:
     return fmt_value(value, 3)
 
 
+def _duration(seconds: float) -> str:
+    minutes = round(seconds / 60)
+    return f"{minutes // 60} h {minutes % 60} min" if minutes >= 60 else f"{minutes} min"
+
+
+def progress_line(progress: dict[str, Any]) -> str:
+    """"312 of 960 iterations done; about 2 h 40 min left at the recent pace (256 per hour)",
+    and its variants for a finished sweep, one just started and one no worker serves."""
+    done, total = progress["iterations_done"], progress["iterations_total"]
+    line = f"{done} of {total} iterations done"
+    if done >= total:
+        return line
+    if progress["stalled"]:
+        return line + "; none written lately: is a worker running (`dexstudio worker`)?"
+    if progress["eta_s"] is None:
+        return line + "; too few written yet for a pace"
+    return (line + f"; about {_duration(progress['eta_s'])} left at the recent pace "
+            f"({progress['iterations_per_hour']:.0f} per hour)")
+
+
 def _range(row: dict[str, Any], threshold: int) -> str:
     """"[min–max] " of the runs that reached the threshold, "" if none did."""
     low = row[f"iters_to_{threshold}_min"]
@@ -167,6 +187,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         print(json.dumps(report))
         return 0
     print(f"experiment {args.experiment_id}: {report['experiment']['name']}")
+    print(f"  {progress_line(report['progress'])}")
     width = max((len(row["variant"]) for row in report["table"]), default=0)  # names line up
     for row in report["table"]:
         line = (f"  {row['variant']:<{width}} {row['task']:<9} {row['succeeded']}/{row['runs']} done"

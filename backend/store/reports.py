@@ -4,8 +4,9 @@ every source run × policy seed) per iteration, the final success (mean ± std, 
 iterations to 80 % and 90 % success (the median over all runs, a run that never got there
 counting as later than any that did, and the range over those that did), training
 wall-clock, for fixed-reward variants (and controls that ask for it) the thesis's Table 5.1
-figure, the configuration differences between variants, and which runs' reward maps can be
-shown side by side at one iteration.
+figure, the configuration differences between variants, which runs' reward maps can be
+shown side by side at one iteration, and how far the sweep is with its time left at its
+recent pace.
 
 Everything is recomputed on each request from what is in the database, so a report of a
 sweep still running fills in as its runs progress. Must not import FastAPI, torch or the
@@ -16,8 +17,10 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import math
 import statistics
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -34,6 +37,14 @@ TABLE_COLUMNS = (
     "wall_clock_s_mean", "wall_clock_s_max", "fixed_reward_return_mean",
     "fixed_reward_return_std", "fixed_reward_n", "thesis_value", "reward_of_variant",
     "fixed_reward_best_mean_return_mean", "fixed_reward_best_mean_return_std")
+#: How far back a sweep's pace is measured for its time-left estimate; a gap with no
+#: iteration written by any of its runs longer than STALL_GAP_S (or 5 of its typical gaps)
+#: is a stall — no worker served it — and the pace is taken after it. A pace needs
+#: PACE_MIN_SPAN_S of iterations (two runs finishing a second apart would read thousands
+#: per hour).
+PACE_WINDOW_S = 1800.0
+STALL_GAP_S = 600.0
+PACE_MIN_SPAN_S = 60.0
 #: Algorithms whose runs write reward maps (on relocate): the learned state reward g.
 REWARD_MAP_ALGOS = frozenset({"airl"})
 
@@ -86,6 +97,45 @@ def median_iterations(reached: Sequence[int], n_runs: int) -> float | None:
         return None
     median = statistics.median(sorted(reached) + [math.inf] * (n_runs - len(reached)))
     return None if math.isinf(median) else float(median)
+
+
+def sweep_pace(times: Sequence[float], now: float) -> tuple[float | None, bool]:
+    """(iterations per hour, stalled) of a sweep from the times its iterations were written:
+    the pace over the newest stretch without a stall (None if stalled now or the stretch is
+    too short); stalled when nothing was written for longer than a stall's gap."""
+    times = sorted(times)
+    if not times:
+        return None, True
+    gaps = [b - a for a, b in itertools.pairwise(times)]
+    stall = max(STALL_GAP_S, 5 * statistics.median(gaps)) if gaps else STALL_GAP_S
+    if now - times[-1] > stall:
+        return None, True
+    first = len(times) - 1
+    while first > 0 and gaps[first - 1] <= stall:
+        first -= 1
+    span = times[-1] - times[first]
+    return (3600.0 * (len(times) - 1 - first) / span if span >= PACE_MIN_SPAN_S else None), False
+
+
+def sweep_progress(runs: Sequence[RunRecord], recent: Sequence[float], now: float,
+                   window_s: float = PACE_WINDOW_S) -> dict[str, Any]:
+    """How far a sweep is and how long the rest takes at its recent pace (`sweep_pace` of
+    the times in `recent` its iterations were written, within `window_s` of `now`). A failed
+    or cancelled run's iterations still to come count as none; `eta_s` is None while
+    iterations remain and no pace is known; `stalled`: iterations remain and none was
+    written for longer than a stall's gap (no worker serves the sweep)."""
+    done = total = 0
+    for run in runs:
+        ran = run.iterations if run.status == "succeeded" else max(run.iteration, 0)
+        done += ran
+        total += ran if run.status in ("failed", "cancelled") else run.iterations
+    times = [t for t in recent if now - window_s <= t <= now]
+    per_hour, stalled = sweep_pace(times, now)
+    remaining = total - done
+    eta = 0.0 if remaining <= 0 else (3600.0 * remaining / per_hour if per_hour else None)
+    return {"iterations_done": done, "iterations_total": total, "window_s": window_s,
+            "iterations_in_window": len(times), "iterations_per_hour": per_hour, "eta_s": eta,
+            "stalled": stalled and remaining > 0, "last_iteration_at": max(times, default=None)}
 
 
 def _flat_config(run: RunRecord, variant: dict[str, Any]) -> dict[str, Any]:
@@ -185,7 +235,11 @@ def experiment_report(store: Any, experiment_id: int) -> dict[str, Any]:
                                 ("success_rate", "return_mean")),
                 "config": _flat_config(members[0], variant),
             })
-    return {"experiment": experiment.to_dict(), "groups": groups, "table": table,
+    now = time.time()
+    progress = sweep_progress(runs, store.runs.metric_times([r.id for r in runs],
+                                                            now - PACE_WINDOW_S), now)
+    return {"experiment": experiment.to_dict(), "progress": progress,
+            "groups": groups, "table": table,
             "columns": list(TABLE_COLUMNS), "config_differences": _differences(groups),
             "reward_maps": _reward_maps(store, groups)}
 

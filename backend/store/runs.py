@@ -240,6 +240,15 @@ class RunRepository:
             "ORDER BY iteration", [run_id, after_iteration]).fetchall()
         return [{**json.loads(data), "iteration": iteration} for iteration, data in rows]
 
+    def metric_times(self, run_ids: Sequence[int], since: float) -> list[float]:
+        """When (epoch seconds, ascending) the runs' stored iterations were written, from
+        `since` on: a sweep's recent pace."""
+        rows = self.database.db.execute(
+            "SELECT created_at FROM run_metrics WHERE run_id IN (SELECT value FROM json_each(?)) "
+            "AND created_at >= ? ORDER BY created_at",
+            [json.dumps([int(i) for i in run_ids]), since]).fetchall()
+        return [float(t) for (t,) in rows]
+
     def logs(self, run_id: int, after_id: int = 0, limit: int = 10_000) -> list[dict[str, Any]]:
         return self.database.rows(
             "SELECT id, ts, level, message FROM run_logs WHERE run_id = ? AND id > ? "

@@ -7,7 +7,7 @@
 import { Dex } from "/static/api.js";
 
 (() => {
-  const { api, el, clear, $, num, pct, duration, plot, emptyPlot, plotText, reportError, bandTraces, yAxisFor, metricLabel } = Dex;
+  const { api, el, clear, $, num, pct, duration, progressBar, plot, emptyPlot, plotText, reportError, bandTraces, yAxisFor, metricLabel } = Dex;
   const experimentId = parseInt(location.pathname.split("/").filter(Boolean).pop(), 10);
   const POLL_MS = 3000;
   let report = null;
@@ -144,6 +144,15 @@ import { Dex } from "/static/api.js";
     clear($("#experiment-head"), el("p", {}, x.spec.description || ""),
       el("p", { class: "muted" }, `${x.runs} runs: `, Object.entries(c).map(([s, n]) => el("span", { class: `badge status-${s}` }, `${n} ${s}`)),
         ` · tasks ${(x.spec.tasks || []).join(", ")} · seeds ${Dex.experimentSeeds(x.spec)} · launched by ${x.owner || "—"}`));
+    const p = report.progress;
+    if (p && p.iterations_done < p.iterations_total) {
+      // A sweep runs for hours: how far it is, and its time left at its recent pace.
+      $("#experiment-head").append(el("p", { class: "muted", id: "experiment-progress" },
+        progressBar(p.iterations_done / p.iterations_total, `${p.iterations_done} / ${p.iterations_total} iterations`), " ",
+        p.stalled ? "none written lately: is a worker running (dexstudio worker)?"
+          : p.eta_s === null ? "too few written yet for a pace"
+            : `about ${duration(p.eta_s)} left at the recent pace (${Math.round(p.iterations_per_hour)} iterations per hour)`));
+    }
     $("#compare-link").href = `/compare?groups=${report.groups.map((g) => g.group_id).join(",")}`;
   }
 

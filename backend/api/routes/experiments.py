@@ -369,7 +369,11 @@ def get_experiment_report(experiment_id: RowId, store: StoreDep,
     thesis's sentence (`fixed_reward_best_mean_return_mean`: the best per-iteration mean
     true return, averaged over the same runs). Also the
     configuration differences between variants and, for AIRL variants on relocate, one run
-    each and the latest iteration at which all have a reward map. `format=csv`: the table."""
+    each and the latest iteration at which all have a reward map. `progress` (JSON only): the
+    sweep's iterations done of all it will run, its pace (iterations per hour over the newest
+    stretch of the last 30 min without a stall), the time left at that pace (`eta_s`) and
+    `stalled` when nothing was written for 10 min (no worker serves it). `format=csv`: the
+    table."""
     report = experiment_report(store, experiment_id)
     if format == "csv":
         return Response(table_csv(report["table"]), media_type="text/csv", headers={
