@@ -412,13 +412,13 @@ def test_sweep_pace_is_taken_after_the_last_stall_and_gives_the_time_left():
     assert sweep_pace([now - 5.0, now - 3.0], now) == (None, False)  # too short for a pace
     assert sweep_pace([], now) == (None, True)
 
-    def run(status, iteration, iterations=60):
+    def run(status, iteration, iterations=60, lease=now + 60.0, checkpoint=-1):
         return RunRecord(id=1, name="r", algo="dapg", task="door", preset=None, config={},
                          task_overrides={}, demo_selector=None, demo_ids=[], seed=0,
                          group_id="g", status=status, backend="local", owner="o",
-                         worker_id=None, lease_expires_at=None, heartbeat_at=None, attempts=1,
+                         worker_id=None, lease_expires_at=lease, heartbeat_at=None, attempts=1,
                          cancel_requested=False, iterations=iterations, iteration=iteration,
-                         checkpoint_iteration=-1, best_success=None, last_success=None,
+                         checkpoint_iteration=checkpoint, best_success=None, last_success=None,
                          error=None, created_at="", started_at=None, finished_at=None,
                          updated_at=None)
     # Done 60 + 20 + 7 (the failed run's 53 left never come); 60 + 60 + 7 + 60 in all.
@@ -429,10 +429,23 @@ def test_sweep_pace_is_taken_after_the_last_stall_and_gives_the_time_left():
     assert progress["eta_s"] == pytest.approx(3600.0 * 100 / per_hour)
     assert progress_line(progress) == (
         "87 of 187 iterations done; about 24 min left at the recent pace (245 per hour)")
-    stalled = sweep_progress(runs, recent, now + 3600.0)
+    # An hour on, nothing written and the running run's lease ran out: stalled, and that run
+    # counts from its checkpoint (15), not from the iterations it will redo.
+    later = now + 3600.0
+    lapsed = [*runs[:1], run("running", 20, lease=later - 1.0, checkpoint=15), *runs[2:]]
+    stalled = sweep_progress(lapsed, recent, later)
     assert stalled["stalled"] and stalled["eta_s"] is None
+    assert stalled["iterations_done"] == 82
     assert "is a worker running" in progress_line(stalled)
+    # A live lease (a long first iteration under way) is not a stall, nothing written or not.
+    alive = [*runs[:1], run("running", 20, lease=later + 60.0), *runs[2:]]
+    assert not sweep_progress(alive, [], later)["stalled"]
     assert progress_line(sweep_progress(runs[:1], [], now)) == "60 of 60 iterations done"
+    # Iterations 200 s apart: a 700 s silence is under 5 usual gaps (1000 s), so not a stall.
+    slow = [now - 700.0 - 200.0 * k for k in range(8)]
+    per_hour, stalled_now = sweep_pace(slow, now)
+    assert not stalled_now and per_hour == pytest.approx(18.0)
+    assert sweep_pace(slow, now + 301.0) == (None, True)
 
 
 def test_cli_launch_list_report_and_fixed_reward(env, tmp_path, capsys):

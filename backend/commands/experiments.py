@@ -149,7 +149,7 @@ def _duration(seconds: float) -> str:
 
 
 def progress_line(progress: dict[str, Any]) -> str:
-    """"312 of 960 iterations done; about 2 h 40 min left at the recent pace (256 per hour)",
+    """"312 of 960 iterations done; about 2 h 40 min left at the recent pace (243 per hour)",
     and its variants for a finished sweep, one just started and one no worker serves."""
     done, total = progress["iterations_done"], progress["iterations_total"]
     line = f"{done} of {total} iterations done"

@@ -89,7 +89,7 @@ def curve(per_run: Sequence[Sequence[dict[str, Any]]], keys: Sequence[str]) -> d
 def median_iterations(reached: Sequence[int], n_runs: int) -> float | None:
     """The median over `n_runs` runs of the iteration each first reached a threshold, of
     which `reached` are the ones that did: a run that did not (yet) counts as later than any
-    that did, so the median is None unless at least half of the runs got there. The median
+    that did, so the median is None unless more than half of the runs got there. The median
     of the lucky runs alone would read "median 34" where 2 runs of 8 reached it."""
     if n_runs < len(reached):
         raise ValueError(f"{len(reached)} runs reached the threshold out of {n_runs}")
@@ -121,21 +121,32 @@ def sweep_progress(runs: Sequence[RunRecord], recent: Sequence[float], now: floa
                    window_s: float = PACE_WINDOW_S) -> dict[str, Any]:
     """How far a sweep is and how long the rest takes at its recent pace (`sweep_pace` of
     the times in `recent` its iterations were written, within `window_s` of `now`). A failed
-    or cancelled run's iterations still to come count as none; `eta_s` is None while
-    iterations remain and no pace is known; `stalled`: iterations remain and none was
-    written for longer than a stall's gap (no worker serves the sweep)."""
+    or cancelled run's iterations still to come count as none, and a running run whose
+    worker's lease ran out counts from its checkpoint (the rest is redone when it is
+    reclaimed); `eta_s` is None while iterations remain and no pace is known; `stalled`:
+    iterations remain, no running run holds a live lease and none was written for longer
+    than a stall's gap (no worker serves the sweep; a first iteration still under way on a
+    live worker is not a stall)."""
     done = total = 0
+    live = False
     for run in runs:
-        ran = run.iterations if run.status == "succeeded" else max(run.iteration, 0)
+        if run.status == "succeeded":
+            ran = run.iterations
+        elif run.status == "running" and (run.lease_expires_at or 0.0) <= now:
+            ran = max(run.checkpoint_iteration, 0)
+        else:
+            ran = max(run.iteration, 0)
+            live = live or run.status == "running"
         done += ran
         total += ran if run.status in ("failed", "cancelled") else run.iterations
     times = [t for t in recent if now - window_s <= t <= now]
-    per_hour, stalled = sweep_pace(times, now)
+    per_hour, quiet = sweep_pace(times, now)
     remaining = total - done
     eta = 0.0 if remaining <= 0 else (3600.0 * remaining / per_hour if per_hour else None)
     return {"iterations_done": done, "iterations_total": total, "window_s": window_s,
             "iterations_in_window": len(times), "iterations_per_hour": per_hour, "eta_s": eta,
-            "stalled": stalled and remaining > 0, "last_iteration_at": max(times, default=None)}
+            "stalled": quiet and not live and remaining > 0,
+            "last_iteration_at": max(times, default=None)}
 
 
 def _flat_config(run: RunRecord, variant: dict[str, Any]) -> dict[str, Any]:

@@ -359,7 +359,7 @@ def get_experiment_report(experiment_id: RowId, store: StoreDep,
     true return, mean ± std over the group's runs per iteration, with n), and a table row —
     final success mean ± std and n (finished runs), iterations to 80 % and 90 % success
     (`iters_to_80_median`: the median over the runs with metrics, a run that did not get there
-    counting as later than any that did, so null unless at least half did; min and max over
+    counting as later than any that did, so null unless more than half did; min and max over
     the runs that got there; `reached_80` = how many of those with metrics),
     training wall-clock, and for fixed-reward variants Table 5.1's figure
     (`fixed_reward_return_mean`: the mean over the variant's runs, every source run ×
@@ -372,7 +372,8 @@ def get_experiment_report(experiment_id: RowId, store: StoreDep,
     each and the latest iteration at which all have a reward map. `progress` (JSON only): the
     sweep's iterations done of all it will run, its pace (iterations per hour over the newest
     stretch of the last 30 min without a stall), the time left at that pace (`eta_s`) and
-    `stalled` when nothing was written for 10 min (no worker serves it). `format=csv`: the
+    `stalled` when no run has a live worker (a heartbeat within the stall's gap) and nothing
+    was written for 10 min or 5 of the sweep's usual gaps. `format=csv`: the
     table."""
     report = experiment_report(store, experiment_id)
     if format == "csv":
