@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import logging
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -12,6 +15,7 @@ from backend.retarget.retargeter import OnlineRetargeter, RetargetConfig
 from backend.retarget.synthetic import SyntheticConfig, SyntheticDemonstrator
 from backend.sim.env import Simulation
 from backend.sim.tasks import load
+from tests.conftest import REPO
 
 
 @pytest.fixture
@@ -77,6 +81,20 @@ def test_pyswarms_is_quiet_and_its_initial_velocities_are_symmetric(tmp_path, mo
     cost, _ = opt.optimize(lambda x: np.sum(x * x, axis=1), iters=3, verbose=False)
     assert np.isfinite(cost)
     assert not (tmp_path / "report.log").exists()
+
+
+def test_a_process_that_ends_without_atexit_leaves_no_file_behind(tmp_path):
+    # Worker processes end with os._exit (multiprocessing's children skip atexit): pyswarms'
+    # quiet logging config must not be a temporary file each of them leaves in $TMPDIR.
+    script = ("import os\n"
+              "from backend.retarget.pso import PSOConfig, make_optimizer\n"
+              "make_optimizer(4, PSOConfig(n_particles=8)).reset()\n"
+              "os._exit(0)\n")
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    subprocess.run([sys.executable, "-c", script], check=True, cwd=REPO, env=env, timeout=120)
+    assert list(tmp.iterdir()) == []
 
 
 def test_pso_config_validates():

@@ -50,15 +50,14 @@ Must not import torch, FastAPI or the store.
 
 from __future__ import annotations
 
-import atexit
 import contextlib
 import logging
 import os
-import tempfile
 import threading
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Annotated, Any, Literal, Self
 
 import mujoco
@@ -212,35 +211,19 @@ def closing_synergy(model: mujoco.MjModel) -> np.ndarray:
 
 # ---------------------------------------------------------------------- pyswarms set-up
 _LOG_CFG_LOCK = threading.Lock()
-_LOG_CFG_PATH: str | None = None
-
-
-def _quiet_log_config() -> str:
-    """A logging config file that changes nothing (incremental, no handlers).
-
-    pyswarms' Reporter, built by every optimiser and at import, reads the file named by
-    $LOG_CFG; without one it installs a root handler and opens ./report.log.
-    """
-    global _LOG_CFG_PATH
-    if _LOG_CFG_PATH is None:
-        fd, path = tempfile.mkstemp(prefix="dexstudio-pyswarms-", suffix=".yaml")
-        with os.fdopen(fd, "w") as fh:
-            fh.write("version: 1\nincremental: true\n")
-        atexit.register(_remove_quietly, path)
-        _LOG_CFG_PATH = path
-    return _LOG_CFG_PATH
-
-
-def _remove_quietly(path: str) -> None:
-    with contextlib.suppress(FileNotFoundError):  # already gone: nothing to clean
-        os.unlink(path)
+#: A logging config that changes nothing (incremental, no handlers). pyswarms' Reporter,
+#: built by every optimiser and at import, reads the file named by $LOG_CFG; without one it
+#: installs a root handler and opens ./report.log. The file ships with the package rather
+#: than being written to a temporary one per process: worker processes end without running
+#: atexit handlers, and each left its copy in /tmp.
+QUIET_LOG_CONFIG = str(Path(__file__).with_name("pyswarms_logging.yaml"))
 
 
 @contextlib.contextmanager
 def _pyswarms_env() -> Iterator[None]:
     with _LOG_CFG_LOCK:
         previous = os.environ.get("LOG_CFG")
-        os.environ["LOG_CFG"] = _quiet_log_config()
+        os.environ["LOG_CFG"] = QUIET_LOG_CONFIG
         try:
             yield
         finally:
