@@ -372,7 +372,7 @@ def get_experiment_report(experiment_id: RowId, store: StoreDep,
     each and the latest iteration at which all have a reward map. `progress` (JSON only): the
     sweep's iterations done of all it will run, its pace (iterations per hour over the newest
     stretch of the last 30 min without a stall), the time left at that pace (`eta_s`) and
-    `stalled` when no run has a live worker (a heartbeat within the stall's gap) and nothing
+    `stalled` when no running run holds a live lease (its worker's heartbeat renews it) and nothing
     was written for 10 min or 5 of the sweep's usual gaps. `format=csv`: the
     table."""
     report = experiment_report(store, experiment_id)
