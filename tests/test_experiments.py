@@ -396,10 +396,45 @@ def test_median_iterations_counts_the_runs_that_never_got_there():
         median_iterations([1, 2, 3], 2)
 
 
+def _run_record(status: str, iteration: int, run_id: int = 1, iterations: int = 60,
+                lease: float | None = None, checkpoint: int = -1):
+    from backend.store.runs import RunRecord
+
+    return RunRecord(id=run_id, name="r", algo="dapg", task="door", preset=None, config={},
+                     task_overrides={}, demo_selector=None, demo_ids=[], seed=0,
+                     group_id="g", status=status, backend="local", owner="o",
+                     worker_id=None, lease_expires_at=lease, heartbeat_at=None, attempts=1,
+                     cancel_requested=False, iterations=iterations, iteration=iteration,
+                     checkpoint_iteration=checkpoint, best_success=None, last_success=None,
+                     error=None, created_at="", started_at=None, finished_at=None,
+                     updated_at=None)
+
+
+def test_iterations_to_a_threshold_wait_for_a_run_still_under_way():
+    """A run still running that has not reached 90 % yet is undecided, not "never": the
+    table counts the runs that ended (a failed one that never got there does count)."""
+    from backend.store.reports import _group_row
+
+    def curve(*success):
+        return [{"iteration": i, "success_rate": s} for i, s in enumerate(success, 1)]
+
+    metrics = {1: curve(0.2, 0.5, 0.8, 0.9, 0.95), 2: curve(0.1, 0.3, 0.6, 0.7, 0.92),
+               3: curve(0.0, 0.1), 4: curve(0.0, 0.1, 0.2)}
+    runs = [_run_record("succeeded", 5, 1), _run_record("succeeded", 5, 2),
+            _run_record("running", 2, 3), _run_record("failed", 3, 4)]
+    row = _group_row({"name": "v"}, "door", runs, metrics)
+    assert row["reached_90"] == "2/3" and row["iters_to_90_median"] == 5.0
+    assert (row["iters_to_90_min"], row["iters_to_90_max"]) == (4, 5)
+    assert row["reached_80"] == "2/3" and row["iters_to_80_median"] == 5.0  # 3, 5 and never
+    # The same runs with the third counted as "never" (the old reading) had no median.
+    ended = _group_row({"name": "v"}, "door", [*runs[:2], _run_record("failed", 2, 3), runs[3]],
+                       metrics)
+    assert ended["reached_90"] == "2/4" and ended["iters_to_90_median"] is None
+
+
 def test_sweep_pace_is_taken_after_the_last_stall_and_gives_the_time_left():
     from backend.commands.experiments import progress_line
     from backend.store.reports import sweep_pace, sweep_progress
-    from backend.store.runs import RunRecord
 
     now = 10_000.0
     # Two runs side by side, an iteration each every 30 s for 10 min, after a 20-minute stall
@@ -413,14 +448,8 @@ def test_sweep_pace_is_taken_after_the_last_stall_and_gives_the_time_left():
     assert sweep_pace([], now) == (None, True)
 
     def run(status, iteration, iterations=60, lease=now + 60.0, checkpoint=-1):
-        return RunRecord(id=1, name="r", algo="dapg", task="door", preset=None, config={},
-                         task_overrides={}, demo_selector=None, demo_ids=[], seed=0,
-                         group_id="g", status=status, backend="local", owner="o",
-                         worker_id=None, lease_expires_at=lease, heartbeat_at=None, attempts=1,
-                         cancel_requested=False, iterations=iterations, iteration=iteration,
-                         checkpoint_iteration=checkpoint, best_success=None, last_success=None,
-                         error=None, created_at="", started_at=None, finished_at=None,
-                         updated_at=None)
+        return _run_record(status, iteration, iterations=iterations, lease=lease,
+                           checkpoint=checkpoint)
     # Done 60 + 20 + 7 (the failed run's 53 left never come); 60 + 60 + 7 + 60 in all.
     runs = [run("succeeded", 60), run("running", 20), run("failed", 7), run("queued", -1)]
     progress = sweep_progress(runs, recent, now)

@@ -1,8 +1,8 @@
 """The report of an experiment, computed from its runs' stored metrics: per variant and task
 the learning curve as mean ± std over its runs (one per seed; a fixed-reward variant's
 every source run × policy seed) per iteration, the final success (mean ± std, n),
-iterations to 80 % and 90 % success (the median over all runs, a run that never got there
-counting as later than any that did, and the range over those that did), training
+iterations to 80 % and 90 % success (the median over the runs that have ended, a run that
+never got there counting as later than any that did, and the range over those that did), training
 wall-clock, for fixed-reward variants (and controls that ask for it) the thesis's Table 5.1
 figure, the configuration differences between variants, which runs' reward maps can be
 shown side by side at one iteration, and how far the sweep is with its time left at its
@@ -178,7 +178,11 @@ def _group_row(variant: dict[str, Any], task: str, runs: list[RunRecord],
         "final_success_mean": success_mean, "final_success_std": success_std,
         "final_success_n": len([m for m in finals if m.get("success_rate") is not None]),
     }
-    with_metrics = [metrics[r.id] for r in runs if metrics[r.id]]
+    # Iterations to a threshold are counted over the runs that have ended: a run still under
+    # way that has not got there yet is undecided, and counting it as "never" read "3/7" and
+    # no median where six runs had ended and the seventh was at its 12th iteration.
+    with_metrics = [metrics[r.id] for r in runs
+                    if metrics[r.id] and r.status not in ("running", "queued")]
     for threshold in THRESHOLDS:
         label = round(threshold * 100)
         reached = [it for rows in with_metrics

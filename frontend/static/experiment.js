@@ -46,7 +46,7 @@ import { Dex } from "/static/api.js";
 
   function iters(row, t) {
     // The median counts the runs that never got there as later than any that did, so it is
-    // "—" until half have; the range is over the ones that did.
+    // "—" until more than half of the ended runs have; the range is over the ones that did.
     const m = row[`iters_to_${t}_median`];
     const low = row[`iters_to_${t}_min`];
     const range = low === null ? "" : ` [${low}–${row[`iters_to_${t}_max`]}]`;

@@ -358,9 +358,10 @@ def get_experiment_report(experiment_id: RowId, store: StoreDep,
     """Per variant and task: the runs and their status counts, the curves (success rate and
     true return, mean ± std over the group's runs per iteration, with n), and a table row —
     final success mean ± std and n (finished runs), iterations to 80 % and 90 % success
-    (`iters_to_80_median`: the median over the runs with metrics, a run that did not get there
-    counting as later than any that did, so null unless more than half did; min and max over
-    the runs that got there; `reached_80` = how many of those with metrics),
+    (`iters_to_80_median`: the median over the runs that have ended with metrics, a run
+    that did not get there counting as later than any that did, so null unless more than
+    half did, and a run still under way not counted yet; min and max over the runs that got
+    there; `reached_80` = how many of those ended runs did),
     training wall-clock, and for fixed-reward variants Table 5.1's figure
     (`fixed_reward_return_mean`: the mean over the variant's runs, every source run ×
     policy seed, of each run's mean over its iterations of the batch's best true episode
