@@ -540,7 +540,22 @@ def test_the_webcam_path_runs_on_camera_frames(browser, server, tmp_path):
                  "document.querySelector('#tracking-badge').textContent)", 30,
                  "the page to say it sees no hand")
         assert page.is_enabled("#camera-stop") and not page.is_enabled("#camera-start")
-        _shot(page, "fake-camera")
+        # Stop before the screenshot: while MediaPipe runs on software WebGL beside a loaded
+        # machine's other work the page may paint no frame for minutes, and a screenshot (or
+        # a Playwright click, which waits for frames to see the button stand still) waits for
+        # one; the suite once timed out there after 180 s. The button's own handler, from a
+        # script, needs only the main thread.
+        page.evaluate("() => document.querySelector('#camera-stop').click()")
+        _wait_js(page, "() => !document.querySelector('#camera-start').disabled", 30,
+                 "the camera to stop")
+        stopped_at = page.evaluate("() => window.dexStudio.cameraResults")
+        page.wait_for_timeout(3000)
+        # At most the one frame MediaPipe had in hand when the camera stopped is still reported.
+        assert page.evaluate("() => window.dexStudio.cameraResults") - stopped_at <= 1
+        # The camera itself is released (its light goes off), not just no longer read.
+        assert page.evaluate("() => document.querySelector('#video').srcObject.getTracks()"
+                             ".every((t) => t.readyState === 'ended')")
+        _shot(page, "fake-camera-stopped")
         assert not errors, errors
     finally:
         camera_browser.close()
