@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from backend.core.figures import best_mean_return, fixed_reward_figure
-from backend.store.runs import RunRecord
+from backend.store.runs import TERMINAL, RunRecord
 
 THRESHOLDS = (0.8, 0.9)
 #: Columns of the report table, in order (the CSV header).
@@ -181,8 +181,7 @@ def _group_row(variant: dict[str, Any], task: str, runs: list[RunRecord],
     # Iterations to a threshold are counted over the runs that have ended: a run still under
     # way that has not got there yet is undecided, and counting it as "never" read "3/7" and
     # no median where six runs had ended and the seventh was at its 12th iteration.
-    with_metrics = [metrics[r.id] for r in runs
-                    if metrics[r.id] and r.status not in ("running", "queued")]
+    with_metrics = [metrics[r.id] for r in runs if metrics[r.id] and r.status in TERMINAL]
     for threshold in THRESHOLDS:
         label = round(threshold * 100)
         reached = [it for rows in with_metrics
