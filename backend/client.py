@@ -161,4 +161,4 @@ def _detail(payload: bytes) -> str:
     except ValueError:
         return payload.decode(errors="replace")[:500]
     detail = body.get("detail", body) if isinstance(body, dict) else body
-    return detail if isinstance(detail, str) else json.dumps(detail)[:2000]
+    return detail if isinstance(detail, str) else json.dumps(detail, ensure_ascii=False)[:2000]

@@ -240,6 +240,15 @@ def test_import_is_all_or_nothing(env, tmp_path):
     new = store.demos.get(result["ids"][0])
     assert new.demonstrator == "uploader" and {"a", "b"} <= set(new.tags)
     same_trajectory(store.demos.load(result["ids"][0]), store.demos.load(1))
+    # A re-imported demo keeps when it was recorded, not when it was imported.
+    assert [store.demos.get(i).created_at for i in result["ids"]] \
+        == [store.demos.get(i).created_at for i in (1, 2)]
+    body = json.loads(good)
+    body["demos"][0]["meta"]["created_at"] = "yesterday"
+    undated = client.post("/api/demos/import", headers=auth(tokens),
+                          files={"file": ("bad.json", json.dumps(body).encode(), "application/json")},
+                          data={"task": "door"})
+    assert undated.status_code == 422 and "created_at" in undated.text and "yesterday" in undated.text
 
     # Three demos, the last with 10-d actions: nothing of the file may be stored.
     paths = [{"observations": store.demos.load(i).observations, "actions": store.demos.load(i).actions,
@@ -292,6 +301,29 @@ def test_oversize_upload_is_refused_and_stores_nothing(tmp_path):
         assert response.status_code == 413
     assert store.demos.count() == 0
     store.close()
+
+
+def test_an_npz_that_inflates_past_the_limit_is_refused_unread(env, monkeypatch):
+    """Hostile input: a compressed upload well under the size limit that would unpack to far
+    more (a zip bomb) is refused from its members' declared sizes, before numpy reads any."""
+    import numpy as np
+
+    from backend.store import formats
+
+    client, tokens, store, _ = env
+    before = store.demos.count()
+    monkeypatch.setattr(formats, "MAX_NPZ_UNPACKED_BYTES", 4 * 1024**2)
+    bomb = io.BytesIO()
+    np.savez_compressed(bomb, observations=np.zeros((80_000, 39)))  # 25 MB of zeros
+    assert len(bomb.getvalue()) < 100_000
+    read = []
+    monkeypatch.setattr(np, "load", lambda *a, **k: read.append(a) or pytest.fail("read"))
+    response = client.post("/api/demos/import", headers=auth(tokens),
+                           files={"file": ("bomb.npz", bomb.getvalue(), "application/zip")},
+                           data={"task": "door", "format": "npz"})
+    assert response.status_code == 422, response.text
+    assert "unpacked" in response.text and str(4 * 1024**2) in response.text
+    assert read == [] and store.demos.count() == before
 
 
 # ====================================================================== patch / delete

@@ -65,6 +65,7 @@ def test_render_policy_file_and_run(db, tmp_path, capsys):
                         "--fps", "20", "--db", db)
     assert code == 0
     assert info["episodes"] == 2 and len(info["successes"]) == 2
+    assert info["sources"] == ["policy rollout"] * 2  # not "recorded": no demo was drawn
     assert len(read_frames(out)) == info["frames"] == 2 * math.ceil(200 / 5)
     assert read_frames(out)[30].std() > 10
 

@@ -119,6 +119,10 @@ def test_rest_recording_validates_every_write_and_names_the_bad_value(api):
         assert response.status_code == 422 and what in response.text, response.text
     wrong = client.post(url, headers={"X-Run-Key": "k" * 32}, json={"metrics": [{"iteration": 3}]})
     assert wrong.status_code == 409
+    for malformed in ("short", "k" * 500):  # an authentication error, not a length message
+        response = client.post(url, headers={"X-Run-Key": malformed},
+                               json={"metrics": [{"iteration": 3}]})
+        assert response.status_code == 409 and "does not hold" in response.text, response.text
     assert [m["iteration"] for m in store.runs.metrics(run_id)] == [1, 2]
 
     policy_url = f"/api/runs/{run_id}/record/policy"
@@ -148,6 +152,59 @@ def test_a_recorded_velocity_control_run_takes_a_policy_of_that_mdp(api):
     position = client.put(policy_url, headers=key, content=policy_file(39, 30))
     assert position.status_code == 422 and "velocity control) needs 63" in position.text
     assert client.put(policy_url, headers=key, content=policy_file(63, 30)).status_code == 200
+
+
+def tiny_file_declaring_huge_layers(width: int = 12_000) -> bytes:
+    """A policy file of a few KB whose architecture declares hidden sizes of `width` (a
+    network built from it would need width² float64s, 1.15 GB at 12,000)."""
+    data = policy_to_dict(GaussianMLPPolicy(39, 30, (8, 8)), task="relocate")
+    data["architecture"]["hidden"] = [width, width]
+    buffer = io.BytesIO()
+    torch.save(data, buffer)
+    return buffer.getvalue()
+
+
+def test_a_tiny_policy_upload_declaring_huge_layers_allocates_nothing(api, monkeypatch):
+    """Hostile input: the declared sizes are checked (and the key before them) before any
+    network is built; before the fix the route built a 1.15 GB network from 1.5 KB."""
+    import backend.learn.export as export
+
+    built: list[dict] = []
+    real = export.policy_from_architecture
+    monkeypatch.setattr(export, "policy_from_architecture",
+                        lambda arch: built.append(arch) or real(arch))
+    client, store = api
+    run_id, key = start(client)
+    url = f"/api/runs/{run_id}/record/policy"
+    body = tiny_file_declaring_huge_layers()
+    assert len(body) < 16_000  # about 10 KB, most of it torch.save framing
+    # Without the run's key: refused as a conflict before the bytes are read as a policy.
+    stranger = client.put(url, headers={"X-Run-Key": "k" * 32}, content=body)
+    assert stranger.status_code == 409 and "does not hold" in stranger.text
+    # With it: the bad declaration is named, nothing is built.
+    response = client.put(url, headers=key, content=body)
+    assert response.status_code == 422, response.text
+    assert "hidden" in response.text and "12000" in response.text
+    # Sizes within bounds that do not match the file's own tensors: refused the same way.
+    response = client.put(url, headers=key, content=tiny_file_declaring_huge_layers(64))
+    assert response.status_code == 422 and "layers.0.weight" in response.text
+    assert built == []
+    assert store.runs.get(run_id).status == "running"  # and the run is still the script's
+    assert client.put(url, headers=key, content=policy_file()).status_code == 200
+    assert len(built) == 1
+
+
+def test_a_file_that_is_not_a_policy_is_named_as_such_without_torch_advice(api):
+    client, _ = api
+    run_id, key = start(client)
+    url = f"/api/runs/{run_id}/record/policy"
+    buffer = io.BytesIO()
+    torch.save({"model": torch.nn.Linear(2, 2)}, buffer)  # a pickled module: Python objects
+    for content in (buffer.getvalue(), b"junk", b"PK\x03\x04junk"):
+        response = client.put(url, headers=key, content=content)
+        assert response.status_code == 422, response.text
+        assert "not a DexStudio policy file" in response.text
+        assert "weights_only" not in response.text
 
 
 def test_rest_tags_notes_patch_and_list_filters(api):

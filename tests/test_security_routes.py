@@ -86,9 +86,9 @@ ROUTES: dict[tuple[str, str], Rule] = {
     ("GET", "/api/runs/{run_id}"): api("researcher"),
     ("PATCH", "/api/runs/{run_id}"): api("researcher"),
     ("POST", "/api/runs/record"): api("researcher", 201),
-    # A run key that does not hold the (finished) run: 409; junk instead of a policy: 422.
+    # A run key that does not hold the (finished) run: 409, before any body is parsed.
     ("POST", "/api/runs/{run_id}/record/metrics"): api("researcher", 409),
-    ("PUT", "/api/runs/{run_id}/record/policy"): api("researcher", 422),
+    ("PUT", "/api/runs/{run_id}/record/policy"): api("researcher", 409),
     ("POST", "/api/runs/{run_id}/record/end"): api("researcher", 409),
     ("POST", "/api/runs/{run_id}/cancel"): api("researcher", 409),  # the run has finished
     ("DELETE", "/api/runs/{run_id}"): api("researcher", 404),

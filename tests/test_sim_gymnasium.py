@@ -38,6 +38,12 @@ def test_every_task_is_registered():
                        "hammer": "DexStudio/Hammer-v1", "pen": "DexStudio/Pen-v1"}
     for env_id in ENV_IDS.values():
         assert env_id in gym.registry
+    # The specs say the horizon (tools read it; it was None before): gymnasium-robotics' for
+    # relocate, door and hammer; pen's is DAPG's 100 (gymnasium-robotics says 200).
+    assert {task: gym.spec(env_id).max_episode_steps for task, env_id in ENV_IDS.items()} \
+        == {"relocate": 200, "door": 200, "hammer": 200, "pen": 100}
+    for task in ("relocate", "door", "hammer"):
+        assert gym.spec(REFERENCE_IDS[task]).max_episode_steps == 200
 
 
 @pytest.mark.parametrize("task", list(ENV_IDS))

@@ -30,6 +30,7 @@ from backend.api.routes import (
 )
 from backend.api.routes import settings as settings_routes
 from backend.api.routes import studio as studio_routes
+from backend.api.strict import FiniteJSONResponse
 from backend.api.videos import DemoVideoCache
 from backend.core.config import Settings
 from backend.store import Store
@@ -104,7 +105,8 @@ def create_app(settings: Settings | None = None, *, worker_pool: Any | None = No
 
     # Docs are served by routes/docs.py (self-hosted Swagger UI, behind a token).
     app = FastAPI(title="DexStudio", version="0.1.0", description=API_DESCRIPTION,
-                  lifespan=lifespan, docs_url=None, redoc_url=None, openapi_url=None)
+                  lifespan=lifespan, docs_url=None, redoc_url=None, openapi_url=None,
+                  default_response_class=FiniteJSONResponse)
     app.openapi = lambda: _openapi_with_bearer(app)  # type: ignore[method-assign]
     app.state.settings = settings
     app.state.worker_pool = worker_pool

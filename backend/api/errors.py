@@ -14,7 +14,8 @@ from typing import Any
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend.core.settings_model import ConfigError
 from backend.store import NotFound, RunStateError, StoreError
@@ -60,13 +61,27 @@ def _echo(value: Any) -> Any:
         return str(value)[:_MAX_ECHO_CHARS]
 
 
+_MAX_MESSAGE_CHARS = 1000
+_MAX_ERRORS = 20
+
+
+def cut_message(text: Any) -> str:
+    """An error message of at most _MAX_MESSAGE_CHARS: messages quote the bad value, and a
+    value may be a megabyte long (a selector, 200,000 unknown config keys)."""
+    text = str(text)
+    if len(text) <= _MAX_MESSAGE_CHARS:
+        return text
+    return f"{text[:_MAX_MESSAGE_CHARS]}… ({len(text)} characters in all)"
+
+
 def validation_errors(errors: Sequence[Any]) -> list[dict[str, Any]]:
-    """pydantic/FastAPI validation errors as `{"loc", "msg", "type"[, "input", "ctx"]}`."""
+    """pydantic/FastAPI validation errors as `{"loc", "msg", "type"[, "input", "ctx"]}`,
+    at most _MAX_ERRORS of them (a list of 10,000 bad items is not answered item by item)."""
     out = []
-    for error in errors:
-        item: dict[str, Any] = {"loc": [str(p) if not isinstance(p, int) else p
-                                        for p in error.get("loc", ())],
-                                "msg": str(error.get("msg", "invalid value")),
+    for error in list(errors)[:_MAX_ERRORS]:
+        item: dict[str, Any] = {"loc": [str(p)[:_MAX_ECHO_CHARS] if not isinstance(p, int) else p
+                                        for p in list(error.get("loc", ()))[:20]],
+                                "msg": cut_message(error.get("msg", "invalid value")),
                                 "type": str(error.get("type", "value_error"))}
         if "input" in error:
             item["input"] = _echo(error["input"])
@@ -81,28 +96,40 @@ def install(app: FastAPI) -> None:
     async def request_invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
         return JSONResponse(status_code=422, content={"detail": validation_errors(exc.errors())})
 
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
+        detail = exc.detail
+        if isinstance(detail, list):
+            detail = validation_errors(detail)
+        elif detail is not None:
+            detail = cut_message(detail)
+        if exc.status_code in (204, 304):
+            return Response(status_code=exc.status_code, headers=exc.headers)
+        return JSONResponse(status_code=exc.status_code, content={"detail": detail},
+                            headers=exc.headers)
+
     @app.exception_handler(NotFound)
     async def not_found(request: Request, exc: NotFound) -> JSONResponse:
-        return JSONResponse(status_code=404, content={"detail": str(exc)})
+        return JSONResponse(status_code=404, content={"detail": cut_message(exc)})
 
     @app.exception_handler(RunStateError)
     async def conflict(request: Request, exc: RunStateError) -> JSONResponse:
-        return JSONResponse(status_code=409, content={"detail": str(exc)})
+        return JSONResponse(status_code=409, content={"detail": cut_message(exc)})
 
     @app.exception_handler(DemoValidationError)
     async def demo_invalid(request: Request, exc: DemoValidationError) -> JSONResponse:
         return JSONResponse(status_code=422, content={"detail": [
-            {"loc": ["body"], "msg": str(exc), "type": "value_error"}]})
+            {"loc": ["body"], "msg": cut_message(exc), "type": "value_error"}]})
 
     @app.exception_handler(FormatError)
     async def bad_file(request: Request, exc: FormatError) -> JSONResponse:
         return JSONResponse(status_code=422, content={"detail": [
-            {"loc": ["body", "file"], "msg": str(exc), "type": "value_error"}]})
+            {"loc": ["body", "file"], "msg": cut_message(exc), "type": "value_error"}]})
 
     @app.exception_handler(StoreError)
     async def store_unavailable(request: Request, exc: StoreError) -> JSONResponse:
         log.warning("store error on %s %s: %s", request.method, request.url.path, exc)
-        return JSONResponse(status_code=503, content={"detail": str(exc)},
+        return JSONResponse(status_code=503, content={"detail": cut_message(exc)},
                             headers={"Retry-After": "2"})
 
     @app.exception_handler(Exception)

@@ -16,7 +16,7 @@ RunStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 class RunCreate(BaseModel):
     """Launch one run per seed of one configuration (they share a group)."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
         {"preset": "DAPG", "task": "door", "demos": "all", "seeds": [0, 1],
          "config": {"iterations": 40}},
         {"algo": "airl", "task": "relocate", "demos": "source:policy",
@@ -47,7 +47,7 @@ class RunCreate(BaseModel):
 class RunUpdate(BaseModel):
     """Rename a run, replace its tags or its notes (any status)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     name: str | None = Field(None, max_length=200)
     tags: list[str] | None = Field(None, max_length=32, description="replaces the run's tags")
@@ -105,7 +105,7 @@ class RunPublic(BaseModel):
 class FixedRewardCreate(BaseModel):
     """Train NPG from scratch on a run's frozen learned reward (thesis 5.7, Table 5.1)."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
         {"iterations": 10, "seeds": [0, 1]}, {"iteration": 40, "iterations": 10}]})
 
     iteration: int | None = Field(None, ge=0, le=SQLITE_INT_MAX,
@@ -154,7 +154,7 @@ class ExperimentVariant(BaseModel):
     """One configuration of an experiment: a preset and/or algorithm with config overrides,
     or a fixed-reward evaluation of another variant's learned reward."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     name: ShownName = Field(..., min_length=1, max_length=64,
                             description="label of its curves and table row")
@@ -199,7 +199,7 @@ class ExperimentCreate(BaseModel):
     """A named sweep: every variant on every task with every seed (a variant may have its
     own), as ordinary queued runs (one group per variant and task)."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [{
         "name": "masking vs vanilla", "tasks": ["relocate"], "seeds": [0, 1, 2],
         "demos": "source:policy", "iterations": 100,
         "variants": [{"name": "vanilla", "preset": "AIRL vanilla"},
@@ -386,7 +386,7 @@ class SessionPublic(BaseModel):
 
 
 class ResetRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     seed: int | None = Field(None, ge=0, le=2**63 - 2, description="default: the session's seed + 1")
 
 
@@ -406,7 +406,7 @@ class RecordingStatus(BaseModel):
 
 
 class SaveRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     tags: list[str] = Field(default_factory=list, max_length=32)
     notes: str = Field("", max_length=10_000)
 
@@ -419,7 +419,7 @@ class SaveResult(BaseModel):
 class TeleopRequest(BaseModel):
     """Teleoperation input (the viser wrist gizmo sets the same)."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
         {"position": [0.0, -0.2, 0.15], "grasp": 0.8}]})
 
     position: tuple[float, float, float] | None = Field(None, description="wrist, world metres")
@@ -428,35 +428,35 @@ class TeleopRequest(BaseModel):
 
 
 class PlaybackRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     demo_id: int = Field(..., ge=1, le=SQLITE_INT_MAX)
 
 
 class SeekRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     step: int = Field(..., ge=0, le=SQLITE_INT_MAX)
 
 
 class PlayRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     playing: bool
 
 
 class WatchRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     run_id: int = Field(..., ge=1, le=SQLITE_INT_MAX)
     which: Literal["final", "best", "latest"] = "final"
     seed: int | None = Field(None, ge=0, le=2**63 - 1)
 
 
 class RewardFieldRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     run_id: int | None = Field(None, ge=1, le=SQLITE_INT_MAX,
                                description="null hides the field")
 
 
 class CalibrateRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     seconds: float = Field(2.0, ge=0.2, le=10.0,
                            description="use the tracked frames of the last this many seconds")
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from backend.commands import CommandError, fmt_value, settings_from
+from backend.core.strict_json import StrictJSONError, check_numbers, strict_loads
 
 
 def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
@@ -50,12 +51,16 @@ def read_experiment_file(path: str | Path) -> dict[str, Any]:
             raise CommandError(f"{path} is YAML and PyYAML is not installed "
                                "(pip install pyyaml, or write the file as JSON)") from exc
         try:
-            data = yaml.safe_load(text)
+            data = check_numbers(yaml.safe_load(text))  # YAML has .nan and .inf too
+        except StrictJSONError as exc:
+            raise CommandError(f"{path}: {'.'.join(map(str, exc.path))}: {exc}") from exc
         except yaml.YAMLError as exc:
             raise CommandError(f"{path} is not valid YAML: {exc}") from exc
     else:
         try:
-            data = json.loads(text)
+            data = strict_loads(text)
+        except StrictJSONError as exc:
+            raise CommandError(f"{path}: {'.'.join(map(str, exc.path))}: {exc}") from exc
         except json.JSONDecodeError as exc:
             raise CommandError(f"{path} is not valid JSON: {exc}") from exc
     if not isinstance(data, dict):

@@ -256,6 +256,12 @@ def cmd_train(args: argparse.Namespace) -> int:
                               metadata={"algo": algo, "config": cfg.to_dict()})
     export_torchscript(result.policy, run_dir / "policy.ts")
     final = {k: _json_value(v) for k, v in result.final.items()}
+    if algo == "bc" and final.get("success_rate") == 0:
+        # The quickstart's first run ends here: 0 % is what BC gets from a few demos (and
+        # from human-like ones, as D4RL's relocate-human BC), not a broken install.
+        print(f"note: BC on {len(demos)} demo(s) reached 0 % success; that is expected with few "
+              "or human-like demos (docs/demonstrating.md). DAPG (--algo dapg), which adds "
+              "the task's reward, trains on them.", file=sys.stderr)
     print(json.dumps({"algo": algo, "task": task_name, "seed": cfg.seed, **final,
                       "run_dir": str(run_dir), "policy": str(policy_path),
                       "run_id": None if record is None else record.id}))

@@ -76,6 +76,10 @@ class Settings(BaseSettings):
                             description="Port of the embedded viser server (0: pick a free one).")
     max_studio_sessions: int = Field(default=8, ge=1, le=256,
                                      description="Concurrent studio sessions allowed.")
+    max_studio_sessions_per_token: int = Field(
+        default=4, ge=1, le=256,
+        description="Concurrent studio sessions one token may have (several tabs, not all of "
+                    "the server's).")
     # A thesis sweep is tens of runs (the shipped Table 5.1 experiment queues 68), and a
     # queued run is a row until a worker takes it; the cap stops a runaway script, not a sweep.
     max_queued_runs_per_token: int = Field(default=256, ge=1, le=10_000,

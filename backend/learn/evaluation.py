@@ -85,4 +85,7 @@ def evaluation_video(policy: GaussianMLPPolicy | BatchPolicy, task: Task, sample
                 f"return {score:.0f}" for i, (ok, score) in enumerate(zip(successes, returns,
                                                                            strict=True))]
     info = render_video(task, trajs, path, options, captions=captions)
-    return {**info.to_dict(), "successes": successes, "returns": returns, "seed": seed}
+    # The states are the rollout's own: "recorded" (render_video's word for a demo's stored
+    # states) would say this was a recording.
+    return {**info.to_dict(), "sources": ["policy rollout"] * len(trajs),
+            "successes": successes, "returns": returns, "seed": seed}

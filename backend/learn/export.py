@@ -43,15 +43,106 @@ def policy_to_dict(policy: GaussianMLPPolicy, *, task: str | None = None,
             "metadata": dict(metadata or {})}
 
 
-def policy_from_dict(data: dict[str, Any]) -> GaussianMLPPolicy:
-    """Inverse of policy_to_dict."""
+#: Bounds on what a policy file may declare, checked before any network is built: a file
+#: of a few bytes must not make the reader allocate gigabytes (hidden sizes of 12,000).
+MAX_POLICY_WIDTH = 4096  # the config's bound on a hidden layer (configs.LayerSizes)
+MAX_POLICY_LAYERS = 16
+MAX_POLICY_IO = 10_000  # observation / action sizes (tasks: at most 63 / 30)
+
+
+def _declared_size(architecture: dict[str, Any], key: str, top: int) -> int:
+    value = architecture.get(key)
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= top:
+        raise PolicyFileError(f"policy architecture {key} must be an integer in [1, {top}], "
+                              f"got {_short(value)}")
+    return value
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + "…"
+
+
+def check_policy_dict(data: Any, *, obs_dim: int | None = None, act_dim: int | None = None,
+                      needed_by: str = "the task") -> None:
+    """Raise PolicyFileError unless `data` is a policy dict (`policy_to_dict`) whose declared
+    architecture is within bounds, matches its state dict's tensor shapes exactly and, where
+    given, maps obs_dim → act_dim. Nothing is allocated here: the tensors are the file's own,
+    so a network built after this check is no larger than the file."""
     if not isinstance(data, dict) or data.get("format") != POLICY_FORMAT:
-        raise PolicyFileError("not a DexStudio policy (missing format marker)")
+        raise PolicyFileError("not a DexStudio policy file (no 'format': 'dexstudio-policy' "
+                              "marker; a file from GET /api/runs/{id}/policy or "
+                              "`dexstudio train` has one)")
     if data.get("version") != POLICY_VERSION:
-        raise PolicyFileError(f"unsupported policy file version {data.get('version')!r}")
-    policy = policy_from_architecture(data["architecture"])
-    policy.load_state_dict(data["state_dict"])
+        raise PolicyFileError(f"unsupported policy file version {_short(data.get('version'))}; "
+                              f"this DexStudio reads version {POLICY_VERSION}")
+    arch = data.get("architecture")
+    if not isinstance(arch, dict):
+        raise PolicyFileError(f"policy architecture must be a dict, got {_short(arch)}")
+    n_in = _declared_size(arch, "obs_dim", MAX_POLICY_IO)
+    n_out = _declared_size(arch, "act_dim", MAX_POLICY_IO)
+    hidden = arch.get("hidden")
+    if (not isinstance(hidden, list | tuple) or not 1 <= len(hidden) <= MAX_POLICY_LAYERS
+            or any(isinstance(h, bool) or not isinstance(h, int) or not 1 <= h <= MAX_POLICY_WIDTH
+                   for h in hidden)):
+        raise PolicyFileError(f"policy architecture hidden must be 1-{MAX_POLICY_LAYERS} "
+                              f"integers in [1, {MAX_POLICY_WIDTH}], got {_short(hidden)}")
+    if (obs_dim, act_dim) != (None, None) and (n_in, n_out) != (obs_dim, act_dim):
+        raise PolicyFileError(f"the policy maps {n_in} → {n_out}; {needed_by} needs "
+                              f"{obs_dim} → {act_dim}")
+    sizes = (n_in, *hidden, n_out)
+    expected: dict[str, tuple[int, ...]] = {}
+    for i in range(len(sizes) - 1):
+        expected[f"layers.{i}.weight"] = (sizes[i + 1], sizes[i])
+        expected[f"layers.{i}.bias"] = (sizes[i + 1],)
+    expected.update({"log_std": (n_out,), "in_shift": (n_in,), "in_scale": (n_in,),
+                     "out_shift": (n_out,), "out_scale": (n_out,)})
+    state = data.get("state_dict")
+    if not isinstance(state, dict):
+        raise PolicyFileError(f"policy state_dict must be a dict of tensors, got {_short(state)}")
+    if set(state) != set(expected):
+        missing, extra = sorted(set(expected) - set(state)), sorted(map(str, set(state) - set(expected)))
+        raise PolicyFileError(f"policy state_dict does not fit its architecture: missing "
+                              f"{_short(missing)}, unexpected {_short(extra)}")
+    for key, shape in expected.items():
+        tensor = state[key]
+        if not isinstance(tensor, torch.Tensor) or tuple(tensor.shape) != shape:
+            got = tuple(tensor.shape) if isinstance(tensor, torch.Tensor) else type(tensor).__name__
+            raise PolicyFileError(f"policy state_dict[{key!r}] is {got}; its architecture "
+                                  f"declares {shape}")
+
+
+def policy_from_dict(data: dict[str, Any], *, obs_dim: int | None = None,
+                     act_dim: int | None = None, needed_by: str = "the task") -> GaussianMLPPolicy:
+    """Inverse of policy_to_dict, after `check_policy_dict` (obs_dim/act_dim: what the caller
+    needs, checked before anything is built)."""
+    check_policy_dict(data, obs_dim=obs_dim, act_dim=act_dim, needed_by=needed_by)
+    try:
+        policy = policy_from_architecture(data["architecture"])
+        policy.load_state_dict(data["state_dict"])
+    except (ValueError, RuntimeError) as exc:
+        raise PolicyFileError(f"not a loadable policy: {exc}") from exc
     return policy
+
+
+def read_policy_file(data: bytes | str | Path, *, source: str = "the file") -> dict[str, Any]:
+    """`torch.load(weights_only=True)` of a policy file's bytes (or path), with torch's
+    errors turned into PolicyFileError saying what the file is. Nothing in it is executed;
+    torch's own message would suggest weights_only=False, which we never do."""
+    handle: Any = io.BytesIO(data) if isinstance(data, bytes) else Path(data)
+    try:
+        return torch.load(handle, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        refused = next((line.strip() for line in str(exc).splitlines() if "GLOBAL" in line),
+                       "it holds objects other than tensors and plain data")
+        raise PolicyFileError(f"{source} was refused: it is not a DexStudio policy file, it "
+                              f"holds Python objects that a policy file does not ({refused}); "
+                              "nothing from it was executed") from exc
+    except Exception as exc:  # arbitrary bytes fail in torch.load in many ways (struct, EOF, zip)
+        kind = ("a zip archive, but not a torch.save file" if isinstance(data, bytes)
+                and data[:2] == b"PK" else "not a torch.save file")
+        raise PolicyFileError(f"{source} is not a DexStudio policy file ({kind}: "
+                              f"{type(exc).__name__})") from exc
 
 
 def policy_bytes(policy: GaussianMLPPolicy, task_name: str, meta: dict[str, Any]) -> bytes:
@@ -63,7 +154,7 @@ def policy_bytes(policy: GaussianMLPPolicy, task_name: str, meta: dict[str, Any]
 
 def policy_from_bytes(data: bytes) -> GaussianMLPPolicy:
     """The policy in the bytes of a stored policy file (what a run stores, `policy_bytes`)."""
-    return policy_from_dict(torch.load(io.BytesIO(data), weights_only=True))
+    return policy_from_dict(read_policy_file(data))
 
 
 def policy_to_torchscript(data: bytes) -> bytes:
@@ -161,7 +252,7 @@ def _converter(fmt: str) -> Callable[..., bytes]:
 def convert_policy(data: bytes, fmt: str) -> bytes:
     """A stored policy file (`policy_bytes`) in one of PORTABLE_FORMATS."""
     convert = _converter(fmt)
-    stored = torch.load(io.BytesIO(data), weights_only=True)
+    stored = read_policy_file(data)
     return convert(policy_from_dict(stored), task=stored.get("task"))
 
 
@@ -197,17 +288,11 @@ def save_policy(policy: GaussianMLPPolicy, path: str | Path, *, task: str | None
 
 def load_policy(path: str | Path) -> tuple[GaussianMLPPolicy, dict[str, Any]]:
     """(policy, info) from a `.pt` written by save_policy; info has task and metadata."""
+    data = read_policy_file(Path(path), source=str(path))
     try:
-        data = torch.load(Path(path), weights_only=True)
-    except pickle.UnpicklingError as exc:  # weights_only refused a global: nothing ran
-        # torch's message suggests weights_only=False; we never do that. Keep what it refused.
-        refused = next((line.strip() for line in str(exc).splitlines() if "GLOBAL" in line),
-                       "it holds objects other than tensors and plain data")
-        raise PolicyFileError(f"{path}: refused to load: {refused} (nothing from the file was "
-                              "executed)") from exc
-    except (RuntimeError, EOFError, OSError) as exc:
-        raise PolicyFileError(f"{path}: not a readable policy file ({exc})") from exc
-    policy = policy_from_dict(data)
+        policy = policy_from_dict(data)
+    except PolicyFileError as exc:
+        raise PolicyFileError(f"{path}: {exc}") from exc
     return policy, {"task": data.get("task"), "metadata": data.get("metadata", {}),
                     "architecture": data["architecture"]}
 

@@ -11,6 +11,8 @@ from functools import cache
 from pathlib import Path
 
 TASK_NAMES = ("relocate", "door", "hammer", "pen")
+# Default episode lengths in control steps (gymnasium-robotics' max_episode_steps; DAPG's).
+HORIZONS = {"relocate": 200, "door": 200, "hammer": 200, "pen": 100}
 
 # The two MDPs of each task (backend.sim.tasks.TaskConfig.control): the Adroit position
 # servos, or velocity servos with the hand's joint velocities observed (thesis 5.1).

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import gymnasium
 
-from backend.sim.constants import TASK_NAMES
+from backend.sim.constants import HORIZONS, TASK_NAMES
 
 NAMESPACE = "DexStudio"
 VERSION = 1
@@ -26,7 +26,8 @@ def register_envs() -> None:
     for task, env_id in ENV_IDS.items():
         if env_id in gymnasium.registry:
             continue
-        # No max_episode_steps (TimeLimit): the horizon is a task setting (a kwarg), so the
-        # environment truncates the episode itself.
+        # The environment truncates at its own horizon (a task setting); the spec says the
+        # default one too, as gymnasium-robotics' does, because tools read it. A longer
+        # horizon needs both: gymnasium.make(id, horizon=H, max_episode_steps=H).
         gymnasium.register(id=env_id, entry_point="backend.sim.env:AdroitEnv",
-                           kwargs={"task": task})
+                           kwargs={"task": task}, max_episode_steps=HORIZONS[task])

@@ -17,6 +17,7 @@ from typing import Any, ClassVar
 import mujoco
 import numpy as np
 
+from backend.sim.constants import HORIZONS
 from backend.sim.task_base import Augmentation, StateError, Task, TaskConfig
 from backend.sim.velocity_servos import VELOCITY_SERVOS, VelocityServos
 
@@ -366,7 +367,7 @@ _DEFAULTS: dict[str, dict[str, Any]] = {
     "relocate": {},
     "door": {},
     "hammer": {},
-    "pen": {"horizon": 100, "success_steps": 20},
+    "pen": {"horizon": HORIZONS["pen"], "success_steps": 20},
 }
 
 

@@ -50,6 +50,7 @@ class DemoMeta:
     notes: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
     success: bool | None = None  # None: derive from goal_achieved by the task's rule
+    recorded_at: str | None = None  # ISO 8601 time it was recorded (an import keeps it); None: now
 
     def validate(self) -> None:
         from backend.sim.tasks import task_names
@@ -69,6 +70,20 @@ class DemoMeta:
         check_tags(self.tags)
         if len(self.notes) > 10_000:
             raise DemoValidationError("notes must be at most 10000 characters")
+        if self.recorded_at is not None:
+            self.recorded_at = _recorded_time(self.recorded_at)
+
+
+def _recorded_time(value: Any) -> str:
+    """An ISO 8601 time with a zone, as the store writes created_at (UTC, milliseconds)."""
+    try:
+        when = datetime.fromisoformat(str(value))
+    except ValueError:
+        when = None
+    if not isinstance(value, str) or when is None or when.tzinfo is None:
+        raise DemoValidationError(f"created_at must be an ISO 8601 time with a zone, e.g. "
+                                  f"2026-12-25T10:00:00.000+00:00, got {str(value)[:60]!r}")
+    return when.astimezone(UTC).isoformat(timespec="milliseconds")
 
 
 def check_tags(tags: Iterable[str]) -> list[str]:
@@ -151,7 +166,7 @@ class DemoRepository:
             "has_keypoints": int(traj.keypoints is not None),
             "init_state": json.dumps({k: np.asarray(v).tolist() for k, v in traj.init_state.items()}),
             "tags": json.dumps(list(meta.tags)), "notes": meta.notes,
-            "extra": json.dumps(meta.extra), "created_at": _now(),
+            "extra": json.dumps(meta.extra), "created_at": meta.recorded_at or _now(),
         }
 
     def add(self, traj: Trajectory, meta: DemoMeta) -> int:

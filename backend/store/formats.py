@@ -17,12 +17,14 @@ from __future__ import annotations
 import io
 import json
 import pickle
+import zipfile
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from backend.core import safe_pickle
+from backend.core.strict_json import strict_loads
 from backend.core.trajectory import Trajectory, TrajectoryError
 
 FORMATS = ("dapg", "npz", "json")
@@ -30,6 +32,10 @@ FORMATS = ("dapg", "npz", "json")
 # that folder zipped. They are imported from a local folder only (`dexstudio demos import`),
 # never uploaded: an HDF5 file from an upload would put libhdf5's parser before any token.
 EXPORT_FORMATS = (*FORMATS, "minari")
+#: The most an NPZ upload may unpack to (its members' declared sizes, checked before any is
+#: read): a compressed file of a few MB must not inflate to gigabytes (a zip bomb). 25 relocate
+#: demos of 200 steps are about 4 MB unpacked.
+MAX_NPZ_UNPACKED_BYTES = 2 * 1024**3
 JSON_FORMAT_NAME = "dexstudio-demos"
 JSON_FORMAT_VERSION = 1
 
@@ -154,9 +160,25 @@ def write_npz(demos: list[tuple[Trajectory, dict[str, Any]]]) -> bytes:
     return buffer.getvalue()
 
 
+def check_unpacked_size(data: bytes, limit: int | None = None) -> None:
+    """FormatError if the zip archive `data` declares more than `limit` unpacked bytes
+    (default MAX_NPZ_UNPACKED_BYTES; zip readers stop at a member's declared size, so the
+    declaration bounds what reading costs)."""
+    limit = MAX_NPZ_UNPACKED_BYTES if limit is None else limit
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as archive:
+            declared = sum(info.file_size for info in archive.infolist())
+    except (zipfile.BadZipFile, OSError, ValueError) as exc:
+        raise FormatError(f"not a readable NPZ file: {type(exc).__name__}: {exc}") from exc
+    if declared > limit:
+        raise FormatError(f"NPZ file of {len(data)} bytes declares {declared} bytes unpacked, "
+                          f"over the {limit}-byte limit")
+
+
 def read_npz(data: bytes, task: str, *, obs_dim: int | None = None,
              act_dim: int | None = None) -> list[ParsedDemo]:
     """Parse DexStudio NPZ (also a plain NPZ of one demo with top-level array names)."""
+    check_unpacked_size(data)
     try:
         archive = np.load(io.BytesIO(data), allow_pickle=False)
         entries = {name: archive[name] for name in archive.files}
@@ -204,8 +226,8 @@ def read_json(data: bytes, task: str, *, obs_dim: int | None = None,
               act_dim: int | None = None) -> list[ParsedDemo]:
     """Parse DexStudio JSON demos."""
     try:
-        body = json.loads(data)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        body = strict_loads(data)
+    except (ValueError, UnicodeDecodeError) as exc:  # malformed, or a NaN / huge integer
         raise FormatError(f"not valid JSON: {exc}") from exc
     if not isinstance(body, dict) or body.get("format") != JSON_FORMAT_NAME:
         raise FormatError(f"JSON file is not a {JSON_FORMAT_NAME!r} document")

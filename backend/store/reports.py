@@ -15,8 +15,6 @@ learning code.
 
 from __future__ import annotations
 
-import csv
-import io
 import itertools
 import math
 import statistics
@@ -24,6 +22,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from backend.core.csv_table import csv_text
 from backend.core.figures import best_mean_return, fixed_reward_figure
 from backend.store.runs import TERMINAL, RunRecord
 
@@ -293,11 +292,5 @@ def _reward_maps(store: Any, groups: list[dict[str, Any]]) -> dict[str, Any] | N
 
 
 def table_csv(table: Sequence[dict[str, Any]]) -> str:
-    """The report table as CSV (TABLE_COLUMNS; empty cells for None)."""
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=TABLE_COLUMNS, extrasaction="ignore",
-                            lineterminator="\n")
-    writer.writeheader()
-    for row in table:
-        writer.writerow({k: "" if row.get(k) is None else row[k] for k in TABLE_COLUMNS})
-    return buffer.getvalue()
+    """The report table as CSV (TABLE_COLUMNS; empty cells for None; formula-safe text)."""
+    return csv_text(TABLE_COLUMNS, table)

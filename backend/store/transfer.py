@@ -104,6 +104,8 @@ def _store_parsed(store: Store, parsed: Sequence[ParsedDemo], spec: Any, *, keep
         if demonstrator is not None:
             values["demonstrator"] = demonstrator
         values.setdefault("demonstrator", "unknown")
+        if demo.meta.get("created_at") is not None:
+            values["recorded_at"] = demo.meta["created_at"]
         values["tags"] = list(dict.fromkeys([*values.get("tags", []), *tags]))
         meta = DemoMeta(task=spec.name, **values)
         try:
@@ -201,4 +203,6 @@ def _demos(store: Store, records: list[Any]) -> list[tuple[Any, dict[str, Any]]]
 
 
 def _meta(record: Any) -> dict[str, Any]:
-    return {**{k: getattr(record, k) for k in _META_FIELDS}, "id": record.id}
+    # created_at travels with the demo: a re-imported demo keeps when it was recorded.
+    return {**{k: getattr(record, k) for k in _META_FIELDS}, "id": record.id,
+            "created_at": record.created_at}

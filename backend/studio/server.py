@@ -54,11 +54,13 @@ class SessionRegistry:
     """
 
     def __init__(self, store: Any, *, max_sessions: int, idle_timeout_s: float = 30.0,
+                 max_sessions_per_owner: int | None = None,
                  session_factory: Callable[..., StudioSession] = StudioSession,
                  on_close: Callable[[str, list[int]], None] | None = None) -> None:
         self.store = store
         self.on_close = on_close
         self.max_sessions = max_sessions
+        self.max_sessions_per_owner = max_sessions_per_owner or max_sessions
         self.idle_timeout_s = idle_timeout_s
         self._factory = session_factory
         self._sessions: dict[str, StudioSession] = {}
@@ -81,6 +83,11 @@ class SessionRegistry:
                 raise SessionLimitError(
                     f"all {self.max_sessions} studio sessions are in use; close one or raise "
                     "max_studio_sessions")
+            mine = sum(1 for other in self._sessions.values() if other.owner == owner)
+            if mine >= self.max_sessions_per_owner:
+                raise SessionLimitError(
+                    f"{owner!r} already has {mine} studio sessions open, the most one token may "
+                    f"have (max_studio_sessions_per_token); close one first")
             session_id = secrets.token_urlsafe(12)
             # Build under the lock so two concurrent creates cannot both pass the cap.
             session = self._factory(session_id, settings, store=self.store, owner=owner)
@@ -140,10 +147,11 @@ class StudioServer:
     """viser on 127.0.0.1 plus the session registry; one per API process."""
 
     def __init__(self, store: Any, *, viser_port: int = 0, max_sessions: int = 8,
-                 idle_timeout_s: float = 30.0) -> None:
+                 max_sessions_per_owner: int | None = None, idle_timeout_s: float = 30.0) -> None:
         self.store = store
         self.requested_port = viser_port
         self.sessions = SessionRegistry(store, max_sessions=max_sessions,
+                                        max_sessions_per_owner=max_sessions_per_owner,
                                         idle_timeout_s=idle_timeout_s,
                                         on_close=self._session_closed)
         self.secret = secrets.token_urlsafe(16)

@@ -234,10 +234,14 @@ import { Dex } from "/static/api.js";
   }
 
   // ------------------------------------------------------------------ CSV
+  // Text that a spreadsheet would run as a formula (=, +, -, @, tab, CR first) gets a leading
+  // ' (OWASP), as the server's CSVs do (backend/core/csv_table.py); numbers stay numbers.
   function csvCell(value) {
     if (value === null || value === undefined) return "";
-    const text = String(value);
-    return /[",\n]/.test(text) ? `"${text.replace(/"/g, '""')}"` : text;
+    let text = String(value);
+    if (typeof value !== "number" && /^[=+\-@\t\r]/.test(text)
+        && !/^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$/.test(text)) text = `'${text}`;
+    return /[",\n\r]/.test(text) ? `"${text.replace(/"/g, '""')}"` : text;
   }
 
   /** Curves the user hid with a legend click are not "plotted". */

@@ -7,14 +7,15 @@ import secrets
 from typing import Literal
 from urllib.parse import quote
 
-from fastapi import APIRouter, Depends, Query, Request, Response, status
+from fastapi import Depends, Query, Request, Response, status
 from fastapi.responses import HTMLResponse, RedirectResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from backend.api.auth import CSRF_COOKIE, SESSION_COOKIE, Principal, require, resolve
 from backend.api.deps import RowId, StoreDep
+from backend.api.strict import strict_router
 
-router = APIRouter(tags=["access"])
+router = strict_router(tags=["access"])
 
 _LOGIN_FORM = """<!doctype html><html><head><meta charset="utf-8"><title>DexStudio login</title>
 <link rel="stylesheet" href="/static/app.css"></head><body class="login">
@@ -73,7 +74,7 @@ def who_am_i(principal: Principal = Depends(require("demonstrator"))) -> WhoAmI:
 
 
 class TokenCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
         {"name": "alice", "role": "researcher"}]})
 
     name: str = Field(..., min_length=1, max_length=100)

@@ -7,7 +7,6 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import (
-    APIRouter,
     Depends,
     File,
     Form,
@@ -24,11 +23,12 @@ from pydantic import BaseModel, ConfigDict, Field
 from backend.api.auth import require
 from backend.api.deps import QueryCount, RowId, StoreDep
 from backend.api.errors import invalid
+from backend.api.strict import strict_router
 from backend.store import DemoRecord
 from backend.store.demos import ORDER_COLUMNS
 from backend.store.formats import EXTENSIONS, MEDIA_TYPES, detect_format
 
-router = APIRouter(tags=["demos"])
+router = strict_router(tags=["demos"])
 READ = [Depends(require("demonstrator"))]  # demo metadata: everyone who records
 FULL = [Depends(require("researcher"))]  # downloads and changes
 
@@ -89,7 +89,7 @@ class DemoPage(BaseModel):
 
 
 class DemoUpdate(BaseModel):
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
         {"tags": ["clean", "fast"], "notes": "good grasp"}]})
 
     tags: list[str] | None = Field(None, description="replaces the demo's tags")

@@ -6,15 +6,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fastapi import APIRouter, Depends, HTTPException, Request, Response
+from fastapi import Depends, HTTPException, Request, Response
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, JSONResponse
 
 from backend.api.auth import require
 from backend.api.routes.access import login_redirect, page_principal
+from backend.api.strict import strict_router
 from backend.core.config import frontend_dir
 
-router = APIRouter(include_in_schema=False)
+router = strict_router(include_in_schema=False)
 SWAGGER_DIR = frontend_dir() / "node_modules" / "swagger-ui-dist"
 SWAGGER_FILES = {"swagger-ui-bundle.js": "text/javascript", "swagger-ui.css": "text/css",
                  "favicon-32x32.png": "image/png"}

@@ -10,11 +10,10 @@ caused it; the CLI (`dexstudio experiments launch`) and `benchmarks/experiments.
 from __future__ import annotations
 
 import copy
-import json
 import logging
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
+from fastapi import Depends, HTTPException, Query, Request, Response, status
 from fastapi.responses import JSONResponse
 
 from backend.api.auth import require
@@ -31,13 +30,15 @@ from backend.api.schemas import (
     PlannedRunPublic,
     RunCreate,
 )
+from backend.api.strict import finite_dumps, strict_router
 from backend.core.config import experiments_dir
+from backend.core.strict_json import strict_loads
 from backend.store import ExperimentRecord, PlannedRun
 from backend.store.reports import experiment_report, table_csv
 
 log = logging.getLogger(__name__)
 
-router = APIRouter(tags=["experiments"], dependencies=[Depends(require("researcher"))])
+router = strict_router(tags=["experiments"], dependencies=[Depends(require("researcher"))])
 
 #: NPG iterations of a fixed-reward variant unless it says otherwise (thesis Table 5.1).
 FIXED_REWARD_ITERATIONS = 10
@@ -324,7 +325,7 @@ def shipped_experiments() -> list[ExperimentFile]:
     files = []
     for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
         try:
-            spec = json.loads(path.read_text(encoding="utf-8"))
+            spec = strict_loads(path.read_text(encoding="utf-8"))
             if not isinstance(spec, dict):
                 raise ValueError(f"a JSON object is needed, got {type(spec).__name__}")
             files.append(ExperimentFile(file=path.name, name=spec.get("name", path.stem),
@@ -380,4 +381,4 @@ def get_experiment_report(experiment_id: RowId, store: StoreDep,
     if format == "csv":
         return Response(table_csv(report["table"]), media_type="text/csv", headers={
             "Content-Disposition": f'attachment; filename="experiment-{experiment_id}.csv"'})
-    return Response(json.dumps(report), media_type="application/json")
+    return Response(finite_dumps(report), media_type="application/json")

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+from fastapi import Request
 
-router = APIRouter(tags=["health"])
+from backend.api.strict import strict_router
+
+router = strict_router(tags=["health"])
 
 
 @router.get("/api/health", operation_id="health",

@@ -19,11 +19,12 @@ import html
 import re
 from pathlib import Path
 
-from fastapi import APIRouter, HTTPException, Request, Response, status
+from fastapi import HTTPException, Request, Response, status
 from fastapi.responses import FileResponse, HTMLResponse
 
 from backend.api.auth import resolve
 from backend.api.routes.access import login_redirect
+from backend.api.strict import strict_router
 from backend.core.config import frontend_dir
 from backend.store.tokens import role_rank
 
@@ -48,7 +49,7 @@ _FORBIDDEN = """<!doctype html><html><head><meta charset="utf-8"><title>DexStudi
 {role}.</p><p><a href="/studio">Open the studio</a> · <a href="/logout">Log in with another
 token</a></p></main></body></html>"""
 
-router = APIRouter(include_in_schema=False)
+router = strict_router(include_in_schema=False)
 
 
 def plotly_js_path() -> Path:

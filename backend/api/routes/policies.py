@@ -5,15 +5,16 @@ from __future__ import annotations
 
 from typing import Literal
 
-from fastapi import APIRouter, Depends, Response
+from fastapi import Depends, Response
 from pydantic import BaseModel, Field
 
 from backend.api.auth import require
 from backend.api.deps import RowId, StoreDep
 from backend.api.routes.runs import PolicyFormat, PolicyWhich, policy_download
+from backend.api.strict import strict_router
 from backend.store import NotFound
 
-router = APIRouter(tags=["policies"], dependencies=[Depends(require("researcher"))])
+router = strict_router(tags=["policies"], dependencies=[Depends(require("researcher"))])
 
 
 class PolicyPublic(BaseModel):

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import io
 import math
 import re
 import secrets
@@ -21,23 +20,26 @@ import uuid
 from collections.abc import Iterator
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, Header, Query, Request, status
+from fastapi import Depends, Header, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel, ConfigDict, Field
 
 from backend.api.auth import require
 from backend.api.deps import RowId, StoreDep
 from backend.api.errors import invalid
-from backend.api.routes.runs import POLICY_KINDS, public
+from backend.api.routes.runs import POLICY_KINDS, check_run_cap, public
 from backend.api.schemas import RunPublic
+from backend.api.strict import strict_router
 from backend.store import LeaseLost, RunSpec, RunStateError
 from backend.store.runs import check_notes
 
-router = APIRouter(tags=["runs"], dependencies=[Depends(require("researcher"))])
+router = strict_router(tags=["runs"], dependencies=[Depends(require("researcher"))])
 
 ALGO_LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,39}$")
 METRIC_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]{0,63}$")
-RunKey = Annotated[str, Header(alias="X-Run-Key", min_length=16, max_length=128,
+# No length rule here: a key of the wrong shape is a key that does not hold the run (409,
+# as any other wrong key), not a validation message about its length.
+RunKey = Annotated[str, Header(alias="X-Run-Key",
                                description="the run key returned when the run was created")]
 
 
@@ -49,7 +51,7 @@ def client_id(run_key: str) -> str:
 class RecordedRunCreate(BaseModel):
     """A run a script trains itself and records here."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
         {"task": "relocate", "algo": "my-sac", "name": "sac baseline", "seed": 0,
          "iterations": 50, "config": {"lr": 3e-4}, "tags": ["baseline"]}]})
 
@@ -82,7 +84,7 @@ class RecordedRunCreated(BaseModel):
 
 
 class MetricsBatch(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     metrics: list[dict[str, Any]] = Field(..., min_length=1, max_length=1000, description=(
         "one record per iteration, each with `iteration` (1, 2, ...) and numbers (or null) "
@@ -97,7 +99,7 @@ class MetricsAccepted(BaseModel):
 
 
 class RecordedRunEnd(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     status: Literal["succeeded", "failed", "cancelled"]
     error: str | None = Field(None, max_length=2000)
@@ -150,11 +152,15 @@ def create_recorded_run(body: RecordedRunCreate, store: StoreDep,
     missing = sorted(set(body.demo_ids) - {r.id for r in store.demos.list(ids=body.demo_ids)})
     if missing:
         raise invalid(["body", "demo_ids"], f"no stored demos with ids {missing[:10]}")
+    owner = getattr(request.state, "principal_name", "")
+    # A recorded run holds a lease and a stored config: it counts against the token's quota.
+    check_run_cap(store, owner, 1, request.app.state.settings.max_queued_runs_per_token,
+                  (["body"], "end a recorded run (POST /api/runs/{id}/record/end) first"))
     run_key = secrets.token_urlsafe(24)
     spec = RunSpec(algo=body.algo, task=body.task, config=body.config, seed=body.seed,
                    demo_ids=list(body.demo_ids), iterations=body.iterations,
                    group_id=body.group_id or uuid.uuid4().hex[:12], name=body.name,
-                   owner=getattr(request.state, "principal_name", ""), tags=list(body.tags),
+                   owner=owner, tags=list(body.tags),
                    notes=body.notes, task_overrides=dict(body.task_overrides))
     run_id = store.runs.create_recorded(spec, client_id(run_key), body.lease_seconds)
     return RecordedRunCreated(run=public(store.runs.get(run_id)), run_key=run_key)
@@ -222,21 +228,27 @@ async def put_recorded_policy(run_id: RowId, request: Request, store: StoreDep, 
 def _store_policy(store: Any, run_id: int, holder: str, which: str, data: bytes,
                   iteration: int | None, success_rate: float | None,
                   lease_seconds: float) -> RunPublic:
-    import torch
-
-    from backend.learn.export import policy_bytes, policy_from_dict
+    from backend.learn.export import (
+        PolicyFileError,
+        policy_bytes,
+        policy_from_dict,
+        read_policy_file,
+    )
     from backend.sim.tasks import load
 
+    # The key first: bytes from someone who does not hold the run are not even parsed.
+    with _held(run_id):
+        store.runs.heartbeat(run_id, holder, lease_seconds)
     record = store.runs.get(run_id)
-    try:
-        policy = policy_from_dict(torch.load(io.BytesIO(data), weights_only=True))
-    except Exception as exc:  # arbitrary bytes: torch.load fails in many ways (struct, EOF, ...)
-        raise invalid(["body"], f"not a DexStudio policy file: {exc}") from exc
     task = load(record.task, **record.task_overrides)
-    if (policy.obs_dim, policy.act_dim) != (task.obs_dim, task.act_dim):
-        raise invalid(["body"], f"the policy maps {policy.obs_dim} → {policy.act_dim}; task "
-                                f"{record.task} ({task.config.control} control) needs "
-                                f"{task.obs_dim} → {task.act_dim}")
+    try:
+        # The declared sizes are checked against the task and the file's own tensors before
+        # a network is built (a tiny file declaring huge layers is refused, not allocated).
+        policy = policy_from_dict(
+            read_policy_file(data, source="the body"), obs_dim=task.obs_dim,
+            act_dim=task.act_dim, needed_by=f"task {record.task} ({task.config.control} control)")
+    except PolicyFileError as exc:
+        raise invalid(["body"], str(exc)) from exc
     at = max(record.iteration, 0) if iteration is None else iteration
     meta = {"iteration": at, "success_rate": success_rate, "algo": record.algo,
             "task": record.task, "obs_dim": policy.obs_dim, "act_dim": policy.act_dim}

@@ -5,13 +5,11 @@ reward maps and the final policy's evaluation video."""
 from __future__ import annotations
 
 import asyncio
-import csv
-import io
 import json
 import uuid
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, Query, Request, Response, status
+from fastapi import Depends, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 
@@ -33,12 +31,14 @@ from backend.api.schemas import (
     RunUpdate,
     RunVideoInfo,
 )
+from backend.api.strict import finite_dumps, strict_router
+from backend.core.csv_table import csv_text
 from backend.store import NotFound, RunRecord, RunSpec
 from backend.store.db import SQLITE_INT_MAX
 from backend.store.demos import DemoValidationError, check_tags
 from backend.store.runs import TERMINAL
 
-router = APIRouter(tags=["runs"], dependencies=[Depends(require("researcher"))])
+router = strict_router(tags=["runs"], dependencies=[Depends(require("researcher"))])
 
 #: Algorithms that learn without demonstrations.
 DEMO_FREE = frozenset({"npg"})
@@ -291,12 +291,7 @@ def metrics_csv(rows: list[dict[str, Any]]) -> str:
     columns: list[str] = ["iteration"]
     for row in rows:
         columns.extend(k for k in row if k not in columns)
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({k: "" if row.get(k) is None else row[k] for k in columns})
-    return buffer.getvalue()
+    return csv_text(columns, rows)
 
 
 @router.get("/api/runs/{run_id}/metrics", operation_id="get_run_metrics",
@@ -314,7 +309,8 @@ def get_metrics(run_id: RowId, store: StoreDep,
     if format == "csv":
         return Response(metrics_csv(rows), media_type="text/csv", headers={
             "Content-Disposition": f'attachment; filename="run-{run_id}-metrics.csv"'})
-    return Response(json.dumps({"run_id": run_id, "metrics": rows}), media_type="application/json")
+    return Response(finite_dumps({"run_id": run_id, "metrics": rows}),
+                    media_type="application/json")
 
 
 @router.get("/api/runs/{run_id}/events", operation_id="run_events",
@@ -341,7 +337,7 @@ async def run_events(run_id: RowId, store: StoreDep, request: Request,
             if newest > last_iteration:
                 for row in await run_in_threadpool(store.runs.metrics, run_id, last_iteration):
                     last_iteration = row["iteration"]
-                    yield f"event: metric\nid: {last_iteration}\ndata: {json.dumps(row)}\n\n"
+                    yield f"event: metric\nid: {last_iteration}\ndata: {finite_dumps(row)}\n\n"
             if updated != last_updated:
                 last_updated = updated
                 current = await run_in_threadpool(store.runs.get, run_id)

@@ -7,12 +7,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Depends
+from fastapi import Depends
 from pydantic import BaseModel, Field
 
 from backend.api.auth import require
+from backend.api.strict import strict_router
 
-router = APIRouter(tags=["settings"], dependencies=[Depends(require("demonstrator"))])
+router = strict_router(tags=["settings"], dependencies=[Depends(require("demonstrator"))])
 
 
 class SettingsSchemas(BaseModel):

@@ -14,7 +14,7 @@ from __future__ import annotations
 from typing import Annotated, Any
 from urllib.parse import quote
 
-from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request, status
+from fastapi import Depends, FastAPI, HTTPException, Request, status
 from fastapi.responses import Response
 
 from backend.api.auth import Principal, require
@@ -36,9 +36,10 @@ from backend.api.schemas import (
     TeleopRequest,
     WatchRequest,
 )
+from backend.api.strict import strict_router
 from backend.core.config import Settings
 
-router = APIRouter(tags=["studio"])
+router = strict_router(tags=["studio"])
 
 Demonstrator = Annotated[Principal, Depends(require("demonstrator"))]
 Researcher = Annotated[Principal, Depends(require("researcher"))]
@@ -52,6 +53,7 @@ def start_studio(app: FastAPI) -> None:
     settings: Settings = app.state.settings
     studio = StudioServer(app.state.store, viser_port=settings.viser_port,
                           max_sessions=settings.max_studio_sessions,
+                          max_sessions_per_owner=settings.max_studio_sessions_per_token,
                           idle_timeout_s=settings.studio_idle_timeout_s)
     studio.start(reap_period_s=settings.studio_reap_period_s)
     app.state.studio = studio

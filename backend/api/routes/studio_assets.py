@@ -7,13 +7,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fastapi import APIRouter, HTTPException, Request, status
+from fastapi import HTTPException, Request, status
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
 
 from backend.api.routes.studio import Demonstrator
+from backend.api.strict import strict_router
 from backend.core.config import frontend_dir
 
-router = APIRouter(tags=["studio"])
+router = strict_router(tags=["studio"])
 
 FRONTEND = frontend_dir() / "studio"
 MEDIAPIPE = frontend_dir() / "node_modules" / "@mediapipe" / "hands"

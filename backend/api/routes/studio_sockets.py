@@ -26,17 +26,18 @@ import math
 import time
 from typing import Any
 
-from fastapi import APIRouter, WebSocket
+from fastapi import WebSocket
 from starlette.websockets import WebSocketDisconnect
 
 from backend.api.auth import websocket_principal
 from backend.api.routes.studio import owns
+from backend.api.strict import strict_router
 from backend.core.config import Settings
 from backend.retarget import keypoints as K
 
 log = logging.getLogger(__name__)
 
-router = APIRouter(tags=["studio"])
+router = strict_router(tags=["studio"])
 
 MAX_MESSAGE_BYTES = 64 * 1024
 PROTOCOL_VERSION = 1

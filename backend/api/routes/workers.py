@@ -5,12 +5,13 @@ from __future__ import annotations
 
 from typing import Literal
 
-from fastapi import APIRouter, Depends, Request
+from fastapi import Depends, Request
 from pydantic import BaseModel, Field
 
 from backend.api.auth import require
+from backend.api.strict import strict_router
 
-router = APIRouter(tags=["workers"], dependencies=[Depends(require("researcher"))])
+router = strict_router(tags=["workers"], dependencies=[Depends(require("researcher"))])
 
 
 class WorkerStatus(BaseModel):
