@@ -97,6 +97,7 @@ ROUTES: dict[tuple[str, str], Rule] = {
     ("GET", "/api/runs/{run_id}/logs"): api("researcher"),
     ("GET", "/api/runs/{run_id}/policy"): api("researcher"),
     ("GET", "/api/runs/{run_id}/reward-map"): api("researcher", 404),  # BC has no reward map
+    ("GET", "/api/runs/{run_id}/reward-demos"): api("researcher", 404),  # nor a reward along demos
     ("POST", "/api/runs/{run_id}/fixed-reward"): api("researcher", 422),  # BC learns no reward
     ("GET", "/api/runs/{run_id}/fixed-reward"): api("researcher"),  # BC: no checkpoints to offer
     ("POST", "/api/experiments"): api("researcher", 201),

@@ -3,7 +3,8 @@
 Policies are stored as the bytes of a `torch.save`d plain dict (DexStudio's policy format,
 readable with `torch.load(weights_only=True)`); TorchScript is produced from it on download.
 Reward maps (AIRL on relocate) are JSON with the xy heatmap and the reward-vs-distance curve
-(thesis fig. 6.1), computed from the discriminator stored in a checkpoint. The video (WebM)
+(thesis fig. 6.1), computed from the discriminator stored in a checkpoint; so is the reward
+along the training demos (AIRL, any task), successful and failed ones apart. The video (WebM)
 shows the final policy's first evaluation episodes (mean action, the run's eval_seed).
 """
 
@@ -84,6 +85,34 @@ def reward_map_artifact(state: TrainingState, task: Any,
         "distance_curve": {k: np.asarray(v).tolist() for k, v in curve.items()},
     }
     return json.dumps(body).encode(), {"iteration": state.iteration}
+
+
+def demo_reward_artifact(state: TrainingState, task: Any, demos: Sequence[Trajectory],
+                         demo_ids: Sequence[int]) -> tuple[bytes, dict[str, Any]] | None:
+    """JSON bytes of the learned reward g along each training demo, or None (not AIRL)."""
+    from backend.learn.airl import state_reward_fn
+    from backend.learn.reward_maps import reward_along_demos
+    from backend.learn.training import discriminator_from_state
+
+    disc = discriminator_from_state(state, task) if demos else None
+    if disc is None:
+        return None
+    body = reward_along_demos(state_reward_fn(disc), task, demos)
+    ids = list(demo_ids) if len(demo_ids) == len(demos) else [None] * len(demos)
+    for item, demo_id in zip(body["demos"], ids, strict=True):
+        item["demo_id"] = demo_id
+    body.update(task=task.name, algo=state.algo, source="g(s), the learned state reward")
+    return json.dumps(_plain(body)).encode(), {"iteration": state.iteration}
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    return value
 
 
 def evaluation_video_artifact(state: TrainingState, task: Any, *, episodes: int, camera: str,

@@ -333,6 +333,7 @@ class ArtifactPublisher:
 
         self.ctx = ctx
         self.task = task
+        self.demos = demos
         self.reference = reference_for_maps(task, demos)
 
     def put(self, kind: str, iteration: int, data: bytes, meta: dict[str, Any], *,
@@ -351,13 +352,16 @@ class ArtifactPublisher:
                       FrozenReward.from_state(state).to_bytes(), {"iteration": state.iteration})
 
     def on_checkpoint(self, state: TrainingState) -> None:
-        from workers.artifacts import policy_artifact, reward_map_artifact
+        from workers.artifacts import demo_reward_artifact, policy_artifact, reward_map_artifact
 
         self.put("policy_latest", state.iteration, *policy_artifact(state, self.task),
                   replace_kind=True)
         reward_map = reward_map_artifact(state, self.task, self.reference)
         if reward_map is not None:
             self.put("reward_map", state.iteration, *reward_map)
+        along = demo_reward_artifact(state, self.task, self.demos, self.ctx.run.demo_ids)
+        if along is not None:
+            self.put("reward_demos", state.iteration, *along)
 
     def on_finish(self, state: TrainingState) -> None:
         from workers.artifacts import best_policy_artifact, policy_artifact

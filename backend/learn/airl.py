@@ -100,6 +100,20 @@ class AIRLDiscriminator(nn.Module):
         return self.g_value(obs) + gamma * self.h_value(next_obs) - self.h_value(obs)
 
 
+def ranked_demos(task: Task, demos: Sequence[Trajectory], *, min_length: int = 2
+                 ) -> list[np.ndarray]:
+    """Observations (T, obs_dim) of the demos whose order of states is progress: the
+    successful ones (the task's episode rule on their goal flags) of at least `min_length`
+    steps; demos without goal flags (DAPG pickles) count as successful. Raises ValueError if
+    none is."""
+    chosen = [d.observations for d in demos if d.length >= min_length
+              and (d.goal_achieved is None or task.episode_success(d.goal_achieved))]
+    if not chosen:
+        raise ValueError(f"AIRLConfig.progress_ranking needs a successful demo; none of the "
+                         f"{len(demos)} given succeeded")
+    return chosen
+
+
 def state_reward_fn(discriminator: AIRLDiscriminator) -> Callable[[np.ndarray], np.ndarray]:
     """g as a numpy function observations (N, obs_dim) → (N,) (for reward maps)."""
     return lambda observations: _no_grad_numpy(discriminator.g_value, observations)
@@ -130,6 +144,7 @@ class AdversarialReward:
                                            else 0.0)
         self.frame = rotation_frame(task) if getattr(cfg, "augment", False) else None
         self.optimiser: torch.optim.Optimizer | None = None
+        self._inputs: tuple[torch.Tensor, ...] | None = None
 
     def _make_optimiser(self) -> None:
         self.optimiser = torch.optim.Adam(self.network.parameters(), lr=self.cfg.disc_lr)
@@ -157,9 +172,10 @@ class AdversarialReward:
         return 1.0 + (self.cfg.temperature_decay ** iteration) * temp if temp else 1.0
 
     # ------------------------------------------------------------ minibatches
-    def _minibatch(self, batch: EpisodeBatch, policy: GaussianMLPPolicy
-                   ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(logits (2B,), labels (2B,)): B expert then B policy transitions."""
+    def _minibatch(self, batch: EpisodeBatch, policy: GaussianMLPPolicy, *,
+                   keep_inputs: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(logits (2B,), labels (2B,), log π(a|s) (2B,)): B expert then B policy
+        transitions (with `keep_inputs`, kept for `_gradient_penalty`)."""
         cfg, rng, expert = self.cfg, self.rng, self.expert
         size = cfg.disc_batch_size
         ei = rng.integers(0, len(expert), size)
@@ -191,32 +207,88 @@ class AdversarialReward:
         logits = self._logits(obs_t, act_t, nxt_t, log_pi)
         labels = torch.cat([torch.ones(size, dtype=torch.float64),
                             torch.zeros(size, dtype=torch.float64)])
-        return logits, labels
+        self._inputs = (obs_t, act_t, nxt_t) if keep_inputs else None
+        return logits, labels, log_pi
+
+    def _gradient_penalty(self) -> torch.Tensor:
+        """E‖∇ logit‖² at random interpolates of the last minibatch's expert and policy
+        inputs (zero-centred, as Mescheder et al. 2018 and DAC's on interpolates): a
+        discriminator kept smooth between the two distributions, where the generator is, so
+        the reward has a slope there instead of a cliff. The π term of AIRL's logit does not
+        depend on the discriminator and is left out."""
+        assert self._inputs is not None
+        obs, act, nxt = self._inputs
+        size = obs.shape[0] // 2
+        eps = torch.as_tensor(self.rng.random((size, 1)))
+        mix = [(eps * x[:size] + (1.0 - eps) * x[size:]).detach().requires_grad_(True)
+               for x in (obs, act, nxt)]
+        out = self._logits(*mix, torch.zeros(size, dtype=torch.float64))
+        grads = torch.autograd.grad(out.sum(), mix, create_graph=True, allow_unused=True)
+        scale = self._state_input_scale()
+        if scale is not None:  # the slope in the networks' own (standardised) inputs
+            grads = (grads[0] * scale, grads[1], grads[2] * scale)
+        return sum((g * g).sum(-1) for g in grads if g is not None).mean()
+
+    def extra_loss(self) -> tuple[torch.Tensor | None, dict[str, float]]:
+        """A further term of the discriminator's loss and its metrics (None: none)."""
+        return None, {}
+
+    def _state_input_scale(self) -> torch.Tensor | None:
+        """Per observation dimension, the std the networks divide it by (None: they see raw
+        observations), so that the penalty does not depend on the state's units."""
+        return None
+
+    @staticmethod
+    def class_metrics(logits: torch.Tensor, labels: torch.Tensor,
+                      log_pi: torch.Tensor | None) -> dict[str, float]:
+        """Why a discriminator wins, per class (expert = label 1, policy = 0): its accuracy
+        and mean D on each, and the policy's mean log π(a|s) of each class's actions (AIRL's
+        D = e^f / (e^f + π) can separate the classes through π alone)."""
+        with torch.no_grad():
+            d = torch.sigmoid(logits)
+            expert, other = labels > 0.5, labels < 0.5
+            out = {"disc_expert_accuracy": float((d[expert] > 0.5).double().mean()),
+                   "disc_policy_accuracy": float((d[other] < 0.5).double().mean()),
+                   "disc_expert_d": float(d[expert].mean()),
+                   "disc_policy_d": float(d[other].mean())}
+            if log_pi is not None:
+                out.update(expert_log_pi=float(log_pi[expert].mean()),
+                           policy_log_pi=float(log_pi[other].mean()))
+        return out
 
     def update(self, batch: EpisodeBatch, policy: GaussianMLPPolicy,
                iteration: int) -> dict[str, Any]:
         """Train the discriminator on this iteration's samples (if due); its metrics."""
         cfg = self.cfg
         assert self.optimiser is not None
-        logits, labels = self._minibatch(batch, policy)
+        logits, labels, log_pi = self._minibatch(batch, policy)
         with torch.no_grad():
             loss0 = float(F.binary_cross_entropy_with_logits(logits, labels))
             accuracy = float(((logits > 0).to(torch.float64) == labels).to(torch.float64).mean())
+        # Measured on this iteration's fresh samples, before the discriminator trains on them.
+        per_class = self.class_metrics(logits, labels, log_pi)
         due = iteration % self.generator_updates(iteration) == 0 and loss0 >= cfg.disc_min_loss
         losses = [loss0]
         if due:
             losses = []
             # The first update may take extra steps (disc_warmup_steps): see AIRLConfig.
             extra = getattr(cfg, "disc_warmup_steps", 0) if iteration == 0 else 0
+            penalty_weight = getattr(cfg, "disc_grad_penalty", 0.0)
             for _ in range(cfg.disc_steps + extra):
-                logits, labels = self._minibatch(batch, policy)
+                logits, labels, _ = self._minibatch(batch, policy, keep_inputs=penalty_weight > 0)
                 loss = F.binary_cross_entropy_with_logits(logits, labels)
+                if penalty_weight > 0:
+                    loss = loss + penalty_weight * self._gradient_penalty()
+                extra, extra_metrics = self.extra_loss()
+                if extra is not None:
+                    loss = loss + extra
+                    per_class.update(extra_metrics)
                 self.optimiser.zero_grad()
                 loss.backward()
                 self.optimiser.step()
                 losses.append(float(loss.detach()))
         return {"disc_loss": float(np.mean(losses)), "disc_accuracy": accuracy,
-                "disc_updated": bool(due)}
+                "disc_updated": bool(due), **per_class}
 
     def rewards(self, batch: EpisodeBatch, policy: GaussianMLPPolicy) -> tuple[np.ndarray, dict]:
         """(N, T) generator rewards (normalised if configured) and their metrics."""
@@ -255,13 +327,47 @@ class AIRLReward(AdversarialReward):
         if cfg.disc_input_norm:
             self.discriminator.set_input_normalisation(self.expert.observations)
         self._make_optimiser()
+        self.ranked = (ranked_demos(task, demos, min_length=cfg.progress_min_gap + 1)
+                       if cfg.progress_ranking > 0 else [])
+
+    def extra_loss(self) -> tuple[torch.Tensor | None, dict[str, float]]:
+        """The progress ranking (AIRLConfig.progress_ranking): Bradley–Terry loss that g of a
+        later state of a successful demo exceeds g of an earlier one, −log σ(g(s_t2) −
+        g(s_t1)) for t2 ≥ t1 + progress_min_gap (T-REX's loss on orderings the demos give
+        for free). Trains g where the discriminator alone leaves it flat: along the way from
+        the start to the goal, where a policy far from the demos is."""
+        if not self.ranked:
+            return None, {}
+        cfg, rng = self.cfg, self.rng
+        lengths = np.array([len(o) for o in self.ranked], dtype=np.float64)
+        which = rng.choice(len(self.ranked), cfg.disc_batch_size, p=lengths / lengths.sum())
+        early, late = [], []
+        for i in which:
+            n = len(self.ranked[i])
+            t1 = int(rng.integers(0, n - cfg.progress_min_gap))
+            t2 = int(rng.integers(t1 + cfg.progress_min_gap, n))
+            early.append(self.ranked[i][t1])
+            late.append(self.ranked[i][t2])
+        d = self.discriminator
+        margin = (d.g_value(torch.as_tensor(np.stack(late)))
+                  - d.g_value(torch.as_tensor(np.stack(early))))
+        accuracy = float((margin.detach() > 0).double().mean())
+        return cfg.progress_ranking * F.softplus(-margin).mean(), {"rank_accuracy": accuracy}
 
     @property
     def discriminator(self) -> AIRLDiscriminator:
         return self.network  # type: ignore[return-value]
 
+    def _state_input_scale(self) -> torch.Tensor:
+        d = self.discriminator
+        scale = torch.zeros(self.task.obs_dim, dtype=torch.float64)
+        scale[d.mask_start:d.mask_stop] = d.in_scale
+        return scale
+
     def _logits(self, obs, act, next_obs, log_pi):
         d = self.discriminator
+        if self.cfg.disc_policy_term == "none":
+            log_pi = torch.zeros_like(log_pi)
         return airl_logits(d.g_value(obs), d.h_value(obs), d.h_value(next_obs), log_pi,
                            self.cfg.gamma)
 

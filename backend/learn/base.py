@@ -26,6 +26,11 @@ METRIC_KEYS = (
     "eval_return_mean",  # true return of the deterministic evaluation episodes
     "learned_reward_mean", "learned_reward_std",  # IRL reward before normalisation
     "disc_loss", "disc_accuracy", "disc_updated",  # discriminator (AIRL, GAIL)
+    # ... per class, on the iteration's fresh samples (why it wins): accuracy, mean D, and the
+    # policy's mean log π of each class's actions
+    "disc_expert_accuracy", "disc_policy_accuracy", "disc_expert_d", "disc_policy_d",
+    "expert_log_pi", "policy_log_pi",
+    "reward_true_corr",  # Pearson r of learned and true reward on the batch (diagnostic only)
     "norm_mu", "norm_sigma",  # reward normaliser state (thesis eq. 4.6)
     "entropy", "log_std_mean",  # policy
     "kl", "step_alpha", "demo_weight", "vf_loss", "bc_loss",  # update statistics
@@ -75,6 +80,15 @@ class BestTracker:
         if self.best is None or success_rate > self.best["success_rate"]:
             self.best = {"iteration": int(iteration), "success_rate": float(success_rate),
                          "policy": detached_copy(policy.state_dict())}
+
+
+def correlation(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Pearson correlation of two equally shaped arrays (flattened); None if either is
+    constant (no defined correlation, and no NaN in a metric record)."""
+    x, y = np.ravel(a).astype(np.float64), np.ravel(b).astype(np.float64)
+    x, y = x - x.mean(), y - y.mean()
+    scale = float(np.sqrt((x * x).sum() * (y * y).sum()))
+    return float((x * y).sum() / scale) if scale > 1e-12 else None
 
 
 def is_checkpoint(iteration: int, every: int, last: int) -> bool:

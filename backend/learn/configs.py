@@ -156,6 +156,14 @@ class AIRLConfig(DAPGConfig):
     """Extra discriminator steps in the first iteration's update (not in the thesis; 0 reproduces it). After BC the generator gives the demo actions a far higher log π than its own samples (+25 against +11 nats on relocate), so f must first grow by that much; at disc_steps per iteration that takes ~15 iterations, in which the normalised generator steps follow a reward that is still noise and walk the policy off its BC start. Measured before disc_input_norm existed (relocate, 25 expert demos, seed 0, 100 iterations, final evaluation): AIRL + masking 73% with 300 against 27% with 0; AIRL vanilla 92% with 300 (90% first at iteration 96) against 0–8% through iteration 69 with 0."""
     disc_input_norm: bool = True
     """Standardise g's and h's inputs with the mean/std of the expert observations they see (not in the thesis; false reproduces it). The masked relocate inputs are 1-8 cm vectors with std 0.01-0.08, so without it the reward networks start nearly flat in them. Measured (relocate, 25 expert demos, 100 iterations, seeds 0-2): AIRL + masking first reached 90% at iterations 55, 48, 53 (without it: never, 91, 92) and ended at 100/99/99% (73/80/96%); AIRL vanilla seed 0 at 62 (96). The dip to 0% after BC remains but lasts 1-4 iterations (without it: about 30). Off for runs resumed from checkpoints saved before it existed (their discriminator keeps identity scaling)."""
+    disc_policy_term: Literal["log_pi", "none"] = "log_pi"
+    """`log_pi`: AIRL's D = e^f / (e^f + π(a|s)), logit f − log π (the thesis); `none`: D = σ(f(s, s')), a discriminator of state transitions only (not in the thesis)."""
+    disc_grad_penalty: float = Field(0.0, ge=0.0, le=1e4)
+    """Weight of a zero-centred gradient penalty E‖∇ₓ logit‖² at interpolates of expert and policy inputs, x as g and h see it (standardised with disc_input_norm) (not in the thesis; 0 is off; DAC uses 10 on its inputs). Measured (relocate recordings, seed 0, AIRL + masking): 10 on the raw observation flattened the reward (std 0.002) within 6 iterations."""
+    progress_ranking: float = Field(0.0, ge=0.0, le=1e4)
+    """Weight of a progress-ranking term in the discriminator's loss (not in the thesis; 0 is off): g of a later state of a successful demo should exceed g of an earlier one (Bradley–Terry, as T-REX), so g rises from start to goal along the demos and not only where the policy is not."""
+    progress_min_gap: int = Field(10, ge=1, le=10_000)
+    """Least number of steps between the two states of a progress-ranking pair."""
     generator_updates_max: int = Field(4, ge=1, le=1000)
     """Generator updates per discriminator update, reached after the ramp (thesis: 4)."""
     generator_ramp_iterations: int = Field(150, ge=1, le=1_000_000)

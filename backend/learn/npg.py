@@ -295,7 +295,7 @@ def run_policy_gradient(algo: str, cfg: NPGConfig, task: Task, demos: Sequence[T
         if reward_model is not None:
             record.update(reward_model.update(batch, policy, it))
             rewards, reward_stats = reward_model.rewards(batch, policy)
-            record.update(reward_stats)
+            record.update(reward_stats, reward_true_corr=base.correlation(rewards, batch.rewards))
         elif frozen_reward is not None:
             rewards = frozen_reward(batch)
             record.update(learned_reward_mean=float(rewards.mean()),

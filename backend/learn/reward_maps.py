@@ -6,16 +6,18 @@ the reward against the object–target distance, averaged over horizontal direct
 relocate the observation's three relative vectors are recomputed consistently from the moved
 object: obj−tgt is the grid offset; palm−obj and palm−tgt follow either from a palm that holds
 the ball (moves with it: the reference's palm−obj is kept) or from a palm that stays where the
-reference has it. Must not import FastAPI or the store.
+reference has it. `reward_along_demos`: the reward over each demo's time steps, successful and
+failed demos apart (any task). Must not import FastAPI or the store.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
+from backend.core.trajectory import Trajectory
 from backend.sim.env import Simulation
 from backend.sim.tasks import Relocate, Task
 
@@ -122,3 +124,35 @@ def reward_vs_distance(reward: Any, reference: np.ndarray, *, task: Task | str =
     values = values.reshape(points, directions)
     return {"distance": distances, "mean": values.mean(1), "std": values.std(1),
             "min": values.min(1), "max": values.max(1)}
+
+
+def reward_along_demos(reward: Any, task: Task, demos: Sequence[Trajectory], *,
+                       max_points: int = 200) -> dict[str, Any]:
+    """The learned state reward along each demonstration (why an AIRL run fails: does g rise
+    towards the goal, and does it pay the failed demos as well as the successful ones?).
+
+    Any task (g sees observations only). Returns {"demos": [{"index", "success" (the task's
+    episode rule; None without goal flags), "steps": (≤ max_points,), "reward": (same,)}],
+    "groups": {"successful" | "failed": {"count", "progress": (21,) fraction of the episode,
+    "mean": (21,) mean reward there}}}: long demos are subsampled to `max_points` steps.
+    """
+    if max_points < 2:
+        raise ValueError(f"max_points must be >= 2, got {max_points}")
+    fn = _reward_fn(reward)
+    progress = np.linspace(0.0, 1.0, 21)
+    items, by_group = [], {"successful": [], "failed": []}
+    for index, demo in enumerate(demos):
+        values = np.asarray(fn(demo.observations), dtype=np.float64)
+        steps = np.unique(np.linspace(0, demo.length - 1, min(max_points, demo.length))
+                          .round().astype(int))
+        success = (None if demo.goal_achieved is None
+                   else bool(task.episode_success(demo.goal_achieved)))
+        items.append({"index": index, "success": success, "steps": steps,
+                      "reward": values[steps]})
+        if success is not None and demo.length > 1:
+            at = np.interp(progress * (demo.length - 1), np.arange(demo.length), values)
+            by_group["successful" if success else "failed"].append(at)
+    groups = {name: {"count": len(curves), "progress": progress,
+                     "mean": np.mean(curves, axis=0) if curves else None}
+              for name, curves in by_group.items()}
+    return {"demos": items, "groups": groups}

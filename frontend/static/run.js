@@ -50,6 +50,12 @@ import { Dex } from "/static/api.js";
     { name: "discriminator", learnedReward: true, div: "#plot-discriminator", title: "Discriminator loss and accuracy", yTitle: "loss (binary cross-entropy)",
       y2: { title: "accuracy", percent: true },
       series: [{ key: "disc_loss", name: "loss", color: 1 }, { key: "disc_accuracy", name: "accuracy", color: 2, axis: "y2" }] },
+    { name: "disc-classes", learnedReward: true, div: "#plot-disc-classes",
+      title: "Discriminator by class, on each iteration's fresh samples", yTitle: "mean D", percent: true,
+      y2: { title: "learned vs true reward (Pearson r)" },
+      series: [{ key: "disc_expert_d", name: "mean D on demo transitions", color: 0 },
+        { key: "disc_policy_d", name: "mean D on policy transitions", color: 1 },
+        { key: "reward_true_corr", name: "learned vs true reward, r", color: 4, dash: "dot", axis: "y2" }] },
     { name: "normaliser", learnedReward: true, div: "#plot-normaliser", title: "Reward normalisation μ / σ (EMA, thesis eq. 4.6)", yTitle: "learned reward",
       series: [{ key: "norm_mu", name: "μ", color: 5 }, { key: "norm_sigma", name: "σ", color: 6, dash: "dot" }] },
     { name: "policy", div: "#plot-policy", title: "Policy entropy and KL", yTitle: "entropy (nats)", y2: { title: "KL per update (nats)" },
@@ -445,6 +451,62 @@ import { Dex } from "/static/api.js";
     }
   }
 
+  // ------------------------------------------------------------------ reward along demos
+  let demosShown = null;
+
+  /** g(s) over each training demo's steps: successful demos green, failed red, group means bold. */
+  function drawRewardDemos(body) {
+    const traces = [];
+    const groupColour = { true: "#1a7f37", false: "#cf222e", null: "#8c959f" };
+    for (const d of body.demos) {
+      const label = d.success === null ? "unknown outcome" : (d.success ? "successful" : "failed");
+      traces.push({ name: `demo ${d.demo_id ?? d.index} (${label})`, x: d.steps, y: d.reward, mode: "lines",
+        line: { width: 1, color: groupColour[d.success] }, opacity: 0.45, legendgroup: label, showlegend: false,
+        meta: { role: "demo", success: d.success, demo_id: d.demo_id },
+        hovertemplate: `demo ${d.demo_id ?? d.index} (${label})<br>step %{x}: g %{y:.4g}<extra></extra>` });
+    }
+    for (const [name, g] of Object.entries(body.groups || {})) {
+      if (!g.mean) continue;
+      const longest = Math.max(...body.demos.map((d) => d.steps[d.steps.length - 1] || 0));
+      traces.push({ name: `${name} demos: mean over the episode (N=${g.count})`, x: g.progress.map((p) => p * longest), y: g.mean,
+        mode: "lines", line: { width: 3, color: name === "successful" ? "#1a7f37" : "#cf222e" }, meta: { role: "mean", group: name },
+        hovertemplate: `${name}: %{y:.4g} at %{x:.0f} (fraction of each episode)<extra></extra>` });
+    }
+    const counts = Object.entries(body.groups || {}).map(([k, g]) => `${g.count} ${k}`).join(", ");
+    $("#reward-demos-info").textContent = `iteration ${body.iteration} · ${body.source} · ${counts}. A reward the generator can follow rises `
+      + "towards the goal on the successful demos and pays the failed ones less.";
+    plot("reward-demos", $("#plot-reward-demos"), traces, {
+      title: `Learned reward g(s) along the training demos (iteration ${body.iteration})`, hovermode: "closest",
+      xaxis: { title: { text: "step of the demo (means: the same fraction of each episode)" } },
+      yaxis: { title: { text: "learned reward g(s)" } },
+    });
+  }
+
+  async function loadRewardDemos() {
+    const panel = $("#reward-demos-panel");
+    if (run.algo !== "airl") {
+      panel.classList.add("hidden"); // the state reward g(s) is AIRL's
+      return;
+    }
+    try {
+      const body = await api(`/api/runs/${runId}/reward-demos`);
+      if (`${body.iteration}` !== demosShown) {
+        demosShown = `${body.iteration}`;
+        drawRewardDemos(body);
+      }
+    } catch (error) {
+      if (error.status !== 404) {
+        reportError(error, "loading the reward along the demos");
+        return;
+      }
+      if (demosShown === null) {
+        demosShown = "none";
+        emptyPlot("reward-demos", $("#plot-reward-demos"), "Learned reward g(s) along the training demos",
+          "none yet: it is written at every checkpoint");
+      }
+    }
+  }
+
   // ------------------------------------------------------------------ live stream
   function lastIteration() {
     return rows.length ? rows[rows.length - 1].iteration : -1;
@@ -528,6 +590,7 @@ import { Dex } from "/static/api.js";
     drawCurves();
     loadLogs();
     loadRewardMap();
+    loadRewardDemos();
     loadRunVideo();
     // The finished run's figure, or (AIRL/GAIL) its checkpoints to train a fresh policy on.
     await loadFixedReward();
@@ -538,6 +601,7 @@ import { Dex } from "/static/api.js";
     if (TERMINAL.has(run.status)) return;
     loadLogs();
     if (hasRewardMaps()) loadRewardMap();
+    if (run.algo === "airl") loadRewardDemos();
     setTimeout(poll, POLL_MS);
   }
 
@@ -563,7 +627,7 @@ import { Dex } from "/static/api.js";
     $("#run-info").addEventListener("submit", saveInfo);
     renderConfig();
     drawCurves();
-    await Promise.all([loadLogs(), loadRewardMap(), loadRunVideo()]);
+    await Promise.all([loadLogs(), loadRewardMap(), loadRewardDemos(), loadRunVideo()]);
     if (TERMINAL.has(run.status)) {
       $("#live-state").textContent = `finished (${run.status})`;
     } else {

@@ -296,9 +296,27 @@ def test_reward_heatmap_and_distance_curve(page, dash):
     page.wait_for_function(f"() => window.__dexPlots['reward-heatmap'].title.includes('(iteration {earliest})')")
     old = api(dash, f"/api/runs/{dash.airl}/reward-map", iteration=earliest)
     assert next(t for t in traces(page, "reward-heatmap") if t["type"] == "heatmap")["z"] == old["heatmap"]["values"]
-    # The AIRL curves: learned reward, discriminator and normaliser panels have data.
-    for name in ("learned-reward", "discriminator", "normaliser"):
+    # The AIRL curves: learned reward, discriminator (overall and per class) and normaliser
+    # panels have data.
+    for name in ("learned-reward", "discriminator", "disc-classes", "normaliser"):
         assert any(len(t["y"]) == AIRL["iterations"] for t in traces(page, name)), name
+    metrics = api(dash, f"/api/runs/{dash.airl}/metrics")["metrics"]
+    by_name = {t["name"]: t for t in traces(page, "disc-classes")}
+    assert by_name["mean D on demo transitions"]["y"] == [m["disc_expert_d"] for m in metrics]
+    assert by_name["mean D on policy transitions"]["y"] == [m["disc_policy_d"] for m in metrics]
+    # Why a run fails: the learned reward along each training demo, the page's lines equal to
+    # the REST body (the three policy-made demos, all successful).
+    page.wait_for_function("() => (window.__dexPlots['reward-demos'] || {traces: []}).traces.length > 0",
+                           timeout=30_000)
+    along = api(dash, f"/api/runs/{dash.airl}/reward-demos")
+    assert along["iteration"] == AIRL["iterations"] and len(along["demos"]) == 3
+    assert all(d["success"] is True and len(d["steps"]) == len(d["reward"]) for d in along["demos"])
+    assert along["groups"]["successful"]["count"] == 3 and along["groups"]["failed"]["count"] == 0
+    lines = [t for t in traces(page, "reward-demos") if t["meta"]["role"] == "demo"]
+    assert [t["y"] for t in lines] == [d["reward"] for d in along["demos"]]
+    mean = next(t for t in traces(page, "reward-demos") if t["meta"]["role"] == "mean")
+    assert mean["y"] == along["groups"]["successful"]["mean"]
+    assert "3 successful, 0 failed" in page.inner_text("#reward-demos-info")
 
 
 # ====================================================================== demos table

@@ -418,6 +418,25 @@ def get_reward_map(run_id: RowId, store: StoreDep,
     return body
 
 
+@router.get("/api/runs/{run_id}/reward-demos", operation_id="get_run_reward_along_demos",
+            summary="Learned reward along the training demos (AIRL)")
+def get_reward_along_demos(run_id: RowId, store: StoreDep,
+                           iteration: Annotated[int | None, Query(ge=0, le=SQLITE_INT_MAX)] = None
+                           ) -> dict[str, Any]:
+    """The learned state reward g(s) over each training demo's time steps at the latest (or
+    the given) checkpoint: `demos` [{demo_id, success, steps, reward}], and per group
+    (`successful`, `failed`) the mean over the fraction of the episode. A reward that rises
+    towards the goal on successful demos and stays low on failed ones is one the generator
+    can follow; a flat one, or one that pays failed demos as much, is why an AIRL run does not
+    learn. AIRL runs only (any task); `iterations` lists the checkpoints that have it."""
+    store.runs.get(run_id)
+    data, _, it = store.runs.get_artifact(run_id, "reward_demos", iteration)
+    body = json.loads(data)
+    body.update(run_id=run_id, iteration=it,
+                iterations=store.runs.artifact_iterations(run_id, "reward_demos"))
+    return body
+
+
 def video_info(store: Any, run_id: int) -> tuple[RunVideoInfo, bytes]:
     """(what the run's video is or why it is missing, its WebM bytes or b"")."""
     run = store.runs.get(run_id)
