@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from backend.core.trajectory import Trajectory
-from backend.learn.airl import AIRLReward, AdversarialReward, ranked_demos
+from backend.learn.airl import AdversarialReward, AIRLReward, ranked_demos
 from backend.learn.base import EpisodeBatch, correlation
 from backend.learn.configs import make_config
 from backend.learn.networks import GaussianMLPPolicy
@@ -88,7 +88,7 @@ def test_gradient_penalty_equals_finite_differences_in_the_standardised_inputs()
 
 
 def test_gradient_penalty_flattens_the_discriminator_between_the_classes():
-    steep, policy, batch = _reward(disc_grad_penalty=0.0, disc_steps=60, disc_min_loss=0.0,
+    steep, policy, _ = _reward(disc_grad_penalty=0.0, disc_steps=60, disc_min_loss=0.0,
                                    disc_warmup_steps=0)
     smooth, _, _ = _reward(disc_grad_penalty=10.0, disc_steps=60, disc_min_loss=0.0,
                            disc_warmup_steps=0)
