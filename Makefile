@@ -20,7 +20,7 @@ help:
 	@echo "make test   - install what is missing (incl. dev tools, Ray, Chromium), then run all tests"
 	@echo "make test-fast - the tests without browser, Ray, server subprocesses or slow ones (edit loop)"
 	@echo "make test-durations - run all tests and re-measure tests/durations.json (the file order)"
-	@echo "make fuzz   - the REST fuzzer (schemathesis) with 100 examples per operation"
+	@echo "make fuzz   - the REST fuzzers (schemathesis, and the hostile-input classes) with 100 examples each"
 	@echo "make wheel  - build dist/dexstudio-*.whl (pages, studio and npm assets inside)"
 	@echo "make lint   - ruff"
 	@echo "make bench  - run the benchmarks (slow; prints one JSON line each)"
@@ -88,9 +88,9 @@ test-durations: install-dev
 test-fast: $(STAMPS)/venv-dev $(STAMPS)/npm $(STAMPS)/gl
 	$(VENV)/bin/pytest -q -m "not browser and not ray and not server and not slow"
 
-# The REST fuzzer at depth (make test runs it with 8 examples per operation).
+# The REST fuzzers at depth (make test runs them with 8 examples per operation and class).
 fuzz: install-dev
-	DEXSTUDIO_FUZZ_EXAMPLES=100 $(VENV)/bin/pytest -q tests/test_security_fuzz.py
+	DEXSTUDIO_FUZZ_EXAMPLES=100 $(VENV)/bin/pytest -q tests/test_security_fuzz.py tests/test_security_fuzz_classes.py
 
 wheel: $(STAMPS)/venv $(STAMPS)/npm
 	rm -rf build  # setuptools' staging folder: stale files in it would go into the wheel

@@ -131,7 +131,8 @@ def test_csv_cells_a_spreadsheet_would_run_are_neutralised_numbers_stay_numbers(
     for plain in (-0.5, 3, "-0.5", "+2", "1e-3", "variant a", ""):
         assert csv_cell(plain) == plain
     text = csv_text(["name", "value"], [{"name": "=1+1", "value": -1.5}, {"name": None}])
-    assert list(csv.reader(io.StringIO(text))) == [["name", "value"], ["'=1+1", "-1.5"],
+    assert text.endswith("\r\n")
+    assert list(csv.reader(io.StringIO(text, newline=""))) == [["name", "value"], ["'=1+1", "-1.5"],
                                                    ["", ""]]
 
 
@@ -146,7 +147,7 @@ def test_report_and_metrics_csvs_write_no_formula(env):
     report = client.get(f"/api/experiments/{experiment_id}/report", params={"format": "csv"},
                         headers=bearer(tokens["researcher"]))
     assert report.status_code == 200
-    cells = [c for row in csv.reader(io.StringIO(report.text)) for c in row]
+    cells = [c for row in csv.reader(io.StringIO(report.text, newline="")) for c in row]
     assert "'@SUM(1+1)" in cells and not any(c.startswith(("=", "@", "+")) for c in cells)
     for run in store.runs.list(status="queued"):
         store.runs.request_cancel(run.id)
@@ -158,7 +159,7 @@ def test_report_and_metrics_csvs_write_no_formula(env):
         {"iteration": 1, "loss": -0.25}]}, headers={**bearer(tokens["admin"]), "X-Run-Key": key})
     text = client.get(f"/api/runs/{run_id}/metrics", params={"format": "csv"},
                       headers=bearer(tokens["admin"])).text
-    assert list(csv.reader(io.StringIO(text)))[1] == ["1", "-0.25"]  # a negative number stays one
+    assert list(csv.reader(io.StringIO(text, newline="")))[1] == ["1", "-0.25"]  # a negative number stays one
     client.post(f"/api/runs/{run_id}/record/end", json={"status": "cancelled"},
                 headers={**bearer(tokens["admin"]), "X-Run-Key": key})
 

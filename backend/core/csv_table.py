@@ -17,7 +17,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r")
-_PLAIN_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+#: Text a spreadsheet reads as a number, not a formula (left as it is).
+PLAIN_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
 
 
 def csv_cell(value: Any) -> Any:
@@ -27,15 +28,17 @@ def csv_cell(value: Any) -> Any:
     if isinstance(value, bool | int | float):
         return value
     text = str(value)
-    if text.startswith(FORMULA_PREFIXES) and not _PLAIN_NUMBER.match(text):
+    if text.startswith(FORMULA_PREFIXES) and not PLAIN_NUMBER.match(text):
         return "'" + text
     return text
 
 
 def csv_text(columns: Sequence[str], rows: Iterable[Mapping[str, Any]]) -> str:
-    """CSV with a header of `columns` and one line per row (missing keys empty)."""
+    """CSV with a header of `columns` and one line per row (missing keys empty). Lines end
+    in CRLF (RFC 4180): with a bare LF the writer would leave a CR inside a cell unquoted,
+    and a reader would take it for the end of a row."""
     buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
+    writer = csv.writer(buffer, lineterminator="\r\n")
     writer.writerow([csv_cell(c) for c in columns])
     for row in rows:
         writer.writerow([csv_cell(row.get(c)) for c in columns])
