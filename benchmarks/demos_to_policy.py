@@ -18,7 +18,8 @@ Every task with a synthetic demonstrator (backend.retarget.task_registry: reloca
 hammer, pen) can be recorded and trained on; `--synthetic` takes that task's demonstrator
 settings.
 
-`--algo dapg` is DAPG's defaults, `airl-mask` the "AIRL + masking" preset; BC (its defaults, 5
+`--algo dapg` is DAPG's defaults, `airl-mask` the "AIRL + masking" preset, `airl-rec` the
+"AIRL for recordings" preset; BC (its defaults, 5
 epochs) runs once, with the first training seed. `iterations_to_90`
 is the first iteration whose mean-action evaluation (the config's `eval_episodes` after every
 iteration) reached 90%; `final_success` the 100-episode evaluation after the last iteration.
@@ -62,7 +63,8 @@ from backend.sim.replay import replay  # noqa: E402
 from backend.sim.sampler import batch_envs, make_sampler  # noqa: E402
 from backend.store import Store  # noqa: E402
 
-ALGOS = {"dapg": lambda: ("dapg", make_config("dapg")), "airl-mask": lambda: preset("AIRL + masking")}
+ALGOS = {"dapg": lambda: ("dapg", make_config("dapg")), "airl-mask": lambda: preset("AIRL + masking"),
+         "airl-rec": lambda: preset("AIRL for recordings")}
 
 
 def seed_list(text: str) -> list[int]:

@@ -522,7 +522,8 @@ def test_cli_launch_list_report_and_fixed_reward(env, tmp_path, capsys):
     assert "learns no reward" in capsys.readouterr().err
 
 
-def _add_demos(store: Store, task_name: str, source: str, n: int = 1) -> None:
+def _add_demos(store: Store, task_name: str, source: str, n: int = 1,
+               tags: tuple[str, ...] = ()) -> None:
     from backend.learn.networks import GaussianMLPPolicy
     from backend.sim import tasks
     from backend.sim.sampler import SerialSampler
@@ -530,7 +531,8 @@ def _add_demos(store: Store, task_name: str, source: str, n: int = 1) -> None:
     task = tasks.load(task_name, horizon=5)
     policy = GaussianMLPPolicy(task.obs_dim, task.act_dim, seed=1)
     for traj in SerialSampler(task).sample(policy.snapshot(), n, seed=3):
-        store.demos.add(traj, DemoMeta(task=task_name, source=source, demonstrator="test"))
+        store.demos.add(traj, DemoMeta(task=task_name, source=source, demonstrator="test",
+                                       tags=list(tags)))
 
 
 def _runs_per_task(spec: dict, variant: dict) -> int:
@@ -552,6 +554,8 @@ def test_shipped_experiment_files_validate(tmp_path):
         _add_demos(store, task_name, "policy")
     _add_demos(store, "door", "import")
     _add_demos(store, "door", "replay")
+    for seed in (7, 8):  # `dexstudio demonstrate --seed S --tag recordings-seedS`
+        _add_demos(store, "relocate", "synthetic", tags=(f"recordings-seed{seed}",))
     files = sorted(experiments_dir().glob("*.json"))
     assert len(files) >= 6
     with TestClient(create_app(Settings(db=db, auth=False, workers=0))) as client:

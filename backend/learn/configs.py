@@ -237,6 +237,10 @@ PRESETS: dict[str, tuple[str, dict[str, Any]]] = {
                                      "augment_copies": 5}),
     "AIRL + noise samples": ("airl", {"noise_samples": True, "noise_fraction": 0.2,
                                       "noise_std": 1.0}),
+    # Not in the thesis: masking, a discriminator of state transitions only and a gradient
+    # penalty, for demos a person records (docs/demonstrating.md, "AIRL from recordings").
+    "AIRL for recordings": ("airl", {"state_masking": True, "disc_policy_term": "none",
+                                     "disc_grad_penalty": 1.0}),
     "GAIL": ("gail", {}),
 }
 
