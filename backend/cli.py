@@ -20,6 +20,7 @@ from backend.commands import CommandError
 COMMAND_MODULES = (
     "backend.commands.serve",
     "backend.commands.demos",
+    "backend.commands.datasets",
     "backend.commands.train",
     "backend.commands.experiments",
     "backend.commands.policies",

@@ -80,6 +80,11 @@ ROUTES: dict[tuple[str, str], Rule] = {
     ("GET", "/api/demos/{demo_id}/video"): api("demonstrator"),  # a view, like the series
     ("PATCH", "/api/demos/{demo_id}"): api("researcher"),
     ("DELETE", "/api/demos/{demo_id}"): api("researcher", 404),
+    ("POST", "/api/datasets"): api("researcher", 201),
+    ("GET", "/api/datasets"): api("researcher"),
+    ("GET", "/api/datasets/{name}"): api("researcher", 404),  # none of that name
+    ("GET", "/api/datasets/{name}/{version}"): api("researcher", 404),
+    ("GET", "/api/datasets/{name}/{version}/download"): api("researcher", 404),
     ("GET", "/api/algorithms"): api("researcher"),
     ("POST", "/api/runs"): api("researcher", 201),
     ("GET", "/api/runs"): api("researcher"),
@@ -210,7 +215,8 @@ def request_for(method: str, path: str, env: dict, role: str | None) -> tuple[st
     session = env["sessions"].get(role or "demonstrator")
     run_id = env["run_id"]
     values = {"demo_id": 2, "run_id": run_id, "session_id": session, "token_id": MISSING,
-              "filename": "app.css", "asset": "studio.js", "experiment_id": MISSING}
+              "filename": "app.css", "asset": "studio.js", "experiment_id": MISSING,
+              "name": "no-such-dataset", "version": 1}
     if (method, path) in (("DELETE", "/api/demos/{demo_id}"), ("DELETE", "/api/runs/{run_id}")):
         values.update(demo_id=MISSING, run_id=MISSING)
     if (method, path) == ("DELETE", S):
@@ -227,6 +233,8 @@ def request_for(method: str, path: str, env: dict, role: str | None) -> tuple[st
             "data": {"task": "door", "tags": f"from-{role}"}},
         ("GET", "/api/demos/export"): {"params": {"task": "door", "ids": "1,2", "format": "npz"}},
         ("PATCH", "/api/demos/{demo_id}"): {"json": {"notes": f"seen by {role}"}},
+        ("POST", "/api/datasets"): {"json": {"name": f"by-{role}", "task": "door",
+                                             "demos": "ids:1"}},
         ("POST", "/api/runs"): {"json": {"preset": "BC", "task": "door", "demos": "ids:1",
                                          "config": {"epochs": 1}, "seeds": [RANK[role] + 10]}},
         ("PATCH", "/api/runs/{run_id}"): {"json": {"notes": f"seen by {role}"}},

@@ -16,6 +16,7 @@ from backend.api import errors
 from backend.api.limits import MULTIPART_SLACK_BYTES, BodyLimitMiddleware
 from backend.api.routes import (
     access,
+    datasets,
     demos,
     docs,
     experiments,
@@ -119,6 +120,7 @@ def create_app(settings: Settings | None = None, *, worker_pool: Any | None = No
     app.include_router(docs.router)
     app.include_router(access.router)
     app.include_router(demos.router)
+    app.include_router(datasets.router)
     app.include_router(run_records.router)
     app.include_router(runs.router)
     app.include_router(experiments.router)

@@ -19,7 +19,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend.core.settings_model import ConfigError
 from backend.store import NotFound, RunStateError, StoreError
-from backend.store.demos import DemoValidationError
+from backend.store.demos import DemoInUse, DemoValidationError
 from backend.store.formats import FormatError
 
 log = logging.getLogger(__name__)
@@ -114,6 +114,10 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(RunStateError)
     async def conflict(request: Request, exc: RunStateError) -> JSONResponse:
+        return JSONResponse(status_code=409, content={"detail": cut_message(exc)})
+
+    @app.exception_handler(DemoInUse)
+    async def demo_in_use(request: Request, exc: DemoInUse) -> JSONResponse:
         return JSONResponse(status_code=409, content={"detail": cut_message(exc)})
 
     @app.exception_handler(DemoValidationError)

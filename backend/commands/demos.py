@@ -266,7 +266,7 @@ def cmd_delete(args: argparse.Namespace) -> int:
     for demo_id in args.ids:
         try:
             store.demos.delete(demo_id)
-        except NotFound as exc:
+        except (NotFound, ValueError) as exc:  # ValueError: DemoInUse, a dataset holds it
             raise CommandError(str(exc)) from exc
         print(f"deleted demo {demo_id}")
     return 0

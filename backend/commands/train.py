@@ -113,19 +113,20 @@ def load_demos(args: argparse.Namespace, task: str, algo: str, control: str = "p
     if algo == "npg" and args.demos is None:
         return [], {"count": 0}
     try:
-        from backend.store import Store
+        from backend.store import NotFound, Store
     except ImportError as exc:
         raise CommandError(f"the demo store is not available ({exc}); use --demos-file") from exc
     store = Store.open(settings_from(args).db)
     try:
-        ids = store.demos.select(task, args.demos, control=control)
-    except ValueError as exc:
+        selector = store.datasets.pin(args.demos)  # a dataset's latest version, named
+        ids = store.demos.select(task, selector, control=control)
+    except (ValueError, NotFound) as exc:
         raise CommandError(f"--demos {args.demos!r}: {exc}") from exc
     if not ids:
         raise CommandError(f"no stored {control}-control demos of task {task!r} match "
                            f"{args.demos or 'all'!r}; record some, `dexstudio demos generate`, "
                            "or use --demos-file")
-    return store.demos.load_many(ids), {"selector": args.demos, "ids": list(ids)}
+    return store.demos.load_many(ids), {"selector": selector, "ids": list(ids)}
 
 
 # ============================================================================ train

@@ -1,4 +1,4 @@
-"""The SQLite store: demonstrations, demonstrators, runs, experiments and tokens behind one `Store` object.
+"""The SQLite store: demonstrations, datasets, demonstrators, runs, experiments and tokens behind one `Store` object.
 
 `Store.open(path)` creates or migrates the database. Repositories share the per-thread
 connections of one `Database`; every write is a BEGIN IMMEDIATE transaction (see db.py).
@@ -9,8 +9,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from backend.store.datasets import DatasetRecord, DatasetRepository
 from backend.store.db import BUSY_TIMEOUT_S, Database, NotFound, StoreError
 from backend.store.demos import (
+    DemoInUse,
     DemoMeta,
     DemonstratorRepository,
     DemoRecord,
@@ -22,7 +24,8 @@ from backend.store.runs import LeaseLost, RunRecord, RunRepository, RunSpec, Run
 from backend.store.schema import MIGRATIONS
 from backend.store.tokens import TokenRepository
 
-__all__ = ["DemoMeta", "DemoRecord", "DemoValidationError", "ExperimentRecord", "LeaseLost",
+__all__ = ["DatasetRecord", "DemoInUse", "DemoMeta", "DemoRecord", "DemoValidationError",
+           "ExperimentRecord", "LeaseLost",
            "NotFound", "PlannedRun", "RunRecord", "RunSpec", "RunStateError", "Store",
            "StoreError"]
 
@@ -37,6 +40,8 @@ class Store:
         self.runs = RunRepository(database)
         self.tokens = TokenRepository(database)
         self.experiments = ExperimentRepository(database)
+        self.datasets = DatasetRepository(database, self.demos)
+        self.demos.datasets = self.datasets  # `dataset:NAME@VERSION` selectors
 
     @classmethod
     def open(cls, path: str | Path, *, busy_timeout_s: float = BUSY_TIMEOUT_S) -> Store:

@@ -32,6 +32,10 @@ class DemoValidationError(StoreError, ValueError):
     """Demo metadata or arrays a user must fix (bad task, source, tag...)."""
 
 
+class DemoInUse(DemoValidationError):
+    """A demo that a dataset holds cannot be deleted (datasets are immutable)."""
+
+
 def _now() -> str:
     return datetime.now(UTC).isoformat(timespec="milliseconds")
 
@@ -144,6 +148,7 @@ class DemoRepository:
 
     def __init__(self, database: Database) -> None:
         self.database = database
+        self.datasets: Any = None  # the Store's DatasetRepository (dataset: selectors)
 
     # ---------------------------------------------------------------- writes
     def _row(self, traj: Trajectory, meta: DemoMeta) -> dict[str, Any]:
@@ -207,8 +212,16 @@ class DemoRepository:
         return self.get(demo_id)
 
     def delete(self, demo_id: int) -> None:
+        """Delete a demo; DemoInUse (nothing deleted) if a dataset holds it."""
         with self.database.write() as db:
             self._require(demo_id)
+            holders = [f"{name}@{version}" for name, version in db.conn.execute(
+                "SELECT d.name, d.version FROM dataset_demos x JOIN datasets d "
+                "ON d.id = x.dataset_id WHERE x.demo_id = ? ORDER BY d.name, d.version",
+                [demo_id]).fetchall()]
+            if holders:
+                raise DemoInUse(f"demo {demo_id} is in dataset(s) {', '.join(holders)}: "
+                                "datasets are immutable, so it cannot be deleted")
             db.conn.execute("DELETE FROM demos WHERE id = ?", (demo_id,))
 
     # ---------------------------------------------------------------- reads
@@ -305,7 +318,8 @@ class DemoRepository:
         """Resolve a demo selector to ids (in id order) for `task`.
 
         Selectors: None or "all" (every demo of the task), "ids:1,2,3", "tag:NAME",
-        "source:NAME", "demonstrator:NAME", "success" (successful demos only). Several may be
+        "source:NAME", "demonstrator:NAME", "success" (successful demos only),
+        "dataset:NAME@VERSION" (or "dataset:NAME", its latest version). Several may be
         joined with "+" (all must hold), e.g. "source:policy+success".
 
         `control` (a training run's `TaskConfig.control`): only demos recorded in that MDP
@@ -327,10 +341,18 @@ class DemoRepository:
                     filters[kind] = value
                 elif kind == "success" and not value:
                     filters["success"] = True
+                elif kind == "dataset" and value and self.datasets is not None:
+                    dataset = self.datasets.resolve(value)
+                    if dataset.task != task:
+                        raise DemoValidationError(f"dataset {dataset.reference} holds "
+                                                  f"{dataset.task} demos, not {task} demos")
+                    filters["ids"] = sorted(set(filters.get("ids", dataset.demo_ids))
+                                            & set(dataset.demo_ids))
                 else:
                     raise DemoValidationError(
-                        f"bad demo selector {part!r}; use all, ids:1,2, tag:NAME, source:NAME, "
-                        "demonstrator:NAME or success (joined with +)")
+                        f"bad demo selector {part[:80]!r}; use all, ids:1,2, tag:NAME, "
+                        "source:NAME, demonstrator:NAME, success or dataset:NAME@VERSION "
+                        "(joined with +)")
         ids = [r.id for r in self.list(**filters)]
         if "ids" in filters:
             missing = sorted(set(filters["ids"]) - set(ids))

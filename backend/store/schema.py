@@ -135,4 +135,27 @@ def _v5_experiments(db: sqlite_utils.Database) -> None:
     db["runs"].create_index(["experiment_id"])
 
 
-MIGRATIONS = [_v1_demos, _v2_runs, _v3_tokens, _v4_run_tags_notes, _v5_experiments]
+def _v6_datasets(db: sqlite_utils.Database) -> None:
+    # Named, versioned, immutable demo sets (backend/store/datasets.py); dataset_demos makes
+    # "which datasets hold this demo" (refusing its deletion) one indexed look-up.
+    db["datasets"].create({
+        "id": int,
+        "name": str,
+        "version": int,
+        "task": str,
+        "demo_ids": str,  # JSON list, id order
+        "content_hash": str,  # sha256 over ids, array digests and training metadata
+        "selector": str,  # what chose the demos
+        "description": str,
+        "owner": str,
+        "created_at": str,
+    }, pk="id", not_null={"name", "version", "task", "demo_ids", "content_hash", "created_at"})
+    db["datasets"].create_index(["name", "version"], unique=True)
+    db["dataset_demos"].create({"dataset_id": int, "demo_id": int},
+                               pk=("dataset_id", "demo_id"),
+                               foreign_keys=[("dataset_id", "datasets", "id")])
+    db["dataset_demos"].create_index(["demo_id"])
+
+
+MIGRATIONS = [_v1_demos, _v2_runs, _v3_tokens, _v4_run_tags_notes, _v5_experiments,
+              _v6_datasets]

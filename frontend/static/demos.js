@@ -163,7 +163,7 @@ import { Dex } from "/static/api.js";
           onclick: () => { state.offset += state.limit; load(); } }, "next →"));
       const n = selected.size;
       $("#selection-count").textContent = `${n} selected`;
-      for (const id of ["#download-selected", "#tag-add", "#tag-remove", "#delete-selected", "#train-selected"]) $(id).disabled = n === 0;
+      for (const id of ["#download-selected", "#tag-add", "#tag-remove", "#delete-selected", "#train-selected", "#dataset-save"]) $(id).disabled = n === 0;
       document.body.dataset.ready = "1";
     }
 
@@ -220,6 +220,55 @@ import { Dex } from "/static/api.js";
         reportError(error, "launch refused");
       } finally {
         button.disabled = selected.size === 0;
+      }
+    }
+
+    // ---------------------------------------------------------------- datasets
+    async function loadDatasets() {
+      try {
+        const list = await api("/api/datasets");
+        const head = el("thead", {}, el("tr", {}, ["dataset", "task", "demos", "content hash", "from", "created", ""]
+          .map((h) => el("th", {}, h))));
+        const rowsOut = list.length ? [...list].reverse().map((d) => el("tr", { "data-reference": d.reference }, [
+          el("td", {}, el("code", {}, d.reference)), el("td", {}, d.task), el("td", {}, String(d.demos)),
+          el("td", { title: d.content_hash }, el("code", {}, d.content_hash.slice(0, 12))),
+          el("td", { class: "muted" }, d.selector), el("td", { class: "muted" }, d.created_at.slice(0, 16).replace("T", " ")),
+          el("td", {}, [el("button", { type: "button", class: "secondary", onclick: () => trainOn(d) }, "Train on it"), " ",
+            el("a", { href: `/api/datasets/${encodeURIComponent(d.name)}/${d.version}/download?format=npz` }, "download")]),
+        ])) : el("tr", {}, el("td", { class: "empty", colspan: 7 }, "No datasets yet: select demos and save them as one."));
+        clear($("#datasets-table"), head, el("tbody", {}, rowsOut));
+        $("#datasets-table").dataset.count = String(list.length);
+      } catch (error) {
+        reportError(error, "loading datasets");
+      }
+    }
+
+    async function saveDataset() {
+      const task = oneTask("A dataset");
+      if (!task) return;
+      const name = $("#dataset-name").value.trim();
+      if (!name) { flash("Name the dataset first.", "error"); return; }
+      const ids = [...selected.keys()].sort((a, b) => a - b).join(",");
+      try {
+        const d = await api("/api/datasets", { method: "POST", json: {
+          name, task, demos: `ids:${ids}`, description: $("#dataset-description").value.trim() } });
+        flash(`Saved ${d.demos} demo(s) as dataset ${d.reference} (sha256 ${d.content_hash.slice(0, 12)}…).`, "ok");
+        loadDatasets();
+      } catch (error) {
+        reportError(error, "saving the dataset");
+      }
+    }
+
+    async function trainOn(dataset) {
+      const request = { preset: $("#train-preset").value, task: dataset.task, demos: `dataset:${dataset.reference}`,
+        seeds: ($("#train-seeds").value.trim() || "0").split(/[\s,]+/).map(Number) };
+      try {
+        const result = await api("/api/runs", { method: "POST", json: request });
+        const links = el("span", {}, `Launched ${result.runs.length} ${request.preset} run(s) on dataset ${dataset.reference}: `,
+          result.runs.map((r, i) => [i ? ", " : "", el("a", { href: `/runs/${r.id}`, class: "launched-run" }, `#${r.id}`)]));
+        flash("", "ok", { node: links, timeout: 0 });
+      } catch (error) {
+        reportError(error, "launch refused");
       }
     }
 
@@ -307,6 +356,8 @@ import { Dex } from "/static/api.js";
       $("#tag-remove").addEventListener("click", () => editTags(false));
       $("#delete-selected").addEventListener("click", deleteSelected);
       $("#train-selected").addEventListener("click", trainSelected);
+      $("#dataset-save").addEventListener("click", saveDataset);
+      loadDatasets();
       $("#clear-selection").addEventListener("click", () => { selected.clear(); render(); });
       $("#upload-form").addEventListener("submit", upload);
       load();

@@ -300,6 +300,22 @@ import { Dex } from "/static/api.js";
         el("td", { class: differs ? "diff" : "", title: key in defaults ? `default ${show(defaults[key])}` : "" }, show(run.config[key])));
     });
     clear($("#run-config"), el("tbody", {}, rowsOut, el("tr", {}, el("th", { colspan: 2 }, "configuration (highlighted: differs from the default)")), config));
+    renderDataset();
+  }
+
+  /** A run on a dataset (selector dataset:NAME@VERSION) shows which version and its hash. */
+  async function renderDataset() {
+    const match = /(?:^|\+)dataset:([^@+\s]+)@(\d+)/.exec(run.demo_selector || "");
+    if (!match) return;
+    try {
+      const d = await api(`/api/datasets/${encodeURIComponent(match[1])}/${match[2]}`);
+      const body = $("#run-config tbody");
+      body.insertBefore(el("tr", { id: "run-dataset" }, el("th", {}, "dataset"),
+        el("td", {}, [el("code", {}, d.reference), ` · ${d.demos} demos · sha256 `,
+          el("code", { title: d.content_hash }, d.content_hash.slice(0, 16)), "…"])), body.children[5] || null);
+    } catch (error) {
+      reportError(error, "loading the run's dataset");
+    }
   }
 
   async function loadLogs() {

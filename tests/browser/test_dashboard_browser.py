@@ -446,6 +446,35 @@ def test_upload_select_tag_download_and_delete(page, dash, tmp_path):
     assert api(dash, "/api/demos")["total"] == 28
 
 
+def test_save_a_selection_as_a_dataset_and_train_on_it(page, dash):
+    """The Datasets panel: the selection saved as a named version, listed with its hash; a
+    run launched on it cites the version and the run page shows the dataset and hash."""
+    ready(page, "/demos", dash)
+    page.select_option("#demo-filters select[name=task]", "door")
+    page.wait_for_function("() => Number(document.querySelector('#demos-table').dataset.rows) >= 2")
+    page.check("#demos-table tbody tr:nth-child(1) input[type=checkbox]")
+    page.check("#demos-table tbody tr:nth-child(2) input[type=checkbox]")
+    page.fill("#dataset-name", "browser-door-two")
+    page.fill("#dataset-description", "two takes")
+    page.click("#dataset-save")
+    page.wait_for_selector("text=as dataset browser-door-two@1", timeout=30_000)
+    stored = api(dash, "/api/datasets/browser-door-two")
+    assert stored["demos"] == 2 and stored["description"] == "two takes"
+    row = page.locator('#datasets-table tr[data-reference="browser-door-two@1"]')
+    assert stored["content_hash"][:12] in row.inner_text()
+    page.select_option("#train-preset", "BC")
+    row.locator("button").click()
+    page.wait_for_selector(".launched-run", timeout=30_000)
+    run_id = int(page.get_attribute(".launched-run", "href").rsplit("/", 1)[-1])
+    run = api(dash, f"/api/runs/{run_id}")
+    assert run["demo_selector"] == "dataset:browser-door-two@1" and run["demo_ids"] == stored["demo_ids"]
+    ready(page, f"/runs/{run_id}", dash)
+    page.wait_for_selector("#run-dataset", timeout=30_000)
+    assert stored["content_hash"][:16] in page.inner_text("#run-dataset")
+    with dash.client(dash.researcher_token) as client:
+        client.post(f"/api/runs/{run_id}/cancel")
+
+
 # ====================================================================== experiments
 def test_launch_an_experiment_from_the_form_and_read_its_report(page, dash):
     """A 2-variant × 2-seed BC experiment (the second variant on seeds of its own) pasted

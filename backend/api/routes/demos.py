@@ -145,7 +145,7 @@ def demo_summary(store: StoreDep) -> DemoSummary:
     return DemoSummary(rows=rows, total=sum(r["demos"] for r in rows))
 
 
-def _download(data: bytes, fmt: str, stem: str) -> Response:
+def download_response(data: bytes, fmt: str, stem: str) -> Response:
     return Response(data, media_type=MEDIA_TYPES[fmt], headers={
         "Content-Disposition": f'attachment; filename="{stem}.{EXTENSIONS[fmt]}"'})
 
@@ -175,7 +175,7 @@ def export_demos_route(store: StoreDep, task: str, format: ExportFormat = "dapg"
         raise invalid(["query", "ids" if ids else "demos"], str(exc)) from exc
     if not selected:
         raise invalid(["query", "task"], f"no {task} demos selected")
-    return _download(export_demos(store, selected, format, dataset_id=dataset_id), format,
+    return download_response(export_demos(store, selected, format, dataset_id=dataset_id), format,
                      f"{task}-demos")
 
 
@@ -240,7 +240,7 @@ def download_demo(demo_id: RowId, store: StoreDep, format: ExportFormat = "dapg"
 
     dataset_id = _dataset_id(dataset_id, format)
     record = store.demos.get(demo_id)
-    return _download(export_demos(store, [demo_id], format, dataset_id=dataset_id), format,
+    return download_response(export_demos(store, [demo_id], format, dataset_id=dataset_id), format,
                      f"{record.task}-demo-{demo_id}")
 
 

@@ -112,8 +112,11 @@ def build_specs(body: RunCreate, store: Any, owner: str = "") -> list[RunSpec]:
                 loc = ["body", "seeds"]
             raise invalid(loc, str(exc)) from exc
     try:
-        demo_ids = store.demos.select(body.task, body.demos, control=task.config.control)
-    except DemoValidationError as exc:
+        # A dataset named without a version is pinned to its latest: the run cites exactly
+        # what it trained on.
+        selector = store.datasets.pin(body.demos)
+        demo_ids = store.demos.select(body.task, selector, control=task.config.control)
+    except (DemoValidationError, NotFound) as exc:
         raise invalid(["body", "demos"], str(exc)) from exc
     if not demo_ids and algo not in DEMO_FREE:
         raise invalid(["body", "demos"], f"selector {body.demos!r} selects no {body.task} demos "
@@ -123,7 +126,7 @@ def build_specs(body: RunCreate, store: Any, owner: str = "") -> list[RunSpec]:
     return [RunSpec(algo=algo, task=body.task, config=cfg.to_dict(), seed=cfg.seed,
                     demo_ids=demo_ids, iterations=int(getattr(cfg, "iterations", None)
                                                       or getattr(cfg, "epochs", 1)),
-                    group_id=group_id, demo_selector=body.demos, preset=body.preset,
+                    group_id=group_id, demo_selector=selector, preset=body.preset,
                     task_overrides=dict(body.task_overrides), name=body.name, owner=owner,
                     backend=body.backend, tags=list(body.tags), notes=body.notes)
             for cfg in configs]
