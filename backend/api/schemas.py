@@ -403,6 +403,9 @@ class RecordingStatus(BaseModel):
     pso_steps: int
     success: bool = Field(False, description="the recorded steps meet the task's success rule")
     dropped_steps: int | None = None
+    quality: dict[str, Any] | None = Field(None, description=(
+        "after a stop: the take's quality report (verdict good | trim | re-record, summary, "
+        "checks with hints), what GET /api/demos/{id} will say once it is saved"))
 
 
 class SaveRequest(BaseModel):
@@ -414,6 +417,7 @@ class SaveRequest(BaseModel):
 class SaveResult(BaseModel):
     demo_id: int = Field(description="id of the stored demo (GET /api/demos/{id})")
     steps: int
+    quality: dict[str, Any] | None = Field(None, description="the stored demo's quality report")
 
 
 class TeleopRequest(BaseModel):

@@ -72,6 +72,13 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p = sub.add_parser("delete", parents=[common], help="delete demos by id")
     p.add_argument("ids", type=int, nargs="+")
     p.set_defaults(func=cmd_delete)
+    p = sub.add_parser("quality", parents=[common],
+                       help="each demo's quality verdict (good / trim / re-record) and why")
+    p.add_argument("--task", default=None)
+    p.add_argument("--demos", default="all", metavar="SELECTOR", help="with --task")
+    p.add_argument("--recompute", action="store_true",
+                   help="compute the reports again (demos stored before they existed have none)")
+    p.set_defaults(func=cmd_quality)
 
     try:
         from backend.commands.policies import register_generate
@@ -258,6 +265,24 @@ def cmd_tag(args: argparse.Namespace) -> int:
     except (NotFound, ValueError) as exc:
         raise CommandError(str(exc)) from exc
     print(json.dumps({"id": record.id, "tags": record.tags, "notes": record.notes}))
+    return 0
+
+
+def cmd_quality(args: argparse.Namespace) -> int:
+    store = open_store(args)
+    try:
+        ids = (store.demos.select(args.task, args.demos) if args.task
+               else [r.id for r in store.demos.list()])
+        written = store.demos.recompute_quality(ids, only_missing=not args.recompute)
+        records = store.demos.list(ids=ids)
+    except (StoreError, ValueError) as exc:
+        raise CommandError(str(exc)) from exc
+    counts: dict[str, int] = {}
+    for r in records:
+        verdict = (r.quality or {}).get("verdict", "none")
+        counts[verdict] = counts.get(verdict, 0) + 1
+        print(f"{r.id:>5}  {r.task:<9}{verdict:<10}{(r.quality or {}).get('summary', '')}")
+    print(json.dumps({"demos": len(records), "computed": written, "verdicts": counts}))
     return 0
 
 

@@ -110,6 +110,10 @@ class Task(ABC):
     #: What a demo's plots show besides reward, goal and PSO activity: series name →
     #: (observation field, "norm" of the vector or its "value").
     demo_plot_fields: ClassVar[dict[str, tuple[str, str]]] = {}
+    #: (obs field, or two fields subtracted) whose norm is the hand's distance to what it
+    #: must grasp first (a take's reach time, backend/sim/quality.py); None: the hand
+    #: starts holding it (pen).
+    reach_fields: ClassVar[tuple[str, ...] | None] = None
 
     @classmethod
     def demo_series(cls, observations: np.ndarray) -> dict[str, np.ndarray]:

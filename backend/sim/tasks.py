@@ -75,6 +75,7 @@ class Relocate(Task):
     reward_mask_start = 30
     obs_fields: ClassVar = {"hand_qpos": slice(0, 30), "palm_to_object": slice(30, 33),
                             "palm_to_target": slice(33, 36), "object_to_target": slice(36, 39)}
+    reach_fields: ClassVar = ("palm_to_object",)
     demo_plot_fields: ClassVar = {"object_target_distance": ("object_to_target", "norm"),
                                   "palm_object_distance": ("palm_to_object", "norm")}
     # Base: ARTx world axis ≈ −x, ARTz ≈ +y (horizontal); ARRy rotates about world +z.
@@ -153,6 +154,7 @@ class Door(Task):
                             "door_hinge": slice(28, 29), "palm_pos": slice(29, 32),
                             "handle_pos": slice(32, 35), "palm_to_handle": slice(35, 38),
                             "door_open": slice(38, 39)}
+    reach_fields: ClassVar = ("palm_to_handle",)
     demo_plot_fields: ClassVar = {"door_hinge": ("door_hinge", "value"),
                                   "palm_handle_distance": ("palm_to_handle", "norm")}
 
@@ -223,6 +225,7 @@ class Hammer(Task):
                             "hammer_euler": slice(39, 42), "nail_pos": slice(42, 45),
                             "nail_impact": slice(45, 46)}
     observes_sensors = True  # the nail impact sensor
+    reach_fields: ClassVar = ("palm_pos", "hammer_pos")
 
     def _cache_ids(self, model):
         super()._cache_ids(model)

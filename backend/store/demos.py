@@ -125,6 +125,7 @@ class DemoRecord:
     notes: str
     extra: dict[str, Any]
     created_at: str
+    quality: dict[str, Any] | None = None  # backend/sim/quality.py's report (None: not computed)
 
     @classmethod
     def from_row(cls, row: dict[str, Any]) -> DemoRecord:
@@ -137,7 +138,8 @@ class DemoRecord:
             success_steps=row["success_steps"] or 0, score=row["score"],
             has_keypoints=bool(row["has_keypoints"]), init_state=json.loads(row["init_state"] or "{}"),
             tags=json.loads(row["tags"] or "[]"), notes=row["notes"] or "",
-            extra=json.loads(row["extra"] or "{}"), created_at=row["created_at"])
+            extra=json.loads(row["extra"] or "{}"), created_at=row["created_at"],
+            quality=json.loads(row["quality"]) if row.get("quality") else None)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -152,6 +154,8 @@ class DemoRepository:
 
     # ---------------------------------------------------------------- writes
     def _row(self, traj: Trajectory, meta: DemoMeta) -> dict[str, Any]:
+        # Lazily, as default_config: the tasks module loads MuJoCo, which listing demos needs not.
+        from backend.sim.quality import take_quality
         from backend.sim.tasks import default_config
 
         meta.validate()
@@ -172,6 +176,7 @@ class DemoRepository:
             "init_state": json.dumps({k: np.asarray(v).tolist() for k, v in traj.init_state.items()}),
             "tags": json.dumps(list(meta.tags)), "notes": meta.notes,
             "extra": json.dumps(meta.extra), "created_at": meta.recorded_at or _now(),
+            "quality": json.dumps(take_quality(traj)),
         }
 
     def add(self, traj: Trajectory, meta: DemoMeta) -> int:
@@ -210,6 +215,23 @@ class DemoRepository:
                 db.conn.execute(f"UPDATE demos SET {assignments} WHERE id = ?",
                                 [*changes.values(), demo_id])
         return self.get(demo_id)
+
+    def recompute_quality(self, ids: Sequence[int] | None = None, *,
+                          only_missing: bool = False) -> int:
+        """(Re)compute the quality report of the given demos (all if None; with
+        `only_missing`, those without one); returns how many were written. The arrays are
+        not changed."""
+        where = "" if ids is None else f" WHERE id IN ({', '.join('?' * len(ids)) or 'NULL'})"
+        rows = self.database.rows(f"SELECT id, quality FROM demos{where} ORDER BY id",
+                                  list(ids or []))
+        from backend.sim.quality import take_quality
+
+        todo = [r["id"] for r in rows if not (only_missing and r["quality"])]
+        for demo_id in todo:
+            report = json.dumps(take_quality(self.load(demo_id)))
+            with self.database.write() as db:
+                db.conn.execute("UPDATE demos SET quality = ? WHERE id = ?", [report, demo_id])
+        return len(todo)
 
     def delete(self, demo_id: int) -> None:
         """Delete a demo; DemoInUse (nothing deleted) if a dataset holds it."""
@@ -260,8 +282,16 @@ class DemoRepository:
                pso: bool | None = None, success: bool | None = None,
                tag: str | None = None, created_after: str | None = None,
                created_before: str | None = None, ids: Sequence[int] | None = None,
-               ) -> tuple[str, list[Any]]:
+               verdict: str | None = None) -> tuple[str, list[Any]]:
         clauses, params = [], []
+        if verdict is not None:
+            from backend.sim.quality import VERDICTS
+
+            if verdict not in VERDICTS:
+                raise DemoValidationError(f"unknown quality verdict {verdict[:40]!r}; expected "
+                                          f"one of {', '.join(VERDICTS)}")
+            clauses.append("json_extract(quality, '$.verdict') = ?")
+            params.append(verdict)
         for column, value in (("task", task), ("demonstrator", demonstrator), ("source", source),
                               ("control_mode", control_mode)):
             if value is not None:
@@ -319,7 +349,8 @@ class DemoRepository:
 
         Selectors: None or "all" (every demo of the task), "ids:1,2,3", "tag:NAME",
         "source:NAME", "demonstrator:NAME", "success" (successful demos only),
-        "dataset:NAME@VERSION" (or "dataset:NAME", its latest version). Several may be
+        "dataset:NAME@VERSION" (or "dataset:NAME", its latest version), "quality:VERDICT"
+        (good, trim or re-record: backend/sim/quality.py's verdict). Several may be
         joined with "+" (all must hold), e.g. "source:policy+success".
 
         `control` (a training run's `TaskConfig.control`): only demos recorded in that MDP
@@ -341,6 +372,8 @@ class DemoRepository:
                     filters[kind] = value
                 elif kind == "success" and not value:
                     filters["success"] = True
+                elif kind == "quality" and value:
+                    filters["verdict"] = value
                 elif kind == "dataset" and value and self.datasets is not None:
                     dataset = self.datasets.resolve(value)
                     if dataset.task != task:
@@ -351,8 +384,8 @@ class DemoRepository:
                 else:
                     raise DemoValidationError(
                         f"bad demo selector {part[:80]!r}; use all, ids:1,2, tag:NAME, "
-                        "source:NAME, demonstrator:NAME, success or dataset:NAME@VERSION "
-                        "(joined with +)")
+                        "source:NAME, demonstrator:NAME, success, quality:good|trim|re-record "
+                        "or dataset:NAME@VERSION (joined with +)")
         ids = [r.id for r in self.list(**filters)]
         if "ids" in filters:
             missing = sorted(set(filters["ids"]) - set(ids))

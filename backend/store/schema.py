@@ -157,5 +157,11 @@ def _v6_datasets(db: sqlite_utils.Database) -> None:
     db["dataset_demos"].create_index(["demo_id"])
 
 
+def _v7_demo_quality(db: sqlite_utils.Database) -> None:
+    # The take's quality report (backend/sim/quality.py), JSON, computed when it is saved;
+    # demos stored before have NULL until `dexstudio demos quality --recompute`.
+    db["demos"].add_column("quality", str)
+
+
 MIGRATIONS = [_v1_demos, _v2_runs, _v3_tokens, _v4_run_tags_notes, _v5_experiments,
-              _v6_datasets]
+              _v6_datasets, _v7_demo_quality]

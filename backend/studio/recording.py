@@ -13,6 +13,7 @@ import threading
 from typing import Any
 
 from backend.sim.env import Simulation
+from backend.sim.quality import take_quality
 from backend.studio.recorder import Recorder, RecorderError, RecordingMeta
 from backend.studio.settings import SessionError, SessionSettings
 
@@ -69,9 +70,14 @@ class SessionRecording:
             return self.recording_status()
 
     def record_stop(self) -> dict[str, Any]:
+        """Stop; the status carries the take's quality report (does it train?), so the
+        demonstrator hears it before deciding to save, trim or re-record."""
         with self._lock:
             self.recorder.stop()
-            return self.recording_status()
+            status = self.recording_status()
+            if self.recorder.length > 0:
+                status["quality"] = take_quality(self.recorder.trajectory())
+            return status
 
     def record_discard(self) -> dict[str, Any]:
         with self._lock:
@@ -79,7 +85,7 @@ class SessionRecording:
             return {**self.recording_status(), "dropped_steps": dropped}
 
     def record_save(self, *, tags: list[str] | None = None, notes: str = "") -> dict[str, Any]:
-        """Store the episode (atomic); returns {demo_id, steps}."""
+        """Store the episode (atomic); returns {demo_id, steps, quality}."""
         if self.store is None:
             raise SessionError("this session has no store to save into")
         with self._lock:
@@ -89,4 +95,5 @@ class SessionRecording:
             except RecorderError as exc:
                 raise SessionError(str(exc)) from exc
             log.info("session %s saved demo %d (%d steps)", self.id, demo_id, steps)
-            return {"demo_id": demo_id, "steps": steps}
+            return {"demo_id": demo_id, "steps": steps,
+                    "quality": self.store.demos.get(demo_id).quality}

@@ -8,7 +8,7 @@ import { Dex } from "/static/api.js";
   const { api, el, clear, $, num, pct, when, plot, emptyPlot, color, plotText, flash, reportError } = Dex;
   const SOURCES = ["import", "studio", "stream", "webcam", "teleop", "synthetic", "retarget", "policy", "replay"];
   const CONTROL_PERIOD_S = 0.01; // frame_skip 5 × timestep 0.002 s: 100 Hz control
-  const FILTERS = ["task", "demonstrator", "source", "pso", "success", "tag", "created_after", "created_before"];
+  const FILTERS = ["task", "demonstrator", "source", "pso", "success", "tag", "verdict", "created_after", "created_before"];
   const COLUMNS = [
     { key: "id", label: "ID", sort: "id", num: true },
     { key: "task", label: "Task", sort: "task" },
@@ -18,6 +18,7 @@ import { Dex } from "/static/api.js";
     { key: "length", label: "Steps", sort: "length", num: true },
     { key: "success", label: "Success", sort: "success" },
     { key: "success_steps", label: "Goal steps", sort: "success_steps", num: true },
+    { key: "quality", label: "Quality" },
     { key: "score", label: "Score", sort: "score", num: true },
     { key: "tags", label: "Tags" },
     { key: "created_at", label: "Created", sort: "created_at" },
@@ -139,6 +140,10 @@ import { Dex } from "/static/api.js";
         pso: d.pso_enabled ? `on (${d.pso_steps} steps)` : "off",
         length: num(d.length), success: successCell(d.success), success_steps: num(d.success_steps),
         score: num(d.score), tags: d.tags.map((t) => el("span", { class: "tag" }, t)),
+        // The take's verdict as a badge; its summary and hints on hover.
+        quality: d.quality ? el("span", { class: `badge verdict-${d.quality.verdict}`,
+          title: [d.quality.summary, ...d.quality.checks.filter((c) => c.ok === false).map((c) => `✘ ${c.text}: ${c.hint}`)].join("\n") },
+          d.quality.verdict) : el("span", { class: "muted", title: "no report yet: dexstudio demos quality" }, "—"),
         created_at: when(d.created_at),
         actions: el("a", { href: `/studio?demo=${d.id}`, title: "replay this demo in the studio" }, "replay"),
       };

@@ -513,10 +513,31 @@ import { Dex } from "/static/api.js";
     if (state.session && status) state.session.recording = { ...state.session.recording, ...status };
   }
 
+  // Right after a take: will it train? The server's quality report in plain words, each
+  // failed check with its hint (backend/sim/quality.py).
+  function showVerdict(quality, prefix = "") {
+    const box = $("take-verdict");
+    if (!quality) { box.hidden = true; return; }
+    box.hidden = false;
+    box.dataset.verdict = quality.verdict;
+    box.replaceChildren();
+    const head = document.createElement("strong");
+    head.textContent = `${prefix}${quality.summary}`;
+    const list = document.createElement("ul");
+    for (const c of quality.checks) {
+      const item = document.createElement("li");
+      item.className = c.ok === false ? "bad" : "ok";
+      item.textContent = `${c.ok === false ? "✘" : c.ok ? "✔" : "·"} ${c.text}${c.hint ? ` — ${c.hint}` : ""}`;
+      list.append(item);
+    }
+    box.append(head, list);
+  }
+
   async function stopRecording() {
     const r = await api("POST", sessionPath("/recording/stop"));
     noteRecording(r);
     log(`stopped: ${r.steps} steps${r.success ? " (success)" : ""}`);
+    showVerdict(r.quality);
     return r;
   }
 
@@ -524,6 +545,7 @@ import { Dex } from "/static/api.js";
     const r = await api("POST", sessionPath("/recording/save"), {});
     noteRecording({ state: "idle", steps: 0 });
     log(`saved demo ${r.demo_id} (${r.steps} steps)`);
+    showVerdict(r.quality, `saved demo ${r.demo_id}: `);
     return r;
   }
 
@@ -560,6 +582,11 @@ import { Dex } from "/static/api.js";
       command(saveRecording);
     } else if (event.key === "Escape") {
       if (!cancelCountdown()) command(discardRecording);
+    } else if (event.key === "Backspace") {
+      // Re-record without the mouse: drop the last take and count down again.
+      if (recording !== "recording" && !countdown) {
+        command(async () => { await discardRecording(); showVerdict(null); }).then(() => startCountdown());
+      }
     } else if (event.key === "r" || event.key === "R") {
       if (recording !== "recording") command(resetNext);
     } else {

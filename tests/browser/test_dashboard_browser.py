@@ -340,6 +340,16 @@ def test_filter_and_sort_the_demos_table(page, dash):
     page.wait_for_selector("body[data-ready='1']")
     assert page.input_value("#demo-filters select[name=task]") == "door"
     assert page.get_attribute("#demos-table", "data-total") == str(expected)
+    # Quality badges and the verdict filter (the successful human door demos: each "good" or
+    # "trim", by whether they keep the door open to the end).
+    badges = page.eval_on_selector_all("#demos-table tbody td[data-column=quality] .badge",
+                                       "bs => bs.map(b => b.textContent)")
+    assert len(badges) == expected and set(badges) <= {"good", "trim"}
+    page.select_option("#demo-filters select[name=verdict]", "trim")
+    trims = api(dash, "/api/demos", task="door", success="true", verdict="trim")["total"]
+    page.wait_for_function(f"() => document.querySelector('#demos-table').dataset.total === '{trims}'")
+    assert badges.count("trim") == trims
+    page.select_option("#demo-filters select[name=verdict]", "")
 
     page.select_option("#demo-filters select[name=task]", "relocate")
     page.select_option("#demo-filters select[name=success]", "")

@@ -283,11 +283,31 @@ def test_hands_free_recording_with_keys_countdown_and_the_auto_loop(browser, ser
         while recording()["state"] != "stopped" and time.monotonic() < deadline:
             page.wait_for_timeout(200)
         assert recording()["state"] == "stopped"
+        # The take's verdict, right after the stop: an idle hand never reached the ball.
+        _wait_js(page, "() => !document.querySelector('#take-verdict').hidden", 15, "the verdict")
+        assert page.get_attribute("#take-verdict", "data-verdict") == "re-record"
+        verdict = page.inner_text("#take-verdict")
+        assert "re-record" in verdict and "✘" in verdict, verdict
+        # Backspace: this take is dropped and the countdown starts again, mouse-free.
+        page.keyboard.press("Backspace")
+        _wait_js(page, "() => /discarded \\d+ steps/.test(document.querySelector('#log').textContent)",
+                 15, "the discarded take")
+        _wait_js(page, "() => document.querySelector('#scene').classList.contains('recording')",
+                 30, "the new take's recording")
+        page.keyboard.press("Space")
+        deadline = time.monotonic() + 30
+        while recording()["state"] != "stopped" and time.monotonic() < deadline:
+            page.wait_for_timeout(200)
+        assert recording()["state"] == "stopped"
         before = api.get("/api/demos", params={"source": "stream"}).json()["total"]
         page.keyboard.press("Enter")
         _wait_js(page, "() => /saved demo \\d+/.test(document.querySelector('#log').textContent)",
                  30, "the saved demo")
         assert api.get("/api/demos", params={"source": "stream"}).json()["total"] == before + 1
+        saved = api.get("/api/demos", params={"source": "stream", "descending": True,
+                                              "limit": 1}).json()["demos"][0]
+        assert saved["quality"]["verdict"] == "re-record"
+        assert f"saved demo {saved['id']}: re-record" in page.inner_text("#take-verdict")
 
         seed = api.get(path).json()["settings"]["seed"]
         page.keyboard.press("r")

@@ -79,6 +79,10 @@ class DemoPublic(BaseModel):
     notes: str
     extra: dict[str, Any]
     created_at: str
+    quality: dict[str, Any] | None = Field(None, description=(
+        "does the take train: `verdict` good | trim | re-record, a `summary` in plain words "
+        "and the `checks` (success, reach, hold, tracking, jitter) with hints; null for demos "
+        "stored before reports existed (`dexstudio demos quality --recompute`)"))
 
 
 class DemoPage(BaseModel):
@@ -111,10 +115,11 @@ def public(record: DemoRecord) -> DemoPublic:
     return DemoPublic(**record.to_dict())
 
 
-def _filters(task, demonstrator, source, pso, success, tag, created_after, created_before):
+def _filters(task, demonstrator, source, pso, success, tag, created_after, created_before,
+             verdict=None):
     return {"task": task, "demonstrator": demonstrator, "source": source, "pso": pso,
             "success": success, "tag": tag, "created_after": created_after,
-            "created_before": created_before}
+            "created_before": created_before, "verdict": verdict}
 
 
 @router.get("/api/demos", response_model=DemoPage, operation_id="list_demos", dependencies=READ,
@@ -126,12 +131,17 @@ def list_demos(store: StoreDep, task: str | None = None, demonstrator: str | Non
                created_before: Annotated[str | None, Query(description="ISO date/time")] = None,
                order_by: Annotated[str, Query(description=f"one of {', '.join(ORDER_COLUMNS)}")] = "id",
                descending: bool = False, limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-               offset: QueryCount = 0) -> DemoPage:
-    """Filter by task, demonstrator, source, PSO, success, tag and creation date; sort and page."""
+               offset: QueryCount = 0,
+               verdict: Annotated[Literal["good", "trim", "re-record"] | None,
+                                  Query(description="the quality report's verdict")] = None,
+               ) -> DemoPage:
+    """Filter by task, demonstrator, source, PSO, success, tag, creation date and quality
+    verdict; sort and page."""
     if order_by not in ORDER_COLUMNS:
         raise invalid(["query", "order_by"], f"cannot order by {order_by!r}; expected one of "
                                              f"{', '.join(ORDER_COLUMNS)}")
-    filters = _filters(task, demonstrator, source, pso, success, tag, created_after, created_before)
+    filters = _filters(task, demonstrator, source, pso, success, tag, created_after, created_before,
+                       verdict)
     records = store.demos.list(limit=limit, offset=offset, order_by=order_by,
                                descending=descending, **filters)
     return DemoPage(demos=[public(r) for r in records], total=store.demos.count(**filters),
