@@ -58,10 +58,12 @@ def tiny_overrides(algo: str, **extra):
         values.update(epochs=2, batch_size=16)
     else:
         values.update(iterations=2, trajectories=3, vf_epochs=1, vf_batch_size=16, cg_iters=3)
-    if algo in ("dapg", "airl"):
+    if algo in ("dapg", "airl", "gcl"):
         values.update(bc_epochs=1, bc_batch_size=16)
     if algo in ("airl", "gail"):
         values.update(disc_steps=2, disc_batch_size=8)
+    if algo == "gcl":
+        values.update(cost_steps=2, cost_warmup_steps=1, demo_batch=2, sample_batch=2)
     values.update(extra)
     return values
 
@@ -74,6 +76,9 @@ def test_smoke_every_algorithm_on_every_task(algo: str, task_name: str) -> None:
     if algo == "airl":  # every extension on where the task allows it
         extra = {"state_masking": True, "normalise_reward": True, "noise_samples": True,
                  "exploration_temperature": 0.5, "augment": task.augmentation is not None}
+    if algo == "gcl":  # both of the paper's regularisers, a masked cost
+        extra = {"state_masking": True, "lcr_weight": 0.1, "mono_weight": 0.1,
+                 "normalise_reward": True}
     cfg = make_config(algo, tiny_overrides(algo, **extra))
     seen, states = [], []
     result = run_training(algo, cfg, task, list(tiny_demos(task_name)), SerialSampler(task),
@@ -86,8 +91,10 @@ def test_smoke_every_algorithm_on_every_task(algo: str, task_name: str) -> None:
     if algo != "bc":
         assert seen[-1]["samples"] == 2 * 3 * HORIZON
         assert np.isfinite(seen[-1]["kl"]) and np.isfinite(seen[-1]["return_mean"])
-    if algo in ("airl", "gail"):
+    if algo in ("airl", "gail", "gcl"):
         assert seen[-1]["disc_loss"] is not None and seen[-1]["learned_reward_mean"] is not None
+    if algo == "gcl":
+        assert seen[-1]["cost_lcr"] is not None and seen[-1]["cost_mono"] is not None
     assert states and states[-1].iteration == 2
     obs = np.zeros((1, task.obs_dim))
     assert np.all(np.isfinite(result.policy.mean_action(obs)))
@@ -97,7 +104,7 @@ def _roundtrip(state: TrainingState) -> TrainingState:
     return TrainingState.from_bytes(state.to_bytes())
 
 
-@pytest.mark.parametrize("algo", ["bc", "dapg", "airl", "gail"])
+@pytest.mark.parametrize("algo", ["bc", "dapg", "airl", "gail", "gcl"])
 def test_resume_gives_bitwise_equal_metrics(algo: str) -> None:
     task = tiny_task("relocate")
     demos = list(tiny_demos("relocate"))

@@ -23,6 +23,9 @@ from backend.learn.export import policy_bytes
 from backend.learn.reward_maps import OBJ_TGT, REWARD_MAP_TASKS
 from backend.learn.state import TrainingState
 
+#: What the drawn state reward is, per algorithm.
+SOURCES = {"airl": "g(s), the learned state reward", "gcl": "−c(s), the learned state cost"}
+
 
 def _policy_meta(state: TrainingState, policy: Any, iteration: int,
                  success_rate: float | None) -> dict[str, Any]:
@@ -64,21 +67,19 @@ def reward_map_artifact(state: TrainingState, task: Any,
                         reference: tuple[np.ndarray, np.ndarray] | None
                         ) -> tuple[bytes, dict[str, Any]] | None:
     """JSON bytes of the learned reward's maps, or None (not AIRL, or not relocate)."""
-    from backend.learn.airl import state_reward_fn
     from backend.learn.reward_maps import reward_map_xy, reward_vs_distance
-    from backend.learn.training import discriminator_from_state
+    from backend.learn.training import state_reward_from_state
 
     if reference is None:
         return None
-    disc = discriminator_from_state(state, task)
-    if disc is None:
+    fn = state_reward_from_state(state, task)
+    if fn is None:
         return None
     reference_obs, target = reference
-    fn = state_reward_fn(disc)
     xy = reward_map_xy(fn, reference_obs, task=task, target_position=target)
     curve = reward_vs_distance(fn, reference_obs, task=task)
     body = {
-        "task": task.name, "algo": state.algo, "source": "g(s), the learned state reward",
+        "task": task.name, "algo": state.algo, "source": SOURCES[state.algo],
         "heatmap": {"x": xy["x"].tolist(), "y": xy["y"].tolist(), "values": xy["values"].tolist(),
                     "target": target.tolist(), "extent": xy["extent"],
                     "units": "offset of the object from the target, metres"},
@@ -89,19 +90,19 @@ def reward_map_artifact(state: TrainingState, task: Any,
 
 def demo_reward_artifact(state: TrainingState, task: Any, demos: Sequence[Trajectory],
                          demo_ids: Sequence[int]) -> tuple[bytes, dict[str, Any]] | None:
-    """JSON bytes of the learned reward g along each training demo, or None (not AIRL)."""
-    from backend.learn.airl import state_reward_fn
+    """JSON bytes of the learned state reward along each training demo, or None (not
+    AIRL or GCL)."""
     from backend.learn.reward_maps import reward_along_demos
-    from backend.learn.training import discriminator_from_state
+    from backend.learn.training import state_reward_from_state
 
-    disc = discriminator_from_state(state, task) if demos else None
-    if disc is None:
+    fn = state_reward_from_state(state, task) if demos else None
+    if fn is None:
         return None
-    body = reward_along_demos(state_reward_fn(disc), task, demos)
+    body = reward_along_demos(fn, task, demos)
     ids = list(demo_ids) if len(demo_ids) == len(demos) else [None] * len(demos)
     for item, demo_id in zip(body["demos"], ids, strict=True):
         item["demo_id"] = demo_id
-    body.update(task=task.name, algo=state.algo, source="g(s), the learned state reward")
+    body.update(task=task.name, algo=state.algo, source=SOURCES[state.algo])
     return json.dumps(_plain(body)).encode(), {"iteration": state.iteration}
 
 

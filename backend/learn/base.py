@@ -31,6 +31,9 @@ METRIC_KEYS = (
     "disc_expert_accuracy", "disc_policy_accuracy", "disc_expert_d", "disc_policy_d",
     "expert_log_pi", "policy_log_pi",
     "reward_true_corr",  # Pearson r of learned and true reward on the batch (diagnostic only)
+    "rank_accuracy",  # AIRL progress ranking: pairs of demo states g orders right
+    "cost_demo_mean", "cost_sample_mean",  # GCL: mean cost c(s) on demo and policy states
+    "cost_lcr", "cost_mono",  # GCL regularisers (the paper's lcr and mono), when on
     "norm_mu", "norm_sigma",  # reward normaliser state (thesis eq. 4.6)
     "entropy", "log_std_mean",  # policy
     "kl", "step_alpha", "demo_weight", "vf_loss", "bc_loss",  # update statistics

@@ -19,7 +19,8 @@ from backend.core.settings_model import ConfigError, SettingsModel
 from backend.learn.maths import DEMO_WEIGHT_FORMS
 
 __all__ = ["ALGORITHMS", "CONFIG_CLASSES", "PRESETS", "AIRLConfig", "BCConfig", "ConfigError",
-           "DAPGConfig", "GAILConfig", "NPGConfig", "config_class", "make_config", "preset"]
+           "DAPGConfig", "GAILConfig", "GCLConfig", "NPGConfig", "config_class", "make_config",
+           "preset"]
 
 #: Hidden layer sizes of an MLP.
 LayerSizes = Annotated[tuple[Annotated[int, Field(ge=1, le=4096)], ...], Field(min_length=1)]
@@ -221,8 +222,47 @@ class GAILConfig(DAPGConfig):
     """Skip a discriminator update while its loss on the new batch is below this."""
 
 
+class GCLConfig(DAPGConfig):
+    """Guided cost learning (Finn et al. 2016): a learned state cost c(s), the importance-
+    weighted sample estimate of the partition function over the policy's trajectories and the
+    demos, generator DAPG on −c (as the thesis's AIRL)."""
+
+    ALGO: ClassVar[str] = "gcl"
+
+    step_size: float = Field(0.1, ge=1e-6, le=10.0)
+    """Normalised NPG step δ of the generator (as AIRL's: 0.1)."""
+
+    cost_hidden: LayerSizes = (64, 64)
+    """Hidden layer sizes of the cost c(s) (ReLU; as AIRL's g)."""
+    cost_lr: float = Field(1e-3, ge=1e-7, le=1.0)
+    """Cost Adam learning rate."""
+    cost_steps: int = Field(10, ge=1, le=100_000)
+    """Cost gradient steps per iteration."""
+    cost_warmup_steps: int = Field(100, ge=0, le=1_000_000)
+    """Extra cost steps in the first iteration (the BC policy's samples against the demos before the first generator step; as AIRL's disc_warmup_steps)."""
+    demo_batch: int = Field(16, ge=1, le=100_000)
+    """Demo trajectories per cost step (N of eq. 3.2)."""
+    sample_batch: int = Field(32, ge=1, le=100_000)
+    """Policy trajectories per cost step (the demo batch joins them as background samples: M = sample_batch + demo_batch)."""
+    lcr_weight: float = Field(0.0, ge=0.0, le=1e6)
+    """Weight of the local-constant-rate regulariser (the paper's lcr, eq. 6: squared second differences of the cost along every trajectory); 0 is off."""
+    mono_weight: float = Field(0.0, ge=0.0, le=1e6)
+    """Weight of the monotonic regulariser (the paper's mono, eq. 7: the cost should fall along the demos by at least 1 per step, squared hinge); 0 is off."""
+    state_masking: bool = False
+    """The cost sees only the task-specific dimensions obs[mask_start:] (as AIRL's thesis 4.4)."""
+    mask_start: int | None = Field(None, ge=0, le=10_000)
+    """First observation dimension the masked cost sees (None: the task's, relocate 30)."""
+    cost_input_norm: bool = True
+    """Standardise the cost's inputs with the demos' mean/std (as AIRL's disc_input_norm)."""
+    normalise_reward: bool = False
+    """Normalise −c with EMAs of the batch mean and std (thesis eq. 4.6)."""
+    norm_beta: float = Field(0.005, ge=0.0, le=1.0)
+    """β of the reward normaliser's EMA."""
+
+
 CONFIG_CLASSES: dict[str, type[_Config]] = {
-    cls.ALGO: cls for cls in (BCConfig, NPGConfig, DAPGConfig, AIRLConfig, GAILConfig)}
+    cls.ALGO: cls for cls in (BCConfig, NPGConfig, DAPGConfig, AIRLConfig, GAILConfig,
+                              GCLConfig)}
 ALGORITHMS = tuple(CONFIG_CLASSES)
 
 #: Named experiment set-ups (thesis chapter 5): name → (algorithm, field overrides).
@@ -242,11 +282,12 @@ PRESETS: dict[str, tuple[str, dict[str, Any]]] = {
     "AIRL for recordings": ("airl", {"state_masking": True, "disc_policy_term": "none",
                                      "disc_grad_penalty": 1.0}),
     "GAIL": ("gail", {}),
+    "GCL": ("gcl", {}),
 }
 
 
 def config_class(algo: str) -> type[_Config]:
-    """The config class of an algorithm name (bc, npg, dapg, airl, gail)."""
+    """The config class of an algorithm name (bc, npg, dapg, airl, gail, gcl)."""
     try:
         return CONFIG_CLASSES[algo]
     except KeyError:

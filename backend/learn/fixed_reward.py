@@ -1,4 +1,4 @@
-"""A learned reward taken out of an AIRL or GAIL run and frozen, to train a fresh policy on
+"""A learned reward taken out of an AIRL, GAIL or GCL run and frozen, to train a fresh policy on
 it from scratch (thesis 5.7, Table 5.1: is the learned reward robust, or does a new policy
 find and exploit its flaws?).
 
@@ -20,16 +20,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from backend.learn import airl, gail
+from backend.learn import airl, gail, gcl
 from backend.learn.base import EpisodeBatch
-from backend.learn.configs import AIRLConfig, GAILConfig
+from backend.learn.configs import AIRLConfig, GAILConfig, GCLConfig
 from backend.learn.state import TrainingState
 from backend.sim.tasks import Task
 
 FORMAT = "dexstudio-frozen-reward"
 VERSION = 1
 #: Algorithms that leave a reward a policy can be trained on.
-REWARD_ALGOS = ("airl", "gail")
+REWARD_ALGOS = ("airl", "gail", "gcl")
 
 
 def airl_discriminator(cfg: AIRLConfig, task: Task,
@@ -44,7 +44,7 @@ def airl_discriminator(cfg: AIRLConfig, task: Task,
 class FrozenReward:
     """The learned reward of one run at one iteration."""
 
-    algo: str  # airl | gail
+    algo: str  # airl | gail | gcl
     task: str
     config: dict[str, Any]  # the source run's algorithm config (`to_dict()`)
     iteration: int  # the source run's iteration the reward is from
@@ -101,6 +101,9 @@ class FrozenReward:
         """What the reward is, in words (shown on the run page)."""
         if self.algo == "gail":
             return f"GAIL's −log(1 − D(s, a)) at iteration {self.iteration}"
+        if self.algo == "gcl":
+            masked = " (masked)" if GCLConfig.from_dict(self.config).state_masking else ""
+            return f"GCL's −c(s′), the learned state cost, at iteration {self.iteration}{masked}"
         cfg = AIRLConfig.from_dict(self.config)
         what = {"g": "g(s′), the state-only reward",
                 "f": "f(s, s′) = g(s) + γh(s′) − h(s)",
@@ -124,6 +127,9 @@ class FrozenReward:
             network = gail.GAILDiscriminator(task.obs_dim, task.act_dim, cfg.disc_hidden)
             network.load_state_dict(self.network)
             return gail.frozen_reward_fn(network, self.mu, self.sigma)
+        if self.algo == "gcl":
+            cost = gcl.cost_network(GCLConfig.from_dict(self.config), task, self.network)
+            return gcl.frozen_reward_fn(cost, self.mu, self.sigma)
         cfg = AIRLConfig.from_dict(self.config)
         return airl.frozen_reward_fn(airl_discriminator(cfg, task, self.network), cfg.gamma,
                                      cfg.reward_source, self.mu, self.sigma)

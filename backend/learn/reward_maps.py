@@ -27,9 +27,9 @@ PALM_OBJ, PALM_TGT, OBJ_TGT = (Relocate.obs_fields[f].start for f in (
 
 RewardFn = Callable[[np.ndarray], np.ndarray]
 
-#: Algorithms whose learned reward has a state-only part to draw: AIRL's g(s). GAIL's
-#: discriminator D(s, a) needs an action at every point, so it gets no maps.
-REWARD_MAP_ALGOS = frozenset({"airl"})
+#: Algorithms whose learned reward has a state-only part to draw: AIRL's g(s), GCL's −c(s).
+#: GAIL's discriminator D(s, a) needs an action at every point, so it gets no maps.
+REWARD_MAP_ALGOS = frozenset({"airl", "gcl"})
 #: Tasks whose observation locates an object against a target (the maps' axes).
 REWARD_MAP_TASKS = frozenset({"relocate"})
 

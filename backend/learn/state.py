@@ -37,6 +37,7 @@ PARTS: dict[str, tuple[str, ...]] = {
     "dapg": ("value", "value_optim", "reward_model"),
     "airl": ("value", "value_optim", "reward_model"),
     "gail": ("value", "value_optim", "reward_model"),
+    "gcl": ("value", "value_optim", "reward_model"),
 }
 
 

@@ -20,9 +20,16 @@ import numpy as np
 
 from backend.core import figures
 from backend.core.trajectory import Trajectory
-from backend.learn import airl, bc, dapg, gail, npg
+from backend.learn import airl, bc, dapg, gail, gcl, npg
 from backend.learn.base import METRIC_KEYS, CheckpointFn, EpisodeBatch, ProgressFn, Result
-from backend.learn.configs import ALGORITHMS, AIRLConfig, NPGConfig, _Config, config_class
+from backend.learn.configs import (
+    ALGORITHMS,
+    AIRLConfig,
+    GCLConfig,
+    NPGConfig,
+    _Config,
+    config_class,
+)
 from backend.learn.fixed_reward import FrozenReward, airl_discriminator
 from backend.learn.networks import GaussianMLPPolicy
 from backend.learn.state import TrainingState
@@ -32,10 +39,11 @@ from backend.sim.tasks import Task
 __all__ = ["ALGORITHMS", "METRIC_KEYS", "FrozenReward", "Result", "TrainingState",
            "config_from_state",
            "discriminator_from_state", "fixed_reward_evaluation", "policy_from_state",
-           "run_training"]
+           "run_training", "state_reward_from_state"]
 
 _TRAINERS: dict[str, Callable[..., Result]] = {
-    "bc": bc.train, "npg": npg.train, "dapg": dapg.train, "airl": airl.train, "gail": gail.train}
+    "bc": bc.train, "npg": npg.train, "dapg": dapg.train, "airl": airl.train, "gail": gail.train,
+    "gcl": gcl.train}
 
 
 def run_training(algo: str, cfg: _Config, task: Task, demos: Sequence[Trajectory],
@@ -43,7 +51,7 @@ def run_training(algo: str, cfg: _Config, task: Task, demos: Sequence[Trajectory
                  checkpoint: CheckpointFn | None = None,
                  resume_from: TrainingState | Mapping[str, Any] | None = None,
                  frozen_reward: FrozenReward | None = None) -> Result:
-    """Train `algo` (bc, npg, dapg, airl, gail) with its config on `task`; `resume_from` may
+    """Train `algo` (bc, npg, dapg, airl, gail, gcl) with its config on `task`; `resume_from` may
     also be a stored state dict (`TrainingState.to_dict()`); `frozen_reward`: NPG from scratch
     on that learned reward instead of the task's (the true return is still what the curves
     report)."""
@@ -86,6 +94,24 @@ def discriminator_from_state(state: TrainingState | Mapping[str, Any],
     cfg = state.algo_config()
     assert isinstance(cfg, AIRLConfig)
     return airl_discriminator(cfg, task, reward_model["network"])
+
+
+def state_reward_from_state(state: TrainingState | Mapping[str, Any],
+                            task: Task) -> Callable[[np.ndarray], np.ndarray] | None:
+    """The learned reward of the state alone, observations (N, obs_dim) → (N,): AIRL's g(s),
+    GCL's −c(s); None for algorithms without one (what reward maps draw)."""
+    state = TrainingState.coerce(state)
+    model = state.parts.get("reward_model")
+    if model is None:
+        return None
+    if state.algo == "airl":
+        disc = discriminator_from_state(state, task)
+        return None if disc is None else airl.state_reward_fn(disc)
+    if state.algo == "gcl":
+        cfg = state.algo_config()
+        assert isinstance(cfg, GCLConfig)
+        return gcl.state_reward_fn(gcl.cost_network(cfg, task, model["network"]))
+    return None
 
 
 def fixed_reward_evaluation(reward: airl.AIRLReward | Callable[[EpisodeBatch], np.ndarray],

@@ -18,7 +18,7 @@ import { Dex } from "/static/api.js";
     color, plotText, flash, reportError, X_AXES, yHover } = Dex;
   const runId = parseInt(location.pathname.split("/").filter(Boolean).pop(), 10);
   const TERMINAL = new Set(["succeeded", "failed", "cancelled"]);
-  const LEARNED_REWARD_ALGOS = new Set(["airl", "gail"]);
+  const LEARNED_REWARD_ALGOS = new Set(["airl", "gail", "gcl"]);
   const POLL_MS = 3000;
 
   let run = null;
@@ -500,8 +500,8 @@ import { Dex } from "/static/api.js";
 
   async function loadRewardDemos() {
     const panel = $("#reward-demos-panel");
-    if (run.algo !== "airl") {
-      panel.classList.add("hidden"); // the state reward g(s) is AIRL's
+    if (run.algo !== "airl" && run.algo !== "gcl") {
+      panel.classList.add("hidden"); // a state reward: AIRL's g(s), GCL's −c(s)
       return;
     }
     try {
@@ -617,7 +617,7 @@ import { Dex } from "/static/api.js";
     if (TERMINAL.has(run.status)) return;
     loadLogs();
     if (hasRewardMaps()) loadRewardMap();
-    if (run.algo === "airl") loadRewardDemos();
+    if (run.algo === "airl" || run.algo === "gcl") loadRewardDemos();
     setTimeout(poll, POLL_MS);
   }
 
