@@ -79,6 +79,8 @@ ROUTES: dict[tuple[str, str], Rule] = {
     ("GET", "/api/demos/{demo_id}/series"): api("demonstrator"),
     ("GET", "/api/demos/{demo_id}/video"): api("demonstrator"),  # a view, like the series
     ("PATCH", "/api/demos/{demo_id}"): api("researcher"),
+    ("POST", "/api/demos/{demo_id}/trim"): api("researcher", 422),  # a DAPG demo: no head cut
+    ("GET", "/api/demos/{demo_id}/history"): api("demonstrator"),
     ("DELETE", "/api/demos/{demo_id}"): api("researcher", 404),
     ("POST", "/api/datasets"): api("researcher", 201),
     ("GET", "/api/datasets"): api("researcher"),
@@ -233,6 +235,7 @@ def request_for(method: str, path: str, env: dict, role: str | None) -> tuple[st
             "data": {"task": "door", "tags": f"from-{role}"}},
         ("GET", "/api/demos/export"): {"params": {"task": "door", "ids": "1,2", "format": "npz"}},
         ("PATCH", "/api/demos/{demo_id}"): {"json": {"notes": f"seen by {role}"}},
+        ("POST", "/api/demos/{demo_id}/trim"): {"json": {"start": 5, "stop": 50}},
         ("POST", "/api/datasets"): {"json": {"name": f"by-{role}", "task": "door",
                                              "demos": "ids:1"}},
         ("POST", "/api/runs"): {"json": {"preset": "BC", "task": "door", "demos": "ids:1",

@@ -72,6 +72,21 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p = sub.add_parser("delete", parents=[common], help="delete demos by id")
     p.add_argument("ids", type=int, nargs="+")
     p.set_defaults(func=cmd_delete)
+    p = sub.add_parser("trim", parents=[common],
+                       help="keep steps [start, stop) of a demo as a new demo (lineage kept)")
+    p.add_argument("id", type=int)
+    p.add_argument("--start", type=int, default=0, help="first step kept (default 0)")
+    p.add_argument("--stop", type=int, required=True, help="one past the last step kept")
+    p.set_defaults(func=cmd_trim)
+    p = sub.add_parser("label", parents=[common],
+                       help="set or correct a demo's success label and/or rating (history kept)")
+    p.add_argument("id", type=int)
+    p.add_argument("--success", choices=("true", "false"), default=None)
+    p.add_argument("--rating", type=int, default=None, help="1-5")
+    p.set_defaults(func=cmd_label)
+    p = sub.add_parser("history", parents=[common], help="a demo's label changes and trims")
+    p.add_argument("id", type=int)
+    p.set_defaults(func=cmd_history)
     p = sub.add_parser("quality", parents=[common],
                        help="each demo's quality verdict (good / trim / re-record) and why")
     p.add_argument("--task", default=None)
@@ -265,6 +280,44 @@ def cmd_tag(args: argparse.Namespace) -> int:
     except (NotFound, ValueError) as exc:
         raise CommandError(str(exc)) from exc
     print(json.dumps({"id": record.id, "tags": record.tags, "notes": record.notes}))
+    return 0
+
+
+def cmd_trim(args: argparse.Namespace) -> int:
+    store = open_store(args)
+    try:
+        new_id = store.demos.trim(args.id, args.start, args.stop, who="cli")
+        record = store.demos.get(new_id)
+    except (NotFound, ValueError) as exc:
+        raise CommandError(str(exc)) from exc
+    print(f"demo {new_id}: steps [{args.start}, {args.stop}) of demo {args.id}, "
+          f"{(record.quality or {}).get('summary', '')}")
+    print(json.dumps({"id": new_id, "trimmed_from": args.id, "start": args.start,
+                      "stop": args.stop, "length": record.length, "success": record.success}))
+    return 0
+
+
+def cmd_label(args: argparse.Namespace) -> int:
+    if args.success is None and args.rating is None:
+        raise CommandError("give --success true|false and/or --rating 1-5")
+    store = open_store(args)
+    try:
+        record = store.demos.label(args.id, success=None if args.success is None
+                                   else args.success == "true", rating=args.rating, who="cli")
+    except (NotFound, ValueError) as exc:
+        raise CommandError(str(exc)) from exc
+    print(json.dumps({"id": record.id, "success": record.success, "rating": record.rating}))
+    return 0
+
+
+def cmd_history(args: argparse.Namespace) -> int:
+    store = open_store(args)
+    try:
+        entries = store.demos.history(args.id)
+    except NotFound as exc:
+        raise CommandError(str(exc)) from exc
+    for entry in entries:
+        print(json.dumps(entry))
     return 0
 
 

@@ -126,6 +126,7 @@ class DemoRecord:
     extra: dict[str, Any]
     created_at: str
     quality: dict[str, Any] | None = None  # backend/sim/quality.py's report (None: not computed)
+    rating: int | None = None  # a person's 1-5 rating of the take
 
     @classmethod
     def from_row(cls, row: dict[str, Any]) -> DemoRecord:
@@ -139,7 +140,8 @@ class DemoRecord:
             has_keypoints=bool(row["has_keypoints"]), init_state=json.loads(row["init_state"] or "{}"),
             tags=json.loads(row["tags"] or "[]"), notes=row["notes"] or "",
             extra=json.loads(row["extra"] or "{}"), created_at=row["created_at"],
-            quality=json.loads(row["quality"]) if row.get("quality") else None)
+            quality=json.loads(row["quality"]) if row.get("quality") else None,
+            rating=row.get("rating"))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -215,6 +217,63 @@ class DemoRepository:
                 db.conn.execute(f"UPDATE demos SET {assignments} WHERE id = ?",
                                 [*changes.values(), demo_id])
         return self.get(demo_id)
+
+    def label(self, demo_id: int, *, success: bool | None = None, rating: int | None = None,
+              clear_rating: bool = False, who: str = "") -> DemoRecord:
+        """Set or correct a demo's success label and/or its 1-5 rating; each change goes
+        into its history (old and new value). The arrays never change."""
+        if rating is not None and (isinstance(rating, bool) or not isinstance(rating, int)
+                                   or not 1 <= rating <= 5):
+            raise DemoValidationError(f"rating must be an integer 1-5, got {rating!r}")
+        with self.database.write() as db:
+            row = self._require(demo_id)
+            changes: dict[str, list[Any]] = {}
+            if success is not None and bool(success) != (None if row["success"] is None
+                                                         else bool(row["success"])):
+                changes["success"] = [None if row["success"] is None else bool(row["success"]),
+                                      bool(success)]
+            if (rating is not None or clear_rating) and rating != row.get("rating"):
+                changes["rating"] = [row.get("rating"), rating]
+            for column, (_, new) in changes.items():
+                value = int(new) if column == "success" else new
+                db.conn.execute(f"UPDATE demos SET {column} = ? WHERE id = ?", [value, demo_id])
+            if changes:
+                self._log(db, demo_id, who, changes)
+        return self.get(demo_id)
+
+    def _log(self, db: Any, demo_id: int, who: str, change: dict[str, Any]) -> None:
+        db.conn.execute("INSERT INTO demo_history (demo_id, at, who, change) VALUES (?, ?, ?, ?)",
+                        [demo_id, _now(), who, json.dumps(change)])
+
+    def history(self, demo_id: int) -> list[dict[str, Any]]:
+        """The demo's label changes and trims, oldest first."""
+        self._require(demo_id)
+        return [{"at": r["at"], "who": r["who"], "change": json.loads(r["change"])}
+                for r in self.database.rows("SELECT at, who, change FROM demo_history WHERE "
+                                            "demo_id = ? ORDER BY id", [demo_id])]
+
+    def trim(self, demo_id: int, start: int, stop: int, *, who: str = "") -> int:
+        """A new demo holding steps [start, stop) of this one (its lineage in
+        `extra.trimmed_from`, the original's history says where it went); the original is
+        untouched. TrimError (a ValueError) for a cut outside the episode."""
+        from backend.sim.trim import TrimError, trim_trajectory
+
+        record = self.get(demo_id)
+        try:
+            piece = trim_trajectory(self.load(demo_id), start, stop, control=record.control_mode)
+        except TrimError as exc:
+            raise DemoValidationError(f"demo {demo_id}: {exc}") from exc
+        meta = DemoMeta(task=record.task, demonstrator=record.demonstrator,
+                        source=record.source, control_mode=record.control_mode,
+                        pso_enabled=record.pso_enabled, pso_settings=record.pso_settings,
+                        tags=list(record.tags), notes=record.notes,
+                        extra={**record.extra, "trimmed_from": {"demo_id": demo_id,
+                                                                "start": start, "stop": stop}})
+        new_id = self.add(piece, meta)
+        with self.database.write() as db:
+            self._log(db, demo_id, who, {"trimmed_to": new_id, "start": start, "stop": stop})
+            self._log(db, new_id, who, {"trimmed_from": demo_id, "start": start, "stop": stop})
+        return new_id
 
     def recompute_quality(self, ids: Sequence[int] | None = None, *,
                           only_missing: bool = False) -> int:

@@ -163,5 +163,15 @@ def _v7_demo_quality(db: sqlite_utils.Database) -> None:
     db["demos"].add_column("quality", str)
 
 
+def _v8_demo_labels(db: sqlite_utils.Database) -> None:
+    # A demonstrator's or researcher's rating of a take (1-5), and every change of a demo's
+    # labels or derivation (trims) in order: who, when, what.
+    db["demos"].add_column("rating", int)
+    db["demo_history"].create({"id": int, "demo_id": int, "at": str, "who": str,
+                               "change": str},  # JSON {"field": [old, new]} or {"trimmed_to": id}
+                              pk="id", not_null={"demo_id", "at", "change"})
+    db["demo_history"].create_index(["demo_id"])
+
+
 MIGRATIONS = [_v1_demos, _v2_runs, _v3_tokens, _v4_run_tags_notes, _v5_experiments,
-              _v6_datasets, _v7_demo_quality]
+              _v6_datasets, _v7_demo_quality, _v8_demo_labels]

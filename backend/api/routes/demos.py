@@ -25,7 +25,7 @@ from backend.api.deps import QueryCount, RowId, StoreDep
 from backend.api.errors import invalid
 from backend.api.strict import strict_router
 from backend.store import DemoRecord
-from backend.store.demos import ORDER_COLUMNS
+from backend.store.demos import ORDER_COLUMNS, DemoValidationError
 from backend.store.formats import EXTENSIONS, MEDIA_TYPES, detect_format
 
 router = strict_router(tags=["demos"])
@@ -79,6 +79,7 @@ class DemoPublic(BaseModel):
     notes: str
     extra: dict[str, Any]
     created_at: str
+    rating: int | None = Field(None, description="a person's 1-5 rating of the take")
     quality: dict[str, Any] | None = Field(None, description=(
         "does the take train: `verdict` good | trim | re-record, a `summary` in plain words "
         "and the `checks` (success, reach, hold, tracking, jitter) with hints; null for demos "
@@ -98,6 +99,28 @@ class DemoUpdate(BaseModel):
 
     tags: list[str] | None = Field(None, description="replaces the demo's tags")
     notes: str | None = Field(None, max_length=10_000)
+    success: bool | None = Field(None, description="set or correct the success label (kept in "
+                                                   "the demo's history)")
+    rating: int | None = Field(None, ge=1, le=5, description="a 1-5 rating of the take "
+                                                             "(kept in the demo's history)")
+
+
+class TrimRequest(BaseModel):
+    """Keep steps [start, stop) of a demo as a new demo (the original never changes)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={
+        "examples": [{"start": 0, "stop": 170}]})
+
+    start: int = Field(0, ge=0, le=1_000_000, description="first step kept (a cut head needs "
+                                                          "recorded qpos/qvel)")
+    stop: int = Field(..., ge=1, le=1_000_000, description="one past the last step kept")
+
+
+class HistoryEntry(BaseModel):
+    at: str
+    who: str
+    change: dict[str, Any] = Field(description="{field: [old, new]} for labels, or "
+                                               "trimmed_to / trimmed_from with the steps")
 
 
 class ImportResult(BaseModel):
@@ -333,9 +356,35 @@ def demo_video(demo_id: RowId, store: StoreDep, request: Request,
 
 
 @router.patch("/api/demos/{demo_id}", response_model=DemoPublic, operation_id="update_demo", dependencies=FULL,
-              summary="Set tags and/or notes")
-def update_demo(demo_id: RowId, body: DemoUpdate, store: StoreDep) -> DemoPublic:
-    return public(store.demos.update(demo_id, tags=body.tags, notes=body.notes))
+              summary="Set tags, notes, success label or rating")
+def update_demo(demo_id: RowId, body: DemoUpdate, store: StoreDep, request: Request) -> DemoPublic:
+    """Tags and notes replace; a success label or rating is recorded in the history."""
+    store.demos.update(demo_id, tags=body.tags, notes=body.notes)
+    if body.success is not None or body.rating is not None:
+        store.demos.label(demo_id, success=body.success, rating=body.rating,
+                          who=getattr(request.state, "principal_name", ""))
+    return public(store.demos.get(demo_id))
+
+
+@router.post("/api/demos/{demo_id}/trim", response_model=DemoPublic, status_code=201,
+             operation_id="trim_demo", dependencies=FULL, summary="Cut a demo's head or tail")
+def trim_demo(demo_id: RowId, body: TrimRequest, store: StoreDep, request: Request) -> DemoPublic:
+    """A new demo of steps [start, stop) whose `extra.trimmed_from` names the original; its
+    initial state is the state at `start` (rebuilt from the recorded qpos/qvel). The stored
+    trajectory is immutable: the original stays as it was, its history says where the cut
+    went. 422 naming the bad step range."""
+    try:
+        new_id = store.demos.trim(demo_id, body.start, body.stop,
+                                  who=getattr(request.state, "principal_name", ""))
+    except DemoValidationError as exc:
+        raise invalid(["body"], str(exc)) from exc
+    return public(store.demos.get(new_id))
+
+
+@router.get("/api/demos/{demo_id}/history", response_model=list[HistoryEntry],
+            operation_id="demo_history", dependencies=READ, summary="A demo's label changes and trims")
+def demo_history(demo_id: RowId, store: StoreDep) -> list[HistoryEntry]:
+    return [HistoryEntry(**h) for h in store.demos.history(demo_id)]
 
 
 @router.delete("/api/demos/{demo_id}", status_code=status.HTTP_204_NO_CONTENT,
