@@ -221,7 +221,11 @@ def test_configs_stored_by_the_previous_version_load_unchanged(store) -> None:
     old = json.loads(OLD_AIRL_ROW)
     cfg = AIRLConfig.from_dict(old)
     assert cfg == AIRLConfig(state_masking=True) and cfg.disc_hidden == (64, 64)
-    assert cfg.to_dict() == old  # and written back the same
+    # Written back the same, plus the fields added since at the defaults that reproduce how
+    # the row trained (the switches for recordings are off).
+    added = {"disc_policy_term": "log_pi", "disc_grad_penalty": 0.0, "progress_ranking": 0.0,
+             "progress_min_gap": 10}
+    assert cfg.to_dict() == {**old, **added}
     # A row from before a field existed takes its default; a JSON float for an integer loads.
     older = {k: v for k, v in old.items() if k not in ("disc_input_norm", "disc_warmup_steps")}
     assert make_config("airl", {**older, "iterations": 100.0}) == cfg.replace(
