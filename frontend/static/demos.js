@@ -398,6 +398,7 @@ import { Dex } from "/static/api.js";
         ["Success", demo.success === null ? "unknown" : (demo.success ? "yes" : "no")],
         ["Goal steps", `${demo.success_steps}`], ["Score (return)", num(demo.score)],
         ["Keypoints", demo.has_keypoints ? "recorded" : "none"],
+        ["Lineage", demo.extra.trimmed_from ? `steps ${demo.extra.trimmed_from.start}–${demo.extra.trimmed_from.stop} of demo #${demo.extra.trimmed_from.demo_id}` : "—"],
         ["Created", when(demo.created_at)],
       ];
       clear($("#demo-meta"), items.map(([k, v]) => [el("dt", {}, k), el("dd", {}, v)]));
@@ -501,7 +502,74 @@ import { Dex } from "/static/api.js";
         xaxis: { title: { text: "time (s)" } }, yaxis: { title: { text: "reward per step" } } });
     }
 
+    let current = null;
+
+    function quality(demo) {
+      current = demo;
+      const q = demo.quality;
+      const box = $("#demo-verdict");
+      if (q) {
+        clear(box, el("p", {}, el("span", { class: `badge verdict-${q.verdict}` }, q.verdict), " ", q.summary),
+          el("ul", {}, q.checks.map((c) => el("li", { class: c.ok === false ? "bad" : "" },
+            `${c.ok === false ? "✘" : c.ok ? "✔" : "·"} ${c.text}${c.hint ? ` — ${c.hint}` : ""}`))));
+        box.dataset.verdict = q.verdict;
+      }
+      $("#demo-label").textContent = `label: ${demo.success === null ? "unknown" : demo.success ? "success" : "failure"}`
+        + ` · rating: ${demo.rating ?? "none"}`;
+      $("#demo-trim").elements.stop.value = String(demo.length);
+      $("#demo-trim").elements.stop.max = String(demo.length);
+    }
+
+    async function label(change) {
+      try {
+        const demo = await api(`/api/demos/${demoId}`, { method: "PATCH", json: change });
+        meta(demo);
+        quality(demo);
+        flash(`Labelled demo #${demo.id}: ${Object.entries(change).map(([k, v]) => `${k} ${v}`).join(", ")}.`, "ok");
+      } catch (error) {
+        reportError(error, "labelling");
+      }
+    }
+
+    /** The next or previous demo of the same task (keyboard review). */
+    async function neighbour(step) {
+      const q = new URLSearchParams({ task: current.task, order_by: "id", descending: String(step < 0), limit: "50" });
+      const page = await api(`/api/demos?${q}`);
+      const next = page.demos.find((d) => (step > 0 ? d.id > demoId : d.id < demoId));
+      if (next) location.assign(`/demos/${next.id}`);
+      else flash(step > 0 ? "This is the last demo of the task." : "This is the first demo of the task.", "info");
+    }
+
+    function onKey(event) {
+      const t = event.target;
+      if (!current || (t && ["INPUT", "TEXTAREA", "SELECT"].includes(t.tagName)) || event.ctrlKey || event.metaKey || event.altKey) return;
+      const video = $("#demo-video");
+      let handled = true;
+      if (event.key === "j" || event.key === "ArrowRight") neighbour(1);
+      else if (event.key === "k" || event.key === "ArrowLeft") neighbour(-1);
+      else if (event.key === "p") { if (video.paused) video.play(); else video.pause(); }
+      else if (event.key === "s") label({ success: true });
+      else if (event.key === "f") label({ success: false });
+      else if (/^[1-5]$/.test(event.key)) label({ rating: Number(event.key) });
+      else handled = false;
+      if (handled) event.preventDefault();
+    }
+
     document.addEventListener("DOMContentLoaded", async () => {
+      document.addEventListener("keydown", onKey);
+      $("#demo-trim").addEventListener("submit", async (event) => {
+        event.preventDefault();
+        const f = event.target.elements;
+        try {
+          const made = await api(`/api/demos/${demoId}/trim`, { method: "POST", json: {
+            start: Number(f.start.value), stop: Number(f.stop.value) } });
+          flash("", "ok", { node: el("span", {}, `Kept steps ${f.start.value}–${f.stop.value} as `,
+            el("a", { href: `/demos/${made.id}`, class: "trimmed-demo" }, `demo #${made.id}`),
+            ` (${made.quality ? made.quality.summary : "no report"}); this demo is unchanged.`), timeout: 0 });
+        } catch (error) {
+          reportError(error, "trimming");
+        }
+      });
       $("#demo-edit").addEventListener("submit", async (event) => {
         event.preventDefault();
         const f = event.target.elements;
@@ -520,6 +588,7 @@ import { Dex } from "/static/api.js";
         $("#crumb").textContent = `#${demo.id}`;
         $("#demo-title").textContent = `Demo #${demo.id}: ${demo.task} by ${demo.demonstrator}`;
         meta(demo);
+        quality(demo);
         actions(demo);
         plots(demo, series);
         document.body.dataset.ready = "1";

@@ -485,6 +485,36 @@ def test_save_a_selection_as_a_dataset_and_train_on_it(page, dash):
         client.post(f"/api/runs/{run_id}/cancel")
 
 
+def test_review_a_demo_with_the_keyboard_label_rate_and_trim_it(page, dash):
+    """On a demo's page: its quality verdict, s / f / 1-5 label and rate it (kept in its
+    history), the trim form keeps a part as a new demo, j goes to the next demo of the task."""
+    relocate = api(dash, "/api/demos", task="relocate", order_by="id")["demos"]
+    first, second = relocate[0], relocate[1]
+    ready(page, f"/demos/{first['id']}", dash)
+    assert first["quality"]["verdict"] in page.inner_text("#demo-verdict")
+    page.evaluate("() => document.activeElement && document.activeElement.blur()")
+    page.keyboard.press("f")
+    page.wait_for_selector("text=Labelled demo", timeout=30_000)
+    page.keyboard.press("3")
+    page.wait_for_function("() => /rating: 3/.test(document.querySelector('#demo-label').textContent)",
+                           timeout=30_000)
+    labelled = api(dash, f"/api/demos/{first['id']}")
+    assert (labelled["success"], labelled["rating"]) == (False, 3)
+    changes = [h["change"] for h in api(dash, f"/api/demos/{first['id']}/history")]
+    assert {"success": [first["success"], False]} in changes and {"rating": [None, 3]} in changes
+    page.fill("#demo-trim input[name=stop]", "120")
+    page.click("#demo-trim button[type=submit]")
+    page.wait_for_selector(".trimmed-demo", timeout=30_000)
+    trimmed = api(dash, f"/api/demos/{page.get_attribute('.trimmed-demo', 'href').rsplit('/', 1)[-1]}")
+    assert trimmed["length"] == 120 and trimmed["extra"]["trimmed_from"]["demo_id"] == first["id"]
+    page.evaluate("() => document.activeElement && document.activeElement.blur()")
+    page.keyboard.press("j")
+    page.wait_for_url(f"**/demos/{second['id']}", timeout=30_000)
+    with dash.client(dash.researcher_token) as client:  # leave the shared demos as they were
+        client.patch(f"/api/demos/{first['id']}", json={"success": bool(first["success"])})
+        client.delete(f"/api/demos/{trimmed['id']}")
+
+
 # ====================================================================== experiments
 def test_launch_an_experiment_from_the_form_and_read_its_report(page, dash):
     """A 2-variant × 2-seed BC experiment (the second variant on seeds of its own) pasted
