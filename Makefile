@@ -13,7 +13,7 @@ TORCH := torch==2.13.0
 # build-time ones (setuptools in pip's isolated build) included.
 PIN := -c constraints.txt --build-constraint constraints.txt
 
-.PHONY: run test test-durations test-fast fuzz wheel lint bench install install-dev clean-venv help constraints
+.PHONY: run test test-durations test-fast fuzz wheel lint bench install install-dev clean-venv help constraints docs
 
 help:
 	@echo "make run    - install what is missing, then serve http://127.0.0.1:8000 with local workers"
@@ -21,6 +21,7 @@ help:
 	@echo "make test-fast - the tests without browser, Ray, server subprocesses or slow ones (edit loop)"
 	@echo "make test-durations - run all tests and re-measure tests/durations.json (the file order)"
 	@echo "make fuzz   - the REST fuzzers (schemathesis, and the hostile-input classes) with 100 examples each"
+	@echo "make docs   - build the docs site into site/ (served at /guide; --strict: a broken link fails)"
 	@echo "make wheel  - build dist/dexstudio-*.whl (pages, studio and npm assets inside)"
 	@echo "make lint   - ruff"
 	@echo "make bench  - run the benchmarks (slow; prints one JSON line each)"
@@ -68,7 +69,12 @@ install: $(STAMPS)/venv $(STAMPS)/npm $(STAMPS)/gl
 
 install-dev: install $(STAMPS)/venv-dev $(STAMPS)/chromium
 
-run: install
+# The docs site (guides, CLI and REST reference generated from the code, results), served by
+# `dexstudio serve` at /guide; tests/test_docs.py builds it with --strict as part of make test.
+docs: $(STAMPS)/venv
+	$(VENV)/bin/mkdocs build --strict --quiet
+
+run: install docs
 	$(VENV)/bin/dexstudio serve
 
 # Two pytest processes, one test file each at a time (module-scoped servers and browsers are
@@ -78,7 +84,7 @@ run: install
 # xdist's most-tests-first order. `make test-durations` re-measures that table.
 TEST_WORKERS ?= 2
 XDIST = $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder)
-test: install-dev
+test: install-dev docs
 	$(VENV)/bin/pytest -q $(XDIST)
 
 test-durations: install-dev

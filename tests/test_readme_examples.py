@@ -1,4 +1,6 @@
-"""The README's "Download demos and policies" examples, run as written against a real server.
+"""The documented examples, run as written: the guide's "Download demos and policies" examples
+against a real server (docs/guide/data.md), the README's researcher quickstart, and the
+researchers' guide's client example (docs/guide/researchers.md).
 
 The curl lines of the section's `sh` blocks run in bash, in order, in one folder, with `$DEX`,
 `$TOKEN` and `$RUN` pointing at a `dexstudio serve` on 127.0.0.1 (door demos, relocate demos
@@ -35,7 +37,7 @@ NO_DEXSTUDIO = ("\nimport sys as _sys\n"
 
 
 def section() -> str:
-    text = (REPO / "README.md").read_text(encoding="utf-8")
+    text = (REPO / "docs" / "guide" / "data.md").read_text(encoding="utf-8")
     start = text.index(SECTION)
     end = text.find("\n## ", start + len(SECTION))
     return text[start:end if end > 0 else None]
@@ -217,7 +219,7 @@ def test_the_researcher_quickstart_works_with_only_the_repository(tmp_path):
 def test_readme_client_example_records_a_run(server, tmp_path):
     """The "Runs from your own training script" example, as written but for the server's
     address and a real token, in a fresh interpreter."""
-    text = (REPO / "README.md").read_text(encoding="utf-8")
+    text = (REPO / "docs" / "guide" / "researchers.md").read_text(encoding="utf-8")
     start = text.index("### Runs from your own training script")
     [code] = re.findall(r"```python\n(.*?)```", text[start:text.index("\n## ", start)], flags=re.S)
     assert 'token="…"' in code and "http://127.0.0.1:8000" in code

@@ -199,13 +199,14 @@ def test_path_traversal_is_refused_on_every_file_route(live):
     up = os.path.relpath(secret, static)  # ../../../…/secret-….txt
     pyproject = "..%2f..%2fpyproject.toml"
     bases = ["/static/", "/static/swagger/", "/static/mediapipe/", "/static/vendor/", "/studio/",
-             "/viser/", "/favicon.ico/"]
+             "/viser/", "/favicon.ico/", "/guide/", "/guide/guide/"]
     tails = [pyproject, "%2e%2e%2f%2e%2e%2fpyproject.toml", "..%5c..%5cpyproject.toml",
              "....%2f%2f....%2f%2fpyproject.toml", "..%252f..%252fpyproject.toml",
              "%2fetc%2fpasswd", "../../../../../../etc/passwd", "app.css%00.html",
              up.replace("/", "%2f"), "..", "%2e%2e", "package.json", "index.html",
              secret.as_posix().replace("/", "%2f")]
-    targets = [base + tail for base in bases for tail in tails]
+    targets = [base + tail for base in bases for tail in tails
+               if not (base == "/guide/" and tail == "index.html")]  # the guide's real page
     targets += [  # downloads: format/which/task are allow-lists, ids are integers
         f"/api/demos/1/download?format={pyproject}",
         f"/api/demos/export?task={pyproject}&format=json",

@@ -19,6 +19,7 @@ WebSocket handshakes. Everything runs in-process (TestClient) on one temporary d
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -63,6 +64,8 @@ ROUTES: dict[tuple[str, str], Rule] = {
     ("GET", "/api/health"): public(),
     ("GET", "/openapi.json"): api("demonstrator"),
     ("GET", "/docs"): page("demonstrator"),
+    ("GET", "/guide"): public(307),  # to /guide/index.html, which needs a token
+    ("GET", "/guide/{path:path}"): page("demonstrator"),
     ("GET", "/static/swagger/{filename}"): public(),
     ("GET", "/login"): public(),
     ("GET", "/logout"): public(303),
@@ -187,6 +190,10 @@ def env(tmp_path_factory):
     from tests.helpers.runs import finished_bc_run
 
     db = tmp_path_factory.mktemp("roles") / "roles.sqlite"
+    # A docs site of one page stands for the built one (tests/test_docs.py builds the real one).
+    site = tmp_path_factory.mktemp("site")
+    (site / "index.html").write_text("<h1>guide</h1>")
+    os.environ["DEXSTUDIO_DOCS_SITE"] = str(site)
     # Sessions live until the module ends: no test may lose one to the idle reaper on a slow day.
     settings = Settings(db=db, auth=True, workers=0, studio_idle_timeout_s=86_400)
     store = door_database(db, demonstrator="dapg-human")
@@ -218,7 +225,7 @@ def request_for(method: str, path: str, env: dict, role: str | None) -> tuple[st
     run_id = env["run_id"]
     values = {"demo_id": 2, "run_id": run_id, "session_id": session, "token_id": MISSING,
               "filename": "app.css", "asset": "studio.js", "experiment_id": MISSING,
-              "name": "no-such-dataset", "version": 1}
+              "name": "no-such-dataset", "version": 1, "path": "index.html"}
     if (method, path) in (("DELETE", "/api/demos/{demo_id}"), ("DELETE", "/api/runs/{run_id}")):
         values.update(demo_id=MISSING, run_id=MISSING)
     if (method, path) == ("DELETE", S):
@@ -227,7 +234,7 @@ def request_for(method: str, path: str, env: dict, role: str | None) -> tuple[st
         values["filename"] = "swagger-ui.css"
     if path == "/static/mediapipe/{filename}":
         values["filename"] = "hands.js"
-    url = path.format(**values)
+    url = path.replace("{path:path}", "{path}").format(**values)
     bodies: dict[tuple[str, str], dict] = {
         ("POST", "/api/tokens"): {"json": {"name": "made-by-test", "role": "demonstrator"}},
         ("POST", "/api/demos/import"): {

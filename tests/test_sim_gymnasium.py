@@ -119,7 +119,7 @@ def test_cameras_show_different_views_and_no_render_mode_renders_nothing():
 
 
 def _readme_python(section: str) -> str:
-    text = (REPO / "README.md").read_text(encoding="utf-8")
+    text = (REPO / "docs" / "guide" / "data.md").read_text(encoding="utf-8")
     start = text.index(section)
     end = text.find("\n## ", start + len(section))
     return "\n".join(re.findall(r"```python\n(.*?)```", text[start:end], flags=re.S))

@@ -32,6 +32,15 @@ def frontend_dir() -> Path:
     return Path(next(iter(spec.submodule_search_locations))).resolve()
 
 
+def docs_site_dir() -> Path:
+    """Where the built docs site is (`make docs`; served at /guide): `DEXSTUDIO_DOCS_SITE` if
+    set, else `site/` in the repository beside the `backend` package."""
+    override = os.environ.get("DEXSTUDIO_DOCS_SITE")
+    if override:
+        return Path(override).resolve()
+    return Path(__file__).resolve().parents[2] / "site"
+
+
 def experiments_dir() -> Path:
     """Where the shipped experiment files are: `DEXSTUDIO_EXPERIMENTS` if set, else the
     repository's `experiments/` folder beside the `backend` package (a checkout or an
