@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import statistics
 from pathlib import Path
 
@@ -199,6 +200,18 @@ def test_launch_runs_and_report(env):
                           params={"format": "csv"}).text
     lines = csv_text.splitlines()
     assert lines[0].startswith("variant,task,kind,algo,preset,runs,") and len(lines) == 3
+    # The shareable report: one HTML file with the table and the curves, plotly.js inlined
+    # (it opens offline), never run as a page of ours.
+    shared = client.get(f"/api/experiments/{experiment['id']}/report", params={"format": "html"})
+    assert shared.status_code == 200 and shared.headers["content-type"].startswith("text/html")
+    assert shared.headers["content-security-policy"] == "sandbox"
+    page = shared.text
+    assert "lr 1e-3" in page and "lr 1e-2" in page and experiment["name"] in page
+    final = report["table"][0]["final_success_mean"]
+    assert f"<td>{final:.3g}</td>" in page
+    assert page.count("Plotly.newPlot") == 2  # success rate and return, one task
+    assert re.search(r"plotly\.js v\d", page)  # the library itself, inlined once
+    assert not re.search(r'src="https?://', page)
     assert client.get("/api/experiments").json()[0]["id"] == experiment["id"]
     assert client.get("/api/experiments/987654").status_code == 404
 
@@ -498,6 +511,13 @@ def test_cli_launch_list_report_and_fixed_reward(env, tmp_path, capsys):
     table = json.loads(capsys.readouterr().out.splitlines()[-1])["table"]
     assert [(r["variant"], r["succeeded"], r["final_success_n"]) for r in table] == [
         ("lr 1e-3", 1, 1), ("lr 1e-2", 1, 1)]
+    shared = tmp_path / "report.html"
+    report_argv = ["experiments", "report", str(launched["experiment_id"]), "--format", "html",
+                   "-o", str(shared), "--db", db]
+    assert main(report_argv) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["file"] == str(shared)
+    assert "cli sweep" in shared.read_text() and "Plotly.newPlot" in shared.read_text()
+    assert main(report_argv) == 2 and "exists" in capsys.readouterr().err  # never overwritten
 
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(bc_experiment(variants=[{"name": "x", "preset": "BC",

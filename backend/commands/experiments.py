@@ -31,9 +31,12 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     listing.set_defaults(func=cmd_list)
     report = sub.add_parser("report", parents=[common], help="an experiment's report table")
     report.add_argument("experiment_id", type=int)
-    report.add_argument("--format", choices=("table", "json", "csv"), default="table",
+    report.add_argument("--format", choices=("table", "json", "csv", "html"), default="table",
                         help="table: lines and the table as JSON last (default); json: the "
-                             "whole report as one JSON line; csv: the table as CSV")
+                             "whole report as one JSON line; csv: the table as CSV; html: the "
+                             "shareable report (table and curves in one offline file, -o)")
+    report.add_argument("-o", "--output", type=Path, default=None,
+                        help="with --format html: the file to write (never overwritten)")
     report.set_defaults(func=cmd_report)
 
 
@@ -187,6 +190,17 @@ def cmd_report(args: argparse.Namespace) -> int:
         store.close()
     if args.format == "csv":
         print(table_csv(report["table"]), end="")
+        return 0
+    if args.format == "html":
+        from backend.store.report_html import report_html
+
+        if args.output is None:
+            raise CommandError("--format html writes a file: give -o FILE.html")
+        if args.output.exists():
+            raise CommandError(f"{args.output} exists; give another -o (nothing was written)")
+        args.output.write_text(report_html(report), encoding="utf-8")
+        print(json.dumps({"experiment_id": args.experiment_id, "file": str(args.output),
+                          "bytes": args.output.stat().st_size}))
         return 0
     if args.format == "json":
         print(json.dumps(report))

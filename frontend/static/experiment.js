@@ -179,6 +179,7 @@ import { Dex } from "/static/api.js";
   document.addEventListener("DOMContentLoaded", () => {
     $("#download-csv").href = `/api/experiments/${experimentId}/report?format=csv`;
     $("#download-json").href = `/api/experiments/${experimentId}/report?format=json`;
+    $("#download-html").href = `/api/experiments/${experimentId}/report?format=html`;
     $("#download-json").setAttribute("download", `experiment-${experimentId}.json`);
     $("#experiment-metric").addEventListener("change", () => report && drawCurves());
     refresh();

@@ -352,10 +352,11 @@ def get_experiment(experiment_id: RowId, store: StoreDep) -> ExperimentPublic:
 
 
 @router.get("/api/experiments/{experiment_id}/report", operation_id="get_experiment_report",
-            summary="The experiment's report (JSON) or its table (CSV)",
-            responses={200: {"content": {"application/json": {}, "text/csv": {}}}})
+            summary="The experiment's report (JSON), its table (CSV) or a shareable HTML file",
+            responses={200: {"content": {"application/json": {}, "text/csv": {},
+                                         "text/html": {}}}})
 def get_experiment_report(experiment_id: RowId, store: StoreDep,
-                          format: Literal["json", "csv"] = "json") -> Response:
+                          format: Literal["json", "csv", "html"] = "json") -> Response:
     """Per variant and task: the runs and their status counts, the curves (success rate and
     true return, mean ± std over the group's runs per iteration, with n), and a table row —
     final success mean ± std and n (finished runs), iterations to 80 % and 90 % success
@@ -376,9 +377,17 @@ def get_experiment_report(experiment_id: RowId, store: StoreDep,
     stretch of the last 30 min without a stall), the time left at that pace (`eta_s`) and
     `stalled` when no running run holds a live lease (its worker's heartbeat renews it) and nothing
     was written for 10 min or 5 of the sweep's usual gaps. `format=csv`: the
-    table."""
+    table; `format=html`: the shareable report, one self-contained file (table and curves,
+    plotly.js inlined: it opens offline, with no server)."""
+    from backend.store.report_html import report_html
+
     report = experiment_report(store, experiment_id)
     if format == "csv":
         return Response(table_csv(report["table"]), media_type="text/csv", headers={
             "Content-Disposition": f'attachment; filename="experiment-{experiment_id}.csv"'})
+    if format == "html":
+        return Response(report_html(report), media_type="text/html; charset=utf-8", headers={
+            "Content-Disposition": f'attachment; filename="experiment-{experiment_id}.html"',
+            # A download to open elsewhere: never run as a page of this origin.
+            "Content-Security-Policy": "sandbox", "X-Content-Type-Options": "nosniff"})
     return Response(finite_dumps(report), media_type="application/json")
