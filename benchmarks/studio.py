@@ -26,13 +26,21 @@ quiet and again with an NPG training run going on the server's local worker
 answers a call within 100 ms three times in a row: drawing the new scene on software WebGL
 keeps the page's main thread busy for a while after the hand appears.
 
+`scene_painted_s` (and `_training`) is measured by pixels instead: screenshots of the viser
+view (1280×800, `?fixedDpr=0.5`) from the start of the page load until the table and the hand
+are drawn (`drawn`); the screenshot call waits for a busy page as a person's eyes would. A
+load that gets nowhere within 120 s counts in `scene_timeouts` and the benchmark still prints
+its JSON (`null` for a figure no load reached). `--only scene` runs just these loads.
+
 Targets (issue 6): ≥ 60 Hz per session without PSO with 4 sessions, ≥ 30 Hz with PSO with 1;
-(issue 24) scene ready ≤ 3 s.
+(issue 24) scene ready ≤ 3 s; (the studio in real time) 98 Hz with PSO and with four
+sessions, a painted scene ≤ 3 s quiet and ≤ 5 s with a training run.
 Last line JSON: {"hz_1_session", "hz_4_sessions", "hz_pso_1_session", "latency_ms_p50",
-"latency_ms_p99", "scene_ready_s", "scene_ready_s_training", ...} (hz_4_sessions is the
+"latency_ms_p99", "scene_ready_s", "scene_painted_s", "scene_painted_s_training",
+"scene_timeouts", ...} (hz_4_sessions is the
 slowest of the four sessions; latencies are from the 1-session run without PSO).
 
-    python benchmarks/studio.py [--seconds 12] [--rate 100] [--scene-loads 5]
+    python benchmarks/studio.py [--seconds 12] [--rate 100] [--scene-loads 5] [--only scene]
 """
 
 from __future__ import annotations
@@ -227,31 +235,76 @@ def _settled_at(page, budget_s: float = 120.0) -> float:
     raise TimeoutError(f"the studio page stayed busy for {budget_s:.0f} s")
 
 
-def scene_ready_times(server: Server, loads: int) -> tuple[list[float], list[float]]:
-    """For `loads` fresh studio pages: seconds from page load to the hand in the scene, and
-    to the page being responsive again (`_settled_at`)."""
+def drawn(png: bytes) -> bool:
+    """Whether a screenshot of the viser view shows the scene: the table top (light, grey:
+    all channels 150-235 within 25 of each other) on at least 3 % of the pixels and the hand
+    (tan: red > green > blue by 15+, red 120-240) on at least 0.2 %. An empty viser view is
+    one dark colour."""
+    import io
+
+    from PIL import Image
+
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    grey = (np.minimum(np.minimum(r, g), b) >= 150) & (np.maximum(np.maximum(r, g), b) <= 235) \
+        & (np.maximum(np.maximum(r, g), b) - np.minimum(np.minimum(r, g), b) <= 25)
+    tan = (r >= 120) & (r <= 240) & (r - g >= 15) & (g - b >= 15)
+    return bool(grey.mean() >= 0.03 and tan.mean() >= 0.002)
+
+
+def _painted_at(page, t0: float, budget_s: float) -> float:
+    """Seconds from `t0` (time.monotonic() before the page load) until a screenshot of the
+    viser view shows the table and the hand (`drawn`): what the demonstrator sees, however
+    long the page's own marker says its scene tree took. The screenshot call itself waits
+    for the busy page, as a person's eyes would."""
+    deadline = t0 + budget_s
+    scene = page.locator("#viser")
+    while time.monotonic() < deadline:
+        try:
+            if drawn(scene.screenshot(timeout=max(1000, int((deadline - time.monotonic()) * 1000)))):
+                return time.monotonic() - t0
+        except Exception as exc:  # Playwright's timeout, or the frame not there yet
+            if time.monotonic() >= deadline:
+                raise TimeoutError(f"no painted scene within {budget_s:.0f} s ({exc})") from exc
+        time.sleep(0.1)
+    raise TimeoutError(f"no painted scene within {budget_s:.0f} s")
+
+
+def scene_ready_times(server: Server, loads: int, budget_s: float = 120.0) -> dict[str, list]:
+    """For `loads` fresh studio pages: seconds from page load to the hand in the scene tree
+    (`ready`, the page's marker), to the table and hand painted on screen (`painted`, by
+    pixels) and to the page being responsive again (`settled`). A load that does not get
+    there within `budget_s` is counted in `timeouts` (and its figures are left out), not a
+    crash of the benchmark."""
     from playwright.sync_api import sync_playwright
 
-    ready, settled = [], []
+    out: dict[str, list] = {"ready": [], "painted": [], "settled": [], "timeouts": []}
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
-            for _ in range(loads):
-                context = browser.new_context(viewport={"width": 1100, "height": 700})
+            for load in range(loads):
+                context = browser.new_context(viewport={"width": 1280, "height": 800})
                 page = context.new_page()
-                page.goto(f"{server.url}/login?token={server.token}&next=/api/me")
-                page.goto(f"{server.url}/studio?fixedDpr=0.4")
-                page.wait_for_function("() => window.dexStudio && window.dexStudio.sceneReadyMs",
-                                       timeout=120_000)
-                ready.append(page.evaluate("() => window.dexStudio.sceneReadyMs") / 1000.0)
-                settled.append(_settled_at(page))
-                context.close()
+                try:
+                    page.goto(f"{server.url}/login?token={server.token}&next=/api/me")
+                    t0 = time.monotonic()
+                    page.goto(f"{server.url}/studio?fixedDpr=0.5", timeout=int(budget_s * 1000))
+                    out["painted"].append(_painted_at(page, t0, budget_s))
+                    page.wait_for_function(
+                        "() => window.dexStudio && window.dexStudio.sceneReadyMs",
+                        timeout=int(budget_s * 1000))
+                    out["ready"].append(page.evaluate("() => window.dexStudio.sceneReadyMs") / 1000.0)
+                    out["settled"].append(_settled_at(page, budget_s))
+                except Exception as exc:  # a timed-out load is a result, not a crash
+                    out["timeouts"].append(f"load {load + 1}: {type(exc).__name__}: {str(exc)[:200]}")
+                finally:
+                    context.close()
         finally:
             browser.close()
-    return ready, settled
+    return out
 
 
-def scene_ready_while_training(server: Server, loads: int) -> tuple[list[float], list[float]]:
+def scene_ready_while_training(server: Server, loads: int) -> dict[str, list]:
     """scene_ready_times with an NPG run (no demos needed) going on the local worker."""
     with server.client() as client:
         launched = client.post("/api/runs", json={"algo": "npg", "task": "relocate",
@@ -273,6 +326,11 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
+def _median(values: list[float]) -> float | None:
+    """Median rounded to 0.01, or None (JSON null) when every load timed out."""
+    return round(float(np.median(values)), 2) if values else None
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     # 12 s: the synthetic demonstrator reaches the ball after a few seconds; the PSO rate is
@@ -281,6 +339,8 @@ def main() -> int:
     parser.add_argument("--rate", type=float, default=100.0, help="keypoint frames per second")
     parser.add_argument("--scene-loads", type=int, default=5,
                         help="studio page loads per scene-ready measurement")
+    parser.add_argument("--only", choices=("all", "scene", "sessions"), default="all",
+                        help="run only the scene loads or only the session scenarios")
     args = parser.parse_args()
     if args.scene_loads < 1:
         parser.error(f"--scene-loads must be at least 1, got {args.scene_loads}")
@@ -292,17 +352,39 @@ def main() -> int:
         server = Server(Path(tmp) / "bench.sqlite", workers=1,
                         extra_env={"DEXSTUDIO_WORKER_NICE": str(nice)}).wait_ready(timeout=90)
         try:
-            one = scenario(server, 1, False, args.seconds, args.rate)
-            four = scenario(server, 4, False, args.seconds, args.rate)
-            pso = scenario(server, 1, True, args.seconds, args.rate)
-            scene_quiet, settled_quiet = scene_ready_times(server, args.scene_loads)
-            scene_training, settled_training = scene_ready_while_training(server, args.scene_loads)
+            if args.only != "scene":
+                one = scenario(server, 1, False, args.seconds, args.rate)
+                four = scenario(server, 4, False, args.seconds, args.rate)
+                pso = scenario(server, 1, True, args.seconds, args.rate)
+            if args.only != "sessions":
+                quiet = scene_ready_times(server, args.scene_loads)
+                training = scene_ready_while_training(server, args.scene_loads)
         except BaseException:
             print(server.log_path.read_text()[-4000:], file=sys.stderr)
             raise
         finally:
             server.stop()
 
+    result: dict[str, Any] = {"cpu_count": os.cpu_count()}
+    if args.only != "sessions":
+        for label, m in (("quiet", quiet), ("with a training run", training)):
+            print(f"scene {label}: painted {', '.join(f'{t:.2f}' for t in m['painted'])} s, "
+                  f"ready (marker) {', '.join(f'{t:.2f}' for t in m['ready'])} s, settled "
+                  f"{', '.join(f'{t:.2f}' for t in m['settled'])} s"
+                  + (f"; timed out: {'; '.join(m['timeouts'])}" if m["timeouts"] else ""))
+        result.update({
+            "scene_ready_s": _median(quiet["ready"]),
+            "scene_painted_s": _median(quiet["painted"]),
+            "scene_settled_s": _median(quiet["settled"]),
+            "scene_ready_s_training": _median(training["ready"]),
+            "scene_painted_s_training": _median(training["painted"]),
+            "scene_settled_s_training": _median(training["settled"]),
+            "scene_loads": args.scene_loads,
+            "scene_timeouts": len(quiet["timeouts"]) + len(training["timeouts"]),
+        })
+    if args.only == "scene":
+        print(json.dumps(result))
+        return 0
     pose1, ack1 = pose_out_latencies(one[0])
     pose4 = [x for run in four for x in pose_out_latencies(run)[0]]
     pose_pso, _ = pose_out_latencies(pso[0])
@@ -315,16 +397,7 @@ def main() -> int:
     print(f"PSO       : {hz_pso:.1f} Hz over {pso_steps} PSO-active steps "
           f"({pso[0]['control_hz']:.1f} Hz over the whole run), pose-out p50 "
           f"{_pct(pose_pso, 50):.1f} ms p99 {_pct(pose_pso, 99):.1f} ms")
-    print(f"scene ready: {', '.join(f'{t:.2f}' for t in scene_quiet)} s quiet; "
-          f"{', '.join(f'{t:.2f}' for t in scene_training)} s with a training run")
-    print(f"page settled: {', '.join(f'{t:.2f}' for t in settled_quiet)} s quiet; "
-          f"{', '.join(f'{t:.2f}' for t in settled_training)} s with a training run")
-    result = {
-        "scene_ready_s": round(float(np.median(scene_quiet)), 2),
-        "scene_ready_s_training": round(float(np.median(scene_training)), 2),
-        "scene_ready_s_max": round(max(scene_quiet + scene_training), 2),
-        "scene_settled_s": round(float(np.median(settled_quiet)), 2),
-        "scene_settled_s_training": round(float(np.median(settled_training)), 2),
+    result.update({
         "hz_1_session": round(one[0]["control_hz"], 1),
         "hz_4_sessions": round(min(hz4), 1),
         "hz_pso_1_session": round(hz_pso, 1),
@@ -339,8 +412,7 @@ def main() -> int:
         "latency_pso_ms_p50": round(_pct(pose_pso, 50), 2),
         "latency_pso_ms_p99": round(_pct(pose_pso, 99), 2),
         "frames_per_session": int(args.seconds * args.rate), "keypoint_rate_hz": args.rate,
-        "cpu_count": os.cpu_count(),
-    }
+    })
     print(json.dumps(result))
     return 0
 

@@ -13,7 +13,10 @@ def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:
     entry = MARKERS.get(page.file.src_uri)
     if entry is None:
         return markdown
+    from backend.cli import build_parser
     from backend.commands import reference
 
     marker, function = entry
-    return markdown.replace(marker, getattr(reference, function)())
+    text = (reference.cli_reference_markdown(build_parser()) if function == "cli_reference_markdown"
+            else reference.rest_reference_markdown())
+    return markdown.replace(marker, text)

@@ -37,10 +37,10 @@ def _options(parser: argparse.ArgumentParser) -> list[str]:
     return rows
 
 
-def cli_reference_markdown() -> str:
-    """Markdown: one section per command and sub-command, its help and its options."""
-    from backend.cli import build_parser
-
+def cli_reference_markdown(parser: argparse.ArgumentParser) -> str:
+    """Markdown: one section per command and sub-command of `parser` (backend.cli's
+    `build_parser()`, which the docs hook passes: the CLI is the layer above this one), its
+    help and its options."""
     out = ["Generated from the `dexstudio` parsers at build time. Every command takes `--db "
            "PATH` (default `$DEXSTUDIO_DB` or `demos_db/dexstudio.sqlite`) and `-v`, before or "
            "after its name; commands that compute something print one JSON line last.", ""]
@@ -56,7 +56,7 @@ def cli_reference_markdown() -> str:
         for name, sub, help_text in _subcommands(parser):
             walk(sub, f"{path} {name}", min(level + 1, 4), help_text)
 
-    for name, sub, help_text in _subcommands(build_parser()):
+    for name, sub, help_text in _subcommands(parser):
         walk(sub, f"dexstudio {name}", 2, help_text)
     return "\n".join(out) + "\n"
 
