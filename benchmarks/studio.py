@@ -30,7 +30,9 @@ keeps the page's main thread busy for a while after the hand appears.
 view (1280×800, `?fixedDpr=0.5`) from the start of the page load until the table and the hand
 are drawn (`drawn`); the screenshot call waits for a busy page as a person's eyes would. A
 load that gets nowhere within 120 s counts in `scene_timeouts` and the benchmark still prints
-its JSON (`null` for a figure no load reached). `--only scene` runs just these loads.
+its JSON (`null` for a figure no load reached). `page_fps_tracking`: frames per second the
+page paints with the webcam on (Chromium's fake camera) and MediaPipe tracking, with
+`track_hz` and the page's `input_latency_ms_p50/p99`. `--only scene` runs just these loads.
 
 Targets (issue 6): ≥ 60 Hz per session without PSO with 4 sessions, ≥ 30 Hz with PSO with 1;
 (issue 24) scene ready ≤ 3 s; (the studio in real time) 98 Hz with PSO and with four
@@ -304,6 +306,46 @@ def scene_ready_times(server: Server, loads: int, budget_s: float = 120.0) -> di
     return out
 
 
+def page_while_tracking(server: Server, seconds: float = 10.0,
+                        budget_s: float = 180.0) -> dict[str, Any]:
+    """The studio page with the webcam on (Chromium's fake camera, its test pattern) and
+    MediaPipe Hands tracking: frames the page paints per second and hand-tracking inferences
+    per second (the page's own meters, sampled every 0.5 s for `seconds`), and how long the
+    page takes to answer a call (input latency: what a click would wait)."""
+    from playwright.sync_api import sync_playwright
+
+    args = [*CHROMIUM_ARGS, "--use-fake-device-for-media-stream", "--use-fake-ui-for-media-stream"]
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=args)
+        try:
+            context = browser.new_context(viewport={"width": 1280, "height": 800},
+                                          permissions=["camera"])
+            page = context.new_page()
+            page.goto(f"{server.url}/login?token={server.token}&next=/api/me")
+            page.goto(f"{server.url}/studio?fixedDpr=0.5", timeout=int(budget_s * 1000))
+            page.wait_for_function("() => window.dexStudio && window.dexStudio.handsReady",
+                                   timeout=int(budget_s * 1000))
+            page.evaluate("() => document.querySelector('#camera-start').click()")
+            page.wait_for_function("() => (window.dexStudio.cameraResults || 0) >= 3",
+                                   timeout=int(budget_s * 1000))
+            fps, track, latency = [], [], []
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                sent = time.monotonic()
+                sample = page.evaluate("() => [window.dexStudio.pageFps, window.dexStudio.trackHz]")
+                latency.append((time.monotonic() - sent) * 1000.0)
+                fps.append(sample[0])
+                track.append(sample[1])
+                time.sleep(0.5)
+            context.close()
+        finally:
+            browser.close()
+    return {"page_fps_tracking": round(float(np.median(fps)), 1),
+            "track_hz": round(float(np.median(track)), 1),
+            "input_latency_ms_p50": round(_pct(latency, 50), 1),
+            "input_latency_ms_p99": round(_pct(latency, 99), 1)}
+
+
 def scene_ready_while_training(server: Server, loads: int) -> dict[str, list]:
     """scene_ready_times with an NPG run (no demos needed) going on the local worker."""
     with server.client() as client:
@@ -359,6 +401,11 @@ def main() -> int:
             if args.only != "sessions":
                 quiet = scene_ready_times(server, args.scene_loads)
                 training = scene_ready_while_training(server, args.scene_loads)
+                try:
+                    tracking: dict[str, Any] = page_while_tracking(server)
+                except Exception as exc:  # a page that never tracks is a result, not a crash
+                    tracking = {"page_fps_tracking": None,
+                                "tracking_error": f"{type(exc).__name__}: {str(exc)[:200]}"}
         except BaseException:
             print(server.log_path.read_text()[-4000:], file=sys.stderr)
             raise
@@ -381,7 +428,9 @@ def main() -> int:
             "scene_settled_s_training": _median(training["settled"]),
             "scene_loads": args.scene_loads,
             "scene_timeouts": len(quiet["timeouts"]) + len(training["timeouts"]),
+            **tracking,
         })
+        print(f"tracking with the webcam: {tracking}")
     if args.only == "scene":
         print(json.dumps(result))
         return 0

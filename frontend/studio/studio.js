@@ -22,6 +22,9 @@ import { Dex } from "/static/api.js";
     running: false,
     errors: 0,
     sceneReadyMs: null, // page load → the hand's bodies in the viser scene (benchmarks read it)
+    trackTimes: [], // when each hand-tracking inference finished (performance.now())
+    pageFps: 0, // frames the page painted per second, last 2 s (meterPage)
+    trackHz: 0, // hand-tracking inferences per second, last 2 s
   };
   window.dexStudio = state; // for tests and the curious
 
@@ -347,15 +350,43 @@ import { Dex } from "/static/api.js";
     if (state.session && state.session.settings.input_source !== "webcam") {
       await command(() => api("PATCH", sessionPath(), { input_source: "webcam" }));
     }
+    // MediaPipe runs on the page's main thread; on software WebGL one inference can take
+    // longer than a frame, and back-to-back inferences left the page no time to paint. So the
+    // tracker rests after each inference for as long as it took (at most half the main thread)
+    // and never runs above ?trackHz= (default 30): the page keeps painting, the hand is
+    // tracked at the rate this machine sustains (window.dexStudio.trackHz).
+    const maxHz = Math.max(1, Number(new URLSearchParams(location.search).get("trackHz")) || 30);
+    let nextAt = 0;
     const loop = async () => {
       if (!state.running) return;
-      if (state.handsReady && video.readyState >= 2) {
+      const now = performance.now();
+      if (state.handsReady && video.readyState >= 2 && now >= nextAt) {
+        const started = performance.now();
         await state.hands.send({ image: video });
+        const took = performance.now() - started;
+        state.trackTimes.push(performance.now());
+        nextAt = performance.now() + Math.max(took, 1000 / maxHz - took);
       }
       if ("requestVideoFrameCallback" in video) video.requestVideoFrameCallback(loop);
       else requestAnimationFrame(loop);
     };
     loop();
+  }
+
+  // How the page keeps up: frames it painted (requestAnimationFrame) and hand-tracking
+  // inferences per second over the last 2 s (window.dexStudio.pageFps / trackHz; the
+  // studio benchmark reads them).
+  function meterPage() {
+    const frames = [];
+    const tick = (t) => {
+      frames.push(t);
+      while (frames.length && frames[0] < t - 2000) frames.shift();
+      while (state.trackTimes.length && state.trackTimes[0] < t - 2000) state.trackTimes.shift();
+      state.pageFps = frames.length / 2;
+      state.trackHz = state.trackTimes.length / 2;
+      requestAnimationFrame(tick);
+    };
+    requestAnimationFrame(tick);
   }
 
   function stopCamera() {
@@ -623,6 +654,7 @@ import { Dex } from "/static/api.js";
 
   async function main() {
     bind();
+    meterPage();
     const settingsLoaded = command(applySettings); // alongside the session's start
     try {
       await createSession();

@@ -560,6 +560,10 @@ def test_the_webcam_path_runs_on_camera_frames(browser, server, tmp_path):
                  "document.querySelector('#tracking-badge').textContent)", 30,
                  "the page to say it sees no hand")
         assert page.is_enabled("#camera-stop") and not page.is_enabled("#camera-start")
+        # The page paints between inferences (the tracker rests as long as each took) and
+        # says how it keeps up; the rates themselves are benchmarks/studio.py's.
+        _wait_js(page, "() => window.dexStudio.pageFps > 0 && window.dexStudio.trackHz > 0", 60,
+                 "the page to paint and report its tracking rate while tracking")
         # Stop before the screenshot: while MediaPipe runs on software WebGL beside a loaded
         # machine's other work the page may paint no frame for minutes, and a screenshot (or
         # a Playwright click, which waits for frames to see the button stand still) waits for
