@@ -652,9 +652,21 @@ import { Dex } from "/static/api.js";
     startCountdown();
   }
 
+  // The session ends with its page (a reload, a closed tab), not when the reaper finds it
+  // idle 30 s later: a token may hold only a few sessions at once
+  // (DEXSTUDIO_MAX_STUDIO_SESSIONS_PER_TOKEN), and a quick reload would find them taken.
+  function closeWithPage() {
+    window.addEventListener("pagehide", () => {
+      if (!state.session) return;
+      fetch(sessionPath(), { method: "DELETE", keepalive: true, credentials: "same-origin",
+        headers: { "X-CSRF-Token": Dex.cookie("dex_csrf") } });
+    });
+  }
+
   async function main() {
     bind();
     meterPage();
+    closeWithPage();
     const settingsLoaded = command(applySettings); // alongside the session's start
     try {
       await createSession();

@@ -51,8 +51,13 @@ MEDIAPIPE_FILES = ("hands.js", "hands_solution_packed_assets_loader.js", "hands.
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     require_chromium()
+    # One token for every test's pages; a test ends by closing its browser context, which
+    # fires no pagehide (a real closed tab does), so its session lives until the reaper's
+    # 30 s: the per-token cap is the server-wide one here (tests/test_security_limits.py
+    # checks the per-token cap itself).
     srv, srv.demonstrator_token = server_with_token(
-        tmp_path_factory.mktemp("studio") / "studio.sqlite", "demonstrator", "browser-demonstrator")
+        tmp_path_factory.mktemp("studio") / "studio.sqlite", "demonstrator", "browser-demonstrator",
+        extra_env={"DEXSTUDIO_MAX_STUDIO_SESSIONS_PER_TOKEN": "8"})
     yield srv
     srv.stop()  # by its own PID (SIGTERM, then SIGKILL of its process group)
 
@@ -449,6 +454,36 @@ A11Y_JS = """() => {
     order: controls.filter(visible).map((el) => el.id || el.textContent.trim()),
   };
 }"""
+
+
+def test_a_reloaded_or_closed_studio_page_ends_its_session_at_once(browser, server):
+    """The page closes its session when it goes (not when the reaper finds it idle 30 s
+    later): a token holds at most a few sessions, and reloads must not use them up. (A tab
+    killed outright fires no event: the reaper still ends its session.)"""
+    api = server.client(server.demonstrator_token)
+    context, _network, page, first = _open_studio(browser, server, "?mediapipe=0&fixedDpr=0.3")
+    try:
+        def mine() -> set[str]:
+            return {s["id"] for s in api.get("/api/studio/sessions").json()}
+
+        others = mine() - {first}  # earlier tests' pages may still hold sessions of this token
+        assert first in mine()
+        for _ in range(5):  # more reloads than the per-token cap
+            page.reload()
+            _wait_js(page, "() => Boolean(window.dexStudio && window.dexStudio.session)", 60,
+                     "a session for the reloaded page")
+        current = page.evaluate("window.dexStudio.session.id")
+        deadline = time.monotonic() + 20
+        while mine() - others != {current} and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert mine() - others == {current}
+        page.goto(f"{server.url}/api/me")  # leaving the studio for another page ends it too
+        deadline = time.monotonic() + 20
+        while current in mine() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert current not in mine()
+    finally:
+        context.close()
 
 
 def test_studio_controls_are_labelled_and_tab_in_reading_order(browser, server):

@@ -24,10 +24,11 @@ def require_chromium() -> None:
         pytest.fail(f"Chromium not found at {CHROMIUM} (make test installs it)")
 
 
-def server_with_token(db: Path, role: str, name: str, workers: int = 0) -> tuple[Server, str]:
+def server_with_token(db: Path, role: str, name: str, workers: int = 0,
+                      extra_env: dict[str, str] | None = None) -> tuple[Server, str]:
     """A `dexstudio serve` on `db` (ready) and a fresh token of `role` on it."""
     token = make_token(db, role=role, name=name)
-    return Server(db, workers=workers).wait_ready(), token
+    return Server(db, workers=workers, extra_env=extra_env).wait_ready(), token
 
 
 @contextmanager
