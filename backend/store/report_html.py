@@ -1,6 +1,7 @@
 """An experiment's report as one self-contained HTML file to send to a colleague or keep with
 a paper draft: the experiment's description, the table (final success, iterations to 80/90 %,
-Table 5.1's figures where there are any) and the curves per task (success rate and true
+Table 5.1's figures where there are any), the configuration differences between the variants
+and the curves per task (success rate and true
 return, mean ± std over each variant's seeds) as plotly figures, with plotly.js inlined so
 the file opens anywhere, offline, with no server.
 
@@ -78,6 +79,17 @@ def report_html(report: dict[str, Any]) -> str:
             figures.append(fig.to_html(full_html=False, include_plotlyjs=first,
                                        config={"displaylogo": False}))
             first = False
+    differences = report.get("config_differences") or {"keys": [], "rows": []}
+    if differences["keys"]:
+        diff_head = "".join(f"<th>{html.escape(k)}</th>" for k in ["variant", "task", *differences["keys"]])
+        diff_rows = "".join(
+            "<tr>" + f"<td>{html.escape(r['variant'])}</td><td>{html.escape(r['task'])}</td>"
+            + "".join(f"<td>{_cell(r['values'].get(k))}</td>" for k in differences["keys"]) + "</tr>"
+            for r in differences["rows"])
+        config_section = (f"<h2>Configuration differences</h2><table><thead><tr>{diff_head}"
+                          f"</tr></thead><tbody>{diff_rows}</tbody></table>")
+    else:
+        config_section = "<h2>Configuration differences</h2><p class=\"muted\">none: the variants share every setting</p>"
     progress = report.get("progress") or {}
     done = progress.get("iterations_done")
     total = progress.get("iterations_total")
@@ -101,6 +113,7 @@ th:first-child, td:first-child, th:nth-child(2), td:nth-child(2) {{ text-align: 
 <p class="muted">Final success: the mean-action evaluation after each run's last iteration,
 over the runs that finished. Iterations to 90 %: the median over the ended runs, a run that
 never got there counting as later than any that did (— unless more than half did).</p>
+{config_section}
 <h2>Curves</h2>
 {"".join(figures)}
 </body></html>

@@ -570,6 +570,22 @@ def test_launch_an_experiment_from_the_form_and_read_its_report(page, dash):
     rows = list(csv.DictReader(io.StringIO(Path(download_info.value.path()).read_text())))
     assert [(r["variant"], r["succeeded"], r["final_success_n"]) for r in rows] == [
         ("lr 1e-3", "2", "2"), ("lr 1e-2", "2", "2")]
+    # The shareable report: downloaded, opened from disk in a browser with no network at all,
+    # its two figures drawn and its tables there.
+    with page.expect_download() as download_info:
+        page.click("#download-html")
+    shared = Path(download_info.value.path()).with_suffix(".html")
+    shared.write_bytes(Path(download_info.value.path()).read_bytes())
+    offline = page.context.browser.new_context(offline=True)
+    try:
+        local = offline.new_page()
+        local.goto(shared.as_uri())
+        local.wait_for_function("() => document.querySelectorAll('.js-plotly-plot .main-svg').length >= 2",
+                                timeout=60_000)
+        text = local.inner_text("body")
+        assert "lr 1e-3" in text and "Configuration differences" in text and "lr" in text
+    finally:
+        offline.close()
 
 
 def test_train_from_scratch_on_a_learned_reward_from_the_run_page(page, dash):
