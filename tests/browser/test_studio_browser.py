@@ -297,8 +297,15 @@ def test_hands_free_recording_with_keys_countdown_and_the_auto_loop(browser, ser
         page.keyboard.press("Backspace")
         _wait_js(page, "() => /discarded \\d+ steps/.test(document.querySelector('#log').textContent)",
                  15, "the discarded take")
-        _wait_js(page, "() => document.querySelector('#scene').classList.contains('recording')",
-                 30, "the new take's recording")
+        # The server's state, not the scene's frame: the frame follows status polls, and on a
+        # loaded machine it may still show the first take while the countdown runs (a Space
+        # then cancels the countdown instead of stopping a take).
+        deadline = time.monotonic() + 30
+        while recording()["state"] != "recording" and time.monotonic() < deadline:
+            page.wait_for_timeout(200)
+        assert recording()["state"] == "recording", "the new take did not start"
+        _wait_js(page, "() => window.dexStudio.session.recording.state === 'recording'", 30,
+                 "the page to know the new take is recording")
         page.keyboard.press("Space")
         deadline = time.monotonic() + 30
         while recording()["state"] != "stopped" and time.monotonic() < deadline:
