@@ -5,18 +5,28 @@ from __future__ import annotations
 
 from typing import Any
 
-MARKERS = {"reference/cli.md": ("<!-- generated: cli -->", "cli_reference_markdown"),
-           "reference/rest.md": ("<!-- generated: rest -->", "rest_reference_markdown")}
+
+def _cli() -> str:
+    from backend.cli import build_parser
+    from backend.commands.reference import cli_reference_markdown
+
+    return cli_reference_markdown(build_parser())
+
+
+def _rest() -> str:
+    from backend.commands.reference import rest_reference_markdown
+
+    return rest_reference_markdown()
+
+
+#: page → (the placeholder in it, what replaces it)
+MARKERS = {"reference/cli.md": ("<!-- generated: cli -->", _cli),
+           "reference/rest.md": ("<!-- generated: rest -->", _rest)}
 
 
 def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:
     entry = MARKERS.get(page.file.src_uri)
     if entry is None:
         return markdown
-    from backend.cli import build_parser
-    from backend.commands import reference
-
-    marker, function = entry
-    text = (reference.cli_reference_markdown(build_parser()) if function == "cli_reference_markdown"
-            else reference.rest_reference_markdown())
-    return markdown.replace(marker, text)
+    marker, generate = entry
+    return markdown.replace(marker, generate())

@@ -64,15 +64,15 @@ def reference_for_maps(task: Any, demos: Sequence[Trajectory]) -> tuple[np.ndarr
 
 
 def reward_map_artifact(state: TrainingState, task: Any,
-                        reference: tuple[np.ndarray, np.ndarray] | None
-                        ) -> tuple[bytes, dict[str, Any]] | None:
+                        reference: tuple[np.ndarray, np.ndarray] | None,
+                        fn: Any = None) -> tuple[bytes, dict[str, Any]] | None:
     """JSON bytes of the learned reward's maps, or None (not AIRL, or not relocate)."""
     from backend.learn.reward_maps import reward_map_xy, reward_vs_distance
     from backend.learn.training import state_reward_from_state
 
     if reference is None:
         return None
-    fn = state_reward_from_state(state, task)
+    fn = fn if fn is not None else state_reward_from_state(state, task)
     if fn is None:
         return None
     reference_obs, target = reference
@@ -89,13 +89,16 @@ def reward_map_artifact(state: TrainingState, task: Any,
 
 
 def demo_reward_artifact(state: TrainingState, task: Any, demos: Sequence[Trajectory],
-                         demo_ids: Sequence[int]) -> tuple[bytes, dict[str, Any]] | None:
+                         demo_ids: Sequence[int], fn: Any = None
+                         ) -> tuple[bytes, dict[str, Any]] | None:
     """JSON bytes of the learned state reward along each training demo, or None (not
     AIRL or GCL)."""
     from backend.learn.reward_maps import reward_along_demos
     from backend.learn.training import state_reward_from_state
 
-    fn = state_reward_from_state(state, task) if demos else None
+    if not demos:
+        return None
+    fn = fn if fn is not None else state_reward_from_state(state, task)
     if fn is None:
         return None
     body = reward_along_demos(fn, task, demos)

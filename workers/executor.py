@@ -352,14 +352,18 @@ class ArtifactPublisher:
                       FrozenReward.from_state(state).to_bytes(), {"iteration": state.iteration})
 
     def on_checkpoint(self, state: TrainingState) -> None:
+        from backend.learn.training import state_reward_from_state
         from workers.artifacts import demo_reward_artifact, policy_artifact, reward_map_artifact
 
         self.put("policy_latest", state.iteration, *policy_artifact(state, self.task),
                   replace_kind=True)
-        reward_map = reward_map_artifact(state, self.task, self.reference)
+        fn = state_reward_from_state(state, self.task)  # built once for both pictures
+        if fn is None:
+            return
+        reward_map = reward_map_artifact(state, self.task, self.reference, fn)
         if reward_map is not None:
             self.put("reward_map", state.iteration, *reward_map)
-        along = demo_reward_artifact(state, self.task, self.demos, self.ctx.run.demo_ids)
+        along = demo_reward_artifact(state, self.task, self.demos, self.ctx.run.demo_ids, fn)
         if along is not None:
             self.put("reward_demos", state.iteration, *along)
 
