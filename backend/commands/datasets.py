@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 from backend.commands import CommandError, settings_from
+from backend.commands.demos import add_lerobot_video_options, export_lerobot_folder
 from backend.store import NotFound, Store
 from backend.store.demos import DemoValidationError
 from backend.store.formats import EXTENSIONS, FORMATS
@@ -31,10 +32,13 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p = sub.add_parser("show", parents=[common], help="one version, with its demo ids and hash")
     p.add_argument("reference", metavar="NAME[@VERSION]")
     p.set_defaults(func=cmd_show)
-    p = sub.add_parser("export", parents=[common], help="write a dataset's demos to one file")
+    p = sub.add_parser("export", parents=[common],
+                       help="write a dataset's demos to one file (or a LeRobot dataset folder)")
     p.add_argument("reference", metavar="NAME[@VERSION]")
-    p.add_argument("--format", choices=FORMATS, default="npz")
-    p.add_argument("-o", "--output", type=Path, required=True)
+    p.add_argument("--format", choices=(*FORMATS, "lerobot"), default="npz")
+    p.add_argument("-o", "--output", type=Path, required=True,
+                   help="the file to write; for lerobot the new dataset folder")
+    add_lerobot_video_options(p)
     p.set_defaults(func=cmd_export)
 
 
@@ -86,6 +90,9 @@ def cmd_export(args: argparse.Namespace) -> int:
     store = Store.open(settings_from(args).db)
     try:
         record = _resolve(store, args.reference)
+        if args.format == "lerobot":
+            return export_lerobot_folder(args, store, record.demo_ids, what={
+                "dataset": record.reference, "content_hash": record.content_hash})
         data = export_demos(store, record.demo_ids, args.format)
     finally:
         store.close()

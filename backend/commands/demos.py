@@ -45,11 +45,13 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p.add_argument("--format", choices=EXPORT_FORMATS, required=True)
     p.add_argument("--demos", default=None, help="selector: all, ids:1,2, tag:NAME, source:NAME, success")
     p.add_argument("-o", "--output", "--out", type=Path, required=True,
-                   help="the file to write; for minari the datasets root folder the dataset goes "
+                   help="the file to write; for lerobot the new dataset folder; for minari the "
+                        "datasets root folder the dataset goes "
                         "into (as OUT/DATASET_ID, what minari.load_dataset(DATASET_ID) reads with "
                         "MINARI_DATASETS_PATH=OUT)")
     p.add_argument("--dataset-id", default=None,
                    help="minari: the dataset id (default dexstudio/TASK/demos-v0)")
+    add_lerobot_video_options(p)
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("replay", parents=[common],
@@ -186,6 +188,8 @@ def cmd_export(args: argparse.Namespace) -> int:
             raise CommandError(f"no {args.task} demos match {args.demos or 'all'}")
         if args.format == "minari":
             return _export_minari(args, store, ids)
+        if args.format == "lerobot":
+            return export_lerobot_folder(args, store, ids, what={"task": args.task})
         data = export_demos(store, ids, args.format)
     except (StoreError, ValueError) as exc:
         raise CommandError(str(exc)) from exc
@@ -196,6 +200,33 @@ def cmd_export(args: argparse.Namespace) -> int:
     print(f"wrote {len(ids)} demo(s) to {output} ({len(data)} bytes)")
     print(json.dumps({"task": args.task, "demos": len(ids), "format": args.format,
                       "file": str(output)}))
+    return 0
+
+
+def add_lerobot_video_options(p: argparse.ArgumentParser) -> None:
+    """The video options of a LeRobot export (`demos export`, `datasets export`)."""
+    p.add_argument("--no-video", action="store_true",
+                   help="lerobot: no observation.images video (state, action, reward only)")
+    p.add_argument("--camera", default=None,
+                   help="lerobot: the video's camera (default studio, the studio's view)")
+    p.add_argument("--size", default=None, help="lerobot: the video's WIDTHxHEIGHT (default 320x240)")
+
+
+def export_lerobot_folder(args: argparse.Namespace, store: Store, ids: list[int], *,
+                          what: dict[str, object]) -> int:
+    """Write `ids` as a LeRobotDataset folder at args.output and report it (one JSON line)."""
+    from backend.sim.render import RenderError, RenderOptionError, RenderOptions
+    from backend.store.transfer import export_lerobot
+
+    try:
+        video = None if args.no_video else RenderOptions.from_text(camera=args.camera,
+                                                                   size=args.size)
+        result = export_lerobot(store, ids, args.output, video=video)
+    except (RenderOptionError, RenderError, FormatError) as exc:
+        raise CommandError(str(exc)) from exc
+    print(f"wrote {result.episodes} demo(s), {result.frames} frames, as a LeRobot dataset "
+          f"({result.to_dict()['codebase_version']}) to {result.path}")
+    print(json.dumps({**what, "demos": len(ids), "format": "lerobot", **result.to_dict()}))
     return 0
 
 

@@ -31,7 +31,10 @@ FORMATS = ("dapg", "npz", "json")
 # Export also writes Minari datasets (backend/store/minari_format.py): a folder, or over REST
 # that folder zipped. They are imported from a local folder only (`dexstudio demos import`),
 # never uploaded: an HDF5 file from an upload would put libhdf5's parser before any token.
-EXPORT_FORMATS = (*FORMATS, "minari")
+# LeRobot datasets (backend/store/lerobot_format.py) are export-only the same way.
+EXPORT_FORMATS = (*FORMATS, "minari", "lerobot")
+#: Export formats that are a folder (zipped over REST), not one file.
+FOLDER_FORMATS = ("minari", "lerobot")
 #: The most an NPZ upload may unpack to (its members' declared sizes, checked before any is
 #: read): a compressed file of a few MB must not inflate to gigabytes (a zip bomb). 25 relocate
 #: demos of 200 steps are about 4 MB unpacked.
@@ -304,8 +307,9 @@ def write_demos(demos: list[tuple[Trajectory, dict[str, Any]]], fmt: str) -> byt
 
 
 MEDIA_TYPES = {"dapg": "application/octet-stream", "npz": "application/zip",
-               "json": "application/json", "minari": "application/zip"}
-EXTENSIONS = {"dapg": "pickle", "npz": "npz", "json": "json", "minari": "zip"}
+               "json": "application/json", "minari": "application/zip",
+               "lerobot": "application/zip"}
+EXTENSIONS = {"dapg": "pickle", "npz": "npz", "json": "json", "minari": "zip", "lerobot": "zip"}
 
 
 def encode_arrays(traj: Trajectory) -> bytes:

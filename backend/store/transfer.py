@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from backend.sim.constants import CONTROL_MODES
-from backend.store import Store
+from backend.store import Store, lerobot_format
 from backend.store.demos import DemoMeta, DemoValidationError
 from backend.store.formats import FormatError, ParsedDemo, read_demos, write_demos
 from backend.store.minari_format import (
@@ -152,21 +152,29 @@ _cache = _ExportCache()
 
 
 def export_demos(store: Store, ids: Sequence[int], fmt: str, *,
-                 dataset_id: str | None = None) -> bytes:
+                 dataset_id: str | None = None, video: bool = True) -> bytes:
     """One file (dapg | npz | json, or minari: the dataset folder zipped, `dataset_id` default
-    dexstudio/<task>/demos-v0) holding the given demos, in the given order."""
+    dexstudio/<task>/demos-v0; or lerobot: the LeRobotDataset folder zipped, with a video of
+    the studio camera unless `video` is False) holding the given demos, in the given order."""
     records = _records(store, ids, fmt)
     if fmt == "minari":
         dataset_id = dataset_id or default_dataset_id(records[0].task)
     digests = store.demos.digests([r.id for r in records])
-    key = (str(store.path), fmt, dataset_id, tuple(
+    key = (str(store.path), fmt, dataset_id, video if fmt == "lerobot" else None, tuple(
         (r.id, digests.get(r.id), r.created_at, json.dumps(_meta(r), sort_keys=True))
         for r in records))
     cached = _cache.get(key)
     if cached is not None:
         return cached
     demos = _demos(store, records)
-    data = dataset_zip(demos, dataset_id) if fmt == "minari" else write_demos(demos, fmt)
+    if fmt == "minari":
+        data = dataset_zip(demos, dataset_id)
+    elif fmt == "lerobot":
+        data = lerobot_format.dataset_zip(
+            demos, f"{records[0].task}-demos",
+            video=lerobot_format.RenderOptions() if video else None)
+    else:
+        data = write_demos(demos, fmt)
     _cache.put(key, data)
     return data
 
@@ -180,13 +188,21 @@ def export_minari(store: Store, ids: Sequence[int], root: str | Path,
     return dataset_id, write_dataset(_demos(store, records), root, dataset_id)
 
 
+def export_lerobot(store: Store, ids: Sequence[int], folder: str | Path, *,
+                   video: lerobot_format.RenderOptions | None = lerobot_format.RenderOptions()
+                   ) -> lerobot_format.LeRobotExport:
+    """Write the given demos as a LeRobotDataset folder `folder` (which must not exist)."""
+    records = _records(store, ids, "lerobot")
+    return lerobot_format.write_dataset(_demos(store, records), folder, video=video)
+
+
 def _records(store: Store, ids: Sequence[int], fmt: str) -> list[Any]:
     if not ids:
         raise DemoValidationError("no demos selected for export")
     records = [store.demos.get(i) for i in ids]
     tasks = sorted({r.task for r in records})
-    if len(tasks) > 1 and fmt in ("dapg", "minari"):
-        kind = "DAPG file" if fmt == "dapg" else "Minari dataset"
+    if len(tasks) > 1 and fmt in ("dapg", "minari", "lerobot"):
+        kind = {"dapg": "DAPG file", "minari": "Minari dataset", "lerobot": "LeRobot export"}[fmt]
         raise DemoValidationError(f"a {kind} holds one task; selection spans {tasks}")
     velocity = [r.id for r in records if r.control_mode != "position"]
     if velocity and fmt in ("dapg", "minari"):

@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from backend.api.auth import require
 from backend.api.deps import StoreDep
 from backend.api.errors import invalid
-from backend.api.routes.demos import ExportFormat, download_response
+from backend.api.routes.demos import ExportFormat, LeRobotVideo, download_response
 from backend.api.strict import strict_router
 from backend.store import DatasetRecord
 from backend.store.demos import DemoValidationError
@@ -103,14 +103,15 @@ def get_dataset(name: str, version: Annotated[int, Path(ge=1, le=10**9)], store:
             summary="A dataset version's demos as one file",
             responses={200: {"content": {"application/octet-stream": {}}}})
 def download_dataset(name: str, version: Annotated[int, Path(ge=1, le=10**9)],
-                     store: StoreDep, format: ExportFormat = "npz") -> Response:
-    """DAPG pickle, NPZ or JSON of exactly the version's demos (Minari: GET
-    /api/demos/export?demos=dataset:NAME@VERSION&format=minari)."""
+                     store: StoreDep, format: ExportFormat = "npz",
+                     video: LeRobotVideo = True) -> Response:
+    """DAPG pickle, NPZ, JSON or LeRobot dataset (zip) of exactly the version's demos
+    (Minari: GET /api/demos/export?demos=dataset:NAME@VERSION&format=minari)."""
     from backend.store.transfer import export_demos
 
     record = store.datasets.get(name, version)
     if format == "minari":
         raise invalid(["query", "format"], "minari: use GET /api/demos/export?demos="
                                            f"dataset:{record.reference}&format=minari")
-    return download_response(export_demos(store, record.demo_ids, format), format,
+    return download_response(export_demos(store, record.demo_ids, format, video=video), format,
                      f"{record.task}-dataset-{record.name}-v{record.version}")

@@ -35,10 +35,16 @@ FULL = [Depends(require("researcher"))]  # downloads and changes
 Format = Literal["dapg", "npz", "json"]  # what an upload may be
 # Downloads also come as a Minari dataset (zipped folder). Uploads of those are refused on
 # purpose: backend/store/formats.py says why; `dexstudio demos import FOLDER` reads them.
-ExportFormat = Annotated[Literal["dapg", "npz", "json", "minari"], Query(description=(
+ExportFormat = Annotated[Literal["dapg", "npz", "json", "minari", "lerobot"], Query(description=(
     "`dapg`: DAPG pickle; `npz` / `json`: DexStudio's lossless formats; `minari`: a zip of a "
     "Minari dataset folder `<dataset_id>/data/...` (HDF5, the layout of D4RL's Adroit "
-    "datasets): unzip it into a Minari datasets root and `minari.load_dataset(dataset_id)`"))]
+    "datasets): unzip it into a Minari datasets root and `minari.load_dataset(dataset_id)`; "
+    "`lerobot`: a zip of a LeRobotDataset v3.0 folder `<task>-demos/{meta,data,videos}/...` "
+    "(Parquet frames at the 100 Hz control rate, episode and task metadata, an MP4 of the "
+    "studio camera unless `video=false`)"))]
+LeRobotVideo = Annotated[bool, Query(description=(
+    "format=lerobot: include `observation.images.studio`, one 320×240 frame a step drawn by "
+    "the renderer (takes a few seconds per 1,000 steps); false: state, action, reward only"))]
 DatasetId = Annotated[str | None, Query(
     max_length=200, description="format=minari: the dataset id, `(namespace/)name-v<version>` "
                                 "(default `dexstudio/<task>/demos-v0`)")]
@@ -189,9 +195,9 @@ def download_response(data: bytes, fmt: str, stem: str) -> Response:
 def export_demos_route(store: StoreDep, task: str, format: ExportFormat = "dapg",
                        ids: Annotated[str | None, Query(description="comma-separated ids")] = None,
                        demos: Annotated[str | None, Query(description="selector (instead of ids)")] = None,
-                       dataset_id: DatasetId = None) -> Response:
-    """One DAPG pickle / NPZ / JSON / Minari dataset (zip) with the selected demos of `task`
-    (by `ids`, by selector, or all demos of the task)."""
+                       dataset_id: DatasetId = None, video: LeRobotVideo = True) -> Response:
+    """One DAPG pickle / NPZ / JSON / Minari dataset (zip) / LeRobot dataset (zip) with the
+    selected demos of `task` (by `ids`, by selector, or all demos of the task)."""
     from backend.store.transfer import export_demos
 
     dataset_id = _dataset_id(dataset_id, format)
@@ -208,8 +214,8 @@ def export_demos_route(store: StoreDep, task: str, format: ExportFormat = "dapg"
         raise invalid(["query", "ids" if ids else "demos"], str(exc)) from exc
     if not selected:
         raise invalid(["query", "task"], f"no {task} demos selected")
-    return download_response(export_demos(store, selected, format, dataset_id=dataset_id), format,
-                     f"{task}-demos")
+    return download_response(export_demos(store, selected, format, dataset_id=dataset_id,
+                                          video=video), format, f"{task}-demos")
 
 
 def _dataset_id(dataset_id: str | None, fmt: str) -> str | None:
@@ -268,13 +274,13 @@ def get_demo(demo_id: RowId, store: StoreDep) -> DemoPublic:
             summary="Download one demo",
             responses={200: {"content": {"application/octet-stream": {}}}})
 def download_demo(demo_id: RowId, store: StoreDep, format: ExportFormat = "dapg",
-                  dataset_id: DatasetId = None) -> Response:
+                  dataset_id: DatasetId = None, video: LeRobotVideo = True) -> Response:
     from backend.store.transfer import export_demos
 
     dataset_id = _dataset_id(dataset_id, format)
     record = store.demos.get(demo_id)
-    return download_response(export_demos(store, [demo_id], format, dataset_id=dataset_id), format,
-                     f"{record.task}-demo-{demo_id}")
+    return download_response(export_demos(store, [demo_id], format, dataset_id=dataset_id,
+                                          video=video), format, f"{record.task}-demo-{demo_id}")
 
 
 @router.get("/api/demos/{demo_id}/series", operation_id="demo_series", dependencies=READ,
