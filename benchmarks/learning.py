@@ -48,7 +48,7 @@ sys.path.insert(0, str(REPO))
 
 from backend.commands import ENVS_HELP, positive_int  # noqa: E402
 from backend.learn.configs import ALGORITHMS, PRESETS, config_class, make_config, preset  # noqa: E402
-from backend.learn.evaluation import evaluate  # noqa: E402
+from backend.learn.evaluation import FINAL_EVAL_SEED, evaluate  # noqa: E402
 from backend.learn.export import load_any_policy  # noqa: E402
 from backend.learn.training import run_training  # noqa: E402
 from backend.sim import tasks  # noqa: E402
@@ -59,7 +59,6 @@ from backend.sim.sampler import batch_envs, make_sampler  # noqa: E402
 from backend.store.formats import read_dapg  # noqa: E402
 
 EXPERT_DEMO_SEED = 424_242  # initial states of generated expert demos (not the eval states)
-FINAL_EVAL_SEED = 7_777_777
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

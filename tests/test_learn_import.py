@@ -140,6 +140,17 @@ def test_cli_train_writes_run_folder_and_resumes(tmp_path, capsys) -> None:
     state = torch.load(run / "checkpoint.pt", weights_only=True)
     assert state["iteration"] == 1 and state["algo"] == "dapg"
     assert main(["train", "--resume", str(run), "--set", "seed=1"]) == 2  # no overrides
+    # `eval` takes the run folder itself: its checkpoint, in its own task.
+    assert main(["eval", str(run), "--episodes", "2", "--seed", "7777777", "--envs", "2"]) == 0
+    evaluated = _last_json(capsys)
+    assert (evaluated["task"], evaluated["algo"], evaluated["checkpoint_iteration"]) == (
+        "door", "dapg", 1)
+    assert evaluated["episodes"] == 2 and 0.0 <= evaluated["success_rate"] <= 1.0
+    assert evaluated["best_at"] == 1 and evaluated["last_success"] == final["success_rate"]
+    assert main(["eval", str(run), "--task", "pen", "--episodes", "1"]) == 2  # not its task
+    capsys.readouterr()
+    assert main(["eval", str(tmp_path), "--episodes", "1"]) == 2  # no checkpoint.pt
+    assert "without checkpoint.pt" in capsys.readouterr().err
     assert main(["train", "--algo", "dapg", "--task", "door", "--set", "bogus=1",
                  "--demos-file", str(DOOR_DEMOS)]) == 2
 

@@ -78,10 +78,16 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     p.set_defaults(func=cmd_train)
 
     e = subparsers.add_parser("eval", parents=[common], help="success rate of a policy",
-                              description="Evaluate a policy (.pt or DAPG pickle) on a task "
-                                          "from fixed seeded initial states.")
-    e.add_argument("policy", help="policy file (.pt from DexStudio, or an mjrl/DAPG pickle)")
-    e.add_argument("--task", choices=TASK_NAMES, required=True)
+                              description="Evaluate a policy (.pt or DAPG pickle), or a run "
+                                          "folder's last checkpoint, on a task from fixed "
+                                          "seeded initial states. The benchmarks' final "
+                                          "evaluation is --episodes 100 --seed 7777777.")
+    e.add_argument("policy", metavar="POLICY_OR_RUN_DIR",
+                   help="policy file (.pt from DexStudio, or an mjrl/DAPG pickle), or a run "
+                        "folder (train --out DIR): its checkpoint.pt, in the run's task and "
+                        "task settings, with the run's own per-iteration evaluations summarised")
+    e.add_argument("--task", choices=TASK_NAMES, default=None,
+                   help="the task (required for a policy file; a run folder names its own)")
     e.add_argument("--episodes", type=int, default=100)
     e.add_argument("--seed", type=int, default=0, help="seed of the initial states")
     e.add_argument("--sampled", action="store_true",
@@ -389,16 +395,23 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise CommandError(f"--episodes must be >= 1, got {args.episodes}")
-    task = load_task(args.task, task_settings(args.task_overrides))
-    try:
-        policy = load_any_policy(args.policy, obs_dim=task.obs_dim, act_dim=task.act_dim)
-    except (PolicyFileError, MjrlImportError, UnsafePickleError, OSError) as exc:
-        raise CommandError(f"cannot load policy {args.policy}: {exc}") from exc
+    run: dict[str, Any] = {}
+    if Path(args.policy).is_dir():
+        task, policy, run = _run_folder_policy(args)
+    else:
+        if args.task is None:
+            raise CommandError(f"--task is required to evaluate the policy file {args.policy}")
+        task = load_task(args.task, task_settings(args.task_overrides))
+        try:
+            policy = load_any_policy(args.policy, obs_dim=task.obs_dim, act_dim=task.act_dim)
+        except (PolicyFileError, MjrlImportError, UnsafePickleError, OSError) as exc:
+            raise CommandError(f"cannot load policy {args.policy}: {exc}") from exc
     sampler = threaded_sampler(task, args, args.episodes)
     try:
         det = evaluate(policy, task, sampler, args.episodes, seed=args.seed)
         out: dict[str, Any] = {"success_rate": det.success_rate, "return_mean": det.return_mean,
-                               "episodes": args.episodes, "seed": args.seed, "task": args.task}
+                               "episodes": args.episodes, "seed": args.seed, "task": task.name,
+                               **run}
         print(f"mean action: success {det.success_rate:.3f}, return {det.return_mean:.1f}")
         if args.sampled:
             sto = evaluate(policy, task, sampler, args.episodes, seed=args.seed,
@@ -409,3 +422,28 @@ def cmd_eval(args: argparse.Namespace) -> int:
         sampler.close()
     print(json.dumps(out))
     return 0
+
+
+def _run_folder_policy(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
+    """(task, policy, what the run says of itself) of a run folder's last checkpoint."""
+    from backend.learn.evaluation import history_summary
+    from backend.learn.state import TrainingState
+    from backend.learn.training import policy_from_state
+
+    folder = Path(args.policy)
+    checkpoint = folder / "checkpoint.pt"
+    if not checkpoint.is_file():
+        raise CommandError(f"{folder} is a folder without checkpoint.pt: not a run folder")
+    try:
+        state = TrainingState.load(checkpoint)
+    except Exception as exc:  # a damaged or foreign file: say which
+        raise CommandError(f"cannot read {checkpoint}: {exc}") from exc
+    if args.task is not None and args.task != state.task:
+        raise CommandError(f"--task {args.task}: the run in {folder} trained on {state.task}")
+    meta = folder / "config.json"
+    overrides = dict(json.loads(meta.read_text()).get("task_overrides", {})) if meta.is_file() else {}
+    overrides.update(task_settings(args.task_overrides))
+    task = load_task(state.task, overrides)
+    return task, policy_from_state(state), {
+        "run_dir": str(folder), "algo": state.algo, "checkpoint_iteration": state.iteration,
+        **history_summary(state.history)}

@@ -9,6 +9,7 @@ Must not import FastAPI or the store.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,23 @@ class EvalResult:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+#: Initial-state seed of final evaluations (`dexstudio policies evaluate`, the benchmarks):
+#: states no training run evaluates on during training (those use eval_seed, 1000000).
+FINAL_EVAL_SEED = 7_777_777
+
+
+def history_summary(history: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """What a run's per-iteration evaluations (its config's `eval_episodes`, mean action) say:
+    the first iteration at >= 90 % success, and the best success and where."""
+    rated = [h for h in history if h.get("success_rate") is not None]
+    first90 = next((int(h["iteration"]) for h in rated if h["success_rate"] >= 0.9), None)
+    best = max(rated, key=lambda h: h["success_rate"], default=None)
+    return {"first_iteration_at_90": first90,
+            "best_success": None if best is None else best["success_rate"],
+            "best_at": None if best is None else int(best["iteration"]),
+            "last_success": rated[-1]["success_rate"] if rated else None}
 
 
 def _batch_policy(policy: GaussianMLPPolicy | BatchPolicy) -> BatchPolicy:
