@@ -271,7 +271,7 @@ def test_client_records_a_run_the_dashboard_shows(tmp_path):
 # ----------------------------------------------------------------------------- CLI
 def test_foreground_train_records_its_run_unless_told_not_to(tmp_path, capsys):
     db = tmp_path / "cli.sqlite"
-    args = ["train", "--algo", "bc", "--task", "door", "--demos-file",
+    args = ["train", "--preset", "BC", "--task", "door", "--demos-file",
             str(require_shared(DOOR_DEMOS)), "--iterations", "2", "--set", "eval_episodes=1",
             "--sampler", "serial", "--db", str(db), "--tag", "cli-test", "--name", "cli bc"]
     assert dexstudio([*args, "--out", str(tmp_path / "run")]) == 0
@@ -280,6 +280,7 @@ def test_foreground_train_records_its_run_unless_told_not_to(tmp_path, capsys):
     record = store.runs.get(final["run_id"])
     assert (record.status, record.backend, record.algo, record.tags, record.name) == (
         "succeeded", "external", "bc", ["cli-test"], "cli bc")
+    assert record.preset == "BC"  # the run page and reports name the preset it was made from
     written = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").open()]
     assert [m["bc_loss"] for m in store.runs.metrics(record.id)] == [m["bc_loss"] for m in written]
     assert record.checkpoint_iteration == 2

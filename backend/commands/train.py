@@ -165,6 +165,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         algo, cfg, task_name = resume_state.algo, resume_state.algo_config(), resume_state.task
         meta = json.loads((run_dir / "config.json").read_text())
         task_overrides = dict(meta.get("task_overrides", {}))
+        preset_name = meta.get("preset")
         demo_args = argparse.Namespace(**{**vars(args), "demos": meta["demos"].get("selector"),
                                           "demos_file": meta["demos"].get("file")})
         if "ids" in meta["demos"]:
@@ -174,6 +175,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise CommandError("--task is required")
         task_name = args.task
         task_overrides = task_settings(args.task_overrides)
+        preset_name = args.preset
         try:
             if args.preset:
                 algo, cfg = preset(args.preset)
@@ -201,8 +203,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
     if resume_state is None:
         (run_dir / "config.json").write_text(json.dumps(
-            {"algo": algo, "task": task_name, "task_overrides": task_overrides,
-             "config": cfg.to_dict(), "demos": demo_info}, indent=2))
+            {"algo": algo, "preset": preset_name, "task": task_name,
+             "task_overrides": task_overrides, "config": cfg.to_dict(), "demos": demo_info},
+            indent=2))
     total = cfg.epochs if algo == "bc" else cfg.iterations
     bar = progress_bar(total, f"{algo} {task_name}", "iteration" if algo != "bc" else "epoch")
     metrics_file = (run_dir / "metrics.jsonl").open("a")
@@ -219,7 +222,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     record = None if args.no_record else _record(args, algo, task_name, task_overrides, cfg,
                                                     task, demos, demo_info, run_dir,
-                                                    resume_state)
+                                                    resume_state, preset_name)
 
     def recorded_progress(metrics: dict[str, Any]) -> None:
         progress(metrics)
@@ -277,14 +280,15 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def _record(args: argparse.Namespace, algo: str, task_name: str,
             task_overrides: dict[str, Any], cfg: Any, task: Any, demos: list[Any],
-            demo_info: dict[str, Any], run_dir: Path, resume_state: Any) -> Any:
+            demo_info: dict[str, Any], run_dir: Path, resume_state: Any,
+            preset: str | None = None) -> Any:
     """The run's record in the database (`--no-record` skips it): on the dashboard at once,
     with its curves, policies and status, like a worker's run."""
     from backend.store import RunSpec, Store
     from backend.store.demos import DemoValidationError
     from workers.executor import ForegroundRecord
 
-    spec = RunSpec(algo=algo, task=task_name, config=cfg.to_dict(), seed=cfg.seed,
+    spec = RunSpec(algo=algo, task=task_name, config=cfg.to_dict(), seed=cfg.seed, preset=preset,
                    demo_ids=list(demo_info.get("ids", [])),
                    iterations=int(cfg.epochs if algo == "bc" else cfg.iterations),
                    group_id=f"cli-{run_dir.name}"[:64], demo_selector=demo_info.get("selector"),
