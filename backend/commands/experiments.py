@@ -27,16 +27,32 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
     launch.add_argument("--dry-run", action="store_true",
                         help="validate and list the runs without queuing anything")
     launch.set_defaults(func=cmd_launch)
+    collect = sub.add_parser(
+        "collect", parents=[common], help="file existing runs as an experiment (for its report)",
+        description="File runs that exist already (dexstudio train, single queued runs) as a new "
+                    "experiment, one variant per --variant, so that they get the report, its "
+                    "figures (--format png|svg) and the comparison a launched sweep gets. "
+                    "Nothing is re-run or copied.")
+    collect.add_argument("name")
+    collect.add_argument("--variant", action="append", required=True, metavar="LABEL=IDS",
+                         help="a variant and its runs, e.g. 'AIRL for recordings=13,14,15' "
+                              "(repeatable)")
+    collect.add_argument("--description", default="")
+    collect.set_defaults(func=cmd_collect)
     listing = sub.add_parser("list", parents=[common], help="experiments and their run counts")
     listing.set_defaults(func=cmd_list)
     report = sub.add_parser("report", parents=[common], help="an experiment's report table")
     report.add_argument("experiment_id", type=int)
-    report.add_argument("--format", choices=("table", "json", "csv", "html"), default="table",
+    report.add_argument("--format", choices=("table", "json", "csv", "html", "png", "svg"),
+                        default="table",
                         help="table: lines and the table as JSON last (default); json: the "
                              "whole report as one JSON line; csv: the table as CSV; html: the "
-                             "shareable report (table and curves in one offline file, -o)")
+                             "shareable report (table and figures in one offline file, -o); "
+                             "png / svg: each figure as an image in a new folder (-o), with "
+                             "figures.json naming the experiment, database and commit")
     report.add_argument("-o", "--output", type=Path, default=None,
-                        help="with --format html: the file to write (never overwritten)")
+                        help="with --format html: the file to write; png / svg: the folder "
+                             "(never overwritten)")
     report.set_defaults(func=cmd_report)
 
 
@@ -133,6 +149,36 @@ def cmd_launch(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_collect(args: argparse.Namespace) -> int:
+    from backend.store import NotFound
+
+    variants: dict[str, list[int]] = {}
+    for text in args.variant:
+        label, sep, ids = text.rpartition("=")
+        try:
+            members = [int(i) for i in ids.split(",") if i.strip()]
+        except ValueError:
+            members = []
+        if not sep or not label.strip() or not members:
+            raise CommandError(f"--variant {text!r}: expected LABEL=RUN_IDS, e.g. 'DAPG=3,4,5'")
+        if label in variants:
+            raise CommandError(f"--variant {label!r} is given twice")
+        variants[label.strip()] = members
+    store = open_store(args)
+    try:
+        experiment_id = store.experiments.collect(args.name, variants, "cli",
+                                                  description=args.description)
+    except (NotFound, ValueError) as exc:
+        raise CommandError(str(exc)) from exc
+    finally:
+        store.close()
+    print(f"experiment {experiment_id}: {args.name}, {sum(map(len, variants.values()))} runs "
+          f"in {len(variants)} variant(s); report: dexstudio experiments report {experiment_id}")
+    print(json.dumps({"experiment_id": experiment_id, "name": args.name,
+                      "variants": variants}))
+    return 0
+
+
 def cmd_list(args: argparse.Namespace) -> int:
     store = open_store(args)
     try:
@@ -201,6 +247,21 @@ def cmd_report(args: argparse.Namespace) -> int:
         args.output.write_text(report_html(report), encoding="utf-8")
         print(json.dumps({"experiment_id": args.experiment_id, "file": str(args.output),
                           "bytes": args.output.stat().st_size}))
+        return 0
+    if args.format in ("png", "svg"):
+        from backend.store.report_figures import FigureError, write_images
+
+        if args.output is None:
+            raise CommandError(f"--format {args.format} writes a folder of images: give -o DIR")
+        try:
+            made = write_images(report, args.output, args.format,
+                                database=str(settings_from(args).db))
+        except FigureError as exc:
+            raise CommandError(str(exc)) from exc
+        print(f"wrote {len(made['figures'])} figure(s) to {args.output}")
+        print(json.dumps({"experiment_id": args.experiment_id, "folder": made["folder"],
+                          "files": [f["file"] for f in made["figures"]],
+                          "commit": made["commit"]}))
         return 0
     if args.format == "json":
         print(json.dumps(report))

@@ -78,6 +78,54 @@ class ExperimentRepository:
                 ids.append(RunRepository._insert(db, run, {}))
         return experiment_id, ids
 
+    def collect(self, name: str, variants: dict[str, Sequence[int]], owner: str, *,
+                description: str = "") -> int:
+        """File runs that already exist (trained with `dexstudio train`, or queued one by one)
+        as a new experiment, one variant per label, so that they get a report, its figures
+        and a place in the scorecard like a launched sweep. Nothing is re-run or copied: the
+        runs get the experiment's id and their variant's name. A run that is unknown, named
+        twice, or already in an experiment is refused by id, and nothing changes."""
+        if not isinstance(name, str) or not name.strip() or len(name) > NAME_MAX:
+            raise ValueError(f"experiment name must be 1-{NAME_MAX} characters, got {name!r}")
+        if not variants:
+            raise ValueError("an experiment needs at least one variant (LABEL=RUN_IDS)")
+        ids = [i for members in variants.values() for i in members]
+        repeated = sorted({i for i in ids if ids.count(i) > 1})
+        if repeated:
+            raise ValueError(f"run(s) {repeated} are named more than once")
+        if any(not members for members in variants.values()):
+            raise ValueError("every variant needs at least one run")
+        now = datetime.now(UTC).isoformat(timespec="milliseconds")
+        with self.database.write() as db:
+            marks = ", ".join("?" * len(ids))
+            found = {r[0]: r for r in db.conn.execute(
+                f"SELECT id, task, seed, algo, preset, experiment_id FROM runs WHERE id IN "
+                f"({marks})", ids).fetchall()}
+            missing = sorted(set(ids) - set(found))
+            if missing:
+                raise NotFound(f"run(s) {missing} do not exist")
+            taken = sorted(i for i in ids if found[i][5] is not None)
+            if taken:
+                raise ValueError(f"run(s) {taken} already belong to an experiment "
+                                 f"({sorted({found[i][5] for i in taken})})")
+            spec = {
+                "name": name, "description": description, "collected": True,
+                "tasks": sorted({found[i][1] for i in ids}),
+                "seeds": sorted({found[i][2] for i in ids if found[i][2] is not None}),
+                "variants": [{"name": label, "runs": list(members),
+                              "algo": found[members[0]][3], "preset": found[members[0]][4]}
+                             for label, members in variants.items()],
+            }
+            cursor = db.conn.execute(
+                "INSERT INTO experiments (name, spec, owner, created_at) VALUES (?, ?, ?, ?)",
+                [name, json.dumps(spec), owner, now])
+            experiment_id = int(cursor.lastrowid)
+            for label, members in variants.items():
+                db.conn.execute(
+                    f"UPDATE runs SET experiment_id = ?, variant = ? WHERE id IN "
+                    f"({', '.join('?' * len(members))})", [experiment_id, label, *members])
+        return experiment_id
+
     def _counts(self, ids: Sequence[int]) -> dict[int, dict[str, int]]:
         counts: dict[int, Counter] = {i: Counter() for i in ids}
         if ids:

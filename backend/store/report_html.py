@@ -1,8 +1,9 @@
 """An experiment's report as one self-contained HTML file to send to a colleague or keep with
 a paper draft: the experiment's description, the table (final success, iterations to 80/90 %,
 Table 5.1's figures where there are any), the configuration differences between the variants
-and the curves per task (success rate and true
-return, mean ± std over each variant's seeds) as plotly figures, with plotly.js inlined so
+and the figures per task (success rate and true
+return, mean ± std over each variant's seeds; final success per variant; Table 5.1's figure
+where there is one: backend/store/report_figures.py) as plotly figures, with plotly.js inlined so
 the file opens anywhere, offline, with no server.
 
 Made from `experiment_report`'s dict (the same numbers as the report page, its JSON and
@@ -14,6 +15,8 @@ from __future__ import annotations
 import html
 import math
 from typing import Any
+
+from backend.store.report_figures import report_figures
 
 #: Table columns shown (the CSV has them all), with their headings.
 SHOWN = (("variant", "variant"), ("task", "task"), ("runs", "runs"),
@@ -32,37 +35,6 @@ def _cell(value: Any) -> str:
     return html.escape(str(value))
 
 
-def _figure(groups: list[dict[str, Any]], task: str, key: str, title: str,
-            percent: bool) -> Any:
-    import plotly.graph_objects as go
-
-    fig = go.Figure()
-    palette = ["#0969da", "#cf222e", "#1a7f37", "#8250df", "#bf8700", "#0a3069", "#d1242f"]
-    for i, group in enumerate(g for g in groups if g["task"] == task):
-        c = group["curves"]
-        xs, mean, std = c["iteration"], c[f"{key}_mean"], c[f"{key}_std"]
-        if not xs:
-            continue
-        colour = palette[i % len(palette)]
-        upper = [m + s if m is not None and s is not None else None for m, s in zip(mean, std, strict=True)]
-        lower = [m - s if m is not None and s is not None else None for m, s in zip(mean, std, strict=True)]
-        fig.add_scatter(x=xs, y=upper, mode="lines", line={"width": 0, "color": colour},
-                        showlegend=False, hoverinfo="skip")
-        fig.add_scatter(x=xs, y=lower, mode="lines", line={"width": 0, "color": colour},
-                        fill="tonexty", opacity=0.2, showlegend=False, hoverinfo="skip")
-        fig.add_scatter(x=xs, y=mean, mode="lines", line={"color": colour, "width": 2},
-                        name=f"{group['variant']} (N={max(c['n'], default=0)})",
-                        customdata=c["n"],
-                        hovertemplate="iteration %{x}: %{y:.3g} (n=%{customdata})<extra></extra>")
-    fig.update_layout(title=f"{title} — {task}", template="plotly_white", height=380,
-                      margin={"l": 60, "r": 20, "t": 50, "b": 45},
-                      xaxis_title="iteration", yaxis_title=title,
-                      legend={"orientation": "h", "y": -0.25})
-    if percent:
-        fig.update_yaxes(tickformat=".0%", range=[-0.02, 1.02])
-    return fig
-
-
 def report_html(report: dict[str, Any]) -> str:
     """The whole HTML document of an experiment report (plotly.js inlined once)."""
     experiment = report["experiment"]
@@ -71,14 +43,9 @@ def report_html(report: dict[str, Any]) -> str:
     rows = "".join("<tr>" + "".join(f"<td>{_cell(row.get(k))}</td>" for k, _ in SHOWN) + "</tr>"
                    for row in report["table"])
     head = "".join(f"<th>{html.escape(label)}</th>" for _, label in SHOWN)
-    figures, first = [], True
-    for task in dict.fromkeys(g["task"] for g in report["groups"]):
-        for key, title, percent in (("success_rate", "success rate (mean action)", True),
-                                    ("return_mean", "true return (training episodes)", False)):
-            fig = _figure(report["groups"], task, key, title, percent)
-            figures.append(fig.to_html(full_html=False, include_plotlyjs=first,
-                                       config={"displaylogo": False}))
-            first = False
+    figures = [fig.to_html(full_html=False, include_plotlyjs=i == 0,
+                           config={"displaylogo": False})
+               for i, (_, fig) in enumerate(report_figures(report))]
     differences = report.get("config_differences") or {"keys": [], "rows": []}
     if differences["keys"]:
         diff_head = "".join(f"<th>{html.escape(k)}</th>" for k in ["variant", "task", *differences["keys"]])
@@ -114,7 +81,7 @@ th:first-child, td:first-child, th:nth-child(2), td:nth-child(2) {{ text-align: 
 over the runs that finished. Iterations to 90 %: the median over the ended runs, a run that
 never got there counting as later than any that did (— unless more than half did).</p>
 {config_section}
-<h2>Curves</h2>
+<h2>Figures</h2>
 {"".join(figures)}
 </body></html>
 """
