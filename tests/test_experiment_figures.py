@@ -1,4 +1,5 @@
-"""Runs filed as an experiment after the fact (`experiments collect`), and a report's figures
+"""Runs filed as an experiment after the fact (`experiments collect`), the thesis scorecard
+computed from such stored runs (`experiments scorecard`), and a report's figures
 as image files (`experiments report ID --format svg|png -o DIR`, drawn by Kaleido in the
 Debian Chromium) with figures.json naming the experiment, database and commit.
 
@@ -17,6 +18,7 @@ from backend.cli import main
 from backend.store import RunSpec, Store
 from backend.store.report_figures import report_figures
 from backend.store.reports import experiment_report
+from tests.conftest import REPO
 
 #: (variant, seed) → the success rate per iteration of a made-up run.
 CURVES = {("A", 0): [0.0, 0.4, 0.8], ("A", 1): [0.2, 0.6, 1.0],
@@ -120,3 +122,50 @@ def test_report_figures_as_svg_and_png_files(db, tmp_path, capsys):
     code, _, err = run_cli(capsys, "experiments", "report", experiment, "--format", "png",
                            "-o", str(png), "--db", str(path))
     assert code == 2 and "exists" in err
+
+
+def test_scorecard_verdicts_come_from_the_stored_runs(tmp_path, capsys):
+    """Fig. 5.6's row judged from runs filed under the experiment file's name: masking ahead
+    of vanilla by more than the margin reproduces; the same runs with vanilla ahead do not;
+    an experiment file never run is 'not run'; a bad scorecard file is refused by row."""
+    name = json.loads((REPO / "experiments" / "fig-5.6-masking.json").read_text())["name"]
+
+    def filed(db, finals: dict[str, list[float]]) -> None:
+        store = Store.open(db)
+        variants = {label: [recorded_run(store, seed, [0.0, value], name=f"{label}-{seed}")
+                            for seed, value in enumerate(values)]
+                    for label, values in finals.items()}
+        store.experiments.collect(name, variants, "test")
+        store.close()
+
+    good = tmp_path / "good.sqlite"
+    filed(good, {"DAPG (true reward)": [1.0, 0.95, 1.0], "AIRL vanilla": [0.5, 0.6, 0.7],
+                 "AIRL + masking": [0.9, 0.8, 0.85]})
+    page = tmp_path / "scorecard.md"
+    code, out, err = run_cli(capsys, "experiments", "scorecard", "-o", str(page),
+                             "--db", str(good))
+    assert code == 0, err
+    rows = {r["figure"]: r for r in out["rows"]}
+    assert rows["fig. 5.6"]["verdict"] == "reproduces"
+    first = rows["fig. 5.6"]["checks"][0]
+    assert first["a_summary"] == {"n": 3, "median": 0.85, "min": 0.8, "max": 0.9}
+    assert first["difference"] == pytest.approx(0.25)
+    assert rows["fig. 5.3"]["verdict"] == "not run" and rows["fig. 5.2"]["verdict"] == \
+        "measured elsewhere"
+    text = page.read_text()
+    assert f"from `{good}`" in text and "85% [80%–90%], n=3" in text
+
+    bad = tmp_path / "bad.sqlite"
+    filed(bad, {"DAPG (true reward)": [1.0], "AIRL vanilla": [0.9, 0.9],
+                "AIRL + masking": [0.5, 0.6]})
+    code, out, _ = run_cli(capsys, "experiments", "scorecard", "--db", str(bad))
+    assert {r["figure"]: r["verdict"] for r in out["rows"]}["fig. 5.6"] == "does not reproduce"
+
+    broken = tmp_path / "card.json"
+    broken.write_text(json.dumps({"rows": [{"figure": "fig. 9", "claim": "x",
+                                            "experiment": "fig-5.6-masking.json",
+                                            "checks": [{"a": "A", "b": "B", "op": ">",
+                                                        "metric": "speed"}]}]}))
+    code, _, err = run_cli(capsys, "experiments", "scorecard", "--file", str(broken),
+                           "--db", str(good))
+    assert code == 2 and "rows[0].checks[0]: metric 'speed'" in err

@@ -39,6 +39,17 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                               "(repeatable)")
     collect.add_argument("--description", default="")
     collect.set_defaults(func=cmd_collect)
+    card = sub.add_parser(
+        "scorecard", parents=[common], help="the thesis reproduction scorecard from stored runs",
+        description="One row per thesis figure and table: its claim, what the latest stored "
+                    "experiment of its file measured (median and spread over seeds) and the "
+                    "verdict, computed by the checks of the scorecard file. Writes Markdown "
+                    "(-o FILE.md) and prints the rows as JSON last.")
+    card.add_argument("--file", type=Path, default=None,
+                      help="scorecard file (default experiments/scorecard/thesis.json)")
+    card.add_argument("-o", "--output", type=Path, default=None,
+                      help="Markdown file to write (replaced: it is generated)")
+    card.set_defaults(func=cmd_scorecard)
     listing = sub.add_parser("list", parents=[common], help="experiments and their run counts")
     listing.set_defaults(func=cmd_list)
     report = sub.add_parser("report", parents=[common], help="an experiment's report table")
@@ -176,6 +187,36 @@ def cmd_collect(args: argparse.Namespace) -> int:
           f"in {len(variants)} variant(s); report: dexstudio experiments report {experiment_id}")
     print(json.dumps({"experiment_id": experiment_id, "name": args.name,
                       "variants": variants}))
+    return 0
+
+
+def cmd_scorecard(args: argparse.Namespace) -> int:
+    from datetime import UTC, datetime
+
+    from backend.core.config import experiments_dir
+    from backend.store.report_figures import source_commit
+    from backend.store.scorecard import ScorecardError, load_rows, markdown, scorecard
+
+    path = args.file or experiments_dir() / "scorecard" / "thesis.json"
+    store = open_store(args)
+    try:
+        spec = load_rows(path)
+        rows = scorecard(store, spec, experiments_dir())
+    except ScorecardError as exc:
+        raise CommandError(str(exc)) from exc
+    finally:
+        store.close()
+    for row in rows:
+        print(f"{row['figure']:<10} {row['verdict']}")
+    if args.output is not None:
+        args.output.write_text(markdown(
+            rows, title=spec.get("title", "Scorecard"), database=str(settings_from(args).db),
+            commit=source_commit(), made_at=datetime.now(UTC).isoformat(timespec="seconds")),
+            encoding="utf-8")
+    print(json.dumps({"file": str(path), "output": None if args.output is None else str(args.output),
+                      "rows": [{k: row.get(k) for k in ("figure", "verdict", "experiment",
+                                                        "experiment_id", "checks")}
+                               for row in rows]}))
     return 0
 
 
