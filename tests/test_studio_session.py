@@ -17,6 +17,7 @@ from backend.studio.recorder import Recorder, RecorderError, RecordingMeta
 from backend.studio.server import SessionLimitError, SessionNotFound, SessionRegistry
 from backend.studio.session import StudioSession
 from backend.studio.settings import SessionError, SessionSettings
+from backend.studio.tracking import RealTimeMonitor
 
 
 def _frames(session: StudioSession, steps: int, seed: int = 1) -> list[K.KeypointFrame]:
@@ -188,6 +189,34 @@ def test_recorder_limits():
     assert [recorder.record_step(*step) for _ in range(4)] == [False, False, True, False]
     assert recorder.state == "stopped" and recorder.length == 3
     assert recorder.trajectory().keypoints is None  # teleop: no tracker keypoints
+
+
+def test_real_time_monitor_says_slow_motion_only_once_it_lasts():
+    """A clock of our own: the verdict depends on the readings, not on this machine."""
+    monitor = RealTimeMonitor(threshold=0.95, hold_s=1.0, warmup_s=1.5)
+    monitor.restart(0.0)
+    assert monitor.update(10.0, 100.0, 0.5)["behind"] is False  # the meter is still filling
+    assert monitor.update(41.0, 100.0, 2.0) == {"factor": 0.41, "target_hz": 100.0,
+                                                "behind": False, "behind_s": 0.0}
+    assert monitor.update(41.0, 100.0, 2.5)["behind"] is False  # 0.5 s below: not yet
+    late = monitor.update(40.0, 100.0, 3.2)
+    assert late["behind"] is True and late["behind_s"] == pytest.approx(1.2)
+    assert monitor.update(99.0, 100.0, 3.5)["behind"] is False  # caught up: forgotten at once
+    assert monitor.update(50.0, 100.0, 3.6)["behind_s"] == 0.0
+
+
+def test_recorder_stores_how_fast_the_take_ran():
+    ticks = iter(np.arange(0.0, 10.0, 0.025))  # a step every 25 ms: 40 Hz against 100 Hz
+    recorder = Recorder(max_steps=50, clock=lambda: float(next(ticks)))
+    meta = RecordingMeta("relocate", "a", "teleop", "position", False,
+                         extra={"control_rate_hz": 100.0})
+    recorder.start({"qpos": np.zeros(2)}, meta)
+    assert recorder.status()["real_time_factor"] is None  # no steps yet
+    step = (np.zeros(39), np.zeros(30), 0.0, False, np.zeros(36), np.zeros(36), None, False,
+            np.zeros(39))
+    for _ in range(11):
+        recorder.record_step(*step)
+    assert recorder.status()["real_time_factor"] == pytest.approx(0.4)
 
 
 def test_registry_cap_and_reaping(store):

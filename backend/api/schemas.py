@@ -351,6 +351,17 @@ SessionUpdate = request_model(
     examples=[{"input_source": "teleop"}, {"pso_enabled": True, "pso": {"n_particles": 16}}])
 
 
+class RealTimePublic(BaseModel):
+    """Whether the control loop keeps the MDP's real time (backend/studio/tracking.py)."""
+
+    factor: float | None = Field(description="measured control rate / the session's control "
+                                             "rate; below 1 the hand moves in slow motion")
+    target_hz: float = Field(description="the control rate asked for (100: real time)")
+    behind: bool = Field(description="the rate has stayed under 95 % of the target for 1 s "
+                                     "(the page then says so)")
+    behind_s: float = Field(description="for how long it has been under, seconds")
+
+
 class SessionPublic(BaseModel):
     """A session's settings and live status."""
 
@@ -364,6 +375,7 @@ class SessionPublic(BaseModel):
     palm_object_m: float = Field(description="hand–object distance, metres")
     pso_active: bool
     control_rate_hz: float
+    real_time: RealTimePublic
     keypoint_rate_hz: float
     frames_accepted: int
     frames_superseded: int = Field(description="frames replaced by a newer one before a tick used them")

@@ -15,6 +15,7 @@ Must not import FastAPI.
 from __future__ import annotations
 
 import logging
+import time
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -83,6 +84,12 @@ class StudioGui:
     def on_playback(self) -> None:
         self._sync_gizmo()
 
+    def _slow_motion(self) -> str:
+        st = self.session
+        rt = st.real_time.update(st.control_rate.rate_now(), st.settings.control_rate_hz,
+                                 time.perf_counter())
+        return f" · **slow motion: {rt['factor']:.0%} of real time**" if rt["behind"] else ""
+
     def update_status(self) -> None:
         """Refresh the status text (called by the control loop a few times a second)."""
         st = self.session
@@ -99,7 +106,7 @@ class StudioGui:
                  f"{'**active**' if st.last_timings.pso_active else 'idle'}"
                  f"{'' if st.settings.pso_enabled else ' (off)'}",
                  f"control {st.control_rate.rate_now():.0f} Hz · keypoints "
-                 f"{st.frame_rate.rate_now():.0f} Hz",
+                 f"{st.frame_rate.rate_now():.0f} Hz{self._slow_motion()}",
                  f"recording: {recording}"]
         playback = st.playback
         if playback is not None:

@@ -18,6 +18,8 @@ Must not import FastAPI or viser.
 from __future__ import annotations
 
 import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -54,10 +56,12 @@ class RecordingMeta:
 class Recorder:
     """Accumulates the steps of one episode; `max_steps` bounds memory and episode length."""
 
-    def __init__(self, max_steps: int = 2000) -> None:
+    def __init__(self, max_steps: int = 2000, *,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
         if max_steps < 1:
             raise ValueError(f"max_steps must be ≥ 1, got {max_steps}")
         self.max_steps = max_steps
+        self._clock = clock
         self._lock = threading.Lock()
         self._clear()
         self.state = "idle"
@@ -74,6 +78,8 @@ class Recorder:
         self._kp: list[np.ndarray | None] = []
         self._pso: list[bool] = []
         self._final_obs: np.ndarray | None = None
+        self._first_t: float | None = None  # clock at the first and last recorded step
+        self._last_t: float | None = None
 
     # ------------------------------------------------------------ commands
     def start(self, init_state: dict[str, np.ndarray], meta: RecordingMeta) -> None:
@@ -106,6 +112,9 @@ class Recorder:
                             else np.array(keypoints, dtype=np.float64, copy=True))
             self._pso.append(bool(pso_active))
             self._final_obs = np.array(next_observation, dtype=np.float64, copy=True)
+            self._last_t = self._clock()
+            if self._first_t is None:
+                self._first_t = self._last_t
             if len(self._obs) >= self.max_steps:
                 self.state = "stopped"
                 return True
@@ -127,6 +136,13 @@ class Recorder:
             return dropped
 
     # ------------------------------------------------------------ views
+    def real_time_factor(self, control_rate_hz: float | None) -> float | None:
+        """Recorded steps per second over the rate asked for (None before two steps)."""
+        if (not control_rate_hz or self._first_t is None or self._last_t is None
+                or self._last_t <= self._first_t):
+            return None
+        return (len(self._obs) - 1) / ((self._last_t - self._first_t) * control_rate_hz)
+
     @property
     def length(self) -> int:
         return len(self._obs)
@@ -172,6 +188,11 @@ class Recorder:
             extra = dict(meta.extra)
             extra["input_source"] = meta.input_source
             extra["keypoint_steps"] = int(sum(k is not None for k in self._kp))
+            factor = self.real_time_factor(extra.get("control_rate_hz"))
+            if factor is not None:
+                # How fast the take ran against the MDP's clock: below 1 the demonstrator saw
+                # the hand in slow motion (the steps themselves are the MDP's either way).
+                extra["real_time_factor"] = round(factor, 3)
             demo_meta = DemoMeta(
                 task=meta.task, demonstrator=meta.demonstrator, source=meta.store_source,
                 control_mode=meta.control_mode, pso_enabled=meta.pso_enabled,
@@ -183,6 +204,9 @@ class Recorder:
             return demo_id
 
     def status(self) -> dict[str, Any]:
+        rate = None if self.meta is None else self.meta.extra.get("control_rate_hz")
+        factor = self.real_time_factor(rate)
         return {"state": self.state, "steps": self.length, "goal_steps": self.goal_steps,
                 "max_steps": self.max_steps,
-                "pso_steps": int(sum(self._pso))}
+                "pso_steps": int(sum(self._pso)),
+                "real_time_factor": None if factor is None else round(factor, 3)}

@@ -54,7 +54,13 @@ from backend.studio.settings import (
     SettingsError,
 )
 from backend.studio.teleop import TeleopHand, quat_to_matrix
-from backend.studio.tracking import CALIBRATION_BUFFER, PendingFrame, RateMeter, SessionTracking
+from backend.studio.tracking import (
+    CALIBRATION_BUFFER,
+    PendingFrame,
+    RateMeter,
+    RealTimeMonitor,
+    SessionTracking,
+)
 from backend.studio.viewers import SessionViewers, Viewer
 
 log = logging.getLogger(__name__)
@@ -88,6 +94,7 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
         self.on_close: Callable[[str, list[int]], None] | None = None
         # statistics
         self.control_rate = RateMeter()
+        self.real_time = RealTimeMonitor()
         self.frame_rate = RateMeter()
         self.frames_accepted = 0
         self.frames_superseded = 0
@@ -321,6 +328,7 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
     def _run(self) -> None:
         period = 1.0 / self.settings.control_rate_hz
         next_tick = time.perf_counter()
+        self.real_time.restart(next_tick)
         while not self._stop.is_set():
             try:
                 self.tick()
@@ -498,6 +506,9 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
                 "palm_object_m": float(np.linalg.norm(palm - obj)),
                 "pso_active": bool(self.last_timings.pso_active),
                 "control_rate_hz": self.control_rate.rate(now),
+                # Slow motion, said on the page rather than suffered silently.
+                "real_time": self.real_time.update(self.control_rate.rate(now),
+                                                   self.settings.control_rate_hz, now),
                 "keypoint_rate_hz": self.frame_rate.rate(now),
                 "frames_accepted": self.frames_accepted,
                 "frames_superseded": self.frames_superseded,

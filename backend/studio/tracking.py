@@ -52,6 +52,39 @@ class RateMeter:
         return self.rate(time.perf_counter())
 
 
+class RealTimeMonitor:
+    """Whether the control loop keeps the MDP's real time. The studio steps the simulation
+    once a tick; a tick that takes longer than its period (PSO, other sessions, training on
+    the same cores) slows the robot hand down against the demonstrator's own: slow motion.
+    `behind` once the measured rate has stayed under `threshold` of the target for `hold_s`
+    (one slow tick, a garbage-collector pause, is not slow motion); readings in the first
+    `warmup_s` of a loop, while its rate meter fills, do not count."""
+
+    def __init__(self, threshold: float = 0.95, hold_s: float = 1.0,
+                 warmup_s: float = 1.5) -> None:
+        self.threshold, self.hold_s, self.warmup_s = threshold, hold_s, warmup_s
+        self._started: float | None = None
+        self._below_since: float | None = None
+
+    def restart(self, now: float) -> None:
+        """The loop (re)started at `now`: the rate meter is empty again."""
+        self._started, self._below_since = now, None
+
+    def update(self, measured_hz: float, target_hz: float, now: float, *,
+               stepping: bool = True) -> dict[str, Any]:
+        """The status's `real_time`: factor (measured / target), behind, and for how long."""
+        factor = measured_hz / target_hz if target_hz > 0 else None
+        warm = self._started is not None and now - self._started >= self.warmup_s
+        if not stepping or not warm or factor is None or factor >= self.threshold:
+            self._below_since = None
+        elif self._below_since is None:
+            self._below_since = now
+        behind_s = 0.0 if self._below_since is None else now - self._below_since
+        return {"factor": None if factor is None else round(factor, 3),
+                "target_hz": target_hz, "behind": behind_s >= self.hold_s and behind_s > 0,
+                "behind_s": round(behind_s, 2)}
+
+
 #: Tracked frames kept for a calibration capture (a few seconds at a tracker's rate).
 CALIBRATION_BUFFER = 600
 #: A calibration capture must be this still: median over landmarks of the norm of their

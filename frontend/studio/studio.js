@@ -152,6 +152,7 @@ import { Dex } from "/static/api.js";
     renderRecording(s);
     renderTracking();
     $("rate-control").textContent = `${s.control_rate_hz.toFixed(0)} Hz`;
+    renderRealTime(s);
     $("dot-scene").classList.toggle("on", s.viewers > 0);
     const scrub = $("scrub");
     if (s.playback) {
@@ -544,9 +545,28 @@ import { Dex } from "/static/api.js";
     if (state.session && status) state.session.recording = { ...state.session.recording, ...status };
   }
 
+  // Slow motion said out loud: the server measures its control loop against the MDP's
+  // real time (backend/studio/tracking.py RealTimeMonitor) and says when it falls behind.
+  function renderRealTime(s) {
+    const rt = s.real_time;
+    const behind = Boolean(rt && rt.behind);
+    const box = $("realtime-warning");
+    $("rate-control").classList.toggle("behind", behind);
+    box.hidden = !behind;
+    if (!behind) return;
+    const pct = Math.round(100 * rt.factor);
+    const causes = [];
+    if (s.settings?.pso_enabled) causes.push("PSO is on (the most expensive part of a step)");
+    causes.push("other sessions or training runs on this machine share its cores");
+    box.textContent = `Slow motion: the simulation runs at ${pct} % of real time ` +
+      `(${s.control_rate_hz.toFixed(0)} of ${rt.target_hz} steps per second), so the robot ` +
+      `hand lags your hand. Likely: ${causes.join("; ")}. Takes recorded now say so ` +
+      "(their real-time factor is stored with the demo).";
+  }
+
   // Right after a take: will it train? The server's quality report in plain words, each
   // failed check with its hint (backend/sim/quality.py).
-  function showVerdict(quality, prefix = "") {
+  function showVerdict(quality, prefix = "", realTimeFactor = null) {
     const box = $("take-verdict");
     if (!quality) { box.hidden = true; return; }
     box.hidden = false;
@@ -561,6 +581,13 @@ import { Dex } from "/static/api.js";
       item.textContent = `${c.ok === false ? "✘" : c.ok ? "✔" : "·"} ${c.text}${c.hint ? ` — ${c.hint}` : ""}`;
       list.append(item);
     }
+    if (realTimeFactor !== null && realTimeFactor !== undefined && realTimeFactor < 0.95) {
+      const item = document.createElement("li");
+      item.className = "bad";
+      item.textContent = `✘ the take ran at ${Math.round(100 * realTimeFactor)} % of real time ` +
+        "— the hand moved in slow motion; re-record once the machine keeps up";
+      list.append(item);
+    }
     box.append(head, list);
   }
 
@@ -568,7 +595,7 @@ import { Dex } from "/static/api.js";
     const r = await api("POST", sessionPath("/recording/stop"));
     noteRecording(r);
     log(`stopped: ${r.steps} steps${r.success ? " (success)" : ""}`);
-    showVerdict(r.quality);
+    showVerdict(r.quality, "", r.real_time_factor);
     return r;
   }
 

@@ -366,6 +366,43 @@ LATE_STATUS = """
 """
 
 
+#: Every status answer says the loop is behind real time (as a loaded machine's would), so
+#: the page's slow-motion warning can be checked without depending on this machine's speed.
+SLOW_STATUS = """
+(() => {
+  const fetchNow = window.fetch.bind(window);
+  window.fetch = async (url, options) => {
+    const answer = await fetchNow(url, options);
+    const get = !options || !options.method || options.method === "GET";
+    if (!get || !/\\/api\\/studio\\/sessions\\/[^/?]+$/.test(String(url)) || !answer.ok) return answer;
+    const body = await answer.json();
+    window.__realStatus = body;
+    body.real_time = { factor: 0.41, target_hz: 100, behind: true, behind_s: 3.0 };
+    body.control_rate_hz = 41;
+    return new Response(JSON.stringify(body), { status: answer.status, headers: answer.headers });
+  };
+})();
+"""
+
+
+def test_the_page_says_when_the_simulation_runs_in_slow_motion(browser, server):
+    context, _network, page, _sid = _open_studio(
+        browser, server, "?mediapipe=0&fixedDpr=0.4", init_script=SLOW_STATUS)
+    try:
+        _wait_js(page, "() => !document.querySelector('#realtime-warning').hidden", 30,
+                 "the slow-motion warning")
+        text = page.evaluate("document.querySelector('#realtime-warning').textContent")
+        assert "41 % of real time" in text and "41 of 100 steps per second" in text
+        assert page.evaluate("document.querySelector('#rate-control').classList.contains('behind')")
+        # What the server itself sends (before the script's change): the monitor's fields.
+        real = page.evaluate("window.__realStatus.real_time")
+        assert set(real) == {"factor", "target_hz", "behind", "behind_s"}
+        assert real["target_hz"] == 100
+        _shot(page, "slow-motion")
+    finally:
+        context.close()
+
+
 def test_the_hands_free_loop_goes_round_when_status_answers_arrive_late(browser, server):
     """The loop's rounds are short recordings that stop by themselves. A status answer from
     before a round's start, arriving after it, once made the page forget the recording it had
