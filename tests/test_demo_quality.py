@@ -4,6 +4,7 @@ at save (and again on demand), the quality: selector, REST and the CLI."""
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ from backend.store import DemoMeta, DemoValidationError, Store
 
 
 def relocate_take(*, reach_step: int = 40, goal: tuple[int, int] | None = (80, 200),
-                  keypoint_hold: int = 0) -> Trajectory:
+                  keypoint_hold: int = 0, shake: float = 0.0, seed: int = 0) -> Trajectory:
     """A relocate take of 200 steps: the palm reaches the ball at `reach_step`, the goal
     holds on steps [start, stop) of `goal`; `keypoint_hold` steps of repeated tracker frames."""
     task = task_class("relocate")
@@ -32,7 +33,8 @@ def relocate_take(*, reach_step: int = 40, goal: tuple[int, int] | None = (80, 2
     keypoints = np.random.default_rng(0).normal(size=(200, 21, 3))
     if keypoint_hold:
         keypoints[100:100 + keypoint_hold] = keypoints[100]
-    return Trajectory(task="relocate", observations=obs, actions=np.zeros((200, 30)),
+    actions = np.random.default_rng(seed).normal(scale=shake, size=(200, 30))
+    return Trajectory(task="relocate", observations=obs, actions=actions,
                       rewards=np.zeros(200), goal_achieved=flags, keypoints=keypoints)
 
 
@@ -61,6 +63,30 @@ def test_verdicts_on_takes_with_known_defects():
     tracking = next(c for c in lost_tracking["checks"] if c["check"] == "tracking")
     assert lost_tracking["dropout_steps"] == 29 and tracking["ok"] is False
     json.dumps(good)  # JSON-ready, what the store keeps
+
+
+def test_jitter_is_judged_against_the_stored_demos_like_it(tmp_path):
+    """Five steady takes make the task's typical; a take shaking five times as much is
+    flagged against it, a steady one is not; with fewer demos behind it, no verdict."""
+    store = Store.open(tmp_path / "j.sqlite")
+    meta = DemoMeta(task="relocate", source="synthetic", demonstrator="j")
+    first = store.demos.add(relocate_take(shake=0.01, seed=1), meta)
+    early = next(c for c in store.demos.get(first).quality["checks"] if c["check"] == "jitter")
+    assert early["ok"] is None and "no typical yet" in early["text"]
+    for seed in range(2, 6):
+        store.demos.add(relocate_take(shake=0.01, seed=seed), meta)
+    typical, n = store.demos.typical_jitter("relocate", "position", "synthetic")
+    # x[t+1] - 2x[t] + x[t-1] of white noise: std √6·σ, mean absolute value √6·σ·√(2/π).
+    assert n == 5 and typical == pytest.approx(0.01 * np.sqrt(6) * np.sqrt(2 / np.pi), rel=0.1)
+    shaky = store.demos.get(store.demos.add(relocate_take(shake=0.05, seed=9), meta)).quality
+    jitter = next(c for c in shaky["checks"] if c["check"] == "jitter")
+    assert jitter["ok"] is False and re.search(r"[45]\.\d× this task's typical", jitter["text"])
+    assert shaky["verdict"] == "good"  # a warning with a hint, not a reason to re-record
+    steady = store.demos.get(store.demos.add(relocate_take(shake=0.01, seed=10), meta)).quality
+    assert next(c for c in steady["checks"] if c["check"] == "jitter")["ok"] is True
+    # Policy-made demos of the same task are another kind: they do not set this typical.
+    assert store.demos.typical_jitter("relocate", "position", "policy") is None
+    store.close()
 
 
 def test_the_store_keeps_the_report_and_selects_by_verdict(tmp_path, capsys):

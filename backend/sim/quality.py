@@ -19,11 +19,13 @@ from backend.core.trajectory import Trajectory
 from backend.sim.constants import FRAME_SKIP, TIMESTEP
 from backend.sim.tasks import default_config, task_class
 
-VERSION = 1  # of the report's checks (recomputed by `dexstudio demos quality --recompute`)
+VERSION = 2  # of the report's checks (recomputed by `dexstudio demos quality --recompute`)
 REACH_M = 0.08  # hand within this of the object: reached
 LATE_REACH_S = 1.0  # the recordings that trained DAPG reached within about a second
 DROPOUT_STEPS = 10  # held-over tracker frames in a row that count as a dropout
 TRIM_STEPS = 5  # a goal lost for fewer steps at the very end is noise, not a lost grip
+JITTER_FACTOR = 2.0  # action jitter above this many times the task's typical is shaky
+TYPICAL_MIN_DEMOS = 5  # a typical jitter needs at least this many stored demos behind it
 VERDICTS = ("good", "trim", "re-record")
 
 
@@ -45,8 +47,12 @@ def _longest_run(flags: np.ndarray) -> int:
     return best
 
 
-def take_quality(traj: Trajectory, *, control_hz: float | None = None) -> dict[str, Any]:
-    """The quality report of one take (JSON-ready). `control_hz`: the MDP's (100)."""
+def take_quality(traj: Trajectory, *, control_hz: float | None = None,
+                 typical_jitter: tuple[float, int] | None = None) -> dict[str, Any]:
+    """The quality report of one take (JSON-ready). `control_hz`: the MDP's (100).
+    `typical_jitter`: (the median action jitter, how many demos) of the stored demos of the
+    same task, control mode and source (`DemoRepository.typical_jitter`); with fewer than
+    TYPICAL_MIN_DEMOS behind it the jitter is reported without a verdict."""
     task = task_class(traj.task)
     config = default_config(traj.task)
     hz = control_hz or 1.0 / (TIMESTEP * FRAME_SKIP)
@@ -93,7 +99,17 @@ def take_quality(traj: Trajectory, *, control_hz: float | None = None) -> dict[s
         check("tracking", dropout < DROPOUT_STEPS,
               f"longest tracker dropout {dropout} steps",
               "keep the hand in view: a dropout shows a hand that stands still")
-    check("jitter", None, f"action jitter {jitter:.3f} (mean |second difference|)", "")
+    if typical_jitter is not None and typical_jitter[1] >= TYPICAL_MIN_DEMOS and typical_jitter[0] > 0:
+        typical, n = typical_jitter
+        ratio = jitter / typical
+        check("jitter", ratio <= JITTER_FACTOR,
+              f"action jitter {jitter:.3f}, {ratio:.1f}× this task's typical {typical:.3f} "
+              f"(median of {n} stored demos like it)",
+              f"a shaky take (over {JITTER_FACTOR:.0f}× the typical): move more smoothly, keep "
+              "the hand well lit and in view; the learner imitates the shake too")
+    else:
+        check("jitter", None, f"action jitter {jitter:.3f} (mean |second difference|; no "
+                              f"typical yet: fewer than {TYPICAL_MIN_DEMOS} demos like it)", "")
 
     if not success:
         verdict, summary = "re-record", f"re-record: {checks[0]['hint']}"
@@ -106,4 +122,6 @@ def take_quality(traj: Trajectory, *, control_hz: float | None = None) -> dict[s
     return {"version": VERSION, "verdict": verdict, "summary": summary, "success": success,
             "goal_steps": goal_steps, "first_goal_step": first_goal,
             "steps_lost_at_end": lost_at_end, "reach_step": reached, "dropout_steps": dropout,
-            "action_jitter": jitter, "steps": traj.length, "checks": checks}
+            "action_jitter": jitter,
+            "typical_jitter": None if typical_jitter is None else typical_jitter[0],
+            "steps": traj.length, "checks": checks}

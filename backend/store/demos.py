@@ -155,7 +155,21 @@ class DemoRepository:
         self.datasets: Any = None  # the Store's DatasetRepository (dataset: selectors)
 
     # ---------------------------------------------------------------- writes
-    def _row(self, traj: Trajectory, meta: DemoMeta) -> dict[str, Any]:
+    def typical_jitter(self, task: str, control_mode: str, source: str
+                       ) -> tuple[float, int] | None:
+        """(median action jitter, count) of the stored demos of this task, control mode and
+        source (what a take's jitter is compared with); None when there are none."""
+        rows = self.database.db.execute(
+            "SELECT json_extract(quality, '$.action_jitter') FROM demos WHERE task = ? AND "
+            "control_mode = ? AND source = ? AND quality IS NOT NULL", [task, control_mode,
+                                                                        source]).fetchall()
+        values = sorted(float(r[0]) for r in rows if r[0] is not None)
+        if not values:
+            return None
+        return float(np.median(values)), len(values)
+
+    def _row(self, traj: Trajectory, meta: DemoMeta,
+             typical: tuple[float, int] | None = None) -> dict[str, Any]:
         # Lazily, as default_config: the tasks module loads MuJoCo, which listing demos needs not.
         from backend.sim.quality import take_quality
         from backend.sim.tasks import default_config
@@ -178,7 +192,7 @@ class DemoRepository:
             "init_state": json.dumps({k: np.asarray(v).tolist() for k, v in traj.init_state.items()}),
             "tags": json.dumps(list(meta.tags)), "notes": meta.notes,
             "extra": json.dumps(meta.extra), "created_at": meta.recorded_at or _now(),
-            "quality": json.dumps(take_quality(traj)),
+            "quality": json.dumps(take_quality(traj, typical_jitter=typical)),
         }
 
     def add(self, traj: Trajectory, meta: DemoMeta) -> int:
@@ -187,7 +201,14 @@ class DemoRepository:
 
     def add_many(self, demos: Sequence[tuple[Trajectory, DemoMeta]]) -> list[int]:
         """Store several demos in one transaction: all of them or none."""
-        prepared = [(self._row(traj, meta), encode_arrays(traj)) for traj, meta in demos]
+        # One typical per kind of demo, from what is stored before this batch.
+        typical: dict[tuple[str, str, str], tuple[float, int] | None] = {}
+        for _, meta in demos:
+            key = (meta.task, meta.control_mode, meta.source)
+            if key not in typical:
+                typical[key] = self.typical_jitter(*key)
+        prepared = [(self._row(traj, meta, typical[(meta.task, meta.control_mode, meta.source)]),
+                     encode_arrays(traj)) for traj, meta in demos]
         ids = []
         with self.database.write() as db:
             for row, blob in prepared:
@@ -281,13 +302,22 @@ class DemoRepository:
         `only_missing`, those without one); returns how many were written. The arrays are
         not changed."""
         where = "" if ids is None else f" WHERE id IN ({', '.join('?' * len(ids)) or 'NULL'})"
-        rows = self.database.rows(f"SELECT id, quality FROM demos{where} ORDER BY id",
-                                  list(ids or []))
+        rows = self.database.rows(
+            f"SELECT id, quality, task, control_mode, source FROM demos{where} ORDER BY id",
+            list(ids or []))
         from backend.sim.quality import take_quality
 
-        todo = [r["id"] for r in rows if not (only_missing and r["quality"])]
-        for demo_id in todo:
-            report = json.dumps(take_quality(self.load(demo_id)))
+        todo = [r for r in rows if not (only_missing and r["quality"])]
+        typical: dict[tuple[str, str, str], tuple[float, int] | None] = {}
+        for row in todo:
+            key = (row["task"], row["control_mode"], row["source"])
+            if key not in typical:  # from the reports as they were before this call
+                typical[key] = self.typical_jitter(*key)
+        for row in todo:
+            demo_id = row["id"]
+            report = json.dumps(take_quality(
+                self.load(demo_id),
+                typical_jitter=typical[(row["task"], row["control_mode"], row["source"])]))
             with self.database.write() as db:
                 db.conn.execute("UPDATE demos SET quality = ? WHERE id = ?", [report, demo_id])
         return len(todo)

@@ -76,7 +76,12 @@ class SessionRecording:
             self.recorder.stop()
             status = self.recording_status()
             if self.recorder.length > 0:
-                status["quality"] = take_quality(self.recorder.trajectory())
+                meta = self.recorder.meta
+                typical = None if self.store is None or meta is None else \
+                    self.store.demos.typical_jitter(meta.task, meta.control_mode,
+                                                    meta.store_source)
+                status["quality"] = take_quality(self.recorder.trajectory(),
+                                                 typical_jitter=typical)
             return status
 
     def record_discard(self) -> dict[str, Any]:
