@@ -239,7 +239,9 @@ import { Dex } from "/static/api.js";
           el("td", { title: d.content_hash }, el("code", {}, d.content_hash.slice(0, 12))),
           el("td", { class: "muted" }, d.selector), el("td", { class: "muted" }, d.created_at.slice(0, 16).replace("T", " ")),
           el("td", {}, [el("button", { type: "button", class: "secondary", onclick: () => trainOn(d) }, "Train on it"), " ",
-            el("a", { href: `/api/datasets/${encodeURIComponent(d.name)}/${d.version}/download?format=npz` }, "download")]),
+            el("a", { href: `/api/datasets/${encodeURIComponent(d.name)}/${d.version}/download?format=npz` }, "download"), " ",
+            el("a", { download: "", href: `/api/datasets/${encodeURIComponent(d.name)}/${d.version}/download?format=lerobot`,
+              title: "LeRobotDataset v3.0 folder, zipped (Parquet frames, metadata, an MP4 of the studio camera)" }, "LeRobot")]),
         ])) : el("tr", {}, el("td", { class: "empty", colspan: 7 }, "No datasets yet: select demos and save them as one."));
         clear($("#datasets-table"), head, el("tbody", {}, rowsOut));
         $("#datasets-table").dataset.count = String(list.length);

@@ -19,6 +19,7 @@ import math
 import os
 import re
 import signal
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -472,6 +473,15 @@ def test_save_a_selection_as_a_dataset_and_train_on_it(page, dash):
     assert stored["demos"] == 2 and stored["description"] == "two takes"
     row = page.locator('#datasets-table tr[data-reference="browser-door-two@1"]')
     assert stored["content_hash"][:12] in row.inner_text()
+    # The version downloads as a LeRobot dataset too: the v3.0 folder, zipped.
+    with page.expect_download(timeout=120_000) as download_info:
+        # The server draws the video first (seconds): the click itself does not wait for it.
+        row.locator("a", has_text="LeRobot").click(no_wait_after=True)
+    with zipfile.ZipFile(download_info.value.path()) as archive:
+        names = archive.namelist()
+        info = json.loads(archive.read(next(n for n in names if n.endswith("meta/info.json"))))
+    assert info["codebase_version"] == "v3.0" and info["total_episodes"] == 2
+    assert any(n.endswith(".mp4") for n in names) and any(n.endswith(".parquet") for n in names)
     page.select_option("#train-preset", "BC")
     row.locator("button").click()
     page.wait_for_selector(".launched-run", timeout=30_000)
