@@ -46,5 +46,6 @@ nav:
   - Results:
       - Measured results: results.md
       - Benchmarks: benchmarks.md
+      - Lab notebook: notebook/benchmarks.md
 extra:
   generator: false  # no "made with" footer link to the theme's site
