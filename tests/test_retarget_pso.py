@@ -199,3 +199,50 @@ def test_concurrent_pso_sessions_get_exactly_the_results_they_get_alone(at_the_b
         for (e_alone, a_alone), (e_both, a_both) in zip(alone[seed], together[seed], strict=True):
             assert e_both == e_alone
             np.testing.assert_array_equal(a_both, a_alone)
+
+
+def test_pipelined_refinement_is_the_same_swarm_applied_k_steps_later(at_the_ball):
+    """pipeline_lag_steps 2: step t's refinement, run on a frozen copy of the simulation in
+    the background, is exactly the synchronous refinement of step t's state (same seed) and
+    reaches the action of step t + 2 — offline, whatever the machine's speed. In real time
+    it is taken as soon as it has finished."""
+    task, sim, rt, frames = at_the_ball
+    # A step at which the swarm moves the fingers (it keeps the IK targets on some).
+    for index in range(40):
+        action, _ = rt.step(frames[index])
+        sync = GraspPSO(task, sim, rt.control, PSOConfig(seed=5, threads=1))
+        expected = sync.refine(sim, rt.q_target, action)
+        sync.close()
+        if np.any(expected.offset != 0):
+            break
+        rt.control.apply(sim, action)
+    assert np.any(expected.offset != 0) and expected.energy < expected.seed_energy
+    piped = GraspPSO(task, sim, rt.control, PSOConfig(seed=5, threads=1, pipeline_lag_steps=2))
+    try:
+        assert piped.pipelined
+        assert piped.pipeline_step(sim, rt.q_target, action, realtime=False) is None
+        for frame in frames[index + 1:index + 2]:
+            rt.control.apply(sim, action)  # the session's simulation goes on meanwhile
+            action, _ = rt.step(frame)
+            assert piped.pipeline_step(sim, rt.q_target, action, realtime=False) is None
+        rt.control.apply(sim, action)
+        action, _ = rt.step(frames[index + 2])
+        applied = piped.pipeline_step(sim, rt.q_target, action, realtime=False)
+        np.testing.assert_array_equal(applied.offset, expected.offset)
+        assert (applied.energy, applied.seed_energy) == (expected.energy, expected.seed_energy)
+        # The offsets ride on this step's own action (its IK targets moved on since).
+        searched = piped.searched
+        np.testing.assert_allclose(applied.action, piped.actions_for(
+            action, (expected.offset[searched] / piped.radius)[None])[0])
+        assert not np.allclose(applied.action, expected.action)
+        # Real time: the refinement started at this step is taken once done, one step on.
+        first = piped._latest
+        piped._job.result()
+        rt.control.apply(sim, applied.action)
+        action, _ = rt.step(frames[index + 3])
+        assert piped.pipeline_step(sim, rt.q_target, action, realtime=True) is not None
+        assert piped._latest is not first and piped._job_step == piped._step
+        piped.idle()  # PSO off: nothing in flight, nothing applied any more
+        assert piped._job is None and piped._latest is None
+    finally:
+        piped.close()

@@ -155,6 +155,14 @@ class PSOConfig(SettingsModel):
     """Threads simulating particles, the calling thread included (one simulation each)."""
     seed: int | None = Field(None, ge=0, le=2**63 - 1)
     """Seed of the swarm's randomness (None: fresh entropy)."""
+    pipeline_lag_steps: int = Field(0, ge=0, le=10)
+    """0: the swarm refines each control step's joint targets before that step is simulated
+    (the thesis; 25–40 PSO steps a second on a 2-core machine). k ≥ 1: pipelined — the swarm
+    refines step t's targets in a background thread while the simulation goes on, and the
+    refinement's finger offsets are applied from step t + k on. Offline (`dexstudio
+    demonstrate`, benchmarks) exactly k steps later, so recordings stay reproducible; in the
+    studio the newest finished refinement, however many steps it took, so the control loop
+    keeps real time. Success uplift of k ≥ 1 against 0: not measured yet."""
 
     @model_validator(mode="after")
     def _ramp_fades_in(self) -> Self:
@@ -300,6 +308,22 @@ class GraspPSO:
         self._optimizer = make_optimizer(len(self.searched), cfg)
         self._rng = np.random.default_rng(cfg.seed)
         self._previous: np.ndarray | None = None
+        # Pipelined refinement (pipeline_lag_steps > 0): a frozen copy of the simulation
+        # that the background refinement reads while the session's own goes on stepping.
+        self._background: ThreadPoolExecutor | None = None
+        self._frozen: Simulation | None = None
+        self._job: Any = None  # the refinement in flight (a Future), at most one
+        self._job_step = 0
+        self._step = 0
+        self._latest: PSOResult | None = None
+        if cfg.pipeline_lag_steps > 0:
+            self._background = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pso-bg")
+            self._frozen = Simulation(task)
+            control.configure(self._frozen)
+
+    @property
+    def pipelined(self) -> bool:
+        return self._background is not None
 
     # ------------------------------------------------------------------ API
     def active(self, sim: Simulation, q_target: np.ndarray | None = None) -> bool:
@@ -320,15 +344,65 @@ class GraspPSO:
 
     def idle(self) -> None:
         """PSO not active this step: the previous best offset no longer applies."""
+        self._drop_pipeline()
         self._previous = None
 
     def reset(self) -> None:
+        self._drop_pipeline()
         self._previous = None
 
     def close(self) -> None:
+        self._drop_pipeline()
+        if self._background is not None:
+            self._background.shutdown(wait=True)
+            self._background = None
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
+
+    def _drop_pipeline(self) -> None:
+        # The frozen simulation is the job's until it ends, so the job is waited for, not
+        # abandoned (one swarm, tens of milliseconds); its result no longer applies.
+        if self._job is not None:
+            self._job.result()
+            self._job = None
+        self._latest = None
+
+    def pipeline_step(self, sim: Simulation, q_target: np.ndarray, action: np.ndarray, *,
+                      realtime: bool) -> PSOResult | None:
+        """One control step of pipelined refinement (pipeline_lag_steps ≥ 1): start refining
+        this step's targets when no refinement is in flight, and return `action` with the
+        newest finished refinement's finger offsets applied (None while there is none yet).
+
+        `realtime` (the studio): take a refinement as soon as it has finished. Otherwise wait
+        for it exactly pipeline_lag_steps steps after it started, so that what a step gets
+        does not depend on the machine's speed."""
+        assert self._background is not None and self._frozen is not None
+        self._step += 1
+        lag = self.config.pipeline_lag_steps
+        job = self._job
+        if job is not None and (job.done() if realtime else self._step - self._job_step >= lag):
+            self._latest = job.result()  # a failed refinement raises here, in the caller
+            self._previous = self._latest.offset[self.searched] / self.radius
+            self._job = None
+        if self._job is None:
+            frozen = self._frozen
+            frozen.copy_layout_from(sim)
+            # The whole mjData, derived quantities included: after mj_step they are those of
+            # the step's start, which the energy's snapshot reads; mj_forward on the state
+            # alone would give fresher ones and another energy.
+            mujoco.mj_copyData(frozen.data, sim.model, sim.data)
+            self._job = self._background.submit(self.refine, frozen, q_target.copy(),
+                                                action.copy())
+            self._job_step = self._step
+        latest = self._latest
+        if latest is None:
+            return None
+        offsets = latest.offset[self.searched] / self.radius
+        return PSOResult(action=self.actions_for(action, offsets[None])[0],
+                         energy=latest.energy, seed_energy=latest.seed_energy,
+                         offset=latest.offset, iterations=latest.iterations,
+                         evaluations=latest.evaluations)
 
     def pose_energy(self, offsets: np.ndarray) -> np.ndarray:
         """w_pose·E_pose (P,) of normalised offsets (P, D): distance to the IK targets plus
@@ -423,7 +497,8 @@ class GraspPSO:
                 opt.optimize(objective, iters=cfg.iterations, verbose=False)
             finally:
                 np.random.set_state(global_state)
-        self._previous = best["offset"].copy()
+        if not self.pipelined:  # pipelined: pipeline_step carries it over when it applies
+            self._previous = best["offset"].copy()
         offset = np.zeros(action.shape[0])
         offset[self.searched] = best["offset"] * self.radius
         return PSOResult(action=self.actions_for(action, best["offset"][None])[0],

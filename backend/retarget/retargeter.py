@@ -239,9 +239,12 @@ class OnlineRetargeter:
     def __init__(self, task: Task, sim: Simulation, *, config: RetargetConfig | None = None,
                  calibration: HandCalibration | None = None,
                  workspace: WorkspaceMapping | None = None,
-                 control: ControlMode | None = None) -> None:
+                 control: ControlMode | None = None, realtime: bool = False) -> None:
         self.task = task
         self.sim = sim
+        #: Driven by a real-time loop (the studio): pipelined PSO then applies whatever
+        #: refinement has finished instead of waiting for it (PSOConfig.pipeline_lag_steps).
+        self.realtime = realtime
         self.config = config or RetargetConfig()
         self.calibration = calibration or HandCalibration()
         self.workspace = workspace or WorkspaceMapping()
@@ -398,10 +401,12 @@ class OnlineRetargeter:
         t_pso = time.perf_counter()
         timings.control_ms = (t_pso - t_ctrl) * 1e3
         if self.pso is not None and self.pso.active(self.sim, q_target):
-            result = self.pso.refine(self.sim, q_target, action)
-            action = result.action
+            result = (self.pso.pipeline_step(self.sim, q_target, action, realtime=self.realtime)
+                      if self.pso.pipelined else self.pso.refine(self.sim, q_target, action))
+            if result is not None:  # pipelined: None until the first refinement is done
+                action = result.action
+                timings.pso_energy_gain = result.seed_energy - result.energy
             timings.pso_active = True
-            timings.pso_energy_gain = result.seed_energy - result.energy
             timings.pso_ms = (time.perf_counter() - t_pso) * 1e3
         elif self.pso is not None:
             self.pso.idle()

@@ -127,7 +127,7 @@ class StudioSession(SessionModes, SessionRecording, SessionTracking, SessionView
         try:
             self.retargeter = OnlineRetargeter(self.task, self.sim, config=s.retarget_config(),
                                                calibration=self._calibration(),
-                                               workspace=WorkspaceMapping())
+                                               workspace=WorkspaceMapping(), realtime=True)
         except (ValueError, TypeError, KeyError, RuntimeError) as exc:
             # The retargeter may not know every task's hand mounting; the scene, playback
             # and watching a run still work, live input is refused with this reason.
