@@ -97,6 +97,17 @@ def test_demonstrate_refuses_a_bad_synthetic_setting_by_name(tmp_path, capsys, p
     assert not db.exists()  # refused before anything is recorded
 
 
+@pytest.mark.parametrize(("pair", "named"), [
+    ("pipeline_lag_steps=99", "--pso-set: PSOConfig.pipeline_lag_steps must be in [0, 10], got 99"),
+    ("swarm=3", "unknown PSOConfig setting 'swarm'"),
+])
+def test_demonstrate_refuses_a_bad_swarm_setting_by_name(tmp_path, capsys, pair, named):
+    db = tmp_path / "d.sqlite"
+    code = main(["demonstrate", "--db", str(db), "--episodes", "1", "--pso-set", pair])
+    assert code == 2 and named in capsys.readouterr().err
+    assert not db.exists()  # refused before the calibration or anything else is stored
+
+
 def test_synthetic_overrides_are_typed_by_the_tasks_settings():
     from backend.commands.retarget import synthetic_overrides
     from backend.core.settings_model import ConfigError

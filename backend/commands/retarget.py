@@ -47,6 +47,10 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                    "tasks with a synthetic demonstrator, backend.retarget.task_registry)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--pso", type=_on_off, default=True, metavar="on|off")
+    p.add_argument("--pso-set", dest="pso_overrides", action="append", default=[],
+                   metavar="KEY=VALUE",
+                   help="swarm setting (repeatable), a PSOConfig field, e.g. --pso-set "
+                        "pipeline_lag_steps=2 (stored with each demo's pso_settings)")
     p.add_argument("--control", choices=CONTROL_MODES, default="position")
     p.add_argument("--noise-mm", type=float, default=None,
                    help="tracking noise std per coordinate, mm (default: SyntheticConfig's)")
@@ -164,6 +168,15 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
         synthetic = entry.synthetic_config(**overrides)
     except ValueError as exc:
         raise CommandError(str(exc)) from exc
+    # Every setting checked before anything is stored (the calibration below).
+    cutoff = {} if args.target_rate_cutoff_hz is None else {
+        "target_rate_cutoff_hz": args.target_rate_cutoff_hz}
+    try:
+        pso = PSOConfig(**{"seed": args.seed,
+                           **PSOConfig.parse_overrides(args.pso_overrides)})
+        config = RetargetConfig(control=args.control, pso_enabled=args.pso, pso=pso, **cutoff)
+    except ConfigError as exc:
+        raise CommandError(f"--pso-set: {exc}" if args.pso_overrides else str(exc)) from exc
     name = args.demonstrator or f"synthetic-{args.seed}"
     steps = args.steps or task.config.horizon
     if args.keypoints_out is not None:
@@ -183,13 +196,6 @@ def cmd_demonstrate(args: argparse.Namespace) -> int:
                                 HandKinematics(task).rest)
         store.demonstrators.set_calibration(name, calibration.to_dict())
         print(f"calibrated {name}: scale {calibration.scale:.3f}")
-    cutoff = {} if args.target_rate_cutoff_hz is None else {
-        "target_rate_cutoff_hz": args.target_rate_cutoff_hz}
-    try:
-        pso = PSOConfig(seed=args.seed)
-        config = RetargetConfig(control=args.control, pso_enabled=args.pso, pso=pso, **cutoff)
-    except ConfigError as exc:
-        raise CommandError(str(exc)) from exc
     sim = Simulation(task)
     retargeter = OnlineRetargeter(task, sim, config=config, calibration=calibration,
                                   workspace=demonstrator.workspace)
