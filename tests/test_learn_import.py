@@ -147,6 +147,9 @@ def test_cli_train_writes_run_folder_and_resumes(tmp_path, capsys) -> None:
         "door", "dapg", 1)
     assert evaluated["episodes"] == 2 and 0.0 <= evaluated["success_rate"] <= 1.0
     assert evaluated["best_at"] == 1 and evaluated["last_success"] == final["success_rate"]
+    assert main(["eval", str(run), "--policy-of", "best", "--episodes", "1", "--envs", "1"]) == 0
+    best = _last_json(capsys)
+    assert (best["policy_of"], best["policy_iteration"]) == ("best", best["best_at"])
     assert main(["eval", str(run), "--task", "pen", "--episodes", "1"]) == 2  # not its task
     capsys.readouterr()
     assert main(["eval", str(tmp_path), "--episodes", "1"]) == 2  # no checkpoint.pt

@@ -88,6 +88,10 @@ def register(subparsers: argparse._SubParsersAction, common: argparse.ArgumentPa
                         "task settings, with the run's own per-iteration evaluations summarised")
     e.add_argument("--task", choices=TASK_NAMES, default=None,
                    help="the task (required for a policy file; a run folder names its own)")
+    e.add_argument("--policy-of", choices=("last", "best"), default="last",
+                   help="a run folder: its last checkpoint's policy (default) or the best one "
+                        "by the run's own per-iteration evaluations (on other initial states "
+                        "than the default --seed's: a validation pick, then a test)")
     e.add_argument("--episodes", type=int, default=100)
     e.add_argument("--seed", type=int, default=0, help="seed of the initial states")
     e.add_argument("--sampled", action="store_true",
@@ -448,6 +452,13 @@ def _run_folder_policy(args: argparse.Namespace) -> tuple[Any, Any, dict[str, An
     overrides = dict(json.loads(meta.read_text()).get("task_overrides", {})) if meta.is_file() else {}
     overrides.update(task_settings(args.task_overrides))
     task = load_task(state.task, overrides)
-    return task, policy_from_state(state), {
-        "run_dir": str(folder), "algo": state.algo, "checkpoint_iteration": state.iteration,
-        **history_summary(state.history)}
+    summary = {"run_dir": str(folder), "algo": state.algo, "checkpoint_iteration": state.iteration,
+               **history_summary(state.history), "policy_of": args.policy_of}
+    if args.policy_of == "best":
+        if not state.best or "policy" not in state.best:
+            raise CommandError(f"the run in {folder} kept no best policy (its evaluations "
+                               "never succeeded, or it ran without eval_episodes)")
+        summary["policy_iteration"] = int(state.best["iteration"])
+        return task, state.policy_module(state.best["policy"]), summary
+    summary["policy_iteration"] = state.iteration
+    return task, policy_from_state(state), summary
