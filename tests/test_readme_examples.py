@@ -194,7 +194,7 @@ def test_the_researcher_quickstart_works_with_only_the_repository(tmp_path):
     trained and its policy evaluated."""
     commands = quickstart_commands()
     assert [c.split()[1] for c in commands] == ["demonstrate", "retarget", "demos", "train",
-                                                 "eval"]
+                                                 "eval", "demos"]
     (tmp_path / "assets").symlink_to(REPO / "assets")
     env = {**os.environ, "DEXSTUDIO_DB": str(tmp_path / "db" / "dexstudio.sqlite"),
            "PATH": f"{os.path.dirname(sys.executable)}:{os.environ.get('PATH', '')}",
@@ -212,6 +212,9 @@ def test_the_researcher_quickstart_works_with_only_the_repository(tmp_path):
     assert (tmp_path / "runs" / "bc-relocate" / "policy.pt").is_file()
     evaluation = json.loads(outputs[4].strip().splitlines()[-1])
     assert 0.0 <= evaluation["success_rate"] <= 1.0 and evaluation["episodes"] == 10
+    exported = json.loads(outputs[5].strip().splitlines()[-1])
+    assert exported["format"] == "lerobot" and exported["episodes"] == 4
+    assert (tmp_path / "runs" / "relocate-lerobot" / "meta" / "info.json").is_file()
 
 
 # ====================================================================== client example
