@@ -380,7 +380,10 @@ def _stats(values: np.ndarray) -> dict[str, np.ndarray]:
 
 def _image_stats(frames: np.ndarray) -> dict[str, np.ndarray]:
     """Per-channel statistics of (N, H, W, 3) uint8 frames in [0, 1], shaped (3, 1, 1) as
-    LeRobot's image statistics; count is the frames sampled."""
+    LeRobot's image statistics; count is the frames sampled. Like LeRobot's, over frames
+    downsampled to about 100 pixels a side (the quantiles sort every value)."""
+    stride = max(1, max(frames.shape[1:3]) // 100)
+    frames = frames[:, ::stride, ::stride]
     x = frames.astype(np.float64).transpose(3, 0, 1, 2).reshape(3, -1) / 255.0
     out = {"min": x.min(1), "max": x.max(1), "mean": x.mean(1), "std": x.std(1)}
     shaped = {k: v.reshape(3, 1, 1) for k, v in out.items()}
