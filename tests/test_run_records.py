@@ -296,6 +296,31 @@ def test_foreground_train_records_its_run_unless_told_not_to(tmp_path, capsys):
     store.close()
 
 
+def test_resume_finds_the_runs_demos_in_the_database_it_started_in(tmp_path, capsys,
+                                                                   monkeypatch):
+    """A run folder remembers its database: resumed where the default database is another
+    one (a new shell, another checkout), it trains on the same stored demos and continues
+    its record, rather than failing on demo ids that database does not have."""
+    from backend.store.transfer import import_demos
+
+    db = tmp_path / "demos.sqlite"
+    store = Store.open(db)
+    import_demos(store, require_shared(DOOR_DEMOS).read_bytes(), "dapg", "door")
+    store.close()
+    run = tmp_path / "run"
+    assert dexstudio(["train", "--algo", "dapg", "--task", "door", "--db", str(db),
+                      "--demos", "ids:1,2,3", "--iterations", "2", "--set", "trajectories=2",
+                      "--set", "eval_episodes=1", "--set", "bc_epochs=1", "--set", "vf_epochs=1",
+                      "--set", "checkpoint_every=1", "--sampler", "serial", "--out", str(run)]
+                     ) == 0
+    capsys.readouterr()
+    assert json.loads((run / "config.json").read_text())["db"] == str(db.resolve())
+    monkeypatch.setenv("DEXSTUDIO_DB", str(tmp_path / "elsewhere.sqlite"))
+    assert dexstudio(["train", "--resume", str(run)]) == 0
+    assert f"resuming with the run's database {db.resolve()}" in capsys.readouterr().err
+    assert not (tmp_path / "elsewhere.sqlite").exists()
+
+
 @pytest.mark.server
 def test_cli_draws_a_progress_bar_only_on_a_terminal(tmp_path):
     """`dexstudio train` on a terminal: a tqdm bar on stderr beside the plain lines; piped:

@@ -170,6 +170,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         meta = json.loads((run_dir / "config.json").read_text())
         task_overrides = dict(meta.get("task_overrides", {}))
         preset_name = meta.get("preset")
+        if args.db is None and meta.get("db"):
+            # The run's demos (and its record) are in the database it started in, not in
+            # whatever the default is where it is resumed.
+            args.db = meta["db"]
+            print(f"resuming with the run's database {args.db} (--db to use another)",
+                  file=sys.stderr)
         demo_args = argparse.Namespace(**{**vars(args), "demos": meta["demos"].get("selector"),
                                           "demos_file": meta["demos"].get("file")})
         if "ids" in meta["demos"]:
@@ -208,8 +214,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     if resume_state is None:
         (run_dir / "config.json").write_text(json.dumps(
             {"algo": algo, "preset": preset_name, "task": task_name,
-             "task_overrides": task_overrides, "config": cfg.to_dict(), "demos": demo_info},
-            indent=2))
+             "task_overrides": task_overrides, "config": cfg.to_dict(), "demos": demo_info,
+             "db": str(Path(settings_from(args).db).resolve())}, indent=2))
     total = cfg.epochs if algo == "bc" else cfg.iterations
     bar = progress_bar(total, f"{algo} {task_name}", "iteration" if algo != "bc" else "epoch")
     metrics_file = (run_dir / "metrics.jsonl").open("a")
