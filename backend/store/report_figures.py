@@ -51,7 +51,8 @@ def curve_figure(groups: list[dict[str, Any]], task: str, key: str, title: str,
         fig.add_scatter(x=xs, y=upper, mode="lines", line={"width": 0, "color": colour},
                         showlegend=False, hoverinfo="skip")
         fig.add_scatter(x=xs, y=lower, mode="lines", line={"width": 0, "color": colour},
-                        fill="tonexty", opacity=0.2, showlegend=False, hoverinfo="skip")
+                        fill="tonexty", fillcolor=_translucent(colour, 0.2), showlegend=False,
+                        hoverinfo="skip")
         fig.add_scatter(x=xs, y=mean, mode="lines", line={"color": colour, "width": 2},
                         name=f"{group['variant']} (N={max(c['n'], default=0)})",
                         customdata=c["n"],
@@ -127,6 +128,12 @@ def report_figures(report: dict[str, Any]) -> list[tuple[str, Any]]:
     return figures
 
 
+def _translucent(colour: str, alpha: float) -> str:
+    """A #rrggbb colour as rgba with `alpha` (a band under its line, in images too)."""
+    r, g, b = (int(colour[i:i + 2], 16) for i in (1, 3, 5))
+    return f"rgba({r}, {g}, {b}, {alpha})"
+
+
 def _layout(fig: Any, title: str, x: str, y: str) -> None:
     fig.update_layout(title=title, template="plotly_white", height=380,
                       margin={"l": 60, "r": 20, "t": 50, "b": 45},
@@ -175,7 +182,13 @@ def write_images(report: dict[str, Any], folder: str | Path, fmt: str, *,
         raise FigureError(f"experiment {report['experiment']['id']} has no runs with metrics "
                           "yet: nothing to draw")
     os.environ.setdefault("BROWSER_PATH", browser())
+    import logging
+
     import plotly.io as pio
+
+    # Kaleido and its browser driver log every temporary folder at INFO: not a user's news.
+    for name in ("kaleido", "choreographer", "logistro"):
+        logging.getLogger(name).setLevel(logging.WARNING)
 
     folder.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=folder.parent, prefix=".dexstudio-figures-") as tmp:
