@@ -209,7 +209,7 @@ def test_launch_runs_and_report(env):
     assert "lr 1e-3" in page and "lr 1e-2" in page and experiment["name"] in page
     final = report["table"][0]["final_success_mean"]
     assert f"<td>{final:.3g}</td>" in page
-    assert page.count("Plotly.newPlot") == 2  # success rate and return, one task
+    assert page.count("Plotly.newPlot") == 3  # success rate, return, final success: one task
     assert re.search(r"plotly\.js v\d", page)  # the library itself, inlined once
     assert not re.search(r'src="https?://', page)
     assert client.get("/api/experiments").json()[0]["id"] == experiment["id"]
