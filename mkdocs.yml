@@ -45,6 +45,7 @@ nav:
       - REST API: reference/rest.md
   - Results:
       - Measured results: results.md
+      - Thesis scorecard: scorecard.md
       - Benchmarks: benchmarks.md
       - Lab notebook: notebook/benchmarks.md
 extra:
