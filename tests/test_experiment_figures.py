@@ -107,7 +107,8 @@ def test_report_figures_as_svg_and_png_files(db, tmp_path, capsys):
     assert code == 0, err
     assert out["files"] == ["door-success.svg", "door-return.svg", "door-final.svg"]
     manifest = json.loads((svg / "figures.json").read_text())
-    assert manifest["database"] == str(path) and manifest["experiment"]["name"] == "figures"
+    # Outside the working folder: the file name alone (no absolute machine path).
+    assert manifest["database"] == path.name and manifest["experiment"]["name"] == "figures"
     assert manifest["figures"][0]["title"] == "success rate (mean action) — door"
     root = ET.parse(svg / "door-final.svg").getroot()
     assert root.tag.endswith("svg")
@@ -153,7 +154,7 @@ def test_scorecard_verdicts_come_from_the_stored_runs(tmp_path, capsys):
     assert rows["fig. 5.3"]["verdict"] == "not run" and rows["fig. 5.2"]["verdict"] == \
         "measured elsewhere"
     text = page.read_text()
-    assert f"from `{good}`" in text and "85% [80%–90%], n=3" in text
+    assert f"from `{good.name}`" in text and "85% [80%–90%], n=3" in text
 
     bad = tmp_path / "bad.sqlite"
     filed(bad, {"DAPG (true reward)": [1.0], "AIRL vanilla": [0.9, 0.9],

@@ -194,7 +194,7 @@ def cmd_scorecard(args: argparse.Namespace) -> int:
     from datetime import UTC, datetime
 
     from backend.core.config import experiments_dir
-    from backend.store.report_figures import source_commit
+    from backend.store.report_figures import shown_path, source_commit
     from backend.store.scorecard import ScorecardError, load_rows, markdown, scorecard
 
     path = args.file or experiments_dir() / "scorecard" / "thesis.json"
@@ -210,7 +210,7 @@ def cmd_scorecard(args: argparse.Namespace) -> int:
         print(f"{row['figure']:<10} {row['verdict']}")
     if args.output is not None:
         args.output.write_text(markdown(
-            rows, title=spec.get("title", "Scorecard"), database=str(settings_from(args).db),
+            rows, title=spec.get("title", "Scorecard"), database=shown_path(settings_from(args).db),
             commit=source_commit(), made_at=datetime.now(UTC).isoformat(timespec="seconds")),
             encoding="utf-8")
     print(json.dumps({"file": str(path), "output": None if args.output is None else str(args.output),

@@ -151,6 +151,16 @@ def browser() -> str:
     return path
 
 
+def shown_path(path: str | Path) -> str:
+    """A path as generated files record it: relative to the working folder when inside it,
+    else the file name alone (no machine's absolute paths in a committed figure or page)."""
+    path = Path(path)
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return path.name
+
+
 def source_commit() -> str | None:
     """The git commit of the code making the figures, when it runs from a checkout."""
     root = Path(__file__).resolve().parents[2]
@@ -205,10 +215,10 @@ def write_images(report: dict[str, Any], folder: str | Path, fmt: str, *,
         experiment = report["experiment"]
         manifest = {
             "experiment": {"id": experiment["id"], "name": experiment["name"]},
-            "database": database, "commit": source_commit(),
+            "database": shown_path(database), "commit": source_commit(),
             "made_at": datetime.now(UTC).isoformat(timespec="seconds"),
             "command": f"dexstudio experiments report {experiment['id']} --format {fmt} "
-                       f"-o {folder} --db {database}",
+                       f"-o {shown_path(folder)} --db {shown_path(database)}",
             "figures": [{"file": p.name, "title": fig.layout.title.text}
                         for p, (_, fig) in zip(paths, figures, strict=True)],
         }
