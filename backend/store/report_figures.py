@@ -161,20 +161,31 @@ def shown_path(path: str | Path) -> str:
         return path.name
 
 
-def source_commit() -> str | None:
-    """The git commit of the code making the figures, when it runs from a checkout."""
+def source_commit(ignore: str | Path | None = None) -> str | None:
+    """The git commit of the code making the figures, when it runs from a checkout; with
+    "+changes" when tracked files differ from it, those under `ignore` (the folder being
+    regenerated) apart."""
     root = Path(__file__).resolve().parents[2]
     if not (root / ".git").exists():
         return None
     try:
         out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"],
                              capture_output=True, text=True, timeout=10, check=True).stdout
+        spec = [] if ignore is None else [
+            "--", ".", f":(exclude){Path(ignore).resolve().relative_to(root)}"]
         dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
-                                "--untracked-files=no"], capture_output=True, text=True,
+                                "--untracked-files=no", *spec], capture_output=True, text=True,
                                timeout=10, check=True).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
     return out.strip() + ("+changes" if dirty else "")
+
+
+def _commit_ignoring(folder: Path) -> str | None:
+    try:
+        return source_commit(ignore=folder)
+    except ValueError:  # the folder is outside the checkout: nothing to leave out
+        return source_commit()
 
 
 def write_images(report: dict[str, Any], folder: str | Path, fmt: str, *,
@@ -215,7 +226,7 @@ def write_images(report: dict[str, Any], folder: str | Path, fmt: str, *,
         experiment = report["experiment"]
         manifest = {
             "experiment": {"id": experiment["id"], "name": experiment["name"]},
-            "database": shown_path(database), "commit": source_commit(),
+            "database": shown_path(database), "commit": _commit_ignoring(folder),
             "made_at": datetime.now(UTC).isoformat(timespec="seconds"),
             "command": f"dexstudio experiments report {experiment['id']} --format {fmt} "
                        f"-o {shown_path(folder)} --db {shown_path(database)}",
